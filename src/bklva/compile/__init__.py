@@ -1,0 +1,1 @@
+"""Compile a belief problem to a classical planning task (K-translation and world-tagged translation)."""

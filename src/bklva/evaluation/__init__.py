@@ -1,0 +1,1 @@
+"""bklva.evaluation."""

@@ -1,0 +1,356 @@
+"""Ground a contingent task: actions over objects, formulas without quantifiers.
+
+Atoms of predicates no action changes are *rigid*. A rigid atom whose initial
+value is known is folded into the formulas at grounding time (so ``adj`` never
+reaches the planner); a rigid atom that is uncertain (a door that may be open)
+stays a fluent. The ground task is what every later stage reads: the
+simulator, the belief and both translations.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from functools import cached_property
+
+from bklva.errors import UnsupportedFeatureError
+from bklva.pddl.model import (
+    FALSE,
+    TRUE,
+    And,
+    Atom,
+    Clause,
+    ContingentTask,
+    Exists,
+    Forall,
+    ForallEffect,
+    Formula,
+    Imply,
+    Literal,
+    Not,
+    Or,
+    When,
+)
+
+# --------------------------------------------------------------------------- ground formulas
+
+
+def simplify(f: Formula) -> Formula:
+    """Flatten and fold constants; the result is in negation normal form over atoms."""
+    return _nnf(f, True)
+
+
+def _nnf(f: Formula, positive: bool) -> Formula:
+    if isinstance(f, Atom):
+        return f if positive else Not(f)
+    if isinstance(f, Not):
+        return _nnf(f.arg, not positive)
+    if isinstance(f, Imply):
+        return _nnf(Or((Not(f.lhs), f.rhs)), positive)
+    if isinstance(f, (And, Or)):
+        conj = isinstance(f, And) == positive
+        parts: list[Formula] = []
+        for a in f.args:
+            s = _nnf(a, positive)
+            if conj:
+                if s == FALSE:
+                    return FALSE
+                if s == TRUE:
+                    continue
+                parts.extend(s.args if isinstance(s, And) else (s,))
+            else:
+                if s == TRUE:
+                    return TRUE
+                if s == FALSE:
+                    continue
+                parts.extend(s.args if isinstance(s, Or) else (s,))
+        parts = list(dict.fromkeys(parts))
+        if len(parts) == 1:
+            return parts[0]
+        return And(tuple(parts)) if conj else Or(tuple(parts))
+    raise TypeError(f"not a ground formula: {f!r}")
+
+
+def holds(f: Formula, state: frozenset[Atom]) -> bool:
+    """Truth of a ground quantifier-free formula in a state (set of true atoms)."""
+    if isinstance(f, Atom):
+        return f in state
+    if isinstance(f, Not):
+        return not holds(f.arg, state)
+    if isinstance(f, And):
+        return all(holds(a, state) for a in f.args)
+    if isinstance(f, Or):
+        return any(holds(a, state) for a in f.args)
+    if isinstance(f, Imply):
+        return (not holds(f.lhs, state)) or holds(f.rhs, state)
+    raise TypeError(f"not a ground formula: {f!r}")
+
+
+def atoms_of(f: Formula) -> set[Atom]:
+    if isinstance(f, Atom):
+        return {f}
+    if isinstance(f, Not):
+        return atoms_of(f.arg)
+    if isinstance(f, (And, Or)):
+        out: set[Atom] = set()
+        for a in f.args:
+            out |= atoms_of(a)
+        return out
+    if isinstance(f, Imply):
+        return atoms_of(f.lhs) | atoms_of(f.rhs)
+    raise TypeError(f"not a ground formula: {f!r}")
+
+
+def conjunction_literals(f: Formula) -> tuple[Literal, ...] | None:
+    """The literals of ``f`` if it is a conjunction of literals (after simplify), else None."""
+    parts = f.args if isinstance(f, And) else (f,)
+    out = []
+    for p in parts:
+        if isinstance(p, Atom):
+            out.append(Literal(p, True))
+        elif isinstance(p, Not) and isinstance(p.arg, Atom):
+            out.append(Literal(p.arg, False))
+        else:
+            return None
+    return tuple(out)
+
+
+def to_dnf(f: Formula, limit: int = 256) -> list[tuple[Literal, ...]] | None:
+    """Disjunctive normal form of a simplified formula, or None when it exceeds ``limit`` terms."""
+    if f == TRUE:
+        return [()]
+    if f == FALSE:
+        return []
+    if isinstance(f, Atom):
+        return [(Literal(f, True),)]
+    if isinstance(f, Not):
+        return [(Literal(f.arg, False),)]
+    if isinstance(f, Or):
+        out: list[tuple[Literal, ...]] = []
+        for a in f.args:
+            d = to_dnf(a, limit)
+            if d is None:
+                return None
+            out.extend(d)
+            if len(out) > limit:
+                return None
+        return out
+    if isinstance(f, And):
+        acc: list[tuple[Literal, ...]] = [()]
+        for a in f.args:
+            d = to_dnf(a, limit)
+            if d is None:
+                return None
+            acc = [x + y for x in acc for y in d]
+            if len(acc) > limit:
+                return None
+        # drop contradictory terms
+        return [t for t in acc if not any(l.negate() in t for l in t)]
+    raise TypeError(f"not a ground formula: {f!r}")
+
+
+# --------------------------------------------------------------------------- ground task
+
+
+@dataclass(frozen=True)
+class GroundEffect:
+    """``when condition then literal``; an empty condition is unconditional."""
+
+    condition: tuple[Literal, ...]
+    literal: Literal
+
+
+@dataclass(frozen=True)
+class GroundAction:
+    schema: str
+    args: tuple[str, ...]
+    precondition: Formula  # simplified, over fluents only
+    effects: tuple[GroundEffect, ...]
+    observe: Atom | None
+
+    @property
+    def name(self) -> str:
+        """The action as a ground PDDL call, e.g. ``(move p1-1 p1-2)``."""
+        return "(" + " ".join((self.schema, *self.args)) + ")"
+
+    def __str__(self) -> str:
+        return self.name
+
+
+@dataclass(frozen=True)
+class GroundTask:
+    """The whole contingent task, ground."""
+
+    source: ContingentTask
+    actions: tuple[GroundAction, ...]
+    fluents: tuple[Atom, ...]  # every atom whose value can vary or is unknown
+    facts: frozenset[Atom]  # fluents known true initially
+    uncertain: tuple[Atom, ...]  # fluents unknown initially
+    clauses: tuple[Clause, ...]
+    goal: Formula  # simplified, over fluents
+
+    @cached_property
+    def by_name(self) -> dict[str, GroundAction]:
+        return {a.name: a for a in self.actions}
+
+    @cached_property
+    def changed(self) -> frozenset[Atom]:
+        """Fluents some action effect can change."""
+        return frozenset(e.literal.atom for a in self.actions for e in a.effects)
+
+    @cached_property
+    def invariant_clauses(self) -> tuple[Clause, ...]:
+        """Initial clauses over atoms no action changes: they hold at every step, not just at the start."""
+        return tuple(c for c in self.clauses if not any(l.atom in self.changed for l in c.literals))
+
+    def initial_state(self, hidden_atoms: frozenset[Atom]) -> frozenset[Atom]:
+        """The full initial state of the world whose uncertain atoms true are ``hidden_atoms``."""
+        return frozenset(self.facts | (hidden_atoms & frozenset(self.uncertain)))
+
+
+class _Grounder:
+    def __init__(self, task: ContingentTask):
+        self.task = task
+        d = task.domain
+        p = task.problem
+        self.changed_preds = set()
+        for a in d.actions:
+            self._collect_effect_preds(a.effects)
+        self.uncertain = p.uncertain_atoms()
+        self.facts = p.facts
+
+    def _collect_effect_preds(self, effects) -> None:
+        for e in effects:
+            if isinstance(e, Literal):
+                self.changed_preds.add(e.atom.pred)
+            elif isinstance(e, When):
+                self._collect_effect_preds(e.effects)
+            elif isinstance(e, ForallEffect):
+                self._collect_effect_preds(e.effects)
+
+    def is_fluent(self, atom: Atom) -> bool:
+        return atom.pred in self.changed_preds or atom in self.uncertain
+
+    def ground_formula(self, f: Formula, binding: dict[str, str]) -> Formula:
+        """Substitute, expand quantifiers and fold rigid known atoms and equality."""
+        if isinstance(f, Atom):
+            g = f.substitute(binding)
+            if g.pred == "=":
+                return TRUE if g.args[0] == g.args[1] else FALSE
+            if self.is_fluent(g):
+                return g
+            return TRUE if g in self.facts else FALSE
+        if isinstance(f, Not):
+            return simplify(Not(self.ground_formula(f.arg, binding)))
+        if isinstance(f, And):
+            return simplify(And(tuple(self.ground_formula(a, binding) for a in f.args)))
+        if isinstance(f, Or):
+            return simplify(Or(tuple(self.ground_formula(a, binding) for a in f.args)))
+        if isinstance(f, Imply):
+            return simplify(Imply(self.ground_formula(f.lhs, binding), self.ground_formula(f.rhs, binding)))
+        if isinstance(f, (Forall, Exists)):
+            parts = []
+            for combo in self.bindings(f.params):
+                b = dict(binding)
+                b.update(combo)
+                parts.append(self.ground_formula(f.body, b))
+            return simplify(And(tuple(parts)) if isinstance(f, Forall) else Or(tuple(parts)))
+        raise TypeError(f"unexpected formula {f!r}")
+
+    def bindings(self, params) -> list[dict[str, str]]:
+        domains = [self.task.objects_of(t) for _, t in params]
+        names = [v for v, _ in params]
+        return [dict(zip(names, combo)) for combo in itertools.product(*domains)]
+
+    def ground_effects(self, effects, binding, condition: Formula, out: list[GroundEffect], action) -> None:
+        for e in effects:
+            if isinstance(e, Literal):
+                atom = e.atom.substitute(binding)
+                if not self.is_fluent(atom):
+                    continue
+                dnf = to_dnf(condition)
+                if dnf is None:
+                    raise UnsupportedFeatureError(
+                        f"action {action.name!r}: an effect condition is too large to split into conjunctions",
+                        path=self.task.domain.path, line=action.line,
+                    )
+                for term in dnf:
+                    out.append(GroundEffect(tuple(sorted(set(term), key=str)), Literal(atom, e.positive)))
+            elif isinstance(e, When):
+                cond = simplify(And((condition, self.ground_formula(e.condition, binding))))
+                if cond != FALSE:
+                    self.ground_effects(e.effects, binding, cond, out, action)
+            elif isinstance(e, ForallEffect):
+                for combo in self.bindings(e.params):
+                    b = dict(binding)
+                    b.update(combo)
+                    self.ground_effects(e.effects, b, condition, out, action)
+
+    def ground_actions(self) -> list[GroundAction]:
+        out = []
+        for a in self.task.domain.actions:
+            # Bind parameters one at a time, rejecting a partial binding as soon as a
+            # rigid top-level precondition literal over bound parameters is false.
+            top = a.precondition.args if isinstance(a.precondition, And) else (a.precondition,)
+            checks: list[list[Formula]] = [[] for _ in a.params]
+            pos = {v: i for i, (v, _) in enumerate(a.params)}
+            for lit in top:
+                atom = lit.arg if isinstance(lit, Not) else lit
+                if not a.params or not isinstance(atom, Atom):
+                    continue
+                variables = [x for x in atom.args if x.startswith("?")]
+                if all(v in pos for v in variables):
+                    checks[max((pos[v] for v in variables), default=0)].append(lit)
+            domains = [self.task.objects_of(t) for _, t in a.params]
+
+            def extend(i: int, binding: dict[str, str]):
+                if i == len(a.params):
+                    yield dict(binding)
+                    return
+                var = a.params[i][0]
+                for obj in domains[i]:
+                    binding[var] = obj
+                    if all(self.ground_formula(c, binding) != FALSE for c in checks[i]):
+                        yield from extend(i + 1, binding)
+                    del binding[var]
+
+            for binding in extend(0, {}):
+                pre = self.ground_formula(a.precondition, binding)
+                if pre == FALSE:
+                    continue
+                effects: list[GroundEffect] = []
+                self.ground_effects(a.effects, binding, TRUE, effects, a)
+                observe = None
+                if a.observe is not None:
+                    observe = a.observe.substitute(binding)
+                    if not self.is_fluent(observe):
+                        continue  # sensing a rigid, known atom tells nothing
+                args = tuple(binding[v] for v, _ in a.params)
+                out.append(GroundAction(a.name, args, pre, tuple(dict.fromkeys(effects)), observe))
+        return out
+
+
+def ground(task: ContingentTask) -> GroundTask:
+    """Ground every action, the goal and the initial belief of ``task``."""
+    g = _Grounder(task)
+    actions = g.ground_actions()
+    goal = g.ground_formula(task.problem.goal, {})
+    fluents: set[Atom] = set(g.uncertain)
+    fluents.update(a for a in task.problem.facts if g.is_fluent(a))
+    for act in actions:
+        fluents |= atoms_of(act.precondition)
+        for e in act.effects:
+            fluents.add(e.literal.atom)
+            fluents.update(l.atom for l in e.condition)
+        if act.observe is not None:
+            fluents.add(act.observe)
+    fluents |= atoms_of(goal)
+    return GroundTask(
+        source=task,
+        actions=tuple(actions),
+        fluents=tuple(sorted(fluents)),
+        facts=frozenset(a for a in task.problem.facts if a in fluents),
+        uncertain=tuple(sorted(g.uncertain)),
+        clauses=task.problem.clauses,
+        goal=goal,
+    )

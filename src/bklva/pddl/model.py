@@ -1,0 +1,200 @@
+"""A typed, immutable model of contingent PDDL domains and problems.
+
+Formulas and effects are small frozen dataclasses; the same ``Atom`` class
+serves lifted atoms (arguments that start with ``?`` are variables) and
+ground atoms (every argument an object name).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Union
+
+OBJECT = "object"
+
+
+@dataclass(frozen=True, order=True)
+class Atom:
+    """``(pred arg1 ... argn)``; ``=`` is the equality predicate."""
+
+    pred: str
+    args: tuple[str, ...] = ()
+
+    def __str__(self) -> str:
+        return "(" + " ".join((self.pred, *self.args)) + ")"
+
+    def substitute(self, binding: dict[str, str]) -> "Atom":
+        return Atom(self.pred, tuple(binding.get(a, a) for a in self.args))
+
+    @property
+    def is_ground(self) -> bool:
+        return not any(a.startswith("?") for a in self.args)
+
+
+@dataclass(frozen=True)
+class Not:
+    arg: "Formula"
+
+
+@dataclass(frozen=True)
+class And:
+    args: tuple["Formula", ...]
+
+
+@dataclass(frozen=True)
+class Or:
+    args: tuple["Formula", ...]
+
+
+@dataclass(frozen=True)
+class Imply:
+    lhs: "Formula"
+    rhs: "Formula"
+
+
+@dataclass(frozen=True)
+class Forall:
+    params: tuple[tuple[str, str], ...]
+    body: "Formula"
+
+
+@dataclass(frozen=True)
+class Exists:
+    params: tuple[tuple[str, str], ...]
+    body: "Formula"
+
+
+Formula = Union[Atom, Not, And, Or, Imply, Forall, Exists]
+
+TRUE: Formula = And(())
+FALSE: Formula = Or(())
+
+
+@dataclass(frozen=True)
+class Literal:
+    """An atom or its negation, as found in effects and initial clauses."""
+
+    atom: Atom
+    positive: bool = True
+
+    def __str__(self) -> str:
+        return str(self.atom) if self.positive else f"(not {self.atom})"
+
+    def negate(self) -> "Literal":
+        return Literal(self.atom, not self.positive)
+
+
+@dataclass(frozen=True)
+class When:
+    """Conditional effect ``(when condition effects)``."""
+
+    condition: Formula
+    effects: tuple["EffectItem", ...]
+
+
+@dataclass(frozen=True)
+class ForallEffect:
+    params: tuple[tuple[str, str], ...]
+    effects: tuple["EffectItem", ...]
+
+
+EffectItem = Union[Literal, When, ForallEffect]
+
+
+@dataclass(frozen=True)
+class Action:
+    """An action schema; a sensing action has ``observe`` set and no effects."""
+
+    name: str
+    params: tuple[tuple[str, str], ...]
+    precondition: Formula
+    effects: tuple[EffectItem, ...]
+    observe: Atom | None
+    line: int | None = None
+
+    @property
+    def is_sensing(self) -> bool:
+        return self.observe is not None
+
+
+@dataclass(frozen=True)
+class Domain:
+    name: str
+    requirements: tuple[str, ...]
+    types: dict[str, str]  # type -> parent type; "object" is the root
+    constants: dict[str, str]  # name -> type
+    predicates: dict[str, tuple[str, ...]]  # name -> argument types
+    actions: tuple[Action, ...]
+    path: str | None = None
+
+    def action(self, name: str) -> Action:
+        for a in self.actions:
+            if a.name == name:
+                return a
+        raise KeyError(name)
+
+    def is_subtype(self, sub: str, sup: str) -> bool:
+        seen = set()
+        t = sub
+        while t not in seen:
+            if t == sup:
+                return True
+            seen.add(t)
+            if t == OBJECT:
+                break
+            t = self.types.get(t, OBJECT)
+        return sup == OBJECT
+
+
+@dataclass(frozen=True)
+class Clause:
+    """An initial-state constraint: ``oneof`` (exactly one) or ``or`` (at least one)."""
+
+    kind: str  # "oneof" | "or"
+    literals: tuple[Literal, ...]
+    line: int | None = None
+
+    def __str__(self) -> str:
+        return "(" + " ".join((self.kind, *(str(lit) for lit in self.literals))) + ")"
+
+
+@dataclass(frozen=True)
+class HiddenWorld:
+    """One true world: the atoms of the uncertain part that hold in it."""
+
+    atoms: frozenset[Atom]
+    path: str | None = None
+    line: int | None = None
+
+
+@dataclass(frozen=True)
+class Problem:
+    name: str
+    domain_name: str
+    objects: dict[str, str]  # name -> type (problem objects only)
+    facts: frozenset[Atom]  # atoms known true initially
+    unknown: frozenset[Atom]  # atoms declared (unknown ...)
+    clauses: tuple[Clause, ...]
+    goal: Formula
+    hidden: tuple[HiddenWorld, ...] = ()
+    path: str | None = None
+    goal_line: int | None = None
+
+    def uncertain_atoms(self) -> frozenset[Atom]:
+        """Atoms whose initial value is not known: declared unknown or named by a clause."""
+        atoms = set(self.unknown)
+        for clause in self.clauses:
+            atoms.update(lit.atom for lit in clause.literals)
+        return frozenset(atoms)
+
+
+@dataclass(frozen=True)
+class ContingentTask:
+    """A domain and a problem read together, with the full object table."""
+
+    domain: Domain
+    problem: Problem
+    objects: dict[str, str] = field(default_factory=dict)  # constants and objects -> type
+
+    def objects_of(self, type_name: str) -> tuple[str, ...]:
+        return tuple(sorted(o for o, t in self.objects.items() if self.domain.is_subtype(t, type_name)))

@@ -1,0 +1,548 @@
+"""Read contingent PDDL (domain, problem, hidden worlds) into the typed model.
+
+Understands the dialect of the CLG contingent-planning benchmarks:
+``:observe`` sensing actions, initial ``(unknown a)``, ``(oneof ...)`` and
+``(or ...)`` clauses, an ``:init`` wrapped in ``(and ...)``, and
+``(:hidden ...)`` true worlds inside the problem or in a file of their own.
+Every name is checked against the domain; every error carries file and line.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+from bklva.errors import PDDLSemanticError, PDDLSyntaxError, UnsupportedFeatureError, did_you_mean
+from bklva.pddl.model import (
+    OBJECT,
+    Action,
+    And,
+    Atom,
+    Clause,
+    ContingentTask,
+    Domain,
+    EffectItem,
+    Exists,
+    Forall,
+    ForallEffect,
+    Formula,
+    HiddenWorld,
+    Imply,
+    Literal,
+    Not,
+    Or,
+    Problem,
+    When,
+)
+from bklva.pddl.sexpr import SExpr, SList, Token, parse_sexprs
+
+SUPPORTED_REQUIREMENTS = {
+    ":strips", ":typing", ":negative-preconditions", ":disjunctive-preconditions",
+    ":equality", ":existential-preconditions", ":universal-preconditions",
+    ":quantified-preconditions", ":conditional-effects", ":adl", ":contingent",
+    ":non-deterministic", ":partial-observability",
+}
+
+
+class _Reader:
+    """Shared helpers that know the file being read."""
+
+    def __init__(self, path: str | None):
+        self.path = path
+
+    def syntax(self, msg: str, line: int | None) -> PDDLSyntaxError:
+        return PDDLSyntaxError(msg, path=self.path, line=line)
+
+    def semantic(self, msg: str, line: int | None) -> PDDLSemanticError:
+        return PDDLSemanticError(msg, path=self.path, line=line)
+
+    def unsupported(self, msg: str, line: int | None) -> UnsupportedFeatureError:
+        return UnsupportedFeatureError(msg, path=self.path, line=line)
+
+    def symbol(self, node: SExpr, what: str) -> str:
+        if not isinstance(node, Token):
+            raise self.syntax(f"expected {what}, found a parenthesised list", node.line)
+        return node.text
+
+    def slist(self, node: SExpr, what: str) -> SList:
+        if not isinstance(node, SList):
+            raise self.syntax(f"expected {what} in parentheses, found {node.text!r}", node.line)
+        return node
+
+    def typed_list(self, items: tuple[SExpr, ...], *, variables: bool, line: int) -> list[tuple[str, str, int]]:
+        """Read ``a b - t1 c - t2 d`` into (name, type, line) triples; untyped names get ``object``."""
+        out: list[tuple[str, str, int]] = []
+        pending: list[Token] = []
+        i = 0
+        while i < len(items):
+            node = items[i]
+            if isinstance(node, SList):
+                if node.head() == "either":
+                    raise self.unsupported("'(either ...)' types are not supported", node.line)
+                raise self.syntax("expected a name in a typed list, found a parenthesised list", node.line)
+            if node.text == "-":
+                if i + 1 >= len(items):
+                    raise self.syntax("'-' at the end of a typed list: a type name must follow", node.line)
+                tnode = items[i + 1]
+                if isinstance(tnode, SList):
+                    if tnode.head() == "either":
+                        raise self.unsupported("'(either ...)' types are not supported", tnode.line)
+                    raise self.syntax("expected a type name after '-'", tnode.line)
+                if not pending:
+                    raise self.syntax(f"type {tnode.text!r} given to no name", tnode.line)
+                out.extend((p.text, tnode.text, p.line) for p in pending)
+                pending = []
+                i += 2
+                continue
+            if variables and not node.text.startswith("?"):
+                raise self.syntax(f"expected a variable (starting with '?'), found {node.text!r}", node.line)
+            if not variables and node.text.startswith("?"):
+                raise self.syntax(f"expected a name, found the variable {node.text!r}", node.line)
+            pending.append(node)
+            i += 1
+        out.extend((p.text, OBJECT, p.line) for p in pending)
+        return out
+
+
+def _define_parts(reader: _Reader, text: str, kind: str) -> tuple[str, SList]:
+    forms = parse_sexprs(text, reader.path)
+    if not forms:
+        raise reader.syntax(f"no '(define ({kind} ...) ...)' form found", 1)
+    if len(forms) > 1:
+        raise reader.syntax("more than one top-level form; expected a single '(define ...)'", forms[1].line)
+    form = forms[0]
+    if form.head() != "define" or len(form) < 2:
+        raise reader.syntax("expected '(define ...)' at the top level", form.line)
+    header = reader.slist(form[1], f"'({kind} NAME)'")
+    if header.head() != kind or len(header) != 2:
+        raise reader.syntax(f"expected '({kind} NAME)' after 'define'", header.line)
+    return reader.symbol(header[1], f"a {kind} name"), form
+
+
+# --------------------------------------------------------------------------- domain
+
+
+def parse_domain(text: str, path: str | None = None) -> Domain:
+    """Parse a domain file's text."""
+    r = _Reader(path)
+    name, form = _define_parts(r, text, "domain")
+    requirements: list[str] = []
+    types: dict[str, str] = {}
+    constants: dict[str, str] = {}
+    predicates: dict[str, tuple[str, ...]] = {}
+    action_forms: list[SList] = []
+    type_lines: dict[str, int] = {}
+    for node in form.items[2:]:
+        sec = r.slist(node, "a domain section")
+        head = sec.head()
+        if head == ":requirements":
+            for req in sec.items[1:]:
+                req_name = r.symbol(req, "a requirement")
+                if req_name not in SUPPORTED_REQUIREMENTS:
+                    raise r.unsupported(f"requirement {req_name!r} is not supported", req.line)
+                requirements.append(req_name)
+        elif head == ":types":
+            for tname, parent, line in r.typed_list(sec.items[1:], variables=False, line=sec.line):
+                types[tname] = parent
+                type_lines[tname] = line
+        elif head == ":constants":
+            for cname, ctype, line in r.typed_list(sec.items[1:], variables=False, line=sec.line):
+                constants[cname] = ctype
+                type_lines.setdefault(f"object {cname}", line)
+        elif head == ":predicates":
+            for p in sec.items[1:]:
+                pl = r.slist(p, "a predicate declaration")
+                pname = r.symbol(pl[0], "a predicate name") if len(pl) else None
+                if pname is None:
+                    raise r.syntax("empty predicate declaration", pl.line)
+                if pname in predicates:
+                    raise r.semantic(f"predicate {pname!r} declared twice", pl.line)
+                args = r.typed_list(pl.items[1:], variables=True, line=pl.line)
+                predicates[pname] = tuple(t for _, t, _ in args)
+        elif head == ":action":
+            action_forms.append(sec)
+        elif head in (":functions", ":derived", ":durative-action", ":constraints"):
+            raise r.unsupported(f"domain section {head!r} is not supported", sec.line)
+        else:
+            raise r.syntax(f"unknown domain section {head!r}", sec.line)
+
+    # Types: every parent must be declared (or be object); no cycles.
+    for tname, parent in types.items():
+        if parent != OBJECT and parent not in types:
+            raise r.semantic(f"type {tname!r} has undeclared parent type {parent!r}" + did_you_mean(parent, types), type_lines.get(tname))
+    declared_types = set(types) | {OBJECT}
+    for cname, ctype in constants.items():
+        if ctype not in declared_types:
+            raise r.semantic(f"constant {cname!r} has unknown type {ctype!r}" + did_you_mean(ctype, declared_types), type_lines.get(f"object {cname}"))
+    for pname, ptypes in predicates.items():
+        for t in ptypes:
+            if t not in declared_types:
+                raise r.semantic(f"predicate {pname!r} uses unknown type {t!r}" + did_you_mean(t, declared_types), None)
+
+    domain = Domain(name, tuple(requirements), types, constants, predicates, (), path)
+    actions = []
+    seen = set()
+    for sec in action_forms:
+        action = _parse_action(r, sec, domain)
+        if action.name in seen:
+            raise r.semantic(f"action {action.name!r} defined twice", sec.line)
+        seen.add(action.name)
+        actions.append(action)
+    return replace(domain, actions=tuple(actions))
+
+
+def _parse_action(r: _Reader, sec: SList, domain: Domain) -> Action:
+    if len(sec) < 2:
+        raise r.syntax("':action' without a name", sec.line)
+    name = r.symbol(sec[1], "an action name")
+    fields: dict[str, SExpr] = {}
+    items = sec.items[2:]
+    if len(items) % 2:
+        raise r.syntax(f"action {name!r}: every keyword (':parameters', ':precondition', ...) needs one value", sec.line)
+    for key, value in zip(items[::2], items[1::2]):
+        k = r.symbol(key, "an action keyword")
+        if k not in (":parameters", ":precondition", ":effect", ":observe"):
+            raise r.syntax(f"action {name!r}: unknown keyword {k!r}", key.line)
+        if k in fields:
+            raise r.syntax(f"action {name!r}: {k} given twice", key.line)
+        fields[k] = value
+    params: tuple[tuple[str, str], ...] = ()
+    if ":parameters" in fields:
+        plist = r.slist(fields[":parameters"], "the parameter list")
+        triples = r.typed_list(plist.items, variables=True, line=plist.line)
+        declared = set(domain.types) | {OBJECT}
+        for v, t, line in triples:
+            if t not in declared:
+                raise r.semantic(f"action {name!r}: parameter {v} has unknown type {t!r}" + did_you_mean(t, declared), line)
+        params = tuple((v, t) for v, t, _ in triples)
+        if len({v for v, _ in params}) != len(params):
+            raise r.semantic(f"action {name!r}: a parameter name is repeated", plist.line)
+    scope = dict(params)
+    pre: Formula = And(())
+    if ":precondition" in fields:
+        pre = _formula(r, fields[":precondition"], domain, scope, {})
+    effects: tuple[EffectItem, ...] = ()
+    if ":effect" in fields:
+        effects = _effects(r, fields[":effect"], domain, scope)
+    observe = None
+    if ":observe" in fields:
+        obs = fields[":observe"]
+        f = _formula(r, obs, domain, scope, {})
+        if not isinstance(f, Atom):
+            raise r.unsupported(f"action {name!r}: ':observe' must name a single atom", obs.line)
+        if f.pred == "=":
+            raise r.unsupported(f"action {name!r}: observing equality is meaningless", obs.line)
+        observe = f
+        if effects:
+            raise r.unsupported(
+                f"action {name!r}: an action with both ':effect' and ':observe' is not supported; split it into an acting and a sensing action",
+                sec.line,
+            )
+    return Action(name, params, pre, effects, observe, sec.line)
+
+
+def _objects_table(domain: Domain, objects: dict[str, str]) -> dict[str, str]:
+    table = dict(domain.constants)
+    table.update(objects)
+    return table
+
+
+def _check_atom(r: _Reader, node: SList, domain: Domain, scope: dict[str, str], objects: dict[str, str]) -> Atom:
+    pname = r.symbol(node[0], "a predicate name")
+    args = tuple(r.symbol(a, "a term") for a in node.items[1:])
+    if pname == "=":
+        if len(args) != 2:
+            raise r.syntax(f"'=' takes two arguments, found {len(args)}", node.line)
+        ptypes: tuple[str, ...] = (OBJECT, OBJECT)
+    else:
+        if pname in ("oneof", "unknown"):
+            raise r.unsupported(f"'({pname} ...)' is only allowed in ':init'", node.line)
+        if pname in ("when", "increase", "decrease", "assign"):
+            raise r.unsupported(f"'({pname} ...)' is not allowed here", node.line)
+        if pname not in domain.predicates:
+            raise r.semantic(f"unknown predicate {pname!r}" + did_you_mean(pname, domain.predicates), node.line)
+        ptypes = domain.predicates[pname]
+        if len(args) != len(ptypes):
+            raise r.semantic(f"predicate {pname!r} takes {len(ptypes)} argument(s), found {len(args)} in {_show(pname, args)}", node.line)
+    for a, t in zip(args, ptypes):
+        if a.startswith("?"):
+            if a not in scope:
+                raise r.semantic(f"variable {a} is not bound here" + did_you_mean(a, scope), node.line)
+            vt = scope[a]
+            if not (domain.is_subtype(vt, t) or domain.is_subtype(t, vt)):
+                raise r.semantic(f"in {_show(pname, args)}: {a} has type {vt!r}, but {pname!r} expects {t!r}", node.line)
+        else:
+            if a not in objects:
+                raise r.semantic(f"unknown object {a!r} in {_show(pname, args)}" + did_you_mean(a, objects), node.line)
+            if not domain.is_subtype(objects[a], t):
+                raise r.semantic(f"in {_show(pname, args)}: {a} has type {objects[a]!r}, but {pname!r} expects {t!r}", node.line)
+    return Atom(pname, args)
+
+
+def _show(pname: str, args: tuple[str, ...]) -> str:
+    return "(" + " ".join((pname, *args)) + ")"
+
+
+def _formula(r: _Reader, node: SExpr, domain: Domain, scope: dict[str, str], objects: dict[str, str]) -> Formula:
+    if isinstance(node, Token):
+        raise r.syntax(f"expected a formula in parentheses, found {node.text!r}", node.line)
+    if not objects:
+        objects = _objects_table(domain, {})
+    head = node.head()
+    if head is None:
+        raise r.syntax("expected a formula, found an empty or nested list", node.line)
+    rest = node.items[1:]
+    if head == "and":
+        return And(tuple(_formula(r, x, domain, scope, objects) for x in rest))
+    if head == "or":
+        return Or(tuple(_formula(r, x, domain, scope, objects) for x in rest))
+    if head == "not":
+        if len(rest) != 1:
+            raise r.syntax("'not' takes exactly one formula", node.line)
+        return Not(_formula(r, rest[0], domain, scope, objects))
+    if head == "imply":
+        if len(rest) != 2:
+            raise r.syntax("'imply' takes exactly two formulas", node.line)
+        return Imply(_formula(r, rest[0], domain, scope, objects), _formula(r, rest[1], domain, scope, objects))
+    if head in ("forall", "exists"):
+        if len(rest) != 2:
+            raise r.syntax(f"'{head}' takes a variable list and one formula", node.line)
+        vl = r.slist(rest[0], f"the variable list of '{head}'")
+        params = _quantified(r, vl, domain)
+        inner = dict(scope)
+        inner.update(params)
+        body = _formula(r, rest[1], domain, inner, objects)
+        return Forall(params, body) if head == "forall" else Exists(params, body)
+    return _check_atom(r, node, domain, scope, objects)
+
+
+def _quantified(r: _Reader, vl: SList, domain: Domain) -> tuple[tuple[str, str], ...]:
+    triples = r.typed_list(vl.items, variables=True, line=vl.line)
+    declared = set(domain.types) | {OBJECT}
+    for v, t, line in triples:
+        if t not in declared:
+            raise r.semantic(f"variable {v} has unknown type {t!r}" + did_you_mean(t, declared), line)
+    return tuple((v, t) for v, t, _ in triples)
+
+
+def _effects(r: _Reader, node: SExpr, domain: Domain, scope: dict[str, str]) -> tuple[EffectItem, ...]:
+    node = r.slist(node, "an effect")
+    head = node.head()
+    objects = _objects_table(domain, {})
+    if head == "and":
+        out: list[EffectItem] = []
+        for x in node.items[1:]:
+            out.extend(_effects(r, x, domain, scope))
+        return tuple(out)
+    if head == "not":
+        if len(node) != 2:
+            raise r.syntax("'not' takes exactly one atom", node.line)
+        inner = r.slist(node[1], "an atom")
+        return (Literal(_check_atom(r, inner, domain, scope, objects), False),)
+    if head == "when":
+        if len(node) != 3:
+            raise r.syntax("'when' takes a condition and an effect", node.line)
+        cond = _formula(r, node[1], domain, scope, objects)
+        return (When(cond, _effects(r, node[2], domain, scope)),)
+    if head == "forall":
+        if len(node) != 3:
+            raise r.syntax("'forall' takes a variable list and an effect", node.line)
+        params = _quantified(r, r.slist(node[1], "the variable list of 'forall'"), domain)
+        inner = dict(scope)
+        inner.update(params)
+        return (ForallEffect(params, _effects(r, node[2], domain, inner)),)
+    if head in ("increase", "decrease", "assign", "scale-up", "scale-down"):
+        raise r.unsupported(f"numeric effect '{head}' is not supported", node.line)
+    if head in ("oneof", "or"):
+        raise r.unsupported(f"non-deterministic effect '({head} ...)' is not supported", node.line)
+    atom = _check_atom(r, node, domain, scope, objects)
+    if atom.pred == "=":
+        raise r.semantic("equality cannot be an effect", node.line)
+    return (Literal(atom, True),)
+
+
+# --------------------------------------------------------------------------- problem
+
+
+def parse_problem(text: str, domain: Domain, path: str | None = None) -> tuple[Problem, list[str]]:
+    """Parse a problem file's text against ``domain``; returns the problem and warnings."""
+    r = _Reader(path)
+    warnings: list[str] = []
+    name, form = _define_parts(r, text, "problem")
+    domain_name = None
+    objects: dict[str, str] = {}
+    init_node: SList | None = None
+    goal_node: SExpr | None = None
+    hidden_nodes: list[SList] = []
+    declared_types = set(domain.types) | {OBJECT}
+    for node in form.items[2:]:
+        sec = r.slist(node, "a problem section")
+        head = sec.head()
+        if head == ":domain":
+            domain_name = r.symbol(sec[1], "a domain name") if len(sec) == 2 else None
+            if domain_name is None:
+                raise r.syntax("expected '(:domain NAME)'", sec.line)
+            if domain_name != domain.name:
+                warnings.append(
+                    f"{path or 'problem'}:{sec.line}: the problem names domain {domain_name!r} but the domain file defines {domain.name!r}; reading it against {domain.name!r}"
+                )
+        elif head == ":requirements":
+            continue
+        elif head == ":objects":
+            for oname, otype, line in r.typed_list(sec.items[1:], variables=False, line=sec.line):
+                if otype not in declared_types:
+                    raise r.semantic(f"object {oname!r} has unknown type {otype!r}" + did_you_mean(otype, declared_types), line)
+                if oname in domain.constants and domain.constants[oname] != otype:
+                    raise r.semantic(f"object {oname!r} is also a domain constant of another type", line)
+                objects[oname] = otype
+        elif head == ":init":
+            init_node = sec
+        elif head == ":goal":
+            if len(sec) != 2:
+                raise r.syntax("expected '(:goal FORMULA)'", sec.line)
+            goal_node = sec[1]
+        elif head == ":hidden":
+            hidden_nodes.append(sec)
+        elif head == ":metric":
+            raise r.unsupported("':metric' is not supported (plans minimise the number of actions)", sec.line)
+        else:
+            raise r.syntax(f"unknown problem section {head!r}", sec.line)
+    if init_node is None:
+        raise r.syntax("the problem has no ':init' section", form.line)
+    if goal_node is None:
+        raise r.syntax("the problem has no ':goal' section", form.line)
+    table = _objects_table(domain, objects)
+    facts: set[Atom] = set()
+    negated: set[Atom] = set()
+    unknown: set[Atom] = set()
+    clauses: list[Clause] = []
+
+    def ground_atom(n: SExpr) -> Atom:
+        n = r.slist(n, "an atom")
+        atom = _check_atom(r, n, domain, {}, table)
+        if atom.pred == "=":
+            raise r.semantic("equality cannot appear in ':init'", n.line)
+        return atom
+
+    def literal(n: SExpr) -> Literal:
+        n = r.slist(n, "a literal")
+        if n.head() == "not":
+            if len(n) != 2:
+                raise r.syntax("'not' takes exactly one atom", n.line)
+            return Literal(ground_atom(n[1]), False)
+        return Literal(ground_atom(n), True)
+
+    def init_item(n: SExpr) -> None:
+        n = r.slist(n, "an initial-state element")
+        head = n.head()
+        if head == "and":
+            for x in n.items[1:]:
+                init_item(x)
+        elif head == "unknown":
+            if len(n) != 2:
+                raise r.syntax("'unknown' takes exactly one atom", n.line)
+            unknown.add(ground_atom(n[1]))
+        elif head in ("oneof", "or"):
+            lits = tuple(literal(x) for x in n.items[1:])
+            if not lits:
+                raise r.semantic(f"empty '({head})' clause can never hold", n.line)
+            clauses.append(Clause(head, lits, n.line))
+        elif head == "not":
+            negated.add(literal(n).atom)
+        elif head in ("forall", "when", "imply", "exists"):
+            raise r.unsupported(f"'({head} ...)' is not supported in ':init'", n.line)
+        else:
+            facts.add(ground_atom(n))
+
+    for x in init_node.items[1:]:
+        init_item(x)
+    both = facts & negated
+    if both:
+        raise r.semantic(f"{min(both)} is stated both true and false in ':init'", init_node.line)
+    uncertain = set(unknown)
+    for c in clauses:
+        uncertain.update(lit.atom for lit in c.literals)
+    clash = sorted(uncertain & facts)
+    if clash:
+        # A fact stated true and also left uncertain is a contradiction in the belief, not a choice we make.
+        raise r.semantic(f"{clash[0]} is stated true and also declared uncertain in ':init'", init_node.line)
+    clash = sorted(uncertain & negated)
+    if clash:
+        raise r.semantic(f"{clash[0]} is stated false and also declared uncertain in ':init'", init_node.line)
+    goal = _formula(r, goal_node, domain, {}, table)
+    goal_line = goal_node.line
+    problem = Problem(
+        name, domain_name or domain.name, objects, frozenset(facts), frozenset(unknown), tuple(clauses), goal,
+        (), path, goal_line,
+    )
+    hidden = tuple(_hidden_world(r, h, domain, table) for h in hidden_nodes)
+    return replace(problem, hidden=hidden), warnings
+
+
+def _hidden_world(r: _Reader, sec: SList, domain: Domain, table: dict[str, str]) -> HiddenWorld:
+    atoms = set()
+    for x in sec.items[1:]:
+        n = r.slist(x, "an atom")
+        if n.head() == "and":
+            inner = _hidden_world(r, n, domain, table)
+            atoms.update(inner.atoms)
+            continue
+        if n.head() == "not":
+            raise r.unsupported("a hidden world lists the atoms that are true; '(not ...)' is not supported there", n.line)
+        atoms.add(_check_atom(r, n, domain, {}, table))
+    return HiddenWorld(frozenset(atoms), r.path, sec.line)
+
+
+def parse_hidden(text: str, domain: Domain, problem: Problem, path: str | None = None) -> tuple[HiddenWorld, ...]:
+    """Parse a file of ``(:hidden ...)`` forms, bare or inside ``(define (problem X) ...)``."""
+    r = _Reader(path)
+    forms = parse_sexprs(text, path)
+    table = _objects_table(domain, problem.objects)
+    nodes: list[SList] = []
+    for form in forms:
+        if form.head() == "define":
+            for node in form.items[2:]:
+                sec = r.slist(node, "a '(:hidden ...)' form")
+                if sec.head() != ":hidden":
+                    raise r.syntax(f"expected only '(:hidden ...)' forms in a hidden-world file, found {sec.head()!r}", sec.line)
+                nodes.append(sec)
+        elif form.head() == ":hidden":
+            nodes.append(form)
+        else:
+            raise r.syntax(f"expected '(define (problem NAME) (:hidden ...) ...)', found {form.head()!r}", form.line)
+    if not nodes:
+        raise r.syntax("the file holds no '(:hidden ...)' world", 1)
+    return tuple(_hidden_world(r, n, domain, table) for n in nodes)
+
+
+def _read(path: str | Path) -> str:
+    from bklva.errors import BklvaError
+
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise BklvaError("no such file", path=str(path)) from None
+    except IsADirectoryError:
+        raise BklvaError("is a directory, expected a PDDL file", path=str(path)) from None
+    except UnicodeDecodeError as exc:
+        raise PDDLSyntaxError(f"not a UTF-8 text file ({exc.reason})", path=str(path)) from None
+    except OSError as exc:
+        raise BklvaError(f"cannot read: {exc.strerror}", path=str(path)) from None
+
+
+def load_task(
+    domain_path: str | Path, problem_path: str | Path, hidden_path: str | Path | None = None
+) -> tuple[ContingentTask, list[str]]:
+    """Read a domain, a problem and optionally a hidden-world file; returns the task and warnings.
+
+    Hidden worlds from ``hidden_path`` replace any ``(:hidden ...)`` inside the problem.
+    """
+    domain = parse_domain(_read(domain_path), str(domain_path))
+    problem, warnings = parse_problem(_read(problem_path), domain, str(problem_path))
+    if hidden_path is not None:
+        hidden = parse_hidden(_read(hidden_path), domain, problem, str(hidden_path))
+        if problem.hidden:
+            warnings.append(f"{hidden_path}: replaces the {len(problem.hidden)} hidden world(s) written inside {problem_path}")
+        problem = replace(problem, hidden=hidden)
+    objects = _objects_table(domain, problem.objects)
+    return ContingentTask(domain, problem, objects), warnings
