@@ -354,3 +354,22 @@ def ground(task: ContingentTask) -> GroundTask:
         clauses=task.problem.clauses,
         goal=goal,
     )
+
+
+# --------------------------------------------------------------------------- dynamics
+
+
+def applicable(action: GroundAction, state: frozenset[Atom]) -> bool:
+    return holds(action.precondition, state)
+
+
+def apply(action: GroundAction, state: frozenset[Atom]) -> frozenset[Atom]:
+    """The successor state; effect conditions read the old state and adds win over deletes."""
+    adds = set()
+    dels = set()
+    for e in action.effects:
+        if all((c.atom in state) == c.positive for c in e.condition):
+            (adds if e.literal.positive else dels).add(e.literal.atom)
+    if not adds and not dels:
+        return state
+    return frozenset((state - dels) | adds)

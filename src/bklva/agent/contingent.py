@@ -1,0 +1,174 @@
+"""The closed-loop agent for contingent problems: plan over the belief, act, sense, replan.
+
+At each replanning step the belief's known literals become the initial state of
+the K-translation; when that translation has no plan (it has lost knowledge the
+belief still has, as in ``localize``), the world-tagged translation plans over
+the possible worlds themselves. The agent executes a plan's real actions in
+order, checks before each that its precondition is known (the execution
+monitor), and replans as soon as an observation contradicts the outcome the
+plan assumed.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bklva.belief.state import Belief
+from bklva.compile.classical import ClassicalTask, Origin
+from bklva.compile.ktranslate import k_translate
+from bklva.compile.tagged import tagged_translate
+from bklva.envs.contingent import ContingentSimulator
+from bklva.errors import BeliefError
+from bklva.pddl.ground import GroundTask
+from bklva.planners.fast_downward import FastDownward, PlanResult, PlanStatus
+
+TRANSLATIONS = ("auto", "k", "tagged")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """``translation``: ``auto`` (K first, tagged when K finds no plan), ``k`` or ``tagged``.
+
+    ``max_steps`` bounds executed actions; ``tagged_max_worlds`` bounds the tags of the
+    tagged translation (a seeded sample is used beyond it).
+    """
+
+    translation: str = "auto"
+    max_steps: int = 500
+    max_planner_calls: int = 300
+    tagged_max_worlds: int = 96
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class ExecutedStep:
+    action: str  # ground PDDL action of the original domain, e.g. "(move p1-1 p1-2)"
+    observed: str | None = None  # the atom a sensing action observed
+    value: bool | None = None  # what it returned
+    expected: bool | None = None  # what the plan assumed
+
+
+@dataclass(frozen=True)
+class PlannerCall:
+    translation: str
+    status: str
+    seconds: float
+    plan_length: int | None
+    belief_worlds: int
+    reason: str  # why this call was made
+
+
+@dataclass(frozen=True)
+class Episode:
+    solved: bool
+    reason: str
+    steps: tuple[ExecutedStep, ...]
+    calls: tuple[PlannerCall, ...]
+    wall_seconds: float
+
+    @property
+    def sensing_steps(self) -> int:
+        return sum(1 for s in self.steps if s.observed is not None)
+
+    @property
+    def planning_seconds(self) -> float:
+        return sum(c.seconds for c in self.calls)
+
+
+@dataclass
+class _Plan:
+    steps: list[Origin] = field(default_factory=list)
+
+
+class ContingentAgent:
+    """Runs one episode against an environment, never reading its hidden state."""
+
+    def __init__(self, task: GroundTask, planner: FastDownward, config: AgentConfig | None = None):
+        self.task = task
+        self.planner = planner
+        self.config = config or AgentConfig()
+        if self.config.translation not in TRANSLATIONS:
+            raise ValueError(f"unknown translation {self.config.translation!r}")
+        self._initial_belief = Belief.initial(task)
+
+    def _translate(self, kind: str, belief: Belief, rng: np.random.Generator) -> ClassicalTask:
+        if kind == "k":
+            return k_translate(self.task, belief.known_true, belief.known_false)
+        worlds = belief.worlds
+        if len(worlds) > self.config.tagged_max_worlds:
+            idx = sorted(rng.choice(len(worlds), self.config.tagged_max_worlds, replace=False))
+            worlds = tuple(worlds[i] for i in idx)
+        return tagged_translate(self.task, worlds)
+
+    def _plan(self, belief: Belief, rng, calls: list[PlannerCall], reason: str) -> tuple[list[Origin] | None, PlanResult | None]:
+        kinds = {"auto": ("k", "tagged"), "k": ("k",), "tagged": ("tagged",)}[self.config.translation]
+        result = None
+        for kind in kinds:
+            ctask = self._translate(kind, belief, rng)
+            result = self.planner.plan(ctask)
+            calls.append(PlannerCall(kind, result.status.value, result.seconds,
+                                     len(result.plan) if result.plan is not None else None, len(belief), reason))
+            if result.solved:
+                return [ctask.action_named(n).origin for n in result.plan], result
+            if result.status not in (PlanStatus.UNSOLVABLE, PlanStatus.INCOMPLETE):
+                break  # a timeout or crash is not a reason to try a bigger task
+        return None, result
+
+    def run(self, env: ContingentSimulator) -> Episode:
+        start = time.perf_counter()
+        rng = np.random.default_rng(self.config.seed)
+        belief = self._initial_belief
+        steps: list[ExecutedStep] = []
+        calls: list[PlannerCall] = []
+        plan: list[Origin] | None = None
+        reason = "initial plan"
+        stuck = 0
+
+        def done(solved: bool, why: str) -> Episode:
+            return Episode(solved, why, tuple(steps), tuple(calls), time.perf_counter() - start)
+
+        while True:
+            if belief.knows(self.task.goal):
+                return done(True, "goal known to hold")
+            if len(steps) >= self.config.max_steps:
+                return done(False, f"step limit ({self.config.max_steps}) reached")
+            if not plan:
+                if len(calls) >= self.config.max_planner_calls:
+                    return done(False, f"planner call limit ({self.config.max_planner_calls}) reached")
+                plan, result = self._plan(belief, rng, calls, reason)
+                if plan is None:
+                    status = result.status.value if result is not None else "no planner result"
+                    return done(False, f"no plan from the current belief ({status})")
+                if not any(o.executes for o in plan):
+                    return done(False, "stuck: the plan holds no executable action but the goal is not known")
+            origin = plan.pop(0)
+            if not origin.executes:
+                continue
+            action = origin.action
+            if not belief.knows(action.precondition):
+                # The plan's model knew more than the belief does (a sampled tagged task): replan.
+                stuck += 1
+                if stuck > 3:
+                    return done(False, f"stuck: {action.name} is planned but its precondition is not known")
+                plan, reason = None, f"precondition of {action.name} not known"
+                continue
+            stuck = 0
+            outcome = env.step(action)
+            if not outcome.legal:
+                steps.append(ExecutedStep(action.name))
+                return done(False, f"illegal step: {action.name} is not applicable in the true world")
+            if action.observe is None:
+                steps.append(ExecutedStep(action.name))
+                belief = belief.progress(action)
+                continue
+            value = bool(outcome.observation)
+            steps.append(ExecutedStep(action.name, str(action.observe), value, origin.value))
+            try:
+                belief = belief.observe(action.observe, value)
+            except BeliefError as exc:
+                return done(False, f"observation contradicts the belief: {exc}")
+            if value != origin.value:
+                plan, reason = None, f"{action.observe} observed {str(value).lower()}, plan assumed {str(origin.value).lower()}"

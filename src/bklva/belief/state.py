@@ -1,0 +1,78 @@
+"""The agent's belief: the set of worlds still possible, and what it knows for sure.
+
+The belief is exact: it holds every current state consistent with the initial
+belief, the actions executed and the observations received. Known-true atoms
+are those true in every world, known-false those false in every world, the
+rest unknown. An observation only removes worlds, so a known value never
+reverts to unknown by observation; only an action's modelled effect can make
+a fact uncertain again (a conditional effect whose condition is unknown).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+from bklva.belief.worlds import enumerate_worlds
+from bklva.errors import BeliefError
+from bklva.pddl.ground import GroundAction, GroundTask, apply, holds
+from bklva.pddl.model import Atom, Formula
+
+DEFAULT_MAX_WORLDS = 100_000
+
+
+@dataclass(frozen=True)
+class Belief:
+    fluents: tuple[Atom, ...]
+    worlds: tuple[frozenset[Atom], ...]
+
+    @classmethod
+    def initial(cls, task: GroundTask, max_worlds: int = DEFAULT_MAX_WORLDS) -> "Belief":
+        """Every world the initial belief of ``task`` allows."""
+        hidden = enumerate_worlds(task.uncertain, task.clauses, max_worlds)
+        if hidden is None:
+            raise BeliefError(
+                f"the initial belief allows more than {max_worlds} worlds; raise the limit (--max-worlds) to track it exactly"
+            )
+        if not hidden:
+            raise BeliefError("the initial belief allows no world: its clauses cannot all hold")
+        return cls(task.fluents, tuple(sorted({task.initial_state(h) for h in hidden}, key=sorted)))
+
+    @cached_property
+    def known_true(self) -> frozenset[Atom]:
+        return frozenset.intersection(*self.worlds)
+
+    @cached_property
+    def known_false(self) -> frozenset[Atom]:
+        possible = frozenset.union(*self.worlds)
+        return frozenset(p for p in self.fluents if p not in possible)
+
+    def value(self, atom: Atom) -> bool | None:
+        """True or False when known, None when unknown."""
+        if atom in self.known_true:
+            return True
+        if atom in self.known_false:
+            return False
+        return None
+
+    def knows(self, formula: Formula) -> bool:
+        """Whether ``formula`` holds in every possible world."""
+        return all(holds(formula, w) for w in self.worlds)
+
+    def progress(self, action: GroundAction) -> "Belief":
+        """The belief after executing ``action`` (assumed applicable in every world)."""
+        return Belief(self.fluents, tuple(dict.fromkeys(apply(action, w) for w in self.worlds)))
+
+    def observe(self, atom: Atom, value: bool) -> "Belief":
+        """Keep the worlds that agree with the observation.
+
+        Policy for a contradiction: an observation that no possible world explains means the
+        model or the sensor is wrong; the belief refuses it with an error rather than guessing.
+        """
+        kept = tuple(w for w in self.worlds if (atom in w) == value)
+        if not kept:
+            raise BeliefError(f"observing {atom} = {str(value).lower()} contradicts every possible world")
+        return Belief(self.fluents, kept)
+
+    def __len__(self) -> int:
+        return len(self.worlds)
