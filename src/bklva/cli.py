@@ -1,0 +1,163 @@
+"""The ``bklva`` command line: a thin layer over the library API."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from importlib import resources
+from pathlib import Path
+
+from bklva import __version__
+from bklva.agent.contingent import TRANSLATIONS, AgentConfig
+from bklva.errors import BklvaError
+
+EXIT_OK, EXIT_UNSOLVED, EXIT_ERROR = 0, 1, 2
+
+
+def _bundled(name: str) -> Path:
+    return Path(str(resources.files("bklva") / "data" / "problems" / name))
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--runs", type=int, default=None, metavar="N",
+                   help="number of hidden worlds to run (default: all the problem has; 10 sampled when it has none)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="seed for sampled worlds and tag samples (default 0)")
+    p.add_argument("--alias", default="lama-first", metavar="A", help="Fast Downward search alias (default lama-first)")
+    p.add_argument("--planner-timeout", type=float, default=60.0, metavar="SEC",
+                   help="wall-clock limit per planner call in seconds (default 60)")
+    p.add_argument("--planner-memory", type=int, default=4096, metavar="MB", help="memory limit per planner call (default 4096)")
+    p.add_argument("--planner-input", choices=("sas", "pddl"), default="sas",
+                   help="hand Fast Downward a SAS+ file (search only, default) or PDDL (translator and search)")
+    p.add_argument("--translation", choices=TRANSLATIONS, default="auto",
+                   help="auto: K-translation, world-tagged when it finds no plan (default)")
+    p.add_argument("--max-steps", type=int, default=500, metavar="N", help="executed-action limit per run (default 500)")
+    p.add_argument("--json", metavar="FILE", help="write every run, with its executed actions, to FILE as it finishes")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="bklva", description="Belief-space planning: reach goals in worlds the agent cannot fully see."
+    )
+    parser.add_argument("--version", action="version", version=f"bklva {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    p = sub.add_parser("contingent", help="run the closed-loop agent on a contingent PDDL problem")
+    p.add_argument("domain", metavar="DOMAIN", help="domain file")
+    p.add_argument("problem", metavar="PROBLEM", help="problem file")
+    p.add_argument("--hidden", metavar="FILE", help="file of (:hidden ...) true worlds, one run per form")
+    _add_run_options(p)
+
+    p = sub.add_parser("demo", help="run the closed-loop agent on the problem bklva bundles (fetch)")
+    _add_run_options(p)
+
+    p = sub.add_parser("compile", help="write the K-translation of a problem's initial belief as classical PDDL")
+    p.add_argument("domain", metavar="DOMAIN")
+    p.add_argument("problem", metavar="PROBLEM")
+    p.add_argument("--translation", choices=("k", "tagged"), default="k")
+    p.add_argument("--out", metavar="DIR", default=".", help="folder for domain.pddl and problem.pddl (default .)")
+    return parser
+
+
+def _print_err(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _run(args, domain: str, problem: str, hidden: str | None) -> int:
+    from bklva.evaluation.contingent import JsonRecorder, format_row, machine, row, run_contingent, summarize, ROW_HEADER
+    from bklva.pddl.reader import load_task
+    from bklva.planners.fast_downward import FastDownwardConfig
+
+    for name in ("runs", "max_steps"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
+            raise BklvaError(f"--{name.replace('_', '-')} must be at least 1")
+    if args.planner_timeout <= 0:
+        raise BklvaError("--planner-timeout must be positive")
+    task, warnings = load_task(domain, problem, hidden)
+    for w in warnings:
+        _print_err(f"bklva: warning: {w}")
+    planner = FastDownwardConfig(alias=args.alias, time_limit=args.planner_timeout,
+                                 memory_limit_mb=args.planner_memory, via=args.planner_input)
+    agent = AgentConfig(translation=args.translation, max_steps=args.max_steps, seed=args.seed)
+    recorder = None
+    if args.json:
+        recorder = JsonRecorder(args.json, {
+            "domain": str(domain), "problem": str(problem), "hidden": hidden,
+            "config": {"alias": args.alias, "planner_timeout": args.planner_timeout, "planner_input": args.planner_input,
+                       "translation": args.translation, "max_steps": args.max_steps, "seed": args.seed, "runs": args.runs},
+            "machine": machine(),
+        })
+    print(f"{task.problem.name}: {len(task.domain.actions)} action schemas, {len(task.objects)} objects", flush=True)
+    print(format_row(ROW_HEADER), flush=True)
+    failures = []
+
+    def on_run(rec) -> None:
+        print(format_row(row(rec)), flush=True)
+        if not rec.solved:
+            failures.append(rec)
+        if recorder is not None:
+            recorder.add(rec)
+
+    records = run_contingent(task, runs=args.runs, seed=args.seed, planner=planner, agent=agent, on_run=on_run)
+    s = summarize(records)
+    print(format_row(("all", f"{s['solved']}/{s['runs']}", f"{s['mean_executed']:.1f}", f"{s['mean_sensing']:.1f}",
+                      f"{s['mean_planner_calls']:.1f}", f"{s['mean_planning_seconds']:.2f}", f"{s['mean_wall_seconds']:.2f}")))
+    for rec in failures:
+        why = rec.reason if rec.verified == "ok" else f"{rec.reason}; check: {rec.verified}"
+        _print_err(f"bklva: world {rec.world} not solved: {why}")
+    if args.json:
+        print(f"runs written to {args.json}")
+    return EXIT_OK if s["solved"] == s["runs"] else EXIT_UNSOLVED
+
+
+def _compile(args) -> int:
+    from bklva.belief.state import Belief
+    from bklva.compile.ktranslate import k_translate
+    from bklva.compile.tagged import tagged_translate
+    from bklva.pddl.ground import ground
+    from bklva.pddl.reader import load_task
+    from bklva.pddl.writer import write_pddl
+
+    task, warnings = load_task(args.domain, args.problem)
+    for w in warnings:
+        _print_err(f"bklva: warning: {w}")
+    gtask = ground(task)
+    belief = Belief.initial(gtask)
+    if args.translation == "k":
+        ctask = k_translate(gtask, belief.known_true, belief.known_false)
+    else:
+        ctask = tagged_translate(gtask, belief.worlds)
+    dom, prob = write_pddl(ctask)
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "domain.pddl").write_text(dom)
+        (out / "problem.pddl").write_text(prob)
+    except OSError as exc:
+        raise BklvaError(f"cannot write the translation: {exc.strerror}", path=str(out)) from None
+    print(f"{len(ctask.fluents)} fluents, {len(ctask.actions)} actions, {len(ctask.axioms)} axioms -> "
+          f"{out / 'domain.pddl'}, {out / 'problem.pddl'}")
+    return EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "contingent":
+            return _run(args, args.domain, args.problem, args.hidden)
+        if args.command == "demo":
+            d = _bundled("fetch")
+            return _run(args, str(d / "domain.pddl"), str(d / "problem.pddl"), None)
+        if args.command == "compile":
+            return _compile(args)
+    except BklvaError as exc:
+        _print_err(f"bklva: error: {exc}")
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        _print_err("bklva: interrupted")
+        return 130
+    return EXIT_ERROR
+
+
+if __name__ == "__main__":
+    sys.exit(main())

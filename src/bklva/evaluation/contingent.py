@@ -1,0 +1,184 @@
+"""Closed-loop runs of a contingent problem over its hidden worlds, with records and a table."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import tempfile
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bklva.agent.contingent import AgentConfig, ContingentAgent, Episode
+from bklva.belief.state import Belief
+from bklva.belief.worlds import iter_satisfies
+from bklva.envs.contingent import ContingentSimulator
+from bklva.errors import BeliefError
+from bklva.evaluation.verify import verify_run
+from bklva.pddl.ground import GroundTask, ground
+from bklva.pddl.model import Atom, ContingentTask
+from bklva.planners.fast_downward import FastDownward, FastDownwardConfig
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    world: int
+    hidden: tuple[str, ...]
+    solved: bool  # the agent reached the goal AND the independent check passed
+    reason: str
+    verified: str  # "ok" or what the independent check found
+    executed: int
+    sensing: int
+    planner_calls: int
+    planning_seconds: float
+    wall_seconds: float
+    actions: tuple[dict, ...]
+    calls: tuple[dict, ...]
+
+
+def check_hidden_worlds(task: ContingentTask, gtask: GroundTask) -> None:
+    """Refuse hidden worlds that contradict the initial belief (file and line in the message)."""
+    uncertain = set(task.problem.uncertain_atoms())
+    facts = task.problem.facts
+    for hw in task.problem.hidden:
+        extra = sorted(a for a in hw.atoms - uncertain - facts)
+        if extra:
+            raise BeliefError(
+                f"hidden world lists {extra[0]}, which the initial belief knows to be false", path=hw.path, line=hw.line
+            )
+        world = hw.atoms & uncertain
+        for clause in iter_satisfies(frozenset(world), task.problem.clauses):
+            raise BeliefError(f"hidden world violates the initial clause {clause} (line {clause.line} of the problem)",
+                              path=hw.path, line=hw.line)
+
+
+def hidden_worlds(task: ContingentTask, gtask: GroundTask, runs: int | None, seed: int) -> list[frozenset[Atom]]:
+    """The problem's hidden worlds (first ``runs`` of them), or ``runs`` worlds sampled from the initial belief."""
+    if task.problem.hidden:
+        check_hidden_worlds(task, gtask)
+        worlds = [frozenset(hw.atoms & set(gtask.uncertain)) for hw in task.problem.hidden]
+        return worlds if runs is None else worlds[:runs]
+    n = 10 if runs is None else runs
+    belief = Belief.initial(gtask)
+    uncertain = frozenset(gtask.uncertain)
+    options = sorted({w & uncertain for w in belief.worlds}, key=sorted)
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(options), size=n, replace=n > len(options))
+    return [options[int(i)] for i in idx]
+
+
+def run_contingent(
+    task: ContingentTask,
+    *,
+    runs: int | None = None,
+    seed: int = 0,
+    planner: FastDownwardConfig | None = None,
+    agent: AgentConfig | None = None,
+    on_run: Callable[[RunRecord], None] | None = None,
+) -> list[RunRecord]:
+    """Run the agent against each hidden world; ``on_run`` sees every record as it finishes."""
+    gtask = ground(task)
+    worlds = hidden_worlds(task, gtask, runs, seed)
+    fd = FastDownward(planner)
+    records = []
+    for i, world in enumerate(worlds):
+        cfg = agent or AgentConfig()
+        bot = ContingentAgent(gtask, fd, AgentConfig(**{**asdict(cfg), "seed": cfg.seed + i}))
+        episode = bot.run(ContingentSimulator(gtask, world))
+        rec = _record(gtask, i, world, episode)
+        records.append(rec)
+        if on_run is not None:
+            on_run(rec)
+    return records
+
+
+def _record(gtask: GroundTask, i: int, world: frozenset[Atom], ep: Episode) -> RunRecord:
+    verdict = verify_run(gtask, world, ep.steps)
+    actions = tuple(
+        {"action": s.action, **({"observe": s.observed, "value": s.value, "expected": s.expected} if s.observed else {})}
+        for s in ep.steps
+    )
+    return RunRecord(
+        world=i,
+        hidden=tuple(sorted(str(a) for a in world)),
+        solved=ep.solved and verdict.ok,
+        reason=ep.reason,
+        verified="ok" if verdict.ok else verdict.problem,
+        executed=len(ep.steps),
+        sensing=ep.sensing_steps,
+        planner_calls=len(ep.calls),
+        planning_seconds=round(ep.planning_seconds, 4),
+        wall_seconds=round(ep.wall_seconds, 4),
+        actions=actions,
+        calls=tuple(asdict(c) for c in ep.calls),
+    )
+
+
+def summarize(records: list[RunRecord]) -> dict:
+    n = len(records)
+    if n == 0:
+        return {"runs": 0, "solved": 0}
+
+    def mean(key: str) -> float:
+        return round(float(np.mean([getattr(r, key) for r in records])), 4)
+
+    return {
+        "runs": n,
+        "solved": sum(r.solved for r in records),
+        "mean_executed": mean("executed"),
+        "mean_sensing": mean("sensing"),
+        "mean_planner_calls": mean("planner_calls"),
+        "mean_planning_seconds": mean("planning_seconds"),
+        "mean_wall_seconds": mean("wall_seconds"),
+    }
+
+
+def machine() -> str:
+    return f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, Python {platform.python_version()}"
+
+
+class JsonRecorder:
+    """Rewrites the JSON file after every run (atomically), so a killed run loses nothing finished."""
+
+    def __init__(self, path: str | Path, header: dict):
+        self.path = Path(path)
+        self.header = header
+        self.records: list[RunRecord] = []
+        self._write()
+
+    def add(self, record: RunRecord) -> None:
+        self.records.append(record)
+        self._write()
+
+    def _write(self) -> None:
+        doc = dict(self.header)
+        doc["runs"] = [asdict(r) for r in self.records]
+        doc["summary"] = summarize(self.records)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=".bklva-", suffix=".json")
+        with os.fdopen(fd, "w") as fh:
+            json.dump(doc, fh, indent=1)
+            fh.write("\n")
+        os.replace(tmp, self.path)
+
+
+ROW_HEADER = ("world", "solved", "actions", "sensing", "calls", "plan_s", "wall_s")
+
+
+def row(rec: RunRecord) -> tuple[str, ...]:
+    return (str(rec.world), "yes" if rec.solved else "NO", str(rec.executed), str(rec.sensing),
+            str(rec.planner_calls), f"{rec.planning_seconds:.2f}", f"{rec.wall_seconds:.2f}")
+
+
+def iter_table(records: list[RunRecord]) -> Iterator[str]:
+    yield format_row(ROW_HEADER)
+    for r in records:
+        yield format_row(row(r))
+
+
+def format_row(cells) -> str:
+    widths = (5, 6, 7, 7, 5, 8, 8)
+    return "  ".join(str(c).rjust(w) for c, w in zip(cells, widths))
