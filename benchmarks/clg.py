@@ -1,0 +1,366 @@
+"""Closed-loop benchmark of the bklva agent on the CLG contingent-planning problems.
+
+For every instance ``<family>/<instance>/`` of the CLG folder (``d.pddl``, ``p.pddl``
+and usually ``hidden.pddl``) the agent is run once per hidden true world: it plans
+over its belief with Fast Downward, acts, senses and replans until it reaches the
+goal or gives up, and an independent check replays the executed actions in the true
+world. A run counts as solved only when both agree. Instances without hidden worlds
+are run on worlds sampled from the initial belief (10 by default, seed 0).
+
+Per instance the script records the number of runs, how many were solved, the mean
+number of executed actions, sensing actions and planner calls per run, the mean
+planning and wall-clock seconds per run, and for every unsolved run its world index,
+the agent's reason and the independent check's verdict. It writes a markdown report
+(``docs/benchmarks.md`` by default) and optionally a JSON file, and prints progress
+to stderr as instances finish.
+
+Exit status: 0 when every run was solved, 1 otherwise, 2 on a usage error (such as a
+missing benchmark folder).
+
+    python benchmarks/clg.py                         # everything, 2 worker processes
+    python benchmarks/clg.py --only doors5 --out /tmp/doors5.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import os
+import resource
+import shlex
+import subprocess
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from datetime import datetime
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+DEFAULT_CLG = REPO.parent / "shared" / "benchmarks" / "clg"
+DEFAULT_OUT = REPO / "docs" / "benchmarks.md"
+SAMPLED_RUNS = 10
+SEED = 0
+EXIT_OK, EXIT_UNSOLVED, EXIT_USAGE = 0, 1, 2
+BUSY_SHARE = 0.10  # other processes' share of the CPU above which the report warns about timings
+
+
+# --------------------------------------------------------------------------- worker side
+
+def run_instance(name: str, folder: str, runs: int | None, planner_input: str) -> dict:
+    """Run one instance over its hidden worlds in this (worker) process; returns a plain dict.
+
+    Any failure to load or run the instance is returned as ``error`` rather than raised,
+    so one broken instance does not stop the benchmark.
+    """
+    from bklva.evaluation.contingent import run_contingent, summarize
+    from bklva.pddl.reader import load_task
+    from bklva.planners.fast_downward import FastDownwardConfig
+
+    start = time.perf_counter()
+    d = Path(folder)
+    hidden_file = d / "hidden.pddl"
+    result = {"instance": name, "folder": folder, "warnings": [], "error": None}
+    try:
+        task, warnings = load_task(d / "d.pddl", d / "p.pddl", hidden_file if hidden_file.exists() else None)
+        result["warnings"] = list(warnings)
+        available = len(task.problem.hidden)
+        if available:
+            result["hidden_source"] = "hidden.pddl" if hidden_file.exists() else "p.pddl"
+        else:
+            result["hidden_source"] = "sampled"
+        result["worlds_available"] = available
+        records = run_contingent(task, runs=runs, seed=SEED, planner=FastDownwardConfig(via=planner_input))
+    except Exception as exc:  # reported in the table, never a crash of the whole benchmark
+        result["error"] = f"{type(exc).__name__}: {exc}"
+        result["seconds"] = round(time.perf_counter() - start, 2)
+        return result
+    result["summary"] = summarize(records)
+    result["unsolved"] = [
+        {"world": r.world, "reason": r.reason, "verified": r.verified, "hidden": list(r.hidden)}
+        for r in records if not r.solved
+    ]
+    result["seconds"] = round(time.perf_counter() - start, 2)
+    return result
+
+
+# --------------------------------------------------------------------------- driver side
+
+def find_instances(clg: Path, only: str | None) -> list[tuple[str, Path]]:
+    """``(family/instance, folder)`` for every folder two levels down holding d.pddl and p.pddl."""
+    found = []
+    for problem in sorted(clg.glob("*/*/p.pddl")):
+        folder = problem.parent
+        name = f"{folder.parent.name}/{folder.name}"
+        if (folder / "d.pddl").is_file() and (only is None or only in name):
+            found.append((name, folder))
+    return found
+
+
+def cpu_busy_seconds() -> float | None:
+    """Seconds of CPU time the whole machine has spent busy since boot (Linux only)."""
+    try:
+        with open("/proc/stat") as fh:
+            fields = [int(x) for x in fh.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    idle = fields[3] + (fields[4] if len(fields) > 4 else 0)  # idle + iowait
+    return (sum(fields[:8]) - idle) / os.sysconf("SC_CLK_TCK")
+
+
+def own_cpu_seconds() -> float:
+    """CPU seconds of this process and every descendant it (or they) waited for."""
+    total = 0.0
+    for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN):
+        u = resource.getrusage(who)
+        total += u.ru_utime + u.ru_stime
+    return total
+
+
+def shown_path(p: Path) -> str:
+    """A path as the report shows it: relative to the repository root when possible."""
+    p = p.resolve()
+    try:
+        return str(p.relative_to(REPO))
+    except ValueError:
+        return os.path.relpath(p, REPO) if p.is_relative_to(REPO.parent) else str(p)
+
+
+def command_line() -> str:
+    """The command as typed, with the script named relative to the repository root."""
+    script = shown_path(Path(sys.argv[0]))
+    cwd = Path.cwd().resolve()
+    prefix = "" if cwd == REPO else f"cd {shlex.quote(str(cwd))} && "
+    return prefix + shlex.join(["python", script, *sys.argv[1:]])
+
+
+def git_revision() -> str | None:
+    try:
+        head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"],
+                              capture_output=True, text=True, check=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "--", "src"],
+                               capture_output=True, text=True, check=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return f"{head} (with uncommitted changes under src/)" if dirty else head
+
+
+def worlds_cell(r: dict) -> str:
+    if r.get("error"):
+        return "–"
+    n = r["summary"]["runs"]
+    if r["hidden_source"] == "sampled":
+        return f"{n} sampled"
+    cell = str(n) if n == r["worlds_available"] else f"{n} of {r['worlds_available']}"
+    return cell + (" (in p.pddl)" if r["hidden_source"] == "p.pddl" else "")
+
+
+def table(results: list[dict]) -> list[str]:
+    lines = [
+        "| instance | worlds | solved | mean actions | mean sensing | mean planner calls "
+        "| mean planning s/run | mean wall s/run | instance total s |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    runs = solved = 0
+    sums = dict.fromkeys(("mean_executed", "mean_sensing", "mean_planner_calls",
+                          "mean_planning_seconds", "mean_wall_seconds"), 0.0)
+    for r in results:
+        if r.get("error"):
+            lines.append(f"| {r['instance']} | – | **error** | – | – | – | – | – | {r['seconds']:.1f} |")
+            continue
+        s = r["summary"]
+        runs += s["runs"]
+        solved += s["solved"]
+        for k in sums:
+            sums[k] += s[k] * s["runs"]
+        mark = "" if s["solved"] == s["runs"] else "**"
+        lines.append(
+            f"| {r['instance']} | {worlds_cell(r)} | {mark}{s['solved']}{mark} | {s['mean_executed']:.1f} "
+            f"| {s['mean_sensing']:.1f} | {s['mean_planner_calls']:.1f} | {s['mean_planning_seconds']:.3f} "
+            f"| {s['mean_wall_seconds']:.3f} | {r['seconds']:.1f} |"
+        )
+    if runs:
+        m = {k: v / runs for k, v in sums.items()}
+        label = f"all ({len(results)} instance{'s' if len(results) != 1 else ''})"
+        lines.append(
+            f"| **{label}** | {runs} | {solved} | {m['mean_executed']:.1f} "
+            f"| {m['mean_sensing']:.1f} | {m['mean_planner_calls']:.1f} | {m['mean_planning_seconds']:.3f} "
+            f"| {m['mean_wall_seconds']:.3f} | |"
+        )
+    return lines
+
+
+def unsolved_lines(results: list[dict]) -> list[str]:
+    lines = []
+    for r in results:
+        if r.get("error"):
+            lines.append(f"- `{r['instance']}`: the instance did not run: {r['error']}")
+            continue
+        for u in r["unsolved"]:
+            check = "" if u["verified"] == "ok" else f"; independent check: {u['verified']}"
+            lines.append(f"- `{r['instance']}` world {u['world']}: {u['reason']}{check}")
+    return lines or ["none"]
+
+
+def markdown(results: list[dict], meta: dict) -> str:
+    load = meta.get("load")
+    cap = meta["runs_cap"]
+    worlds_rule = (f"all hidden worlds; {SAMPLED_RUNS} sampled where there are none" if cap is None
+                   else f"at most {cap} (--runs)")
+    lines = [
+        "# Benchmarks: CLG contingent problems",
+        "",
+        "Closed-loop runs of the bklva agent on the CLG contingent-planning benchmarks "
+        f"(`{meta['clg']}`, see its `SOURCE.md`). Each instance is run once per hidden true world "
+        "(from `hidden.pddl`, or from `(:hidden ...)` forms inside `p.pddl`); instances with no "
+        f"hidden worlds are run on {SAMPLED_RUNS} worlds sampled from the initial belief (seed {SEED}). "
+        "The agent plans over its belief with Fast Downward, executes, senses and replans; a run is "
+        "*solved* only when the agent reaches the goal **and** an independent replay of its actions "
+        "in the true world confirms it. Means are per run; planning seconds are the time spent in "
+        "Fast Downward calls, wall seconds the whole run (grounding excluded).",
+        "",
+        f"- Command (from the repository root): `{meta['command']}`",
+        f"- Date: {meta['date']}",
+        f"- Machine: {meta['machine']}",
+        f"- Code: bklva {meta['revision']}" if meta.get("revision") else "- Code: bklva (revision unknown)",
+        f"- Planner: Fast Downward `{meta['alias']}`, {meta['time_limit']:g} s and {meta['memory_limit_mb']} MB "
+        f"per call, {meta['planner_input']} input; agent defaults (translation `{meta['translation']}`, "
+        f"at most {meta['max_steps']} actions per run)",
+        f"- Worlds per instance: {worlds_rule}",
+        f"- Parallelism: {meta['workers']} worker process(es), one instance at a time each",
+        f"- Total wall time of the benchmark: {meta['total_seconds']:.1f} s",
+    ]
+    if load is not None:
+        lines.append(
+            f"- Machine load: the benchmark used {load['own']:.0f} CPU-seconds; other processes used "
+            f"{load['other']:.0f} CPU-seconds ({load['other_share']:.0%} of the machine's capacity over the run)."
+        )
+        if load["other_share"] >= BUSY_SHARE:
+            lines.append("")
+            lines.append("**Caveat:** timings were measured while other work ran on the machine, so the "
+                         "seconds columns are pessimistic and noisy (the counts would change only if a "
+                         "planner call hit its time limit).")
+    lines += ["", "## Results", "", *table(results), "", "## Unsolved runs", "", *unsolved_lines(results), ""]
+    return "\n".join(lines)
+
+
+def write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="clg.py", description="Run the bklva closed-loop agent on every CLG benchmark instance and "
+        "write a markdown report.")
+    p.add_argument("--clg", metavar="DIR", type=Path, default=DEFAULT_CLG,
+                   help=f"CLG benchmark folder (default: {shown_path(DEFAULT_CLG)})")
+    p.add_argument("--out", metavar="FILE", type=Path, default=DEFAULT_OUT,
+                   help=f"markdown report to write (default: {shown_path(DEFAULT_OUT)})")
+    p.add_argument("--workers", metavar="N", type=int, default=2, help="instances run in parallel (default 2)")
+    p.add_argument("--only", metavar="SUBSTRING", help="run only instances whose family/instance name contains it")
+    p.add_argument("--runs", metavar="N", type=int, default=None,
+                   help=f"at most N hidden worlds per instance (default: all; {SAMPLED_RUNS} sampled "
+                        "worlds when an instance has none)")
+    p.add_argument("--planner-input", choices=("sas", "pddl"), default="sas",
+                   help="hand Fast Downward SAS+ (search only, default) or PDDL (translator and search)")
+    p.add_argument("--json", metavar="FILE", type=Path,
+                   help="also write per-instance summaries and every unsolved run's reason as JSON")
+    args = p.parse_args(argv)
+    if args.workers < 1:
+        p.error("--workers must be at least 1")
+    if args.runs is not None and args.runs < 1:
+        p.error("--runs must be at least 1")
+    return args
+
+
+def fail(msg: str) -> int:
+    print(f"clg.py: error: {msg}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    if not args.clg.is_dir():
+        return fail(f"CLG benchmark folder not found: {args.clg} (pass --clg DIR)")
+    instances = find_instances(args.clg, args.only)
+    if not instances:
+        what = f"matching --only {args.only!r} " if args.only else ""
+        return fail(f"no instances {what}under {args.clg} (expected <family>/<instance>/p.pddl and d.pddl)")
+
+    from bklva.agent.contingent import AgentConfig
+    from bklva.evaluation.contingent import machine
+    from bklva.planners.fast_downward import FastDownwardConfig
+
+    planner, agent = FastDownwardConfig(via=args.planner_input), AgentConfig()
+    workers = min(args.workers, len(instances))
+    meta = {
+        "command": command_line(),
+        "date": datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
+        "machine": machine(),
+        "revision": git_revision(),
+        "clg": shown_path(args.clg),
+        "workers": workers,
+        "alias": planner.alias,
+        "time_limit": planner.time_limit,
+        "memory_limit_mb": planner.memory_limit_mb,
+        "planner_input": planner.via,
+        "translation": agent.translation,
+        "max_steps": agent.max_steps,
+        "runs_cap": args.runs,
+    }
+    print(f"clg.py: {len(instances)} instance(s), {workers} worker(s)", file=sys.stderr, flush=True)
+    busy0, own0, start = cpu_busy_seconds(), own_cpu_seconds(), time.perf_counter()
+    results: dict[str, dict] = {}
+    # spawn: each worker starts a fresh interpreter and imports bklva itself
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    try:
+        futures = {pool.submit(run_instance, name, str(folder), args.runs, args.planner_input): name
+                   for name, folder in instances}
+        for fut in as_completed(futures):
+            name = futures[fut]
+            try:
+                r = fut.result()
+            except Exception as exc:  # the worker process itself died
+                r = {"instance": name, "error": f"worker failed: {type(exc).__name__}: {exc}",
+                     "seconds": 0.0, "warnings": []}
+            results[name] = r
+            for w in r["warnings"]:
+                print(f"clg.py: warning: {name}: {w}", file=sys.stderr)
+            if r["error"]:
+                status = f"ERROR {r['error']}"
+            else:
+                s = r["summary"]
+                status = f"{s['solved']}/{s['runs']} solved"
+            print(f"[{len(results)}/{len(instances)}] {name}: {status} ({r['seconds']:.1f} s, "
+                  f"{time.perf_counter() - start:.0f} s elapsed)", file=sys.stderr, flush=True)
+    except KeyboardInterrupt:
+        pool.shutdown(wait=False, cancel_futures=True)
+        print("clg.py: interrupted", file=sys.stderr)
+        return 130
+    pool.shutdown()
+    meta["total_seconds"] = round(time.perf_counter() - start, 1)
+    busy1 = cpu_busy_seconds()
+    if busy0 is not None and busy1 is not None:
+        own = own_cpu_seconds() - own0
+        other = max(0.0, (busy1 - busy0) - own)
+        capacity = meta["total_seconds"] * (os.cpu_count() or 1)
+        meta["load"] = {"own": own, "other": other, "other_share": other / capacity if capacity else 0.0}
+
+    ordered = [results[name] for name, _ in instances]
+    write_text(args.out, markdown(ordered, meta))
+    if args.json:
+        write_text(args.json, json.dumps({"meta": meta, "instances": ordered}, indent=1) + "\n")
+    runs = sum(r["summary"]["runs"] for r in ordered if not r["error"])
+    solved = sum(r["summary"]["solved"] for r in ordered if not r["error"])
+    errors = sum(1 for r in ordered if r["error"])
+    print(f"clg.py: {solved}/{runs} runs solved over {len(ordered)} instance(s)"
+          f"{f', {errors} instance(s) failed to run' if errors else ''}; {meta['total_seconds']:.1f} s; "
+          f"report: {args.out}", file=sys.stderr)
+    return EXIT_OK if solved == runs and not errors else EXIT_UNSOLVED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,22 @@
+"""Closed-loop runs on every CLG instance, a few hidden worlds each (all of them: benchmarks/clg.py)."""
+
+from __future__ import annotations
+
+import pytest
+
+from bklva.evaluation.contingent import run_contingent
+from bklva.pddl.reader import load_task
+from conftest import clg_instances, hidden_file, instance_id, needs_clg
+
+WORLDS_PER_INSTANCE = 3
+
+
+@needs_clg
+@pytest.mark.parametrize("inst", clg_instances(), ids=instance_id)
+def test_clg_instance_solved_without_illegal_steps(inst):
+    task, _ = load_task(inst / "d.pddl", inst / "p.pddl", hidden_file(inst))
+    records = run_contingent(task, runs=WORLDS_PER_INSTANCE, seed=1)
+    assert records
+    for r in records:
+        assert r.verified == "ok", f"world {r.world}: {r.verified}"
+        assert r.solved, f"world {r.world}: {r.reason}"

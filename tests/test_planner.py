@@ -1,0 +1,96 @@
+"""The Fast Downward wrapper, with the real planner from the up-fast-downward wheel."""
+
+from __future__ import annotations
+
+import pytest
+
+from bklva.belief.state import Belief
+from bklva.compile.classical import CAction, CEffect, ClassicalTask, Origin
+from bklva.compile.ktranslate import k_translate
+from bklva.compile.tagged import tagged_translate
+from bklva.pddl.ground import ground
+from bklva.pddl.reader import load_task
+from bklva.planners.fast_downward import FastDownward, FastDownwardConfig, PlanStatus, driver_path
+
+
+def _chain(n: int, reachable: bool = True) -> ClassicalTask:
+    """Fluents f0..fn; action i moves f_i to f_{i+1}; the goal is f_n (unreachable if the last step is missing)."""
+    acts = [CAction(f"step{i}", ((i, True),), (CEffect((), i + 1, True), CEffect((), i, False)), 1, Origin("infer"))
+            for i in range(n if reachable else n - 1)]
+    return ClassicalTask("chain", tuple(f"f{i}" for i in range(n + 1)), frozenset(), frozenset({0}),
+                         ((n, True),), tuple(acts), ())
+
+
+@pytest.mark.parametrize("via", ["sas", "pddl"])
+def test_plan_found(via):
+    r = FastDownward(FastDownwardConfig(via=via)).plan(_chain(4))
+    assert r.status is PlanStatus.PLAN_FOUND
+    assert r.plan == ("step0", "step1", "step2", "step3") and r.cost == 4
+
+
+@pytest.mark.parametrize("via", ["sas", "pddl"])
+def test_unsolvable(via):
+    r = FastDownward(FastDownwardConfig(via=via)).plan(_chain(4, reachable=False))
+    assert r.status in (PlanStatus.UNSOLVABLE, PlanStatus.INCOMPLETE) and r.plan is None
+    assert r.output  # the planner's own words are kept
+
+
+def _toggles(n: int) -> ClassicalTask:
+    """n independent switches and an unreachable goal: blind search must visit all 2**n states."""
+    acts = [CAction(f"on{i}", (), (CEffect((), i, True),), 1, Origin("infer")) for i in range(n)]
+    acts += [CAction(f"off{i}", (), (CEffect((), i, False),), 1, Origin("infer")) for i in range(n)]
+    return ClassicalTask("toggles", tuple(f"s{i}" for i in range(n + 1)), frozenset(), frozenset(),
+                         ((n, True),), tuple(acts), ())
+
+
+def _downward_processes() -> set[int]:
+    import os
+
+    pids = set()
+    for pid in os.listdir("/proc"):
+        if pid.isdigit():
+            try:
+                with open(f"/proc/{pid}/cmdline", "rb") as fh:
+                    if b"bklva-timeout-probe" in fh.read():
+                        pids.add(int(pid))
+            except OSError:
+                pass
+    return pids
+
+
+def test_timeout_kills_the_whole_process_group():
+    # The search string carries a marker so the test can look for survivors afterwards.
+    cfg = FastDownwardConfig(alias=None, search="astar(blind(description=\"bklva-timeout-probe\"))", time_limit=1.0)
+    r = FastDownward(cfg).plan(_toggles(26))
+    assert r.status is PlanStatus.TIMEOUT, r.output[-1500:]
+    assert r.seconds < 10
+    assert not _downward_processes()
+
+
+def test_bad_search_is_an_error_with_output():
+    r = FastDownward(FastDownwardConfig(alias=None, search="no_such_search()")).plan(_chain(2))
+    assert r.status is PlanStatus.ERROR and r.exit_code not in (0, None)
+    assert "no_such_search" in r.output
+
+
+def test_memory_limit_is_passed(tmp_path):
+    r = FastDownward(FastDownwardConfig(memory_limit_mb=1)).plan(_chain(2))
+    assert r.status in (PlanStatus.OUT_OF_MEMORY, PlanStatus.ERROR)
+
+
+def test_driver_is_the_wheels():
+    assert driver_path().name == "fast-downward.py"
+
+
+@pytest.mark.parametrize("kind", ["k", "tagged"])
+def test_sas_and_pddl_paths_agree_on_optimal_cost(fetch_paths, kind):
+    task, _ = load_task(*fetch_paths)
+    g = ground(task)
+    b = Belief.initial(g)
+    ct = k_translate(g, b.known_true, b.known_false) if kind == "k" else tagged_translate(g, b.worlds)
+    costs = set()
+    for via in ("sas", "pddl"):
+        r = FastDownward(FastDownwardConfig(alias=None, search="astar(blind())", via=via)).plan(ct)
+        assert r.status is PlanStatus.PLAN_FOUND, r.output[-2000:]
+        costs.add(r.cost)
+    assert len(costs) == 1
