@@ -23,7 +23,7 @@ from collections.abc import Iterable
 
 from bklva.compile.classical import CEffect, ClassicalTask, Lit, Origin, TaskBuilder
 from bklva.compile.formulas import compile_formula
-from bklva.pddl.ground import GroundTask, conjunction_literals
+from bklva.pddl.ground import GroundTask
 from bklva.pddl.model import Atom
 
 
@@ -44,11 +44,7 @@ def k_translate(
         return b.fluent_index[(atom, value)]
 
     for act in task.actions:
-        lits = conjunction_literals(act.precondition)
-        if lits is not None:
-            pre = tuple(k(l.atom, l.positive) for l in lits)
-        else:
-            pre = compile_formula(b, act.precondition, k, "pre_" + act.schema)
+        pre = compile_formula(b, act.precondition, k, "pre_" + act.schema)
         parts = (act.schema, *act.args)
         if act.observe is not None:
             p = act.observe

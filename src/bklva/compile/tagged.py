@@ -21,7 +21,7 @@ from collections.abc import Sequence
 
 from bklva.compile.classical import CEffect, ClassicalTask, Lit, Origin, Rule, TaskBuilder
 from bklva.compile.formulas import compile_formula
-from bklva.pddl.ground import GroundTask, conjunction_literals
+from bklva.pddl.ground import GroundTask
 from bklva.pddl.model import Atom
 
 
@@ -71,11 +71,7 @@ def tagged_translate(task: GroundTask, worlds: Sequence[frozenset[Atom]], *, nam
         return (head, True)
 
     for act in task.actions:
-        lits = conjunction_literals(act.precondition)
-        if lits is not None:
-            pre = tuple(known(l.atom, l.positive) for l in lits)
-        else:
-            pre = compile_formula(b, act.precondition, known, "pre_" + act.schema)
+        pre = compile_formula(b, act.precondition, known, "pre_" + act.schema)
         parts = (act.schema, *act.args)
         if act.observe is not None:
             p = act.observe
