@@ -93,3 +93,12 @@ def test_checker_refuses_a_false_sensing_record_and_an_unknown_goal(fetch_paths)
     steps[i] = replace(steps[i], value=not steps[i].value)
     assert "hidden world says" in verify_run(g, world, steps).problem
     assert "goal does not hold" in verify_run(g, world, ep.steps[:-1]).problem
+
+
+def test_literal_belief_agent_solves_fetch(fetch_paths):
+    task, g = _fetch(fetch_paths)
+    agent = ContingentAgent(g, FastDownward(), AgentConfig(max_worlds=1))
+    for hw in task.problem.hidden:
+        ep = agent.run(ContingentSimulator(g, hw.atoms))
+        assert ep.solved, ep.reason
+        assert verify_run(g, hw.atoms, ep.steps).ok

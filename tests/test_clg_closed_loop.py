@@ -20,3 +20,16 @@ def test_clg_instance_solved_without_illegal_steps(inst):
     for r in records:
         assert r.verified == "ok", f"world {r.world}: {r.verified}"
         assert r.solved, f"world {r.world}: {r.reason}"
+
+
+@needs_clg
+def test_k_translation_alone_cannot_localize():
+    """The K-replanner's translation loses the position in localize; the tagged one is needed."""
+    from bklva.agent.contingent import AgentConfig
+
+    inst = next(p for p in clg_instances() if p.name == "localize3")
+    task, _ = load_task(inst / "d.pddl", inst / "p.pddl")
+    (k_only,) = run_contingent(task, agent=AgentConfig(translation="k"))
+    assert not k_only.solved and "unsolvable" in k_only.reason
+    (auto,) = run_contingent(task)
+    assert auto.solved and any(c["translation"] == "tagged" for c in auto.calls)

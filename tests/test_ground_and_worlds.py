@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from bklva.belief.state import Belief
 from bklva.belief.worlds import enumerate_worlds, iter_satisfies, sample_world
@@ -78,3 +79,31 @@ def test_belief_knows_what_every_world_agrees_on(fetch_paths):
     assert len(b2) == 8 and b2.value(A("in", "cup", "office")) is False
     b3 = b2.observe(A("in", "cup", "store"), False)
     assert b3.value(A("in", "cup", "kitchen")) is True  # the oneof does the rest
+
+
+def test_literal_belief_propagates_invariant_clauses(fetch_paths):
+    from bklva.belief.state import LiteralBelief, initial_belief
+
+    task, _ = load_task(*fetch_paths)
+    g = ground(task)
+    assert isinstance(initial_belief(g, max_worlds=5), LiteralBelief)
+    b = LiteralBelief.initial(g)
+    assert b.value(A("at", "hall")) is True and b.value(A("light-on", "office")) is False
+    assert b.value(A("light-on", "kitchen")) is None
+    b = b.progress(g.by_name["(move hall kitchen)"])
+    assert b.value(A("at", "kitchen")) is True and b.value(A("at", "hall")) is False
+    b = b.progress(g.by_name["(switch-on kitchen)"])
+    assert b.knows(g.by_name["(look cup kitchen)"].precondition)
+
+
+def test_literal_belief_unit_propagation_and_contradiction():
+    from bklva.belief.state import LiteralBelief
+    from bklva.errors import BeliefError
+
+    a, b_, c = A("a"), A("b"), A("c")
+    clause = Clause("oneof", (Literal(a), Literal(b_), Literal(c)))
+    bel = LiteralBelief((a, b_, c), frozenset(), frozenset(), (clause,))
+    bel = bel.observe(a, False).observe(b_, False)
+    assert bel.value(c) is True
+    with pytest.raises(BeliefError):
+        bel.observe(c, False)

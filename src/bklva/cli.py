@@ -31,6 +31,8 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--translation", choices=TRANSLATIONS, default="auto",
                    help="auto: K-translation, world-tagged when it finds no plan (default)")
     p.add_argument("--max-steps", type=int, default=500, metavar="N", help="executed-action limit per run (default 500)")
+    p.add_argument("--max-worlds", type=int, default=100_000, metavar="N",
+                   help="track the belief exactly up to N possible worlds, as known literals beyond (default 100000)")
     p.add_argument("--json", metavar="FILE", help="write every run, with its executed actions, to FILE as it finishes")
 
 
@@ -68,7 +70,7 @@ def _run(args, domain: str, problem: str, hidden: str | None) -> int:
     from bklva.pddl.reader import load_task
     from bklva.planners.fast_downward import FastDownwardConfig
 
-    for name in ("runs", "max_steps"):
+    for name in ("runs", "max_steps", "max_worlds"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise BklvaError(f"--{name.replace('_', '-')} must be at least 1")
     if args.planner_timeout <= 0:
@@ -78,13 +80,14 @@ def _run(args, domain: str, problem: str, hidden: str | None) -> int:
         _print_err(f"bklva: warning: {w}")
     planner = FastDownwardConfig(alias=args.alias, time_limit=args.planner_timeout,
                                  memory_limit_mb=args.planner_memory, via=args.planner_input)
-    agent = AgentConfig(translation=args.translation, max_steps=args.max_steps, seed=args.seed)
+    agent = AgentConfig(translation=args.translation, max_steps=args.max_steps, seed=args.seed, max_worlds=args.max_worlds)
     recorder = None
     if args.json:
         recorder = JsonRecorder(args.json, {
             "domain": str(domain), "problem": str(problem), "hidden": hidden,
             "config": {"alias": args.alias, "planner_timeout": args.planner_timeout, "planner_input": args.planner_input,
-                       "translation": args.translation, "max_steps": args.max_steps, "seed": args.seed, "runs": args.runs},
+                       "translation": args.translation, "max_steps": args.max_steps, "seed": args.seed, "runs": args.runs,
+                       "max_worlds": args.max_worlds},
             "machine": machine(),
         })
     print(f"{task.problem.name}: {len(task.domain.actions)} action schemas, {len(task.objects)} objects", flush=True)

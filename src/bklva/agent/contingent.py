@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bklva.belief.state import Belief
+from bklva.belief.state import Belief, LiteralBelief, initial_belief
 from bklva.compile.classical import ClassicalTask, Origin
 from bklva.compile.ktranslate import k_translate
 from bklva.compile.tagged import tagged_translate
@@ -33,13 +33,16 @@ class AgentConfig:
     """``translation``: ``auto`` (K first, tagged when K finds no plan), ``k`` or ``tagged``.
 
     ``max_steps`` bounds executed actions; ``tagged_max_worlds`` bounds the tags of the
-    tagged translation (a seeded sample is used beyond it).
+    tagged translation (a seeded sample is used beyond it). Beliefs of more than
+    ``max_worlds`` worlds are tracked as known literals only, and then only the
+    K-translation plans.
     """
 
     translation: str = "auto"
     max_steps: int = 500
     max_planner_calls: int = 300
     tagged_max_worlds: int = 96
+    max_worlds: int = 100_000
     seed: int = 0
 
 
@@ -92,9 +95,9 @@ class ContingentAgent:
         self.config = config or AgentConfig()
         if self.config.translation not in TRANSLATIONS:
             raise ValueError(f"unknown translation {self.config.translation!r}")
-        self._initial_belief = Belief.initial(task)
+        self._initial_belief = initial_belief(task, self.config.max_worlds)
 
-    def _translate(self, kind: str, belief: Belief, rng: np.random.Generator) -> ClassicalTask:
+    def _translate(self, kind: str, belief: Belief | LiteralBelief, rng: np.random.Generator) -> ClassicalTask:
         if kind == "k":
             return k_translate(self.task, belief.known_true, belief.known_false)
         worlds = belief.worlds
@@ -103,8 +106,10 @@ class ContingentAgent:
             worlds = tuple(worlds[i] for i in idx)
         return tagged_translate(self.task, worlds)
 
-    def _plan(self, belief: Belief, rng, calls: list[PlannerCall], reason: str) -> tuple[list[Origin] | None, PlanResult | None]:
+    def _plan(self, belief: Belief | LiteralBelief, rng, calls: list[PlannerCall], reason: str) -> tuple[list[Origin] | None, PlanResult | None]:
         kinds = {"auto": ("k", "tagged"), "k": ("k",), "tagged": ("tagged",)}[self.config.translation]
+        if belief.worlds is None:
+            kinds = tuple(k for k in kinds if k == "k") or ("k",)  # no worlds to tag
         result = None
         for kind in kinds:
             ctask = self._translate(kind, belief, rng)

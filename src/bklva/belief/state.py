@@ -6,6 +6,9 @@ are those true in every world, known-false those false in every world, the
 rest unknown. An observation only removes worlds, so a known value never
 reverts to unknown by observation; only an action's modelled effect can make
 a fact uncertain again (a conditional effect whose condition is unknown).
+
+Where the worlds are too many to enumerate, ``LiteralBelief`` keeps known
+literals only; ``initial_belief`` picks between the two.
 """
 
 from __future__ import annotations
@@ -15,8 +18,8 @@ from functools import cached_property
 
 from bklva.belief.worlds import enumerate_worlds
 from bklva.errors import BeliefError
-from bklva.pddl.ground import GroundAction, GroundTask, apply, holds
-from bklva.pddl.model import Atom, Formula
+from bklva.pddl.ground import GroundAction, GroundTask, apply, holds, simplify
+from bklva.pddl.model import And, Atom, Clause, Formula, Not, Or
 
 DEFAULT_MAX_WORLDS = 100_000
 
@@ -76,3 +79,106 @@ class Belief:
 
     def __len__(self) -> int:
         return len(self.worlds)
+
+
+@dataclass(frozen=True)
+class LiteralBelief:
+    """Known literals only, for beliefs too large to enumerate.
+
+    Updated as the K-translation models it (support and cancellation for conditional
+    effects) and closed under unit propagation of the invariant initial clauses. It is
+    sound - what it calls known is true in every possible world - but can know less than
+    the exact belief.
+    """
+
+    fluents: tuple[Atom, ...]
+    known_true: frozenset[Atom]
+    known_false: frozenset[Atom]
+    clauses: tuple[Clause, ...]
+    worlds = None
+
+    @classmethod
+    def initial(cls, task: GroundTask) -> "LiteralBelief":
+        uncertain = set(task.uncertain)
+        kf = frozenset(p for p in task.fluents if p not in task.facts and p not in uncertain)
+        return cls(task.fluents, task.facts, kf, task.invariant_clauses)._propagate()
+
+    def value(self, atom: Atom) -> bool | None:
+        if atom in self.known_true:
+            return True
+        if atom in self.known_false:
+            return False
+        return None
+
+    def knows(self, formula: Formula) -> bool:
+        return self._knows(simplify(formula))
+
+    def _knows(self, f: Formula) -> bool:
+        if isinstance(f, Atom):
+            return f in self.known_true
+        if isinstance(f, Not):
+            return f.arg in self.known_false
+        if isinstance(f, And):
+            return all(self._knows(a) for a in f.args)
+        if isinstance(f, Or):
+            return any(self._knows(a) for a in f.args)
+        raise TypeError(f"not in negation normal form: {f!r}")
+
+    def progress(self, action: GroundAction) -> "LiteralBelief":
+        kt, kf = set(self.known_true), set(self.known_false)
+        gained: list[tuple[Atom, bool]] = []
+        for e in action.effects:
+            cond = e.condition
+            p, positive = e.literal.atom, e.literal.positive
+            if all(self.value(c.atom) == c.positive for c in cond):
+                gained.append((p, positive))
+            elif not any(self.value(c.atom) == (not c.positive) for c in cond):
+                (kf if positive else kt).discard(p)  # the effect may happen: the opposite is no longer known
+        # Deletes first, then adds: when both happen, the add wins, as in the world.
+        for p, positive in sorted(gained, key=lambda g: g[1]):
+            (kt if positive else kf).add(p)
+            (kf if positive else kt).discard(p)
+        return LiteralBelief(self.fluents, frozenset(kt), frozenset(kf), self.clauses)._propagate()
+
+    def observe(self, atom: Atom, value: bool) -> "LiteralBelief":
+        if self.value(atom) == (not value):
+            raise BeliefError(f"observing {atom} = {str(value).lower()} contradicts what the belief knows")
+        kt, kf = set(self.known_true), set(self.known_false)
+        (kt if value else kf).add(atom)
+        return LiteralBelief(self.fluents, frozenset(kt), frozenset(kf), self.clauses)._propagate()
+
+    def _propagate(self) -> "LiteralBelief":
+        kt, kf = set(self.known_true), set(self.known_false)
+        changed = True
+        while changed:
+            changed = False
+            for c in self.clauses:
+                true_lits = [l for l in c.literals if (l.atom in kt if l.positive else l.atom in kf)]
+                open_lits = [l for l in c.literals if l.atom not in kt and l.atom not in kf]
+                if c.kind == "oneof" and len(true_lits) > 1:
+                    raise BeliefError(f"the belief breaks the clause {c}: more than one literal holds")
+                if not true_lits and not open_lits:
+                    raise BeliefError(f"the belief breaks the clause {c}: no literal can hold")
+                forced = []
+                if not true_lits and len(open_lits) == 1:
+                    forced = [open_lits[0]]
+                elif c.kind == "oneof" and true_lits:
+                    forced = [l.negate() for l in open_lits]
+                for l in forced:
+                    (kt if l.positive else kf).add(l.atom)
+                    changed = True
+        return LiteralBelief(self.fluents, frozenset(kt), frozenset(kf), self.clauses) if (
+            len(kt) != len(self.known_true) or len(kf) != len(self.known_false)) else self
+
+    def __len__(self) -> int:
+        return 0  # worlds are not enumerated
+
+
+def initial_belief(task: GroundTask, max_worlds: int = DEFAULT_MAX_WORLDS) -> Belief | LiteralBelief:
+    """The exact belief when at most ``max_worlds`` worlds are possible, else the literal one."""
+    try:
+        return Belief.initial(task, max_worlds)
+    except BeliefError as exc:
+        if "more than" not in exc.message:
+            raise
+        return LiteralBelief.initial(task)

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from bklva.agent.contingent import AgentConfig, ContingentAgent, Episode
-from bklva.belief.state import Belief
-from bklva.belief.worlds import iter_satisfies
+from bklva.belief.state import DEFAULT_MAX_WORLDS
+from bklva.belief.worlds import enumerate_worlds, iter_satisfies, sample_world
 from bklva.envs.contingent import ContingentSimulator
 from bklva.errors import BeliefError
 from bklva.evaluation.verify import verify_run
@@ -55,17 +55,28 @@ def check_hidden_worlds(task: ContingentTask, gtask: GroundTask) -> None:
                               path=hw.path, line=hw.line)
 
 
-def hidden_worlds(task: ContingentTask, gtask: GroundTask, runs: int | None, seed: int) -> list[frozenset[Atom]]:
-    """The problem's hidden worlds (first ``runs`` of them), or ``runs`` worlds sampled from the initial belief."""
+def hidden_worlds(
+    task: ContingentTask, gtask: GroundTask, runs: int | None, seed: int, max_worlds: int = DEFAULT_MAX_WORLDS
+) -> list[frozenset[Atom]]:
+    """The problem's hidden worlds (first ``runs`` of them), or ``runs`` worlds sampled from the initial belief.
+
+    Sampling is uniform over the worlds the initial belief allows, drawn with replacement
+    only when more runs are asked for than there are worlds.
+    """
     if task.problem.hidden:
         check_hidden_worlds(task, gtask)
         worlds = [frozenset(hw.atoms & set(gtask.uncertain)) for hw in task.problem.hidden]
         return worlds if runs is None else worlds[:runs]
     n = 10 if runs is None else runs
-    belief = Belief.initial(gtask)
-    uncertain = frozenset(gtask.uncertain)
-    options = sorted({w & uncertain for w in belief.worlds}, key=sorted)
     rng = np.random.default_rng(seed)
+    uncertain = frozenset(gtask.uncertain)
+    options = enumerate_worlds(gtask.uncertain, gtask.clauses, max_worlds)
+    if options is None:
+        # Too many to enumerate: draw each world by randomised search (not exactly uniform).
+        return [sample_world(gtask.uncertain, gtask.clauses, rng) for _ in range(n)]
+    if not options:
+        raise BeliefError("the initial belief allows no world: its clauses cannot all hold", path=task.problem.path)
+    options = sorted({w & uncertain for w in options}, key=sorted)
     idx = rng.choice(len(options), size=n, replace=n > len(options))
     return [options[int(i)] for i in idx]
 
@@ -81,11 +92,11 @@ def run_contingent(
 ) -> list[RunRecord]:
     """Run the agent against each hidden world; ``on_run`` sees every record as it finishes."""
     gtask = ground(task)
-    worlds = hidden_worlds(task, gtask, runs, seed)
+    cfg = agent or AgentConfig()
+    worlds = hidden_worlds(task, gtask, runs, seed, cfg.max_worlds)
     fd = FastDownward(planner)
     records = []
     for i, world in enumerate(worlds):
-        cfg = agent or AgentConfig()
         bot = ContingentAgent(gtask, fd, AgentConfig(**{**asdict(cfg), "seed": cfg.seed + i}))
         episode = bot.run(ContingentSimulator(gtask, world))
         rec = _record(gtask, i, world, episode)

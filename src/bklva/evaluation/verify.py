@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from bklva.belief.state import Belief
+from bklva.belief.state import initial_belief
 from bklva.pddl.ground import GroundTask, apply, applicable, holds
 from bklva.pddl.model import Atom
 
@@ -24,7 +24,7 @@ class Verdict:
 def verify_run(task: GroundTask, hidden_atoms: frozenset[Atom], steps) -> Verdict:
     """``steps``: objects with ``action`` (ground PDDL text) and, for sensing, ``value``."""
     state = task.initial_state(hidden_atoms)
-    belief = Belief.initial(task)
+    belief = initial_belief(task)
     for i, step in enumerate(steps, 1):
         action = task.by_name.get(step.action)
         if action is None:
