@@ -18,10 +18,23 @@ from functools import cached_property
 
 from bklva.belief.worlds import enumerate_worlds
 from bklva.errors import BeliefError
-from bklva.pddl.ground import GroundAction, GroundTask, apply, holds, simplify
+from bklva.pddl.ground import GroundAction, GroundTask, apply, simplify
 from bklva.pddl.model import And, Atom, Clause, Formula, Not, Or
 
 DEFAULT_MAX_WORLDS = 100_000
+
+
+def knows_k(f: Formula, known_true: frozenset[Atom], known_false: frozenset[Atom]) -> bool:
+    """K semantics of a simplified (NNF) formula over known literals."""
+    if isinstance(f, Atom):
+        return f in known_true
+    if isinstance(f, Not):
+        return f.arg in known_false
+    if isinstance(f, And):
+        return all(knows_k(a, known_true, known_false) for a in f.args)
+    if isinstance(f, Or):
+        return any(knows_k(a, known_true, known_false) for a in f.args)
+    raise TypeError(f"not in negation normal form: {f!r}")
 
 
 @dataclass(frozen=True)
@@ -59,8 +72,13 @@ class Belief:
         return None
 
     def knows(self, formula: Formula) -> bool:
-        """Whether ``formula`` holds in every possible world."""
-        return all(holds(formula, w) for w in self.worlds)
+        """Whether ``formula`` is known, read under the K semantics.
+
+        A literal is known when it holds in every possible world; a conjunction when
+        every part is known; a disjunction when some part is known. So
+        ``(or p (not p))`` means "whether p is known", as in the K-translation's goals.
+        """
+        return knows_k(simplify(formula), self.known_true, self.known_false)
 
     def progress(self, action: GroundAction) -> "Belief":
         """The belief after executing ``action`` (assumed applicable in every world)."""
@@ -111,18 +129,8 @@ class LiteralBelief:
         return None
 
     def knows(self, formula: Formula) -> bool:
-        return self._knows(simplify(formula))
-
-    def _knows(self, f: Formula) -> bool:
-        if isinstance(f, Atom):
-            return f in self.known_true
-        if isinstance(f, Not):
-            return f.arg in self.known_false
-        if isinstance(f, And):
-            return all(self._knows(a) for a in f.args)
-        if isinstance(f, Or):
-            return any(self._knows(a) for a in f.args)
-        raise TypeError(f"not in negation normal form: {f!r}")
+        """Whether ``formula`` is known, under the K semantics (see ``Belief.knows``)."""
+        return knows_k(simplify(formula), self.known_true, self.known_false)
 
     def progress(self, action: GroundAction) -> "LiteralBelief":
         kt, kf = set(self.known_true), set(self.known_false)
