@@ -546,3 +546,12 @@ def load_task(
         problem = replace(problem, hidden=hidden)
     objects = _objects_table(domain, problem.objects)
     return ContingentTask(domain, problem, objects), warnings
+
+
+def parse_formula(text: str, domain: Domain, objects: dict[str, str], path: str | None = None) -> Formula:
+    """Parse one formula (a goal, say) against ``domain`` and the typed ``objects``."""
+    r = _Reader(path)
+    forms = parse_sexprs(text, path)
+    if len(forms) != 1:
+        raise r.syntax(f"expected exactly one formula, found {len(forms)}", forms[1].line if len(forms) > 1 else 1)
+    return _formula(r, forms[0], domain, {}, _objects_table(domain, objects))

@@ -1,0 +1,367 @@
+"""The paper's Algorithm 1: observe, update the belief, plan, execute - for the robot tasks.
+
+The belief holds the objects believed to exist (type, description, pose where
+known) and a three-valued value for every atom over them: known true, known
+false, or unknown. At every replanning step the belief becomes a contingent
+problem over the objects known *then* (so a lifted goal covers objects found
+mid-run), goes through the K-translation and Fast Downward, and the agent
+executes the plan's first actions until something differs from what the plan
+assumed: a sensing result, a new object, an expected effect not seen, an
+unknown precondition.
+
+Belief update policy:
+
+* the robot's own state (gripper, what it holds and reaches) is taken from the
+  observation as a whole;
+* an answer from the perceiver sets the atom's value; unknown answers change nothing,
+  so a known value never reverts to unknown by observation;
+* an answer that contradicts a known value replaces it (the newest observation wins:
+  the robot's own action may have changed the world, or the earlier answer was wrong)
+  and is recorded as a contradiction in the episode;
+* action effects update the belief as the K-translation models them.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+
+from bklva.belief.state import LiteralBelief, knows_k
+from bklva.compile.ktranslate import k_translate
+from bklva.envs.base import Environment, Observation
+from bklva.pddl.ground import GroundAction, GroundTask, _Grounder, ground, simplify
+from bklva.pddl.model import Atom, ContingentTask, Formula, Problem
+from bklva.perception.base import Answer, Detection, Perceiver
+from bklva.planners.fast_downward import FastDownward
+from bklva.tasks import robot_domain
+from bklva.tasks.library import property_atoms
+from bklva.tasks.predicates import PREDICATES
+from bklva.tasks.world import ROBOT, WorldObject
+
+DEFAULT_MAX_STEPS = 200  # ten times the longest default-size optimum, room for many replans
+ASSOCIATION_RADIUS = 0.15  # metres: a detection this close to a known object of the same kind is that object
+
+
+@dataclass(frozen=True)
+class BeliefObject:
+    name: str
+    type: str
+    description: str
+    position: tuple[float, float, float] | None = None
+    discovered_at: int = 0
+
+
+@dataclass(frozen=True)
+class RobotBelief:
+    objects: tuple[BeliefObject, ...]
+    known_true: frozenset[Atom]
+    known_false: frozenset[Atom]
+
+    def object(self, name: str) -> BeliefObject | None:
+        for o in self.objects:
+            if o.name == name:
+                return o
+        return None
+
+    @property
+    def types(self) -> dict[str, str]:
+        out = {o.name: o.type for o in self.objects}
+        out[ROBOT] = "robot"
+        return out
+
+    def value(self, atom: Atom) -> bool | None:
+        if atom in self.known_true:
+            return True
+        if atom in self.known_false:
+            return False
+        info = PREDICATES.get(atom.pred)
+        if info is not None and info.kind in ("robot", "property"):
+            return False  # the robot knows its own state and the properties types give
+        return None
+
+    def knows(self, formula: Formula) -> bool:
+        return knows_k(simplify(formula), self.closed_true(), self.closed_false(formula))
+
+    def closed_true(self) -> frozenset[Atom]:
+        return self.known_true
+
+    def closed_false(self, formula: Formula | None = None) -> frozenset[Atom]:
+        """Known-false atoms, with the closed world of robot state and properties made explicit."""
+        from bklva.pddl.ground import atoms_of
+
+        extra = set()
+        if formula is not None:
+            for a in atoms_of(simplify(formula)):
+                if a not in self.known_true and self.value(a) is False:
+                    extra.add(a)
+        return self.known_false | extra
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    step: int
+    action: str
+    legal: bool
+    expected: bool | None  # what the plan assumed a sensing action would return
+    sensed: str | None
+    sensed_value: bool | None
+    visible: tuple[str, ...]
+    answers: tuple[tuple[str, bool | None, str], ...]
+    new_objects: tuple[str, ...]
+    gained_true: tuple[str, ...]
+    gained_false: tuple[str, ...]
+    lost: tuple[str, ...]
+    contradictions: tuple[str, ...]
+    replan: str | None
+    plan: tuple[str, ...]  # the plan in force when the action was chosen, this action first
+    seconds: float
+
+
+@dataclass(frozen=True)
+class RobotEpisode:
+    success: bool
+    reason: str
+    steps: tuple[StepRecord, ...]
+    planner_calls: int
+    planning_seconds: float
+    wall_seconds: float
+    replans: tuple[str, ...]
+    initial: dict = field(default_factory=dict)
+
+    @property
+    def executed(self) -> int:
+        return len(self.steps)
+
+
+@dataclass(frozen=True)
+class RobotAgentConfig:
+    max_steps: int = DEFAULT_MAX_STEPS
+    max_planner_calls: int = 400
+
+
+class RobotAgent:
+    """Runs one episode; the environment is reached only through ``reset`` and ``step``."""
+
+    def __init__(self, goal: Formula, perceiver: Perceiver, planner: FastDownward | None = None,
+                 config: RobotAgentConfig | None = None):
+        self.domain = robot_domain()
+        self.goal = goal
+        self.perceiver = perceiver
+        self.planner = planner or FastDownward()
+        self.config = config or RobotAgentConfig()
+
+    # -- belief ---------------------------------------------------------------------
+
+    def _task(self, belief: RobotBelief) -> ContingentTask:
+        types = belief.types
+        facts = set(belief.known_true)
+        unknown = set()
+        for pred, info in PREDICATES.items():
+            if info.kind not in ("visual", "sensed"):
+                continue
+            for combo in _combos(self.domain.predicates[pred], types, self.domain):
+                atom = Atom(pred, combo)
+                if belief.value(atom) is None:
+                    unknown.add(atom)
+        problem = Problem("belief", self.domain.name, types, frozenset(facts), frozenset(unknown), (), self.goal)
+        return ContingentTask(self.domain, problem, {**self.domain.constants, **types})
+
+    def goal_known(self, belief: RobotBelief) -> bool:
+        g = _Grounder(self._task(belief)).ground_formula(self.goal, {})
+        return belief.knows(g)
+
+    def update(self, belief: RobotBelief, obs: Observation, step: int):
+        """Fold an observation into the belief; returns (belief, answers, new objects, contradictions)."""
+        detections = self.perceiver.detect(obs)
+        objects = list(belief.objects)
+        names = {o.name for o in objects}
+        alias: dict[str, str] = {}
+        new: list[str] = []
+        for d in detections:
+            match = d.name if d.name in names else _associate(d, objects)
+            if match is not None:
+                alias[d.name] = match
+                i = next(k for k, o in enumerate(objects) if o.name == match)
+                if d.position is not None:
+                    objects[i] = replace(objects[i], position=d.position)
+                continue
+            objects.append(BeliefObject(d.name, d.type, d.description, d.position, step))
+            names.add(d.name)
+            alias[d.name] = d.name
+            new.append(d.name)
+        kt, kf = set(belief.known_true), set(belief.known_false)
+        # The robot's own state comes whole from the observation.
+        kt = {a for a in kt if PREDICATES.get(a.pred) is None or PREDICATES[a.pred].kind != "robot"}
+        kt |= {_rename(a, alias) for a in obs.facts}
+        if new:
+            kt |= property_atoms([WorldObject(o.name, o.type, o.description, "", (0, 0, 0), (0, 0, 0))
+                                  for o in objects if o.name in new], self.domain)
+        types = {o.name: o.type for o in objects}
+        types[ROBOT] = "robot"
+        visible = sorted({alias[d.name] for d in detections})
+        questions = self._questions(visible, types, obs)
+        answers = self.perceiver.evaluate(obs, questions)
+        contradictions = []
+        for ans in answers:
+            if ans.value is None:
+                continue
+            atom = ans.atom
+            old = True if atom in kt else False if atom in kf else None
+            if old is not None and old != ans.value:
+                contradictions.append(f"{atom}: was {str(old).lower()}, observed {str(ans.value).lower()}")
+            (kt if ans.value else kf).add(atom)
+            (kf if ans.value else kt).discard(atom)
+        return RobotBelief(tuple(objects), frozenset(kt), frozenset(kf)), answers, new, contradictions, visible
+
+    def _questions(self, visible: list[str], types: dict[str, str], obs: Observation) -> list[Atom]:
+        names = sorted(set(visible) | {ROBOT})
+        out = []
+        for pred, info in PREDICATES.items():
+            if info.kind != "visual":
+                continue
+            for combo in _combos(self.domain.predicates[pred], {n: types[n] for n in names}, self.domain):
+                out.append(Atom(pred, combo))
+        if obs.sensed is not None:
+            out.append(obs.sensed)
+        elif any(True for a in obs.ground_truth if PREDICATES.get(a.pred) and PREDICATES[a.pred].kind == "sensed"):
+            # A fully observable task shows contents without an observation action.
+            out.extend(a for a in sorted(obs.ground_truth) if PREDICATES[a.pred].kind == "sensed")
+        return out
+
+    # -- planning --------------------------------------------------------------------
+
+    def plan(self, belief: RobotBelief) -> tuple[list | None, GroundTask, object]:
+        g = ground(self._task(belief))
+        fl = set(g.fluents)
+        kt = {a for a in belief.known_true if a in fl}
+        kf = {a for a in fl if belief.value(a) is False}
+        ct = k_translate(g, kt, kf)
+        result = self.planner.plan(ct)
+        if not result.solved:
+            return None, g, result
+        return [ct.action_named(n).origin for n in result.plan], g, result
+
+    # -- the loop ----------------------------------------------------------------------
+
+    def run(self, env: Environment, *, seed: int | None = None,
+            on_step: Callable[[StepRecord, Observation, RobotBelief], None] | None = None) -> RobotEpisode:
+        start = time.perf_counter()
+        obs = env.reset(seed=seed)
+        belief = RobotBelief((), frozenset(), frozenset())
+        belief, answers, new, contradictions, visible = self.update(belief, obs, 0)
+        initial = {"visible": visible, "objects": [asdict(o) for o in belief.objects],
+                   "known_true": sorted(map(str, belief.known_true)), "known_false": sorted(map(str, belief.known_false)),
+                   "answers": [(str(a.atom), a.value, a.explanation) for a in answers]}
+        steps: list[StepRecord] = []
+        replans: list[str] = []
+        calls = 0
+        planning = 0.0
+        plan: list | None = None
+        reason = "initial plan"
+        stuck = 0
+
+        def done(success: bool, why: str) -> RobotEpisode:
+            return RobotEpisode(success, why, tuple(steps), calls, planning, time.perf_counter() - start,
+                                tuple(replans), initial)
+
+        while True:
+            if self.goal_known(belief):
+                return done(True, "goal known to hold")
+            if len(steps) >= self.config.max_steps:
+                return done(False, f"step limit ({self.config.max_steps}) reached")
+            if not plan:
+                if calls >= self.config.max_planner_calls:
+                    return done(False, f"planner call limit ({self.config.max_planner_calls}) reached")
+                plan, gtask, result = self.plan(belief)
+                calls += 1
+                planning += result.seconds
+                replans.append(reason)
+                if plan is None:
+                    return done(False, f"stuck: no plan from the current belief ({result.status.value})")
+                plan = [o for o in plan if o.executes]
+                if not plan:
+                    return done(False, "stuck: the plan holds no executable action but the goal is not known")
+            origin = plan[0]
+            in_force = tuple(_show(o) for o in plan)
+            action: GroundAction = origin.action
+            if not belief.knows(action.precondition):
+                stuck += 1
+                if stuck > 3:
+                    return done(False, f"stuck: {action.name} is planned but its precondition is not known")
+                plan, reason = None, f"precondition of {action.name} not known"
+                continue
+            stuck = 0
+            plan.pop(0)
+            t0 = time.perf_counter()
+            obs, info = env.step(action.name)
+            if not info.legal:
+                steps.append(StepRecord(len(steps) + 1, action.name, False, origin.value, None, None, (), (), (),
+                                        (), (), (), (), None, in_force, time.perf_counter() - t0))
+                if on_step:
+                    on_step(steps[-1], obs, belief)
+                return done(False, f"illegal transition: {info.reason}")
+            before = belief
+            progressed = LiteralBelief((), belief.known_true, belief.known_false, ()).progress(action)
+            belief = replace(belief, known_true=progressed.known_true, known_false=progressed.known_false)
+            belief, answers, new, contradictions, visible = self.update(belief, obs, len(steps) + 1)
+            replan = None
+            sensed_value = None
+            if action.observe is not None:
+                sensed_value = belief.value(action.observe)
+                if sensed_value is None:
+                    replan = f"{action.observe} could not be observed"
+                elif sensed_value != origin.value:
+                    replan = f"{action.observe} observed {str(sensed_value).lower()}, plan assumed {str(origin.value).lower()}"
+            if replan is None and new:
+                replan = "new object" + ("s " if len(new) > 1 else " ") + ", ".join(new)
+            if replan is None:
+                for e in action.effects:
+                    if not e.condition and belief.value(e.literal.atom) == (not e.literal.positive):
+                        replan = f"expected {e.literal} after {action.name}, observed otherwise"
+                        break
+            rec = StepRecord(
+                len(steps) + 1, action.name, True, origin.value, str(action.observe) if action.observe else None,
+                sensed_value, tuple(visible), tuple((str(a.atom), a.value, a.explanation) for a in answers if a.value is not None),
+                tuple(new), tuple(sorted(str(a) for a in belief.known_true - before.known_true)),
+                tuple(sorted(str(a) for a in belief.known_false - before.known_false)),
+                tuple(sorted(str(a) for a in (before.known_true | before.known_false) - (belief.known_true | belief.known_false))),
+                tuple(contradictions), replan, in_force, time.perf_counter() - t0,
+            )
+            steps.append(rec)
+            if on_step:
+                on_step(rec, obs, belief)
+            if replan is not None:
+                plan, reason = None, replan
+
+
+def _show(origin) -> str:
+    if origin.kind == "sense":
+        return f"{origin.action.name} [expect {'true' if origin.value else 'false'}]"
+    return origin.action.name
+
+
+def _rename(atom: Atom, alias: dict[str, str]) -> Atom:
+    return Atom(atom.pred, tuple(alias.get(a, a) for a in atom.args))
+
+
+def _associate(d: Detection, objects: list[BeliefObject]) -> str | None:
+    """A known object of the same type and description near the detection, if any."""
+    if d.position is None:
+        return None
+    best = None
+    for o in objects:
+        if o.type != d.type or o.description != d.description or o.position is None:
+            continue
+        dist = sum((a - b) ** 2 for a, b in zip(o.position, d.position)) ** 0.5
+        if dist <= ASSOCIATION_RADIUS and (best is None or dist < best[0]):
+            best = (dist, o.name)
+    return None if best is None else best[1]
+
+
+def _combos(argtypes, types: dict[str, str], domain):
+    pools = [[n for n in sorted(types) if domain.is_subtype(types[n], t)] for t in argtypes]
+    out = [()]
+    for pool in pools:
+        out = [c + (n,) for c in out for n in pool]
+    return out

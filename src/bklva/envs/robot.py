@@ -1,0 +1,163 @@
+"""The simulated robot environment of the generated tasks.
+
+The hidden world is a set of true atoms over the task's objects, stepped by the
+robot domain's own dynamics (an action whose precondition does not hold in the
+world is an illegal transition). After each step the scene is rendered from the
+robot's viewpoint; the observation carries the camera frames, the robot's
+knowledge of itself, and - for the oracle perceiver only - the true value of
+what the views show.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from bklva.envs.base import Observation, StepInfo
+from bklva.envs.scene import Viewpoint
+from bklva.errors import BklvaError
+from bklva.pddl.ground import GroundTask, apply, applicable, ground, holds
+from bklva.pddl.model import Atom, ContingentTask, Problem
+from bklva.tasks import make_world, robot_domain
+from bklva.tasks.predicates import PREDICATES
+from bklva.tasks.world import ROBOT, World, scene_state, sensed_atoms
+
+# Which action moves the robot's eyes where.
+_VIEW_OF = {
+    "movetoreachobject": "body",
+    "movetobodyviewobject": "body",
+    "movetohandviewobject": "hand",
+    "movetohandviewobjectfromtop": "hand_top",
+}
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    width: int = 320
+    height: int = 240
+    render: bool = True  # False: no images; visibility from the scene alone (for fast sweeps)
+    min_pixels: int = 12
+
+
+def world_task(world: World) -> GroundTask:
+    """The ground task of the whole hidden world (every object, every atom known)."""
+    domain = robot_domain()
+    # Sensed atoms stay fluents (declared uncertain) so that observation actions survive grounding.
+    sensed = sensed_atoms(world)
+    problem = Problem(f"{world.task}-{world.seed}", domain.name, world.types, world.atoms - sensed, sensed, (), world.goal)
+    return ground(ContingentTask(domain, problem, {**domain.constants, **world.types}))
+
+
+class RobotEnv:
+    """``reset(seed=...)`` / ``step(action)`` over one generated task."""
+
+    def __init__(self, task: str, sizes: dict[str, int] | None = None, config: EnvConfig | None = None):
+        self.task = task
+        self.sizes = dict(sizes or {})
+        self.config = config or EnvConfig()
+        self._renderer = None
+        self.world: World | None = None
+
+    # -- interface -------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None) -> Observation:
+        self.world = make_world(self.task, 0 if seed is None else seed, self.sizes)
+        self._g = world_task(self.world)
+        self._state = frozenset(self.world.atoms)
+        self._view = self.world.start_view
+        self._seen: set[str] = set()
+        self._sensable = frozenset(a.observe for a in self._g.actions if a.observe is not None)
+        return self._observe(None)
+
+    def step(self, action: str) -> tuple[Observation, StepInfo]:
+        if self.world is None:
+            raise BklvaError("step() before reset()")
+        ga = self._g.by_name.get(action)
+        if ga is None:
+            # Grounding drops actions whose precondition can never hold in this world
+            # (picking a full cup): they are illegal, not unknown.
+            reason = self._unknown_reason(action)
+            return self._observe(None), StepInfo(False, reason)
+        if not applicable(ga, self._state):
+            return self._observe(None), StepInfo(False, f"{action}: its precondition does not hold in the world")
+        if ga.observe is None:
+            self._state = apply(ga, self._state)
+        mode = _VIEW_OF.get(ga.schema)
+        if mode is not None:
+            self._view = Viewpoint(mode, ga.args[-1])
+        return self._observe(ga.observe), StepInfo(True)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # -- for evaluation only (the agent never calls these) ---------------------------------
+
+    def goal_reached(self) -> bool:
+        return holds(self._g.goal, self._state)
+
+    @property
+    def hidden_state(self) -> frozenset[Atom]:
+        return self._state
+
+    # -- internals ---------------------------------------------------------------------
+
+    def _unknown_reason(self, action: str) -> str:
+        parts = action.strip("()").split()
+        domain = robot_domain()
+        if not parts or parts[0] not in {a.name for a in domain.actions}:
+            return f"{action}: no such action in the robot domain"
+        schema = domain.action(parts[0])
+        types = self.world.types
+        if len(parts) - 1 != len(schema.params) or any(p not in types for p in parts[1:]):
+            return f"{action}: wrong arguments for {schema.name}"
+        return f"{action}: its precondition can never hold in this world"
+
+    def _observe(self, sensed: Atom | None) -> Observation:
+        world = self.world
+        scene = scene_state(world, self._state, self._view)
+        cameras: tuple = ()
+        if self.config.render:
+            if self._renderer is None:
+                from bklva.envs.render import Renderer
+
+                self._renderer = Renderer(self.config.width, self.config.height)
+            cameras = self._renderer.render(scene, self._view)
+            visible = set()
+            for cam in cameras:
+                visible |= {n for n in cam.visible_objects(self.config.min_pixels) if ":" not in n}
+        else:
+            visible = {b.name for b in scene.bodies if b.visible}
+        if scene.held:
+            visible.add(scene.held)
+        self._seen |= visible
+        known = self._seen | {ROBOT}
+        facts = frozenset(a for a in self._state
+                          if PREDICATES.get(a.pred) and PREDICATES[a.pred].kind == "robot" and set(a.args) <= known)
+        truth: dict[Atom, bool] = {}
+        domain = robot_domain()
+        types = world.types
+        in_view = sorted(visible | {ROBOT})
+        for name, info in PREDICATES.items():
+            if info.kind != "visual":
+                continue
+            argtypes = domain.predicates[name]
+            for combo in _combos(argtypes, in_view, types, domain):
+                atom = Atom(name, combo)
+                truth[atom] = atom in self._state
+        if sensed is not None:
+            truth[sensed] = sensed in self._state
+        if world.fully_observable:
+            for atom in self._sensable:
+                if set(atom.args) <= visible:
+                    truth[atom] = atom in self._state
+        objects = {n: (types[n], world.object(n).description) for n in sorted(visible)}
+        return Observation(cameras, facts, truth, objects, sensed)
+
+
+def _combos(argtypes, names, types, domain):
+    pools = [[n for n in names if domain.is_subtype(types[n], t)] for t in argtypes]
+    out = [()]
+    for pool in pools:
+        out = [c + (n,) for c in out for n in pool]
+    return out

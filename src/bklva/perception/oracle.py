@@ -1,0 +1,76 @@
+"""The oracle perceiver: what the rendered views truly show, optionally made unreliable.
+
+Detections are the objects visible in the segmentation masks, located by
+back-projecting their masks' depth. Answers are the true values the
+environment attaches to what the views show, and unknown for everything else.
+A seeded noise model turns it into a stand-in for an imperfect VLM: each answer
+is withheld with probability ``abstain`` and otherwise flipped with probability
+``wrong``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from bklva.envs.base import Observation
+from bklva.pddl.model import Atom
+from bklva.perception.base import Answer, Detection
+from bklva.perception.geometry import mask_position
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    wrong: float = 0.0
+    abstain: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("wrong", "abstain"):
+            p = getattr(self, name)
+            if not 0.0 <= p <= 1.0:
+                raise ValueError(f"noise {name} must be a probability in [0, 1], got {p}")
+
+
+class OraclePerceiver:
+    def __init__(self, noise: NoiseModel | None = None, min_pixels: int = 12):
+        self.noise = noise or NoiseModel()
+        self.min_pixels = min_pixels
+        self._rng = np.random.default_rng(self.noise.seed)
+
+    def detect(self, observation: Observation) -> tuple[Detection, ...]:
+        out = []
+        for name, (typ, desc) in sorted(observation.objects.items()):
+            out.append(Detection(name, typ, desc, self._locate(observation, name)))
+        return tuple(out)
+
+    def _locate(self, observation: Observation, name: str):
+        best = None
+        for cam in observation.cameras:
+            if name not in cam.labels:
+                continue
+            mask = cam.segmentation == cam.labels.index(name)
+            n = int(mask.sum())
+            if n >= self.min_pixels and (best is None or n > best[0]):
+                best = (n, cam, mask)
+        if best is None:
+            return None
+        p = mask_position(best[1], best[2])
+        return None if p is None else tuple(round(float(x), 3) for x in p)
+
+    def evaluate(self, observation: Observation, questions: Sequence[Atom]) -> tuple[Answer, ...]:
+        out = []
+        for atom in questions:
+            truth = observation.ground_truth.get(atom)
+            if truth is None:
+                out.append(Answer(atom, None, "not shown by the views"))
+                continue
+            if self.noise.abstain and self._rng.random() < self.noise.abstain:
+                out.append(Answer(atom, None, "abstained (noise)"))
+            elif self.noise.wrong and self._rng.random() < self.noise.wrong:
+                out.append(Answer(atom, not truth, "wrong answer (noise)"))
+            else:
+                out.append(Answer(atom, truth, "seen"))
+        return tuple(out)

@@ -1,0 +1,71 @@
+"""What each predicate of the robot domain is, and how its value becomes known.
+
+``visual`` predicates are read off the cameras every step, over the objects in
+view; each carries the prompt text a vision-language model answers (from the
+appendix of "Seeing is Believing"). ``sensed`` predicates are revealed only by
+the observation action that looks at them (what is in a cup, a drawer, a
+sealed box). ``robot`` predicates are the robot's own state, known without
+looking. ``property`` predicates come with an object's type.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class PredicateInfo:
+    name: str
+    kind: str  # "visual" | "sensed" | "robot" | "property"
+    prompt: str = ""
+    types: tuple[str, ...] = ()  # for "property": the object types it holds for
+
+
+PREDICATES: dict[str, PredicateInfo] = {
+    p.name: p
+    for p in (
+        PredicateInfo("on", "visual",
+                      "This predicate describes when a movable object is on a flat surface. It conflicts with the object "
+                      "being Inside a container. Please check the image and confirm the object is on the surface. If it's "
+                      "truly on top (e.g., on a table or floor) and not inside something else, answer yes. Otherwise, answer no."),
+        PredicateInfo("inside", "visual",
+                      "Use this predicate when an object is inside a container and not just resting on a surface. If you "
+                      "see the object's shape overlapping the container's interior, answer yes. If it's merely on top or "
+                      "partially overlapping, answer no."),
+        PredicateInfo("blocking", "visual",
+                      "Check if one object is blocking the robot from accessing or viewing another. If so, answer yes; if "
+                      "not, answer no."),
+        PredicateInfo("notblocked", "visual",
+                      "Confirm that no object is blocking the given object. If you see no obstruction, answer yes. "
+                      "Otherwise, answer no."),
+        PredicateInfo("notinsideanycontainer", "visual",
+                      "This predicate is true if the object is not inside any container. If it is inside something, answer no."),
+        PredicateInfo("inhandviewfromtop", "visual",
+                      "Answer yes if the robot's camera is positioned above the movable object to see into it (e.g., "
+                      "looking inside a cup). If unsure or the view is angled, answer no."),
+        PredicateInfo("containerempty", "sensed",
+                      "You believe the container is empty (e.g., you see only a single color inside). If it has contents "
+                      "(multiple colors or visible items), answer no."),
+        PredicateInfo("handempty", "robot"),
+        PredicateInfo("holding", "robot"),
+        PredicateInfo("reachable", "robot"),
+        PredicateInfo("inhandview", "robot"),
+        PredicateInfo("inview", "robot"),
+        PredicateInfo("draweropen", "robot"),
+        PredicateInfo("isplaceable", "property", types=("movable",)),
+        PredicateInfo("iscup", "property", types=("cup",)),
+        PredicateInfo("hasflattopsurface", "property", types=("surface", "scale")),
+        PredicateInfo("isopencontainer", "property", types=("receptacle", "drawer")),
+    )
+}
+
+
+def domain_path() -> Path:
+    """The robot domain's PDDL file inside the installed package."""
+    return Path(str(resources.files("bklva") / "data" / "robot" / "domain.pddl"))
+
+
+def of_kind(kind: str) -> tuple[str, ...]:
+    return tuple(n for n, p in PREDICATES.items() if p.kind == kind)
