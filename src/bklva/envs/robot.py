@@ -10,12 +10,13 @@ what the views show.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 from bklva.envs.base import Observation, StepInfo
 from bklva.envs.scene import Viewpoint
 from bklva.errors import BklvaError
-from bklva.pddl.ground import GroundTask, apply, applicable, ground, holds
+from bklva.pddl.ground import GroundAction, GroundTask, apply, applicable, ground, holds
 from bklva.pddl.model import Atom, ContingentTask, Problem
 from bklva.tasks import make_world, robot_domain
 from bklva.tasks.predicates import PREDICATES
@@ -28,6 +29,12 @@ _VIEW_OF = {
     "movetohandviewobject": "hand",
     "movetohandviewobjectfromtop": "hand_top",
 }
+
+
+def next_view(action: GroundAction, view: Viewpoint) -> Viewpoint:
+    """Where the robot looks after ``action``: moves turn its eyes, other actions do not."""
+    mode = _VIEW_OF.get(action.schema)
+    return view if mode is None else Viewpoint(mode, action.args[-1])
 
 
 @dataclass(frozen=True)
@@ -81,9 +88,7 @@ class RobotEnv:
             return self._observe(None), StepInfo(False, f"{action}: its precondition does not hold in the world")
         if ga.observe is None:
             self._state = apply(ga, self._state)
-        mode = _VIEW_OF.get(ga.schema)
-        if mode is not None:
-            self._view = Viewpoint(mode, ga.args[-1])
+        self._view = next_view(ga, self._view)
         return self._observe(ga.observe), StepInfo(True)
 
     def close(self) -> None:
@@ -131,33 +136,46 @@ class RobotEnv:
         if scene.held:
             visible.add(scene.held)
         self._seen |= visible
-        known = self._seen | {ROBOT}
-        facts = frozenset(a for a in self._state
-                          if PREDICATES.get(a.pred) and PREDICATES[a.pred].kind == "robot" and set(a.args) <= known)
-        truth: dict[Atom, bool] = {}
-        domain = robot_domain()
-        types = world.types
-        in_view = sorted(visible | {ROBOT})
-        for name, info in PREDICATES.items():
-            if info.kind != "visual":
-                continue
-            argtypes = domain.predicates[name]
-            for combo in _combos(argtypes, in_view, types, domain):
-                atom = Atom(name, combo)
-                truth[atom] = atom in self._state
-        if sensed is not None:
-            truth[sensed] = sensed in self._state
-        if world.fully_observable:
-            for atom in self._sensable:
-                if set(atom.args) <= visible:
-                    truth[atom] = atom in self._state
-        objects = {n: (types[n], world.object(n).description) for n in sorted(visible)}
-        return Observation(cameras, facts, truth, objects, sensed)
+        return build_observation(world.types, {o.name: o.description for o in world.objects}, self._state,
+                                 visible, self._seen, cameras, sensed,
+                                 self._sensable if world.fully_observable else frozenset())
 
 
-def _combos(argtypes, names, types, domain):
-    pools = [[n for n in names if domain.is_subtype(types[n], t)] for t in argtypes]
-    out = [()]
-    for pool in pools:
-        out = [c + (n,) for c in out for n in pool]
-    return out
+def build_observation(
+    types: dict[str, str],
+    descriptions: dict[str, str],
+    state: frozenset[Atom],
+    visible: set[str],
+    seen: set[str],
+    cameras: tuple,
+    sensed: Atom | None,
+    shown_contents: frozenset[Atom] = frozenset(),
+) -> Observation:
+    """The observation of a world ``state`` when ``visible`` objects are in view.
+
+    Shared by every environment that holds a hidden world (simulated scenes, RISE
+    datasets): the robot's self-knowledge over objects it has ``seen``, the truth of
+    every visual predicate over visible objects, the sensed atom of this step's
+    observation action, and ``shown_contents`` (sensed atoms a fully observable task
+    shows without observing) over visible objects.
+    """
+    domain = robot_domain()
+    known = set(seen) | {ROBOT}
+    facts = frozenset(a for a in state
+                      if PREDICATES.get(a.pred) and PREDICATES[a.pred].kind == "robot" and set(a.args) <= known)
+    truth: dict[Atom, bool] = {}
+    in_view = sorted(set(visible) | {ROBOT})
+    for name, info in PREDICATES.items():
+        if info.kind != "visual":
+            continue
+        pools = [[n for n in in_view if domain.is_subtype(types[n], t)] for t in domain.predicates[name]]
+        for combo in itertools.product(*pools):
+            atom = Atom(name, combo)
+            truth[atom] = atom in state
+    if sensed is not None:
+        truth[sensed] = sensed in state
+    for atom in shown_contents:
+        if set(atom.args) <= set(visible):
+            truth[atom] = atom in state
+    objects = {n: (types[n], descriptions[n]) for n in sorted(visible) if n in descriptions}
+    return Observation(cameras, facts, truth, objects, sensed)

@@ -44,6 +44,12 @@ def resolve_sizes(spec: TaskSpec, sizes: dict[str, int] | None) -> dict[str, int
     return params
 
 
+def task_goal(name: str):
+    """The task's formal goal, lifted: what the agent is told (it names only public objects)."""
+    spec = task_spec(name)
+    return parse_formula(spec.goal_pddl, robot_domain(), {**spec.named, ROBOT: "robot"}, f"<goal of {name}>")
+
+
 def make_world(name: str, seed: int = 0, sizes: dict[str, int] | None = None) -> World:
     """Generate the hidden world of task ``name``; the same seed and sizes give the same world."""
     spec = task_spec(name)
@@ -56,11 +62,9 @@ def make_world(name: str, seed: int = 0, sizes: dict[str, int] | None = None) ->
     in_drawer = {a.args[0] for a in atoms if a.pred == "inside" and any(
         o.name == a.args[1] and o.type == "drawer" for o in objects)}
     atoms |= {Atom("notblocked", (o.name,)) for o in objects if o.name not in in_drawer}
-    types = {o.name: o.type for o in objects}
-    types[ROBOT] = "robot"
-    goal = parse_formula(spec.goal_pddl, domain, types, f"<goal of {name}>")
+    goal = task_goal(name)
     return World(name, seed, params, tuple(objects), frozenset(atoms), anchors, goal, spec.goal_text,
                  spec.fully_observable, view)
 
 
-__all__ = ["TASKS", "TaskSpec", "World", "WorldObject", "PREDICATES", "make_world", "robot_domain", "scene_state", "task_spec"]
+__all__ = ["TASKS", "TaskSpec", "World", "WorldObject", "PREDICATES", "make_world", "robot_domain", "scene_state", "task_goal", "task_spec"]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,6 +31,7 @@ class TaskSpec:
     build: Callable[["TaskSpec", np.random.Generator, dict[str, int]], tuple[list[WorldObject], set[Atom], dict, Viewpoint]]
     fully_observable: bool = False
     reference_optimum: int | None = None  # the paper's reference implementation, at the default sizes
+    named: dict[str, str] = field(default_factory=dict)  # objects the goal names, with their types
 
 
 def A(pred: str, *args: str) -> Atom:
@@ -152,21 +153,21 @@ TASKS: dict[str, TaskSpec] = {
         TaskSpec("cup-pick-place", "Fully observable: cups on a table go into a box; no observation is needed.",
                  {"cups": 2}, {"cups": (1, 8)}, "Put all the cups on the table into the box.",
                  "(forall (?c - cup) (Inside ?c box1))", _build_cup_pick_place, fully_observable=True,
-                 reference_optimum=4),
+                 reference_optimum=4, named={"box1": "receptacle"}),
         TaskSpec("drawer-cleaning", "Objects may be inside closed drawers; they must end in a box, the drawers closed.",
                  {"drawers": 1, "objects": 2}, {"drawers": (1, 16), "objects": (0, 32)},
                  "Clean out the drawers: put everything you find in them into the box and leave the drawers closed.",
                  f"(and (forall (?m - movable) (Inside ?m box1)) (forall (?d - drawer) (not (DrawerOpen ?d))) {_DRAWERS_KNOWN})",
-                 _build_drawer_cleaning, reference_optimum=9),
+                 _build_drawer_cleaning, reference_optimum=9, named={"box1": "receptacle"}),
         TaskSpec("empty-cup-removal", "Cups on tables; only a top-down view shows if a cup is empty; empty cups go to "
                  "the bin; picking a full cup is illegal.", {"cups": 2, "tables": 2}, {"cups": (1, 32), "tables": (1, 8)},
                  "Put every empty cup in the bin.", "(forall (?c - cup) (imply (ContainerEmpty ?c) (Inside ?c bin1)))",
-                 _build_empty_cup_removal, reference_optimum=10),
+                 _build_empty_cup_removal, reference_optimum=10, named={"bin1": "receptacle"}),
         TaskSpec("sort-weight", "Sealed boxes inside a cabinet; only the scale tells empty from full; the empty ones "
                  "go to the bin.", {"boxes": 2, "drawers": 1}, {"boxes": (1, 16), "drawers": (1, 8)},
                  "Find the sealed boxes in the cabinet, weigh them, and put the empty ones, and only those, in the bin.",
                  "(and (forall (?b - sealedbox) (and (imply (ContainerEmpty ?b) (Inside ?b bin1))"
                  f" (imply (Inside ?b bin1) (ContainerEmpty ?b)))) {_DRAWERS_KNOWN})",
-                 _build_sort_weight, reference_optimum=14),
+                 _build_sort_weight, reference_optimum=14, named={"bin1": "receptacle"}),
     )
 }
