@@ -53,6 +53,20 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="run the closed-loop agent on the problem bklva bundles (fetch)")
     _add_run_options(p)
 
+    p = sub.add_parser("tasks", help="list the registered robot tasks and their sizes")
+
+    p = sub.add_parser("run", help="run the agent on a robot task, showing each step")
+    p.add_argument("task", metavar="TASK", help="a task name (see 'bklva tasks')")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the hidden world and the noise (default 0)")
+    p.add_argument("--size", action="append", default=[], metavar="KEY=VALUE", help="a task size, e.g. --size cups=4")
+    p.add_argument("--noise-wrong", type=float, default=0.0, metavar="P", help="oracle's wrong-answer probability")
+    p.add_argument("--noise-abstain", type=float, default=0.0, metavar="Q", help="oracle's abstention probability")
+    p.add_argument("--max-steps", type=int, default=None, metavar="N", help="executed-action limit (default 200)")
+    p.add_argument("--out", metavar="DIR", help="record the episode into DIR as it runs (one JSON line per step, images)")
+    p.add_argument("--json", metavar="FILE", help="write the episode summary to FILE")
+    p.add_argument("--no-render", action="store_true", help="skip the images (visibility from the scene alone)")
+    p.add_argument("--quiet", action="store_true", help="print only the final summary")
+
     p = sub.add_parser("compile", help="write the K-translation of a problem's initial belief as classical PDDL")
     p.add_argument("domain", metavar="DOMAIN")
     p.add_argument("problem", metavar="PROBLEM")
@@ -143,6 +157,100 @@ def _compile(args) -> int:
     return EXIT_OK
 
 
+def _tasks(args) -> int:
+    from bklva.tasks import TASKS
+
+    for spec in TASKS.values():
+        sizes = ", ".join(f"{k}={v} ({lo}-{hi})" for (k, v), (lo, hi) in zip(spec.params.items(), spec.limits.values()))
+        ref = f"; the paper's reference optimum at these sizes: {spec.reference_optimum}" if spec.reference_optimum else ""
+        print(f"{spec.name}\n  {spec.description}\n  sizes: {sizes}{ref}\n  goal: {spec.goal_text}\n  formula: {spec.goal_pddl}")
+    return EXIT_OK
+
+
+def _parse_sizes(items: list[str]) -> dict[str, int]:
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise BklvaError(f"--size expects KEY=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = int(value)
+        except ValueError:
+            raise BklvaError(f"--size {key}: {value!r} is not an integer") from None
+    return out
+
+
+class _Console:
+    """Prints each step of an episode as it happens."""
+
+    def start(self, initial, obs, belief) -> None:
+        print(f"step 0: sees {', '.join(initial['visible']) or 'nothing'}", flush=True)
+
+    def step(self, rec, obs, belief) -> None:
+        line = f"step {rec.step}: {rec.action}"
+        if not rec.legal:
+            print(line + "  ILLEGAL", flush=True)
+            return
+        if rec.sensed:
+            value = "unknown" if rec.sensed_value is None else str(rec.sensed_value).lower()
+            line += f"  -> {rec.sensed} is {value}"
+        print(line, flush=True)
+        if rec.new_objects:
+            print(f"    discovered: {', '.join(rec.new_objects)}")
+        # Newly known-true and newly unknown atoms in full; newly known-false ones are many
+        # (every relation a new object is not in), so only their number, unless few.
+        changes = [f"+{a}" for a in rec.gained_true] + [f"?{a}" for a in rec.lost]
+        if len(rec.gained_false) <= 3:
+            changes += [f"-{a}" for a in rec.gained_false]
+        else:
+            changes.append(f"(and {len(rec.gained_false)} atoms now known false)")
+        if changes:
+            print(f"    belief: {' '.join(changes)}")
+        for c in rec.contradictions:
+            print(f"    contradiction: {c}")
+        if rec.replan:
+            print(f"    replan: {rec.replan}", flush=True)
+
+    def end(self, episode) -> None:
+        pass
+
+
+def _run_task(args) -> int:
+    import json
+
+    from bklva.agent.robot import DEFAULT_MAX_STEPS
+    from bklva.evaluation.episode import run_task, summary_dict
+    from bklva.perception.oracle import NoiseModel
+    from bklva.tasks import task_spec
+
+    spec = task_spec(args.task)
+    for name in ("noise_wrong", "noise_abstain"):
+        v = getattr(args, name)
+        if not 0.0 <= v <= 1.0:
+            raise BklvaError(f"--{name.replace('_', '-')} must be a probability in [0, 1], got {v}")
+    if args.max_steps is not None and args.max_steps < 1:
+        raise BklvaError("--max-steps must be at least 1")
+    sizes = _parse_sizes(args.size)
+    if not args.quiet:
+        print(f"{spec.name} (seed {args.seed}): {spec.goal_text}", flush=True)
+    r = run_task(args.task, seed=args.seed, sizes=sizes,
+                 noise=NoiseModel(args.noise_wrong, args.noise_abstain, args.seed),
+                 max_steps=args.max_steps or DEFAULT_MAX_STEPS, render=not args.no_render, out_dir=args.out,
+                 observer=None if args.quiet else _Console())
+    opt = "?" if r.optimal is None else str(r.optimal)
+    print(f"{'success' if r.success else 'FAILURE'}: {r.reason}; steps {r.executed}, optimal {opt}, SPL {r.spl:.2f}, "
+          f"planner calls {r.planner_calls} ({r.planning_seconds:.2f} s), wall {r.wall_seconds:.2f} s")
+    if args.out:
+        print(f"episode recorded in {args.out}")
+    if args.json:
+        try:
+            with open(args.json, "w") as fh:
+                json.dump(summary_dict(r), fh, indent=1)
+        except OSError as exc:
+            raise BklvaError(f"cannot write the summary: {exc.strerror}", path=args.json) from None
+    return EXIT_OK if r.success else EXIT_UNSOLVED
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -153,12 +261,20 @@ def main(argv: list[str] | None = None) -> int:
             return _run(args, str(d / "domain.pddl"), str(d / "problem.pddl"), None)
         if args.command == "compile":
             return _compile(args)
+        if args.command == "tasks":
+            return _tasks(args)
+        if args.command == "run":
+            return _run_task(args)
     except BklvaError as exc:
         _print_err(f"bklva: error: {exc}")
         return EXIT_ERROR
     except KeyboardInterrupt:
         _print_err("bklva: interrupted")
         return 130
+    except BrokenPipeError:
+        # The reader of our output went away (e.g. `| head`); nothing left to say.
+        sys.stderr.close()
+        return EXIT_OK
     return EXIT_ERROR
 
 

@@ -24,7 +24,7 @@ Belief update policy:
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from typing import Protocol
 from dataclasses import asdict, dataclass, field, replace
 
 from bklva.belief.state import LiteralBelief, knows_k
@@ -140,6 +140,16 @@ class RobotAgentConfig:
     max_planner_calls: int = 400
 
 
+class EpisodeObserver(Protocol):
+    """Sees an episode as it happens (the recorder writes it to disk)."""
+
+    def start(self, initial: dict, obs: Observation, belief: RobotBelief) -> None: ...
+
+    def step(self, record: StepRecord, obs: Observation, belief: RobotBelief) -> None: ...
+
+    def end(self, episode: RobotEpisode) -> None: ...
+
+
 class RobotAgent:
     """Runs one episode; the environment is reached only through ``reset`` and ``step``."""
 
@@ -150,6 +160,8 @@ class RobotAgent:
         self.perceiver = perceiver
         self.planner = planner or FastDownward()
         self.config = config or RobotAgentConfig()
+        # Ask only about visual predicates that some precondition or the goal reads.
+        self.relevant = _predicates_read(self.domain, goal)
 
     # -- belief ---------------------------------------------------------------------
 
@@ -218,7 +230,7 @@ class RobotAgent:
         names = sorted(set(visible) | {ROBOT})
         out = []
         for pred, info in PREDICATES.items():
-            if info.kind != "visual":
+            if info.kind != "visual" or pred not in self.relevant:
                 continue
             for combo in _combos(self.domain.predicates[pred], {n: types[n] for n in names}, self.domain):
                 out.append(Atom(pred, combo))
@@ -244,15 +256,16 @@ class RobotAgent:
 
     # -- the loop ----------------------------------------------------------------------
 
-    def run(self, env: Environment, *, seed: int | None = None,
-            on_step: Callable[[StepRecord, Observation, RobotBelief], None] | None = None) -> RobotEpisode:
+    def run(self, env: Environment, *, seed: int | None = None, recorder: "EpisodeObserver | None" = None) -> RobotEpisode:
         start = time.perf_counter()
         obs = env.reset(seed=seed)
         belief = RobotBelief((), frozenset(), frozenset())
         belief, answers, new, contradictions, visible = self.update(belief, obs, 0)
         initial = {"visible": visible, "objects": [asdict(o) for o in belief.objects],
                    "known_true": sorted(map(str, belief.known_true)), "known_false": sorted(map(str, belief.known_false)),
-                   "answers": [(str(a.atom), a.value, a.explanation) for a in answers]}
+                   "answers": [(str(a.atom), a.value, a.explanation) for a in answers if a.value is not None]}
+        if recorder:
+            recorder.start(initial, obs, belief)
         steps: list[StepRecord] = []
         replans: list[str] = []
         calls = 0
@@ -262,8 +275,11 @@ class RobotAgent:
         stuck = 0
 
         def done(success: bool, why: str) -> RobotEpisode:
-            return RobotEpisode(success, why, tuple(steps), calls, planning, time.perf_counter() - start,
-                                tuple(replans), initial)
+            ep = RobotEpisode(success, why, tuple(steps), calls, planning, time.perf_counter() - start,
+                              tuple(replans), initial)
+            if recorder:
+                recorder.end(ep)
+            return ep
 
         while True:
             if self.goal_known(belief):
@@ -298,8 +314,8 @@ class RobotAgent:
             if not info.legal:
                 steps.append(StepRecord(len(steps) + 1, action.name, False, origin.value, None, None, (), (), (),
                                         (), (), (), (), None, in_force, time.perf_counter() - t0))
-                if on_step:
-                    on_step(steps[-1], obs, belief)
+                if recorder:
+                    recorder.step(steps[-1], obs, belief)
                 return done(False, f"illegal transition: {info.reason}")
             before = belief
             progressed = LiteralBelief((), belief.known_true, belief.known_false, ()).progress(action)
@@ -329,10 +345,35 @@ class RobotAgent:
                 tuple(contradictions), replan, in_force, time.perf_counter() - t0,
             )
             steps.append(rec)
-            if on_step:
-                on_step(rec, obs, belief)
+            if recorder:
+                recorder.step(rec, obs, belief)
             if replan is not None:
                 plan, reason = None, replan
+
+
+def _predicates_read(domain, goal: Formula) -> frozenset[str]:
+    from bklva.pddl.model import And, Exists, Forall, Imply, Not, Or
+
+    out: set[str] = set()
+
+    def walk(f) -> None:
+        if isinstance(f, Atom):
+            out.add(f.pred)
+        elif isinstance(f, Not):
+            walk(f.arg)
+        elif isinstance(f, (And, Or)):
+            for a in f.args:
+                walk(a)
+        elif isinstance(f, Imply):
+            walk(f.lhs)
+            walk(f.rhs)
+        elif isinstance(f, (Forall, Exists)):
+            walk(f.body)
+
+    for a in domain.actions:
+        walk(a.precondition)
+    walk(goal)
+    return frozenset(out)
 
 
 def _show(origin) -> str:

@@ -11,9 +11,10 @@ PyBullet is imported when the first ``Renderer`` is made, not when this module i
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -86,9 +87,9 @@ class Renderer:
         self._projection = pybullet.computeProjectionMatrixFOV(
             self.fov_deg, self.width / self.height, NEAR, FAR, physicsClientId=self._cid
         )
-        self.intrinsics = intrinsics(self.width, self.height, self.fov_deg)
+        self.intrinsics = pinhole_intrinsics(self.width, self.height, self.fov_deg)
 
-    def __enter__(self) -> Renderer:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -99,6 +100,12 @@ class Renderer:
         if self._cid is not None:
             self._p.disconnect(physicsClientId=self._cid)
             self._cid = None
+
+    def __del__(self) -> None:
+        # PyBullet caps the number of clients; do not leak one per forgotten renderer. At
+        # interpreter shutdown pybullet may already be gone: nothing is left to free then.
+        with contextlib.suppress(Exception):
+            self.close()
 
     def render(self, state: SceneState, viewpoint: Viewpoint) -> tuple[CameraFrame, ...]:
         """Return two frames, named "body" and "hand", in that order."""
@@ -204,10 +211,10 @@ class Renderer:
         depth = (FAR * NEAR / (FAR - (FAR - NEAR) * zbuf)).astype(np.float32)
         seg = np.asarray(seg, dtype=np.int64).reshape(shape)
         segmentation = lut[np.clip(seg + 1, 0, len(lut) - 1)].astype(np.int32)
-        return CameraFrame(name, rgb, depth, segmentation, labels, self.intrinsics.copy(), camera_pose(cam))
+        return CameraFrame(name, rgb, depth, segmentation, labels, self.intrinsics.copy(), _camera_pose(cam))
 
 
-def intrinsics(width: int, height: int, fov_deg: float) -> np.ndarray:
+def pinhole_intrinsics(width: int, height: int, fov_deg: float) -> np.ndarray:
     """Return the pinhole matrix of TinyRenderer's ``width`` x ``height`` image, vertical field of view ``fov_deg``.
 
     TinyRenderer samples pixel column ``u`` at x_ndc = 2u/W - 1 and, as it flips rows, row
@@ -218,7 +225,7 @@ def intrinsics(width: int, height: int, fov_deg: float) -> np.ndarray:
     return np.array([[f, 0.0, width / 2], [0.0, f, height / 2 - 1], [0.0, 0.0, 1.0]])
 
 
-def camera_pose(cam: _Camera) -> np.ndarray:
+def _camera_pose(cam: _Camera) -> np.ndarray:
     """Return the 4x4 camera-to-world transform, OpenCV axes (x right, y down, z forward)."""
     right = np.cross(cam.forward, cam.up)
     pose = np.eye(4)
@@ -332,7 +339,8 @@ def _sealed(sx: float, sy: float, sz: float) -> list[_Part]:
     # A lid slightly wider than the box tells a sealed box from a block of the same size.
     lid = min(0.02, sz / 4)
     over = 0.005
-    return [_box(0, 0, (sz - lid) / 2, sx, sy, sz - lid), _box(0, 0, sz - lid / 2, sx + 2 * over, sy + 2 * over, lid, 0.85)]
+    body = _box(0, 0, (sz - lid) / 2, sx, sy, sz - lid)
+    return [body, _box(0, 0, sz - lid / 2, sx + 2 * over, sy + 2 * over, lid, 0.85)]
 
 
 def _scale(sx: float, sy: float, sz: float) -> list[_Part]:
@@ -392,7 +400,8 @@ def _cup(sx: float, sy: float, sz: float) -> list[_Part]:
     for k in range(n):
         a = 2 * math.pi * k / n
         c, s = math.cos(a), math.sin(a)
-        wall = _Part("box", ((g.r_out - g.r_in) / 2, half_w, wall_h / 2), (r_wall * c, r_wall * s, g.bottom + wall_h / 2), a)
+        wall_at = (r_wall * c, r_wall * s, g.bottom + wall_h / 2)
+        wall = _Part("box", ((g.r_out - g.r_in) / 2, half_w, wall_h / 2), wall_at, a)
         lid = _Part("box", ((g.r_out - g.r_open) / 2, half_w, g.lid / 2), (r_lid * c, r_lid * s, sz - g.lid / 2), a)
         parts += [wall, lid]
     return parts

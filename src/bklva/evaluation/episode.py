@@ -1,0 +1,77 @@
+"""One episode of a robot task, end to end: world, environment, perceiver, agent, metrics."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from bklva.agent.robot import DEFAULT_MAX_STEPS, RobotAgent, RobotAgentConfig, RobotEpisode
+from bklva.envs.robot import EnvConfig, RobotEnv
+from bklva.evaluation.metrics import optimal_length, spl
+from bklva.evaluation.records import EpisodeWriter, Tee
+from bklva.perception.oracle import NoiseModel, OraclePerceiver
+from bklva.planners.fast_downward import FastDownward, FastDownwardConfig
+from bklva.tasks import make_world, resolve_sizes, task_goal, task_spec
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    task: str
+    seed: int
+    sizes: dict
+    success: bool
+    reason: str
+    executed: int
+    optimal: int | None
+    spl: float
+    planner_calls: int
+    planning_seconds: float
+    wall_seconds: float
+    replans: tuple[str, ...]
+    episode: RobotEpisode
+
+
+def run_task(
+    task: str,
+    *,
+    seed: int = 0,
+    sizes: dict[str, int] | None = None,
+    noise: NoiseModel | None = None,
+    max_steps: int = DEFAULT_MAX_STEPS,
+    render: bool = True,
+    out_dir=None,
+    observer=None,
+    planner: FastDownwardConfig | None = None,
+    compute_optimal: bool = True,
+    perceiver=None,
+) -> EpisodeResult:
+    """Run the bklva agent on ``task``; ``out_dir`` records the episode as it runs."""
+    spec = task_spec(task)
+    params = resolve_sizes(spec, sizes)
+    noise = noise or NoiseModel(seed=seed)
+    perceiver = perceiver or OraclePerceiver(noise)
+    writer = None
+    if out_dir is not None:
+        writer = EpisodeWriter(out_dir, {
+            "task": task, "seed": seed, "sizes": params, "goal_text": spec.goal_text, "goal": spec.goal_pddl,
+            "perceiver": type(perceiver).__name__, "noise": {"wrong": noise.wrong, "abstain": noise.abstain},
+            "max_steps": max_steps,
+        }, images=render)
+    env = RobotEnv(task, params, EnvConfig(render=render))
+    agent = RobotAgent(task_goal(task), perceiver, FastDownward(planner), RobotAgentConfig(max_steps=max_steps))
+    try:
+        episode = agent.run(env, seed=seed, recorder=Tee(writer, observer))
+    finally:
+        env.close()
+    optimal = optimal_length(make_world(task, seed, params)) if compute_optimal else None
+    result = EpisodeResult(task, seed, params, episode.success, episode.reason, episode.executed, optimal,
+                           spl(episode.success, optimal, episode.executed), episode.planner_calls,
+                           round(episode.planning_seconds, 4), round(episode.wall_seconds, 4), episode.replans[1:], episode)
+    if writer is not None:
+        writer.summary(summary_dict(result))
+    return result
+
+
+def summary_dict(r: EpisodeResult) -> dict:
+    return {"task": r.task, "seed": r.seed, "sizes": r.sizes, "success": r.success, "reason": r.reason,
+            "executed": r.executed, "optimal": r.optimal, "spl": round(r.spl, 4), "planner_calls": r.planner_calls,
+            "planning_seconds": r.planning_seconds, "wall_seconds": r.wall_seconds, "replans": list(r.replans)}
