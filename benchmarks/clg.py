@@ -42,7 +42,7 @@ DEFAULT_OUT = REPO / "docs" / "benchmarks.md"
 SAMPLED_RUNS = 10
 SEED = 0
 EXIT_OK, EXIT_UNSOLVED, EXIT_USAGE = 0, 1, 2
-BUSY_SHARE = 0.10  # other processes' share of the CPU above which the report warns about timings
+BUSY_SHARE = 0.05  # other processes' share of the CPU above which the report warns about timings
 
 
 # --------------------------------------------------------------------------- worker side
@@ -127,11 +127,10 @@ def shown_path(p: Path) -> str:
 
 
 def command_line() -> str:
-    """The command as typed, with the script named relative to the repository root."""
-    script = shown_path(Path(sys.argv[0]))
+    """The command as it was typed, preceded by a ``cd`` when not run from the repository root."""
+    cmd = shlex.join([sys.executable, *sys.argv])
     cwd = Path.cwd().resolve()
-    prefix = "" if cwd == REPO else f"cd {shlex.quote(str(cwd))} && "
-    return prefix + shlex.join(["python", script, *sys.argv[1:]])
+    return cmd if cwd == REPO else f"cd {shlex.quote(str(cwd))} && {cmd}"
 
 
 def git_revision() -> str | None:
@@ -219,7 +218,8 @@ def markdown(results: list[dict], meta: dict) -> str:
         "in the true world confirms it. Means are per run; planning seconds are the time spent in "
         "Fast Downward calls, wall seconds the whole run (grounding excluded).",
         "",
-        f"- Command (from the repository root): `{meta['command']}`",
+        f"- Command (from the repository root): `{meta['command']}`" if not meta["command"].startswith("cd ")
+        else f"- Command: `{meta['command']}`",
         f"- Date: {meta['date']}",
         f"- Machine: {meta['machine']}",
         f"- Code: bklva {meta['revision']}" if meta.get("revision") else "- Code: bklva (revision unknown)",
@@ -240,7 +240,9 @@ def markdown(results: list[dict], meta: dict) -> str:
             lines.append("**Caveat:** timings were measured while other work ran on the machine, so the "
                          "seconds columns are pessimistic and noisy (the counts would change only if a "
                          "planner call hit its time limit).")
-    lines += ["", "## Results", "", *table(results), "", "## Unsolved runs", "", *unsolved_lines(results), ""]
+    warnings = [f"- `{r['instance']}`: {w}" for r in results for w in r["warnings"]] or ["none"]
+    lines += ["", "## Results", "", *table(results), "", "## Unsolved runs", "", *unsolved_lines(results),
+              "", "## Reader warnings", "", *warnings, ""]
     return "\n".join(lines)
 
 
