@@ -15,7 +15,7 @@ from bklva.tasks.world import World, sensed_atoms
 OPTIMAL_SEARCH = "astar(hmax())"  # admissible and, unlike LM-cut, handles conditional effects
 
 
-def optimal_length(world: World, *, time_limit: float = 120.0) -> int | None:
+def optimal_length(world: World, *, time_limit: float = 30.0) -> int | None:
     """The shortest plan with the hidden world known, still doing the sensing the goal needs.
 
     Every atom but the sensed ones (what is in a cup, drawer or sealed box) starts known;

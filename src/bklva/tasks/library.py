@@ -128,9 +128,9 @@ def _build_sort_weight(spec, rng, p):
     anchors = {}
     drawers = _cabinet(objects, anchors, 0.0, p["drawers"])
     objects.append(WorldObject("scale1", "scale", "kitchen scale", "scale", (0.35, 0.35, 0.06), (0.2, 0.2, 0.22)))
-    anchors["scale1"] = (0.9, 1.0, 0.0)
+    anchors["scale1"] = (0.65, 1.0, 0.0)
     objects.append(WorldObject("bin1", "receptacle", "grey bin", "bin", (0.45, 0.45, 0.4), GREY))
-    anchors["bin1"] = (1.7, 1.0, 0.0)
+    anchors["bin1"] = (-0.75, 1.0, 0.0)  # the other side of the cabinet: all in the first view
     atoms = {A("handempty", ROBOT)} | {A("reachable", ROBOT, d) for d in drawers}
     where = rng.integers(0, len(drawers), size=p["boxes"])
     empty = rng.random(p["boxes"]) < 0.5

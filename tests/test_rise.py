@@ -1,0 +1,255 @@
+"""RISE datasets: export, validation, and the environment that replays them."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from bklva.agent.robot import RobotAgent
+from bklva.envs.rise import RiseEnv, export_rise, load_rise, parse_atom, validate_rise
+from bklva.envs.robot import EnvConfig, RobotEnv
+from bklva.errors import BklvaError
+from bklva.pddl.model import Atom
+from bklva.perception.oracle import OraclePerceiver
+from bklva.tasks import task_goal
+
+try:
+    import pybullet  # noqa: F401
+
+    RENDER = True
+except ImportError:
+    RENDER = False
+
+W, H = 160, 120
+OPEN = "(opendrawer robot drawer1)"
+LOOK = "(observedrawercontent robot drawer1)"
+
+
+def _run(task: str, env):
+    return RobotAgent(task_goal(task), OraclePerceiver()).run(env, seed=0)
+
+
+@pytest.mark.parametrize("images", sorted({False, RENDER}))
+@pytest.mark.parametrize("task", ["drawer-cleaning", "empty-cup-removal", "cup-pick-place"])
+def test_round_trip_replays_the_simulated_episode(tmp_path, task, images):
+    sim = _run(task, RobotEnv(task, config=EnvConfig(W, H, render=images)))
+    actions = [s.action for s in sim.steps]
+    assert sim.success, sim.reason
+    export_rise(task, tmp_path / "rise", max_states=30, trajectories=[actions], width=W, height=H, images=images)
+    env = RiseEnv(tmp_path / "rise")
+    replay = _run(task, env)
+    assert replay.success == sim.success, replay.reason
+    assert [s.action for s in replay.steps] == actions
+    assert env.goal_reached()
+    if images:
+        obs = env.reset()
+        assert [c.name for c in obs.cameras] == ["body", "hand"]
+        cam = obs.cameras[0]
+        assert cam.rgb.shape == (H, W, 3) and cam.depth.shape == (H, W) and cam.depth.dtype == np.float32
+        assert cam.segmentation.max() < len(cam.labels) and cam.depth.max() > 0
+    else:
+        assert env.reset().cameras == ()
+
+
+def test_export_is_deterministic_across_hash_seeds(tmp_path):
+    code = ("import sys; from bklva.envs.rise import export_rise; "
+            "export_rise('drawer-cleaning', sys.argv[1], max_states=60, images=False, sizes={'drawers': 2})")
+    texts = []
+    for hs in ("1", "2"):
+        out = tmp_path / f"d{hs}"
+        subprocess.run([sys.executable, "-c", code, str(out)], check=True, env={**os.environ, "PYTHONHASHSEED": hs})
+        texts.append((out / "rise.json").read_text())
+    assert texts[0] == texts[1]
+    assert json.loads(texts[0])["initial"] == "s0000"
+
+
+def test_trajectory_states_are_kept_beyond_max_states(tmp_path):
+    export_rise("drawer-cleaning", tmp_path / "r", max_states=1, trajectories=[[OPEN, LOOK]], images=False)
+    ds = load_rise(tmp_path / "r")
+    assert len(ds.states) == 2
+    start = ds.states[ds.initial]
+    edges = {t.action: t for t in start.transitions}
+    assert edges[OPEN].success and edges[OPEN].to != ds.initial
+    opened = ds.states[edges[OPEN].to]
+    assert Atom("draweropen", ("drawer1",)) in opened.atoms
+    # A sensing action changes nothing: it leads back to the same state.
+    assert {t.action: t for t in opened.transitions}[LOOK].to == opened.id
+    # Failing actions stay where they are.
+    closing = edges["(closedrawer robot drawer1)"]
+    assert not closing.success and closing.to == ds.initial
+
+
+# --------------------------------------------------------------------------- a small folder with a photo
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory) -> Path:
+    """A tiny dataset whose initial state carries a user photograph (no depth, no segmentation)."""
+    folder = tmp_path_factory.mktemp("rise") / "small"
+    export_rise("drawer-cleaning", folder, max_states=3, trajectories=[[OPEN, LOOK]], images=False)
+    photo = folder / "states" / "s0000" / "photo.png"
+    photo.parent.mkdir(parents=True)
+    Image.fromarray(np.full((12, 16, 3), 200, np.uint8)).save(photo)
+    _edit(folder, lambda d: d["states"][0].update(views=[{"camera": "photo", "rgb": "states/s0000/photo.png"}]))
+    return folder
+
+
+def _edit(folder: Path, change) -> None:
+    path = folder / "rise.json"
+    doc = json.loads(path.read_text())
+    change(doc)
+    path.write_text(json.dumps(doc, indent=1))
+
+
+@pytest.fixture
+def broken(small, tmp_path) -> Path:
+    return Path(shutil.copytree(small, tmp_path / "copy"))
+
+
+def _only_problem(folder: Path) -> str:
+    problems = validate_rise(folder)
+    assert len(problems) == 1, problems
+    with pytest.raises(BklvaError) as err:
+        load_rise(folder)
+    assert err.value.path == str(folder / "rise.json")
+    assert problems[0] in str(err.value)
+    return problems[0]
+
+
+def test_the_small_folder_is_valid_and_its_photo_is_served(small):
+    assert validate_rise(small) == []
+    obs = RiseEnv(small).reset()
+    (cam,) = obs.cameras
+    assert cam.name == "photo" and cam.rgb.shape == (12, 16, 3) and cam.labels == ("",)
+    assert not cam.depth.any() and not cam.segmentation.any()
+    assert set(obs.objects) == {"box1", "cabinet1", "drawer1"}  # the state's visible list, not the segmentation
+
+
+def test_missing_image(broken):
+    (broken / "states" / "s0000" / "photo.png").unlink()
+    msg = _only_problem(broken)
+    assert "state 's0000'" in msg and "view 'photo'" in msg and "missing rgb file states/s0000/photo.png" in msg
+
+
+def test_image_that_is_not_an_image(broken):
+    (broken / "states" / "s0000" / "photo.png").write_text("not a png")
+    assert "not a readable image" in _only_problem(broken)
+
+
+def test_unknown_state_in_a_transition(broken):
+    _edit(broken, lambda d: d["states"][0]["transitions"][0].update(to="s0042"))
+    msg = _only_problem(broken)
+    assert "state 's0000' transition #0" in msg and "unknown state 's0042'" in msg
+
+
+def test_transition_to_nowhere(broken):
+    _edit(broken, lambda d: d["states"][1]["transitions"][2].pop("to"))
+    msg = _only_problem(broken)
+    assert "state 's0001' transition #2" in msg and "transition to nowhere" in msg
+
+
+def test_paths_must_stay_inside_the_folder(broken):
+    Image.fromarray(np.zeros((4, 4, 3), np.uint8)).save(broken.parent / "outside.png")
+    _edit(broken, lambda d: d["states"][0]["views"][0].update(rgb="../outside.png"))
+    assert "'../outside.png' points outside the dataset folder" in _only_problem(broken)
+    _edit(broken, lambda d: d["states"][0]["views"][0].update(rgb=str(broken.parent / "outside.png")))
+    assert "is absolute" in _only_problem(broken)
+
+
+def test_malformed_json_names_the_line(broken):
+    lines = (broken / "rise.json").read_text().splitlines()
+    lines[4] += ","  # the fifth line already ends in a comma: now it has two
+    (broken / "rise.json").write_text("\n".join(lines))
+    problems = validate_rise(broken)
+    assert len(problems) == 1 and "rise.json:5: malformed JSON" in problems[0], problems
+    with pytest.raises(BklvaError) as err:
+        load_rise(broken)
+    assert err.value.line == 5
+
+
+def test_unknown_names_and_version_are_reported_together(broken):
+    def change(d):
+        d["version"] = 99
+        s = d["states"][0]
+        s["atoms"].append("(on block7 box1)")
+        s["visible"].append("ghost")
+        s["transitions"][0]["operator"] = "opendrawr"
+
+    _edit(broken, change)
+    problems = validate_rise(broken)
+    assert len(problems) == 4, problems
+    text = "\n".join(problems)
+    assert "unsupported format version 99" in text
+    assert "atom (on block7 box1): unknown object 'block7'" in text
+    assert "unknown object 'ghost' in 'visible'" in text
+    assert "unknown operator 'opendrawr' (did you mean 'opendrawer'?)" in text
+
+
+def test_unknown_initial_state(broken):
+    _edit(broken, lambda d: d.update(initial="start"))
+    assert "unknown initial state 'start'" in _only_problem(broken)
+
+
+def test_missing_index(tmp_path):
+    (problem,) = validate_rise(tmp_path)
+    assert "rise.json: no such file" in problem
+    with pytest.raises(BklvaError):
+        load_rise(tmp_path)
+
+
+# --------------------------------------------------------------------------- stepping
+
+
+def test_steps_follow_the_transitions(small):
+    env = RiseEnv(small)
+    env.reset()
+    obs, info = env.step("(opendrawer robot box1)")
+    assert not info.legal
+    assert info.reason == ("the dataset has no transition for (opendrawer robot box1) "
+                           "from state 's0000'")
+    obs, info = env.step("(closedrawer robot drawer1)")
+    assert not info.legal and "precondition does not hold" in info.reason and env.current_state == "s0000"
+    obs, info = env.step(OPEN)
+    assert info.legal and obs.sensed is None and env.current_state != "s0000"
+    here = env.current_state
+    obs, info = env.step(LOOK)
+    assert info.legal and env.current_state == here
+    assert obs.sensed == Atom("containerempty", ("drawer1",)) and obs.ground_truth[obs.sensed] is False
+    assert env.step("pick it up")[1].reason.startswith("pick it up: not an action call")
+
+
+def test_step_before_reset(small):
+    with pytest.raises(BklvaError, match="before reset"):
+        RiseEnv(small).step(OPEN)
+
+
+def test_export_refuses_a_folder_it_did_not_write(tmp_path):
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(BklvaError, match="not empty"):
+        export_rise("drawer-cleaning", tmp_path, max_states=2, images=False)
+    with pytest.raises(BklvaError, match="refusing"):
+        export_rise("drawer-cleaning", tmp_path, max_states=2, images=False, overwrite=True)
+    export_rise("drawer-cleaning", tmp_path / "r", max_states=2, images=False)
+    export_rise("drawer-cleaning", tmp_path / "r", max_states=3, images=False, overwrite=True)
+    assert len(load_rise(tmp_path / "r").states) == 3
+
+
+def test_parse_atom():
+    assert parse_atom(" (On Cup1  table1) ") == Atom("on", ("cup1", "table1"))
+    for bad in ("on cup1", "()", "(not (on a b))"):
+        with pytest.raises(BklvaError):
+            parse_atom(bad)
+
+
+def test_export_without_pybullet_asks_for_images_false(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "pybullet", None)  # makes "import pybullet" fail
+    with pytest.raises(BklvaError, match="images=False"):
+        export_rise("drawer-cleaning", tmp_path / "r", max_states=2, images=True)
