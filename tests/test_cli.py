@@ -77,3 +77,41 @@ def test_compile_writes_pddl(fetch_paths, tmp_path):
     r = bklva("compile", *fetch_paths, "--out", tmp_path / "k")
     assert r.returncode == 0, r.stderr
     assert "(:action a_move_hall_kitchen" in (tmp_path / "k" / "domain.pddl").read_text()
+
+
+def test_tasks_lists_every_task():
+    r = bklva("tasks")
+    assert r.returncode == 0
+    for name in ("cup-pick-place", "drawer-cleaning", "empty-cup-removal", "sort-weight"):
+        assert f"{name}\n" in r.stdout
+
+
+def test_run_shows_steps_and_records(tmp_path):
+    r = bklva("run", "drawer-cleaning", "--out", tmp_path / "run", "--json", tmp_path / "s.json")
+    assert r.returncode == 0, r.stderr
+    assert "discovered: block1, block2" in r.stdout and "replan: new objects block1, block2" in r.stdout
+    assert r.stdout.strip().splitlines()[-2].startswith("success: goal known to hold; steps 9, optimal 9, SPL 1.00")
+    assert json.loads((tmp_path / "s.json").read_text())["spl"] == 1.0
+    assert sorted(p.name for p in (tmp_path / "run" / "images").iterdir())[:2] == ["step000_body.png", "step000_hand.png"]
+
+
+def test_run_bad_input(tmp_path):
+    r = bklva("run", "drawer-cleanin")
+    assert r.returncode == 2 and "did you mean 'drawer-cleaning'" in r.stderr and "Traceback" not in r.stderr
+    r = bklva("run", "drawer-cleaning", "--size", "drawers=x")
+    assert r.returncode == 2 and "not an integer" in r.stderr
+    r = bklva("run", "drawer-cleaning", "--noise-wrong", "1.5")
+    assert r.returncode == 2 and "probability" in r.stderr
+
+
+def test_rise_export_check_and_run(tmp_path):
+    d = tmp_path / "rise"
+    r = bklva("rise", "export", "empty-cup-removal", d, "--max-states", 20, "--no-depth")
+    assert r.returncode == 0, r.stderr
+    assert bklva("rise", "check", d).returncode == 0
+    r = bklva("run", "--rise", d, "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("success: goal known to hold; steps 7, optimal 7")
+    (d / "rise.json").write_text((d / "rise.json").read_text().replace('"initial": "s0000"', '"initial": "s9999"'))
+    r = bklva("rise", "check", d)
+    assert r.returncode == 2 and "s9999" in r.stderr

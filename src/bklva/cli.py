@@ -56,7 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("tasks", help="list the registered robot tasks and their sizes")
 
     p = sub.add_parser("run", help="run the agent on a robot task, showing each step")
-    p.add_argument("task", metavar="TASK", help="a task name (see 'bklva tasks')")
+    p.add_argument("task", metavar="TASK", nargs="?", help="a task name (see 'bklva tasks'); optional with --rise")
+    p.add_argument("--rise", metavar="DIR", help="run on a RISE dataset folder instead of a generated scene")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the hidden world and the noise (default 0)")
     p.add_argument("--size", action="append", default=[], metavar="KEY=VALUE", help="a task size, e.g. --size cups=4")
     p.add_argument("--noise-wrong", type=float, default=0.0, metavar="P", help="oracle's wrong-answer probability")
@@ -66,6 +67,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="FILE", help="write the episode summary to FILE")
     p.add_argument("--no-render", action="store_true", help="skip the images (visibility from the scene alone)")
     p.add_argument("--quiet", action="store_true", help="print only the final summary")
+
+    p = sub.add_parser("rise", help="RISE datasets: export a generated task, or check a folder")
+    rsub = p.add_subparsers(dest="rise_command", metavar="ACTION")
+    rsub.required = True
+    q = rsub.add_parser("export", help="write a generated task as a RISE dataset")
+    q.add_argument("task", metavar="TASK")
+    q.add_argument("folder", metavar="DIR")
+    q.add_argument("--seed", type=int, default=0, metavar="S")
+    q.add_argument("--size", action="append", default=[], metavar="KEY=VALUE")
+    q.add_argument("--max-states", type=int, default=200, metavar="N", help="states explored breadth-first (default 200)")
+    q.add_argument("--no-depth", action="store_true", help="write RGB images only (no depth or segmentation arrays)")
+    q.add_argument("--overwrite", action="store_true", help="replace an earlier export in DIR")
+    q = rsub.add_parser("check", help="validate a RISE dataset folder and list every problem")
+    q.add_argument("folder", metavar="DIR")
 
     p = sub.add_parser("compile", help="write the K-translation of a problem's initial belief as classical PDDL")
     p.add_argument("domain", metavar="DOMAIN")
@@ -215,6 +230,32 @@ class _Console:
         pass
 
 
+def _rise(args) -> int:
+    from bklva.envs.rise import export_rise, validate_rise
+
+    if args.rise_command == "check":
+        problems = validate_rise(args.folder)
+        for msg in problems:
+            _print_err(msg)
+        if problems:
+            _print_err(f"bklva: {len(problems)} problem(s) in {args.folder}")
+            return EXIT_ERROR
+        print(f"{args.folder}: a valid RISE dataset")
+        return EXIT_OK
+    from bklva.evaluation.episode import run_task
+
+    sizes = _parse_sizes(args.size)
+    if args.max_states < 1:
+        raise BklvaError("--max-states must be at least 1")
+    # The agent's own run is always part of the export, so the same agent can replay it.
+    r = run_task(args.task, seed=args.seed, sizes=sizes, compute_optimal=False)
+    path = export_rise(args.task, args.folder, seed=args.seed, sizes=sizes, max_states=args.max_states,
+                       trajectories=[[s.action for s in r.episode.steps]], depth=not args.no_depth,
+                       overwrite=args.overwrite)
+    print(f"wrote {path}")
+    return EXIT_OK
+
+
 def _run_task(args) -> int:
     import json
 
@@ -223,6 +264,12 @@ def _run_task(args) -> int:
     from bklva.perception.oracle import NoiseModel
     from bklva.tasks import task_spec
 
+    if args.task is None and args.rise is None:
+        raise BklvaError("name a task (see 'bklva tasks') or give --rise DIR")
+    if args.rise is not None and args.task is None:
+        from bklva.envs.rise import load_rise
+
+        args.task = load_rise(args.rise).task
     spec = task_spec(args.task)
     for name in ("noise_wrong", "noise_abstain"):
         v = getattr(args, name)
@@ -236,7 +283,7 @@ def _run_task(args) -> int:
     r = run_task(args.task, seed=args.seed, sizes=sizes,
                  noise=NoiseModel(args.noise_wrong, args.noise_abstain, args.seed),
                  max_steps=args.max_steps or DEFAULT_MAX_STEPS, render=not args.no_render, out_dir=args.out,
-                 observer=None if args.quiet else _Console())
+                 observer=None if args.quiet else _Console(), rise=args.rise)
     opt = "?" if r.optimal is None else str(r.optimal)
     print(f"{'success' if r.success else 'FAILURE'}: {r.reason}; steps {r.executed}, optimal {opt}, SPL {r.spl:.2f}, "
           f"planner calls {r.planner_calls} ({r.planning_seconds:.2f} s), wall {r.wall_seconds:.2f} s")
@@ -265,6 +312,8 @@ def main(argv: list[str] | None = None) -> int:
             return _tasks(args)
         if args.command == "run":
             return _run_task(args)
+        if args.command == "rise":
+            return _rise(args)
     except BklvaError as exc:
         _print_err(f"bklva: error: {exc}")
         return EXIT_ERROR

@@ -68,11 +68,35 @@ class _Entry:
     uids: tuple[tuple[int, str], ...]  # (PyBullet body id, segmentation label)
 
 
+def _import_pybullet():
+    """Import pybullet without letting its C-level banner ("pybullet build time: ...") reach stdout.
+
+    bklva's stdout is a table or a step log that users pipe into other tools; the banner
+    is printed by C code, so it must be silenced at the file-descriptor level.
+    """
+    import sys
+
+    if "pybullet" in sys.modules:
+        return sys.modules["pybullet"]
+    import os
+
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 1)
+            import pybullet
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+    return pybullet
+
+
 class Renderer:
     """Render scenes in a private PyBullet DIRECT client; ``close()`` (or ``with``) disconnects."""
 
     def __init__(self, width: int = 320, height: int = 240, fov_deg: float = 60.0):
-        import pybullet
+        pybullet = _import_pybullet()
 
         self.width = int(width)
         self.height = int(height)

@@ -43,10 +43,29 @@ def run_task(
     planner: FastDownwardConfig | None = None,
     compute_optimal: bool = True,
     perceiver=None,
+    rise=None,
 ) -> EpisodeResult:
-    """Run the bklva agent on ``task``; ``out_dir`` records the episode as it runs."""
+    """Run the bklva agent on ``task``; ``out_dir`` records the episode as it runs.
+
+    With ``rise`` (a RISE dataset folder) the agent runs on the dataset instead of a
+    generated scene; ``task`` is then the dataset's task, and the optimum is computed
+    only for datasets exported from a generated task (they record its seed and sizes).
+    """
+    env = None
+    goal = None
+    if rise is not None:
+        from bklva.envs.rise import RiseEnv
+
+        env = RiseEnv(rise)
+        ds = env.dataset
+        task = task or ds.task
+        goal = ds.goal()
+        if ds.seed is not None:
+            seed = ds.seed
+        sizes = dict(ds.sizes) or sizes
     spec = task_spec(task)
     params = resolve_sizes(spec, sizes)
+    goal = goal if goal is not None else task_goal(task)
     noise = noise or NoiseModel(seed=seed)
     perceiver = perceiver or OraclePerceiver(noise)
     writer = None
@@ -54,15 +73,17 @@ def run_task(
         writer = EpisodeWriter(out_dir, {
             "task": task, "seed": seed, "sizes": params, "goal_text": spec.goal_text, "goal": spec.goal_pddl,
             "perceiver": type(perceiver).__name__, "noise": {"wrong": noise.wrong, "abstain": noise.abstain},
-            "max_steps": max_steps,
+            "max_steps": max_steps, "environment": f"rise:{rise}" if rise is not None else "generated",
         }, images=render)
-    env = RobotEnv(task, params, EnvConfig(render=render))
-    agent = RobotAgent(task_goal(task), perceiver, FastDownward(planner), RobotAgentConfig(max_steps=max_steps))
+    if env is None:
+        env = RobotEnv(task, params, EnvConfig(render=render))
+    agent = RobotAgent(goal, perceiver, FastDownward(planner), RobotAgentConfig(max_steps=max_steps))
     try:
         episode = agent.run(env, seed=seed, recorder=Tee(writer, observer))
     finally:
         env.close()
-    optimal = optimal_length(make_world(task, seed, params)) if compute_optimal else None
+    generated = rise is None or env.dataset.seed is not None
+    optimal = optimal_length(make_world(task, seed, params)) if compute_optimal and generated else None
     result = EpisodeResult(task, seed, params, episode.success, episode.reason, episode.executed, optimal,
                            spl(episode.success, optimal, episode.executed), episode.planner_calls,
                            round(episode.planning_seconds, 4), round(episode.wall_seconds, 4), episode.replans[1:], episode)
