@@ -13,12 +13,13 @@ Belief update policy:
 
 * the robot's own state (gripper, what it holds and reaches) is taken from the
   observation as a whole;
-* an answer from the perceiver sets the atom's value; unknown answers change nothing,
-  so a known value never reverts to unknown by observation;
-* an answer that contradicts a known value replaces it (the newest observation wins:
-  the robot's own action may have changed the world, or the earlier answer was wrong)
-  and is recorded as a contradiction in the episode;
-* action effects update the belief as the K-translation models them.
+* an answer from the perceiver is a vote for the atom's value; the value is the majority
+  of the votes since an action last changed the atom (a tie keeps the value held). Unknown
+  answers change nothing, so a known value never reverts to unknown by observation;
+* an answer that disagrees with a known value is recorded as a contradiction in the
+  episode, whether it overturns the value or is outvoted;
+* action effects update the belief as the K-translation models them, and clear the
+  votes of the atoms they change.
 """
 
 from __future__ import annotations
@@ -57,6 +58,8 @@ class RobotBelief:
     objects: tuple[BeliefObject, ...]
     known_true: frozenset[Atom]
     known_false: frozenset[Atom]
+    # Perceiver answers (true, false) per atom since an action last changed it.
+    votes: tuple[tuple[Atom, int, int], ...] = ()
 
     def object(self, name: str) -> BeliefObject | None:
         for o in self.objects:
@@ -138,6 +141,7 @@ class RobotEpisode:
 class RobotAgentConfig:
     max_steps: int = DEFAULT_MAX_STEPS
     max_planner_calls: int = 400
+    look_again: int = 3  # times to re-ask the perceiver about one observation when no plan exists
 
 
 class EpisodeObserver(Protocol):
@@ -215,16 +219,27 @@ class RobotAgent:
         questions = self._questions(visible, types, obs)
         answers = self.perceiver.evaluate(obs, questions)
         contradictions = []
+        votes = {a: (t, f) for a, t, f in belief.votes}
         for ans in answers:
             if ans.value is None:
                 continue
             atom = ans.atom
+            t, f = votes.get(atom, (0, 0))
+            t, f = (t + 1, f) if ans.value else (t, f + 1)
+            votes[atom] = (t, f)
             old = True if atom in kt else False if atom in kf else None
-            if old is not None and old != ans.value:
-                contradictions.append(f"{atom}: was {str(old).lower()}, observed {str(ans.value).lower()}")
-            (kt if ans.value else kf).add(atom)
-            (kf if ans.value else kt).discard(atom)
-        return RobotBelief(tuple(objects), frozenset(kt), frozenset(kf)), answers, new, contradictions, visible
+            # The majority of the answers since the last modelled change decides; a tie keeps
+            # what the belief held. Without noise every answer agrees, and this is plain update.
+            new_value = True if t > f else False if f > t else (ans.value if old is None else old)
+            if old is not None and old != new_value:
+                contradictions.append(f"{atom}: was {str(old).lower()}, now observed {str(new_value).lower()} ({t} yes, {f} no)")
+            elif old is not None and old != ans.value:
+                contradictions.append(f"{atom}: observed {str(ans.value).lower()}, kept {str(old).lower()} ({t} yes, {f} no)")
+            (kt if new_value else kf).add(atom)
+            (kf if new_value else kt).discard(atom)
+        _one_place(kt, kf, votes, contradictions)
+        return (RobotBelief(tuple(objects), frozenset(kt), frozenset(kf), tuple((a, t, f) for a, (t, f) in sorted(votes.items()))),
+                answers, new, contradictions, visible)
 
     def _questions(self, visible: list[str], types: dict[str, str], obs: Observation) -> list[Atom]:
         names = sorted(set(visible) | {ROBOT})
@@ -273,6 +288,7 @@ class RobotAgent:
         plan: list | None = None
         reason = "initial plan"
         stuck = 0
+        looks = 0
 
         def done(success: bool, why: str) -> RobotEpisode:
             ep = RobotEpisode(success, why, tuple(steps), calls, planning, time.perf_counter() - start,
@@ -294,7 +310,16 @@ class RobotAgent:
                 planning += result.seconds
                 replans.append(reason)
                 if plan is None:
+                    if looks < self.config.look_again:
+                        # No plan may be a perception error (a wrong "blocked", say): ask the
+                        # perceiver about the same observation again before giving up.
+                        looks += 1
+                        belief, _, new, contradictions, _ = self.update(belief, obs, len(steps))
+                        reason = (f"no plan ({result.status.value}); asked the perceiver again"
+                                  + (f", {len(contradictions)} answer(s) changed" if contradictions else ""))
+                        continue
                     return done(False, f"stuck: no plan from the current belief ({result.status.value})")
+                looks = 0
                 plan = [o for o in plan if o.executes]
                 if not plan:
                     return done(False, "stuck: the plan holds no executable action but the goal is not known")
@@ -319,7 +344,9 @@ class RobotAgent:
                 return done(False, f"illegal transition: {info.reason}")
             before = belief
             progressed = LiteralBelief((), belief.known_true, belief.known_false, ()).progress(action)
-            belief = replace(belief, known_true=progressed.known_true, known_false=progressed.known_false)
+            changed = (belief.known_true ^ progressed.known_true) | (belief.known_false ^ progressed.known_false)
+            belief = replace(belief, known_true=progressed.known_true, known_false=progressed.known_false,
+                             votes=tuple(v for v in belief.votes if v[0] not in changed))
             belief, answers, new, contradictions, visible = self.update(belief, obs, len(steps) + 1)
             replan = None
             sensed_value = None
@@ -349,6 +376,29 @@ class RobotAgent:
                 recorder.step(rec, obs, belief)
             if replan is not None:
                 plan, reason = None, replan
+
+
+LOCATION = ("on", "inside")  # a movable stands on, or lies inside, one thing at a time
+
+
+def _one_place(kt: set, kf: set, votes: dict, contradictions: list) -> None:
+    """Keep one believed place per movable: the best-supported one, the others become false."""
+    places: dict[str, list[Atom]] = {}
+    for a in kt:
+        if a.pred in LOCATION:
+            places.setdefault(a.args[0], []).append(a)
+    for m, atoms in places.items():
+        if len(atoms) < 2:
+            continue
+        # An atom with no votes was set by an action's modelled effect: it outweighs one
+        # answer against it, not two.
+        margin = {a: (votes[a][0] - votes[a][1]) if a in votes else 1.5 for a in atoms}
+        keep = max(sorted(atoms), key=lambda a: margin[a])
+        for a in atoms:
+            if a != keep:
+                kt.discard(a)
+                kf.add(a)
+                contradictions.append(f"{a}: {m} is already believed at {keep}; set false")
 
 
 def _predicates_read(domain, goal: Formula) -> frozenset[str]:

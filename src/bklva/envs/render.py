@@ -76,7 +76,7 @@ def _import_pybullet():
     """
     import sys
 
-    if "pybullet" in sys.modules:
+    if sys.modules.get("pybullet") is not None:
         return sys.modules["pybullet"]
     import os
 

@@ -42,7 +42,9 @@ PREDICATES: dict[str, PredicateInfo] = {
                       "Otherwise, answer no."),
         PredicateInfo("notinsideanycontainer", "visual",
                       "This predicate is true if the object is not inside any container. If it is inside something, answer no."),
-        PredicateInfo("inhandviewfromtop", "visual",
+        # Where the hand camera is, the robot knows from its own arm; the prompt is kept for
+        # perceivers that are asked anyway.
+        PredicateInfo("inhandviewfromtop", "robot",
                       "Answer yes if the robot's camera is positioned above the movable object to see into it (e.g., "
                       "looking inside a cup). If unsure or the view is angled, answer no."),
         PredicateInfo("containerempty", "sensed",
