@@ -46,6 +46,10 @@ class PlannerError(BklvaError):
     """The classical planner could not be run or crashed."""
 
 
+class ModelError(BklvaError):
+    """A foundation-model server could not be reached, refused us, or kept failing."""
+
+
 class ExecutionError(BklvaError):
     """An action could not be executed in the environment."""
 
