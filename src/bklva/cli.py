@@ -36,6 +36,27 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", metavar="FILE", help="write every run, with its executed actions, to FILE as it finishes")
 
 
+def _add_model_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", metavar="NAME", help="model name on the OpenAI-compatible server (e.g. gpt-4o)")
+    p.add_argument("--base-url", metavar="URL", help="server URL (default $OPENAI_BASE_URL, else OpenAI's)")
+    p.add_argument("--samples", type=int, default=3, metavar="K", help="VLM samples per question, majority vote (default 3)")
+    p.add_argument("--no-images", action="store_true", help="do not send images (text-only models)")
+    p.add_argument("--model-timeout", type=float, default=60.0, metavar="SEC", help="seconds per model request (default 60)")
+    p.add_argument("--cache-dir", metavar="DIR", help="model call cache (default $BKLVA_CACHE or ~/.cache/bklva/models)")
+
+
+def _model(args):
+    from bklva.models.client import OpenAIChat
+    from bklva.models.types import ModelConfig
+
+    if not args.model:
+        raise BklvaError("this needs a model: --model NAME (and --base-url URL for a local server)")
+    if args.model_timeout <= 0:
+        raise BklvaError("--model-timeout must be positive")
+    return OpenAIChat(ModelConfig(model=args.model, base_url=args.base_url, timeout=args.model_timeout,
+                                  cache_dir=args.cache_dir))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="bklva", description="Belief-space planning: reach goals in worlds the agent cannot fully see."
@@ -67,6 +88,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="FILE", help="write the episode summary to FILE")
     p.add_argument("--no-render", action="store_true", help="skip the images (visibility from the scene alone)")
     p.add_argument("--quiet", action="store_true", help="print only the final summary")
+    p.add_argument("--perceiver", choices=("oracle", "vlm"), default="oracle",
+                   help="oracle: what the views truly show (with --noise-*); vlm: a vision-language model")
+    p.add_argument("--goal-text", metavar="TEXT", help="translate this goal with the model instead of the task's formal goal")
+    _add_model_options(p)
+
+    p = sub.add_parser("goal", help="translate a goal stated in words into a domain-valid formula")
+    p.add_argument("text", metavar="TEXT")
+    p.add_argument("--task", required=True, metavar="TASK", help="the task whose domain and objects the goal is about")
+    p.add_argument("--attempts", type=int, default=3, metavar="N", help="tries before giving up (default 3)")
+    _add_model_options(p)
 
     p = sub.add_parser("rise", help="RISE datasets: export a generated task, or check a folder")
     rsub = p.add_subparsers(dest="rise_command", metavar="ACTION")
@@ -230,6 +261,25 @@ class _Console:
         pass
 
 
+def _goal(args) -> int:
+    from bklva.language.goal import GoalTranslationError, translate_goal
+    from bklva.tasks import task_spec
+
+    task_spec(args.task)
+    if args.attempts < 1:
+        raise BklvaError("--attempts must be at least 1")
+    model = _model(args)
+    try:
+        t = translate_goal(args.text, args.task, model, max_attempts=args.attempts)
+    except GoalTranslationError as exc:
+        _print_err(f"bklva: no valid goal: {exc.message}")
+        return EXIT_UNSOLVED
+    print(t.pddl)
+    if t.errors:
+        _print_err(f"bklva: valid after {t.attempts} attempts; rejected: " + "; ".join(t.errors))
+    return EXIT_OK
+
+
 def _rise(args) -> int:
     from bklva.envs.rise import export_rise, validate_rise
 
@@ -278,15 +328,41 @@ def _run_task(args) -> int:
     if args.max_steps is not None and args.max_steps < 1:
         raise BklvaError("--max-steps must be at least 1")
     sizes = _parse_sizes(args.size)
+    perceiver = None
+    goal = None
+    model = None
+    if args.perceiver == "vlm" or args.goal_text:
+        model = _model(args)
+    if args.perceiver == "vlm":
+        from bklva.perception.vlm import VLMConfig, VLMPerceiver
+
+        if args.samples < 1:
+            raise BklvaError("--samples must be at least 1")
+        perceiver = VLMPerceiver(model, config=VLMConfig(samples=args.samples, send_images=not args.no_images))
+    if args.goal_text:
+        from bklva.language.goal import GoalTranslationError, translate_goal
+
+        try:
+            t = translate_goal(args.goal_text, args.task, model)
+        except GoalTranslationError as exc:
+            raise BklvaError(f"no valid goal from --goal-text: {exc.message}") from None
+        goal = t.formula
+        if not args.quiet:
+            print(f"goal from text: {t.pddl}", flush=True)
     if not args.quiet:
-        print(f"{spec.name} (seed {args.seed}): {spec.goal_text}", flush=True)
+        print(f"{spec.name} (seed {args.seed}): {args.goal_text or spec.goal_text}", flush=True)
     r = run_task(args.task, seed=args.seed, sizes=sizes,
                  noise=NoiseModel(args.noise_wrong, args.noise_abstain, args.seed),
                  max_steps=args.max_steps or DEFAULT_MAX_STEPS, render=not args.no_render, out_dir=args.out,
-                 observer=None if args.quiet else _Console(), rise=args.rise)
+                 observer=None if args.quiet else _Console(), rise=args.rise, perceiver=perceiver, goal=goal,
+                 goal_text=args.goal_text)
     opt = "?" if r.optimal is None else str(r.optimal)
     print(f"{'success' if r.success else 'FAILURE'}: {r.reason}; steps {r.executed}, optimal {opt}, SPL {r.spl:.2f}, "
           f"planner calls {r.planner_calls} ({r.planning_seconds:.2f} s), wall {r.wall_seconds:.2f} s")
+    if model is not None:
+        a = model.accounting
+        print(f"model calls {a.calls}, cache hits {a.cache_hits}, tokens in {a.input_tokens} out {a.output_tokens}, "
+              f"latency {a.latency:.1f} s")
     if args.out:
         print(f"episode recorded in {args.out}")
     if args.json:
@@ -314,6 +390,8 @@ def main(argv: list[str] | None = None) -> int:
             return _run_task(args)
         if args.command == "rise":
             return _rise(args)
+        if args.command == "goal":
+            return _goal(args)
     except BklvaError as exc:
         _print_err(f"bklva: error: {exc}")
         return EXIT_ERROR

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from bklva.errors import BklvaError
 from bklva.agent.robot import DEFAULT_MAX_STEPS, RobotAgent, RobotAgentConfig, RobotEpisode
 from bklva.envs.robot import EnvConfig, RobotEnv
 from bklva.evaluation.metrics import optimal_length, spl
@@ -44,6 +45,8 @@ def run_task(
     compute_optimal: bool = True,
     perceiver=None,
     rise=None,
+    goal=None,
+    goal_text: str | None = None,
 ) -> EpisodeResult:
     """Run the bklva agent on ``task``; ``out_dir`` records the episode as it runs.
 
@@ -52,14 +55,14 @@ def run_task(
     only for datasets exported from a generated task (they record its seed and sizes).
     """
     env = None
-    goal = None
+    given_goal = goal
     if rise is not None:
         from bklva.envs.rise import RiseEnv
 
         env = RiseEnv(rise)
         ds = env.dataset
         task = task or ds.task
-        goal = ds.goal()
+        goal = given_goal or ds.goal()
         if ds.seed is not None:
             seed = ds.seed
         sizes = dict(ds.sizes) or sizes
@@ -74,21 +77,37 @@ def run_task(
             "task": task, "seed": seed, "sizes": params, "goal_text": spec.goal_text, "goal": spec.goal_pddl,
             "perceiver": type(perceiver).__name__, "noise": {"wrong": noise.wrong, "abstain": noise.abstain},
             "max_steps": max_steps, "environment": f"rise:{rise}" if rise is not None else "generated",
+            "goal_translated_from": goal_text, "goal_formula": None if given_goal is None else str(given_goal),
         }, images=render)
     if env is None:
         env = RobotEnv(task, params, EnvConfig(render=render))
     agent = RobotAgent(goal, perceiver, FastDownward(planner), RobotAgentConfig(max_steps=max_steps))
     try:
         episode = agent.run(env, seed=seed, recorder=Tee(writer, observer))
+        # The agent's word is not enough: the task's own goal must hold in the hidden world
+        # (a noisy perceiver, or a goal translated wrongly, can make the agent stop early).
+        try:
+            in_world = env.goal_reached()
+        except BklvaError:
+            in_world = True  # a dataset that states no goal of its own cannot be checked
     finally:
         env.close()
+    success, reason = episode.success, episode.reason
+    if success and not in_world:
+        success, reason = False, "the agent believes the goal holds, but the task's goal does not hold in the world"
     generated = rise is None or env.dataset.seed is not None
     optimal = optimal_length(make_world(task, seed, params)) if compute_optimal and generated else None
-    result = EpisodeResult(task, seed, params, episode.success, episode.reason, episode.executed, optimal,
-                           spl(episode.success, optimal, episode.executed), episode.planner_calls,
+    result = EpisodeResult(task, seed, params, success, reason, episode.executed, optimal,
+                           spl(success, optimal, episode.executed), episode.planner_calls,
                            round(episode.planning_seconds, 4), round(episode.wall_seconds, 4), episode.replans[1:], episode)
     if writer is not None:
-        writer.summary(summary_dict(result))
+        doc = summary_dict(result)
+        accounting = getattr(perceiver, "accounting", None)
+        if accounting is not None:
+            doc["model_calls"] = accounting.as_dict()
+        if getattr(perceiver, "log", None):
+            doc["model_log"] = perceiver.log[-200:]
+        writer.summary(doc)
     return result
 
 

@@ -1,0 +1,203 @@
+"""A vision-language model as the perceiver: batched predicate questions over the step's images.
+
+One request per step (and per sample) asks every (predicate, objects) question over
+the objects in view, with all of the step's camera images attached as base64 data
+URLs, in the prompt of the paper's appendix. Answers are numbered lines ending in
+``[Yes]`` or ``[No]`` with a one-line explanation. Parsing never raises: a reply with
+the wrong number of lines or an unreadable line is asked again (a bounded number of
+times), and what is still unreadable is unknown. ``samples`` replies are drawn and
+each question's answer is the majority; a tie is unknown.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from bklva.envs.base import Observation
+from bklva.errors import ModelError
+from bklva.models.types import Accounting, ChatModel
+from bklva.pddl.model import Atom
+from bklva.perception.base import Answer, Detection
+
+PROMPT_HEAD = """Your goal is to answer questions related to object relationships in the
+given image(s) from the cameras of a robot. Each question is independent
+while all questions rely on the same set of images at a certain moment.
+
+We will use the following predicate-style descriptions to ask questions:
+    Inside(object1, container)
+    Blocking(object1, object2)
+    On(object, surface)
+
+You should respond 'Yes' or 'No' but never 'Unknown'.
+
+Here are VLM predicates we have, note that they are defined
+over typed variables. Example: (<predicate-name> <obj1-variable>:<obj1-type> ...)
+
+VLM Predicates (separated by line or newline character):
+{vlm_predicates}
+
+Examples (separated by line or newline character):
+Do these predicates hold in the following images?
+1. Inside(apple:object, bowl:container)
+2. On(apple:object, table:surface)
+3. Blocking(apple:object, orange:object)
+
+Answer with explanation and Yes/No for each question. Keep each explanation
+and answer in a single line, with no empty lines between responses:
+1. I can see the apple is clearly contained within the bowl's interior. [Yes]
+2. The apple appears to be floating above the table, not making contact. [No]
+3. The apple is positioned directly in front of the orange, preventing access. [Yes]
+
+Actual questions (separated by line or newline character):
+Do these predicates hold in the following images?
+{question}
+
+Answer with explanation and Yes/No for each question. Keep each explanation and
+answer in a single line, with no empty lines between responses:"""
+
+_LINE = re.compile(r"^\s*(\d+)\s*[.):]\s*(.*?)\s*\[\s*(yes|no)\s*\]\s*\.?\s*$", re.I)
+
+# Display names of the domain's (lowercase) predicates, as the appendix writes them.
+DISPLAY = {
+    "on": "On", "inside": "Inside", "blocking": "Blocking", "notblocked": "NotBlocked",
+    "notinsideanycontainer": "NotInsideAnyContainer", "inhandviewfromtop": "InHandViewFromTop",
+    "containerempty": "ContainerEmpty",
+}
+
+
+@dataclass(frozen=True)
+class VLMConfig:
+    samples: int = 3  # the reference implementation's majority of three
+    temperature: float = 0.7  # for samples beyond the first; the first is greedy
+    max_tokens: int = 1024
+    parse_retries: int = 2
+    send_images: bool = True  # False for text-only models (the answers are then guesses)
+    max_questions: int = 60  # per request; more are split into several requests
+
+
+def image_data_url(rgb: np.ndarray) -> str:
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.asarray(rgb, dtype=np.uint8)).save(buf, format="PNG")
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def question_text(atom: Atom, types: dict[str, str]) -> str:
+    name = DISPLAY.get(atom.pred, atom.pred)
+    return f"{name}(" + ", ".join(f"{a}:{types.get(a, 'object')}" for a in atom.args) + ")"
+
+
+def parse_answers(text: str, n: int) -> tuple[list[tuple[bool | None, str]], bool]:
+    """Per question (value, explanation) and whether the reply had exactly ``n`` numbered answers."""
+    found: dict[int, tuple[bool, str]] = {}
+    count = 0
+    for line in (text or "").splitlines():
+        if not line.strip():
+            continue
+        m = _LINE.match(line)
+        if not m:
+            continue
+        count += 1
+        k = int(m.group(1))
+        if 1 <= k <= n and k not in found:
+            found[k] = (m.group(3).lower() == "yes", m.group(2).strip())
+    out = [found.get(k, (None, "no readable answer")) for k in range(1, n + 1)]
+    return out, count == n and len(found) == n
+
+
+class VLMPerceiver:
+    """Predicate answers from a VLM; detections from a pointer (or the views' masks)."""
+
+    def __init__(self, model: ChatModel, *, types: dict[str, str] | None = None, prompts: dict[str, str] | None = None,
+                 config: VLMConfig | None = None, detector=None):
+        from bklva.perception.oracle import OraclePerceiver
+        from bklva.tasks.predicates import PREDICATES
+
+        self.model = model
+        self.config = config or VLMConfig()
+        self.prompts = prompts or {n: p.prompt for n, p in PREDICATES.items() if p.prompt}
+        self.types = dict(types or {})
+        # Without a pointing model, objects come from the rendered segmentation masks.
+        self.detector = detector or OraclePerceiver()
+        self.log: list[dict] = []  # per request: questions, replies, parse results (for the episode record)
+
+    @property
+    def accounting(self) -> Accounting:
+        return self.model.accounting
+
+    def detect(self, observation: Observation) -> tuple[Detection, ...]:
+        found = self.detector.detect(observation)
+        for d in found:
+            self.types[d.name] = d.type
+        return found
+
+    def _predicate_lines(self, atoms: Sequence[Atom]) -> str:
+        from bklva.tasks import robot_domain
+
+        domain = robot_domain()
+        lines = []
+        for pred in sorted({a.pred for a in atoms}):
+            argtypes = domain.predicates.get(pred, ())
+            sig = ", ".join(f"?{chr(97 + i)}:{t}" for i, t in enumerate(argtypes))
+            lines.append(f"{DISPLAY.get(pred, pred)}({sig}): {self.prompts.get(pred, '')}")
+        return "\n".join(lines)
+
+    def evaluate(self, observation: Observation, questions: Sequence[Atom]) -> tuple[Answer, ...]:
+        questions = list(questions)
+        if not questions:
+            return ()
+        images = [image_data_url(c.rgb) for c in observation.cameras] if self.config.send_images else []
+        results: list[Answer] = []
+        step = self.config.max_questions
+        for start in range(0, len(questions), step):
+            results.extend(self._evaluate_batch(questions[start:start + step], images))
+        return tuple(results)
+
+    def _evaluate_batch(self, batch: list[Atom], images: list[str]) -> list[Answer]:
+        qtext = "\n".join(f"{i}. {question_text(a, self.types)}" for i, a in enumerate(batch, 1))
+        prompt = PROMPT_HEAD.format(vlm_predicates=self._predicate_lines(batch), question=qtext)
+        content: list[dict] = [{"type": "text", "text": prompt}]
+        content += [{"type": "image_url", "image_url": {"url": url}} for url in images]
+        messages = [{"role": "user", "content": content if images else prompt}]
+        votes: list[list[tuple[bool, str]]] = [[] for _ in batch]
+        for sample in range(self.config.samples):
+            parsed = None
+            for attempt in range(self.config.parse_retries + 1):
+                try:
+                    r = self.model.chat(messages, temperature=0.0 if sample == 0 else self.config.temperature,
+                                        max_tokens=self.config.max_tokens,
+                                        sample=sample * (self.config.parse_retries + 1) + attempt)
+                except ModelError as exc:
+                    self.log.append({"questions": len(batch), "sample": sample, "error": exc.message})
+                    parsed = None
+                    break
+                answers, complete = parse_answers(r.text, len(batch))
+                self.log.append({"questions": len(batch), "sample": sample, "attempt": attempt, "complete": complete,
+                                 "cached": r.cached, "reply": r.text[:4000]})
+                parsed = answers
+                if complete:
+                    break
+            if parsed is None:
+                continue
+            for i, (value, why) in enumerate(parsed):
+                if value is not None:
+                    votes[i].append((value, why))
+        out = []
+        for atom, vs in zip(batch, votes):
+            yes = [w for v, w in vs if v]
+            no = [w for v, w in vs if not v]
+            if len(yes) > len(no):
+                out.append(Answer(atom, True, yes[0]))
+            elif len(no) > len(yes):
+                out.append(Answer(atom, False, no[0]))
+            else:
+                why = "no readable answer" if not vs else f"tie: {len(yes)} yes, {len(no)} no"
+                out.append(Answer(atom, None, why))
+        return out
