@@ -93,6 +93,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--goal-text", metavar="TEXT", help="translate this goal with the model instead of the task's formal goal")
     _add_model_options(p)
 
+    p = sub.add_parser("eval", help="run every (task, method, seed, noise) episode; tables and plots")
+    p.add_argument("--tasks", default="cup-pick-place,drawer-cleaning,empty-cup-removal,sort-weight", metavar="T1,T2",
+                   help="comma-separated tasks (default: all four)")
+    p.add_argument("--methods", default="bklva,random", metavar="M1,M2",
+                   help="comma-separated: bklva, random, bklva-vlm, vlm-e2e, caption-llm, label-llm (default bklva,random)")
+    p.add_argument("--seeds", type=int, default=10, metavar="N", help="seeds 0..N-1 (default 10)")
+    p.add_argument("--noise-wrong", default="0", metavar="P,...", help="oracle wrong-answer rates (default 0)")
+    p.add_argument("--workers", type=int, default=2, metavar="W", help="parallel processes (default 2)")
+    p.add_argument("--out", default="eval", metavar="DIR", help="output folder (default ./eval); a rerun resumes it")
+    p.add_argument("--max-steps", type=int, default=200, metavar="N")
+    p.add_argument("--no-render", action="store_true", help="skip images (faster; the VLM methods need images)")
+    p.add_argument("--llm-model", metavar="NAME", help="the planning LLM of the two-model baselines (default: --model)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_model_options(p)
+
     p = sub.add_parser("goal", help="translate a goal stated in words into a domain-valid formula")
     p.add_argument("text", metavar="TEXT")
     p.add_argument("--task", required=True, metavar="TASK", help="the task whose domain and objects the goal is about")
@@ -261,6 +276,26 @@ class _Console:
         pass
 
 
+def _eval(args) -> int:
+    from bklva.evaluation.runner import EvalConfig, run_eval
+
+    def split(text: str) -> tuple[str, ...]:
+        return tuple(x.strip() for x in text.split(",") if x.strip())
+
+    try:
+        noise = tuple(float(x) for x in split(args.noise_wrong))
+    except ValueError:
+        raise BklvaError(f"--noise-wrong expects numbers separated by commas, got {args.noise_wrong!r}") from None
+    cfg = EvalConfig(tasks=split(args.tasks), methods=split(args.methods), seeds=args.seeds, noise_wrong=noise or (0.0,),
+                     workers=args.workers, out=args.out, max_steps=args.max_steps, render=not args.no_render,
+                     model=args.model, llm_model=args.llm_model, base_url=args.base_url, samples=args.samples,
+                     cache_dir=args.cache_dir, model_timeout=args.model_timeout)
+    rows = run_eval(cfg, progress=not args.no_progress)
+    print(open(f"{args.out}/summary.md").read())
+    print(f"{len(rows)} episodes in {args.out}: results.jsonl, results.csv, results.json, summary.md, plots/")
+    return EXIT_OK
+
+
 def _goal(args) -> int:
     from bklva.language.goal import GoalTranslationError, translate_goal
     from bklva.tasks import task_spec
@@ -392,6 +427,8 @@ def main(argv: list[str] | None = None) -> int:
             return _rise(args)
         if args.command == "goal":
             return _goal(args)
+        if args.command == "eval":
+            return _eval(args)
     except BklvaError as exc:
         _print_err(f"bklva: error: {exc}")
         return EXIT_ERROR

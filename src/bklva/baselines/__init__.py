@@ -1,0 +1,1 @@
+"""The paper's baselines: Random and three foundation-model planners, in one episode loop."""

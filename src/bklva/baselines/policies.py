@@ -1,0 +1,323 @@
+"""Baseline policies and the episode loop they share.
+
+A baseline has no belief to know the goal by, so the loop ends its episode as the
+paper's environment does: success as soon as the task's goal holds in the world,
+failure at the step limit, on an illegal transition, or when the policy stops (no
+action, or an unreadable plan). Closed-loop planners are asked again after every step,
+as in the reference implementation, and the first action of each plan is executed.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from bklva.agent.robot import RobotEpisode, StepRecord
+from bklva.baselines.actions import format_action, options_text, parse_plan, type_hierarchy
+from bklva.models.types import ChatModel
+from bklva.perception.vlm import VLMConfig, VLMPerceiver, image_data_url, question_text
+from bklva.tasks import robot_domain
+from bklva.tasks.predicates import PREDICATES
+from bklva.tasks.world import ROBOT
+
+
+@dataclass(frozen=True)
+class _Known:
+    """What a baseline's record shows in place of a belief: the objects it has seen."""
+
+    objects: tuple
+    known_true: frozenset = frozenset()
+    known_false: frozenset = frozenset()
+
+
+@dataclass(frozen=True)
+class _Obj:
+    name: str
+
+
+class Policy:
+    """``reset(obs)`` at the start, ``act()`` for the next ground action (None: stop), ``observe``."""
+
+    name = "policy"
+    stop_reason = "the policy stopped"
+
+    def __init__(self) -> None:
+        self.types: dict[str, str] = {ROBOT: "robot"}
+        self.descriptions: dict[str, str] = {}
+        self.history: list[str] = []
+
+    def reset(self, obs, seed: int) -> None:
+        self.types = {ROBOT: "robot"}
+        self.history = []
+        self._see(obs)
+
+    def _see(self, obs) -> None:
+        for name, (typ, desc) in obs.objects.items():
+            self.types[name] = typ
+            self.descriptions[name] = desc
+
+    def observe(self, action: str, obs) -> None:
+        self.history.append(action)
+        self._see(obs)
+
+    def act(self) -> str | None:
+        raise NotImplementedError
+
+
+class RandomPolicy(Policy):
+    """Uniform over the type-valid grounded actions over the objects seen so far."""
+
+    name = "random"
+
+    def reset(self, obs, seed: int) -> None:
+        super().reset(obs, seed)
+        self.rng = np.random.default_rng(seed)
+
+    def act(self) -> str | None:
+        domain = robot_domain()
+        names = sorted(self.types)
+        choices = []
+        for a in domain.actions:
+            pools = [[n for n in names if domain.is_subtype(self.types[n], t)] for _, t in a.params]
+            choices.extend("(" + " ".join((a.name, *combo)) + ")" for combo in itertools.product(*pools))
+        if not choices:
+            return None
+        return choices[int(self.rng.integers(len(choices)))]
+
+
+LLM_PLANNER = """You are highly skilled in robotic task planning, breaking down intricate and long-term tasks into distinct primitive actions.
+Consider the following skills a robotic agent can perform. Note that each of these skills takes the form of a `ParameterizedOption` and may have both discrete arguments (indicated by the `types` field, referring to objects of particular types),
+as well as continuous arguments (indicated by `params_space` field, which is formatted as `Box([<param1_lower_bound>, <param2_lower_bound>, ...], [<param1_upper_bound>, <param2_upper_bound>, ...], (<number_of_params>,), <datatype_of_all_params>)`).
+
+{options}
+
+Preconditions indicate the properties of the scene that must be true for you to execute an action. The effects are what will happen to the scene when you execute the actions.
+You are only allowed to use the provided skills. It's essential to stick to the format of these basic skills. When creating a plan, replace
+the arguments of each skill with specific items or continuous parameters. You can first describe the provided scene and what it indicates about the provided
+task objects to help you come up with a plan.
+
+Here is a list of objects present in this scene for this task, along with their type (formatted as <object_name>:<type_name>):
+{typed_objects}
+
+And here are the available types (formatted in PDDL style as `<type_name1> <type_name2>... - <parent_type_name>`). You can infer a hierarchy of types via this:
+{type_hierarchy}
+
+Here is the current state of the scene:
+{state_str}
+
+Finally, here is an expression corresponding to the current task goal that must be achieved:
+{goal_str}
+
+Here is the history of actions executed so far (if any):
+{action_history}
+
+Please return a plan that achieves the provided goal from the current state.
+Please provide your output in the following format:
+1. First write "Explanation of scene + your reasoning" followed by your explanation
+2. Then write "Plan:" on a new line
+3. Then write each action on a new line in EXACTLY this format (no numbers, no code blocks, no extra formatting):
+skill_name(object1:type1, object2:type2)[param1, param2]
+
+Do not include any numbers, bullet points, code blocks, or other formatting. Just write the plan exactly as shown above."""
+
+VLM_PLANNER = """You are highly skilled in robotic task planning, breaking down intricate and long-term tasks into distinct primitive actions.
+Consider the following skills a robotic agent can perform. Note that each of these skills takes the form of a `ParameterizedOption` and may have both discrete arguments (indicated by the `types` field, referring to objects of particular types),
+as well as continuous arguments (indicated by `params_space` field, which is formatted as `Box([<param1_lower_bound>, <param2_lower_bound>, ...], [<param1_upper_bound>, <param2_upper_bound>, ...], (<number_of_params>,), <datatype_of_all_params>)`).
+
+{options}
+
+You are only allowed to use the provided skills. It's essential to stick to the format of these basic skills. When creating a plan, replace
+the arguments of each skill with specific items or continuous parameters. You can first describe the provided scene and what it indicates about the provided
+task objects to help you come up with a plan.
+
+Here is a list of objects present in this scene for this task, along with their type (formatted as <object_name>: <type_name>):
+{typed_objects}
+
+And here are the available types (formatted in PDDL style as `<type_name1> <type_name2>... - <parent_type_name>`). You can infer a hierarchy of types via this:
+{type_hierarchy}
+
+Finally, here is an expression corresponding to the current task goal that must be achieved:
+{goal_str}
+
+Here is the history of actions executed so far (if any):
+{action_history}
+
+Please return a plan that achieves the provided goal from an initial state depicted by the image(s) below.
+IMPORTANT: You must follow this EXACT format (including exact spacing and newlines):
+
+Explanation of scene + your reasoning
+<your explanation here>
+
+Plan:
+<action1>
+<action2>
+...
+
+Each action must be in this exact format with no extra spaces or formatting:
+skill_name(object1:type1, object2:type2)[param1, param2]
+
+CRITICAL:
+- Do not add any numbers, bullet points, asterisks, or code blocks
+- Do not add any extra newlines between actions
+- Write "Plan:" exactly like that, with the colon and one newline after
+- Each action must be on its own line with no extra formatting"""
+
+CAPTION = ("Describe what the robot's camera images show, for someone planning the robot's next actions: every object, "
+           "where it is (on or inside what), which drawers are open, what the robot holds, and anything you can see "
+           "inside containers. Use the object names {names}. One short paragraph.")
+
+
+class _ModelPolicy(Policy):
+    def __init__(self, goal_text: str, goal_pddl: str, *, history_images: int = 2):
+        super().__init__()
+        self.goal_str = f"{goal_text}\n{goal_pddl}"
+        self.history_images = history_images
+        self.frames: list[list[str]] = []
+        self.stop_reason = "the model gave no plan"
+        self.replies: list[dict] = []
+
+    def reset(self, obs, seed: int) -> None:
+        super().reset(obs, seed)
+        self.frames = [[image_data_url(c.rgb) for c in obs.cameras]]
+        self.obs = obs
+
+    def observe(self, action: str, obs) -> None:
+        super().observe(action, obs)
+        self.frames.append([image_data_url(c.rgb) for c in obs.cameras])
+        self.obs = obs
+
+    def _common(self) -> dict:
+        return {
+            "options": options_text(),
+            "typed_objects": "\n".join(f"{n}:{t}" for n, t in sorted(self.types.items())),
+            "type_hierarchy": type_hierarchy(),
+            "goal_str": self.goal_str,
+            "action_history": "\n".join(format_action(a, self.types) for a in self.history) or "(none)",
+        }
+
+    def _first_action(self, reply: str) -> str | None:
+        plan = parse_plan(reply, self.types)
+        self.replies.append({"step": len(self.history), "reply": reply[:4000], "parsed": list(plan.actions),
+                             "error": plan.error})
+        if plan.actions:
+            return plan.actions[0]
+        self.stop_reason = f"no usable plan: {plan.error or 'the plan is empty'}"
+        return None
+
+
+class VLMEndToEnd(_ModelPolicy):
+    """Images and the action history in, an action list out."""
+
+    name = "vlm-e2e"
+
+    def __init__(self, vlm: ChatModel, goal_text: str, goal_pddl: str, **kw):
+        super().__init__(goal_text, goal_pddl, **kw)
+        self.vlm = vlm
+
+    def act(self) -> str | None:
+        prompt = VLM_PLANNER.format(**self._common())
+        images = [u for frame in self.frames[-(self.history_images + 1):] for u in frame]
+        content = [{"type": "text", "text": prompt}] + [{"type": "image_url", "image_url": {"url": u}} for u in images]
+        return self._first_action(self.vlm.chat([{"role": "user", "content": content}]).text)
+
+
+class CaptionLLM(_ModelPolicy):
+    """A caption of every observation so far goes to an LLM that plans."""
+
+    name = "caption-llm"
+
+    def __init__(self, vlm: ChatModel, llm: ChatModel, goal_text: str, goal_pddl: str, **kw):
+        super().__init__(goal_text, goal_pddl, **kw)
+        self.vlm, self.llm = vlm, llm
+        self.captions: list[str] = []
+
+    def reset(self, obs, seed: int) -> None:
+        super().reset(obs, seed)
+        self.captions = [self._caption()]
+
+    def observe(self, action: str, obs) -> None:
+        super().observe(action, obs)
+        self.captions.append(self._caption())
+
+    def _caption(self) -> str:
+        text = CAPTION.format(names=", ".join(sorted(self.types)))
+        content = [{"type": "text", "text": text}] + [{"type": "image_url", "image_url": {"url": u}} for u in self.frames[-1]]
+        return self.vlm.chat([{"role": "user", "content": content}]).text.strip()
+
+    def act(self) -> str | None:
+        state = "\n".join(f"after step {i}: {c}" for i, c in enumerate(self.captions))
+        prompt = LLM_PLANNER.format(state_str=state, **self._common())
+        return self._first_action(self.llm.chat([{"role": "user", "content": prompt}]).text)
+
+
+class LabelLLM(_ModelPolicy):
+    """VLM-labelled predicates (no uncertainty: what is not labelled true is left out) go to an LLM that plans."""
+
+    name = "label-llm"
+
+    def __init__(self, vlm: ChatModel, llm: ChatModel, goal_text: str, goal_pddl: str, *, samples: int = 1, **kw):
+        super().__init__(goal_text, goal_pddl, **kw)
+        self.llm = llm
+        self.labeller = VLMPerceiver(vlm, config=VLMConfig(samples=samples))
+
+    def act(self) -> str | None:
+        domain = robot_domain()
+        names = sorted(set(self.obs.objects) | {ROBOT})
+        questions = []
+        for pred, info in PREDICATES.items():
+            if info.kind in ("visual", "sensed"):
+                pools = [[n for n in names if domain.is_subtype(self.types[n], t)] for t in domain.predicates[pred]]
+                questions.extend(Atom(pred, c) for c in itertools.product(*pools))
+        self.labeller.types.update(self.types)
+        answers = self.labeller.evaluate(self.obs, questions)
+        true = [question_text(a.atom, self.types) for a in answers if a.value]
+        true += [question_text(a, self.types) for a in sorted(self.obs.facts)]
+        prompt = LLM_PLANNER.format(state_str="\n".join(true) or "(nothing labelled true)", **self._common())
+        return self._first_action(self.llm.chat([{"role": "user", "content": prompt}]).text)
+
+
+from bklva.pddl.model import Atom  # noqa: E402  (after the prompts, which are long)
+
+
+def run_policy(policy: Policy, env, *, seed: int, max_steps: int, recorder=None) -> RobotEpisode:
+    """One baseline episode; ``env.goal_reached()`` is the evaluation's check, never shown to the policy."""
+    start = time.perf_counter()
+    obs = env.reset(seed=seed)
+    policy.reset(obs, seed)
+    known = lambda: _Known(tuple(_Obj(n) for n in sorted(policy.types) if n != ROBOT))  # noqa: E731
+    initial = {"visible": sorted(obs.objects), "objects": [{"name": n, "type": t} for n, t in sorted(policy.types.items())],
+               "known_true": [], "known_false": [], "answers": []}
+    if recorder:
+        recorder.start(initial, obs, known())
+    steps: list[StepRecord] = []
+
+    def done(success: bool, why: str) -> RobotEpisode:
+        ep = RobotEpisode(success, why, tuple(steps), 0, 0.0, time.perf_counter() - start, (), initial)
+        if recorder:
+            recorder.end(ep)
+        return ep
+
+    while True:
+        if env.goal_reached():
+            return done(True, "the task's goal holds in the world")
+        if len(steps) >= max_steps:
+            return done(False, f"step limit ({max_steps}) reached")
+        t0 = time.perf_counter()
+        action = policy.act()
+        if action is None:
+            return done(False, f"stuck: {policy.stop_reason}")
+        seen = set(policy.types)
+        obs, info = env.step(action)
+        if info.legal:
+            policy.observe(action, obs)
+        new = tuple(sorted(set(policy.types) - seen))
+        rec = StepRecord(len(steps) + 1, action, info.legal, None, str(obs.sensed) if obs.sensed else None, None,
+                         tuple(sorted(obs.objects)), (), new, (), (), (), (), None, (action,), time.perf_counter() - t0)
+        steps.append(rec)
+        if recorder:
+            recorder.step(rec, obs, known())
+        if not info.legal:
+            return done(False, f"illegal transition: {info.reason}")
