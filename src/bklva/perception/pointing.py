@@ -127,3 +127,51 @@ class MolmoPointer:
                     out.append(Detection(f"{typ}@{frame.name}{k}", typ, label,
                                          None if pos is None else tuple(round(float(x), 3) for x in pos)))
         return tuple(out)
+
+
+class TransformersMolmo:
+    """Molmo in-process through ``transformers`` (optional extra ``molmo``), as a ChatModel.
+
+    Weights are read from ``model_path`` on disk only (``local_files_only``): nothing is
+    downloaded at run time. Only what ``MolmoPointer`` sends is supported: one user turn
+    with a text part and one image.
+    """
+
+    def __init__(self, model_path: str, *, max_new_tokens: int = 200):
+        try:
+            import torch  # noqa: F401
+            from transformers import AutoModelForCausalLM, AutoProcessor
+        except ImportError:
+            raise BklvaError("in-process Molmo needs the 'molmo' extra: pip install 'bklva[molmo]'") from None
+        from bklva.models.types import Accounting
+
+        self.processor = AutoProcessor.from_pretrained(model_path, trust_remote_code=True, local_files_only=True)
+        self.model = AutoModelForCausalLM.from_pretrained(model_path, trust_remote_code=True, local_files_only=True)
+        self.max_new_tokens = max_new_tokens
+        self.accounting = Accounting()
+
+    def chat(self, messages, *, temperature=None, max_tokens=None, json_schema=None, sample=0):
+        import base64
+        import io
+        import time
+
+        from PIL import Image
+        from transformers import GenerationConfig
+
+        from bklva.models.types import ChatResult
+
+        parts = messages[-1]["content"]
+        text = next(p["text"] for p in parts if p["type"] == "text")
+        url = next(p["image_url"]["url"] for p in parts if p["type"] == "image_url")
+        image = Image.open(io.BytesIO(base64.b64decode(url.split(",", 1)[1]))).convert("RGB")
+        start = time.perf_counter()
+        inputs = self.processor.process(images=[image], text=text)
+        inputs = {k: v.unsqueeze(0) for k, v in inputs.items()}
+        out = self.model.generate_from_batch(
+            inputs, GenerationConfig(max_new_tokens=max_tokens or self.max_new_tokens, stop_strings="<|endoftext|>"),
+            tokenizer=self.processor.tokenizer)
+        n_in = inputs["input_ids"].size(1)
+        reply = self.processor.tokenizer.decode(out[0, n_in:], skip_special_tokens=True)
+        r = ChatResult(reply, False, n_in, int(out.size(1) - n_in), time.perf_counter() - start)
+        self.accounting.add(r)
+        return r
