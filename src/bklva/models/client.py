@@ -1,0 +1,351 @@
+"""A ChatModel over any OpenAI-compatible chat-completions server, with retries, a disk cache
+and accounting. The API key never reaches a log, an exception, the cache or a repr."""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import contextlib
+import copy
+import hashlib
+import json
+import logging
+import os
+import random
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any, Self
+
+from bklva.errors import ModelError
+from bklva.models.types import Accounting, ChatResult, ModelConfig
+
+log = logging.getLogger("bklva.models")
+
+# Sent to a local server that wants no key: the openai client refuses an empty one.
+PLACEHOLDER_KEY = "sk-no-key-required"
+CACHE_VERSION = 1  # bump when the cache key or file layout changes
+
+# Structured-output attempts, most to least precise; the second is llama.cpp's dialect.
+_MODES = ("json_schema", "json_object_schema", "json_object", "text")
+_MODE_KIND = {"json_schema": "json_schema", "json_object_schema": "json_object",
+              "json_object": "json_object", "text": "text"}
+
+
+class _FormatRejected(Exception):
+    """The server refused the response_format we sent; try the next mode."""
+
+
+def default_cache_dir() -> Path:
+    env = os.environ.get("BKLVA_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "bklva" / "models"
+
+
+def _hash_image_url(url: str) -> str:
+    """A data URL becomes the SHA-256 of its decoded bytes; other URLs stay as they are."""
+    if not url.startswith("data:"):
+        return url
+    _, _, payload = url.partition(",")
+    try:
+        raw = base64.b64decode(payload, validate=False)
+    except (binascii.Error, ValueError):
+        raw = payload.encode()
+    return "sha256:" + hashlib.sha256(raw).hexdigest()
+
+
+def normalise_messages(messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """A copy of ``messages`` with every image data URL replaced by the hash of its bytes,
+    so cache keys and cache files stay small and do not depend on base64 formatting."""
+    out = copy.deepcopy(messages)
+    for m in out:
+        content = m.get("content")
+        if not isinstance(content, list):
+            continue
+        for part in content:
+            if not isinstance(part, dict) or part.get("type") != "image_url":
+                continue
+            img = part.get("image_url")
+            if isinstance(img, dict) and isinstance(img.get("url"), str):
+                img["url"] = _hash_image_url(img["url"])
+            elif isinstance(img, str):
+                part["image_url"] = _hash_image_url(img)
+    return out
+
+
+def _schema_prompt(schema: dict[str, Any]) -> dict[str, Any]:
+    return {"role": "system",
+            "content": "Reply with only a JSON object, no other text, that matches this JSON Schema:\n"
+                       + json.dumps(schema, sort_keys=True)}
+
+
+class OpenAIChat:
+    """``ChatModel`` for OpenAI and OpenAI-compatible servers (llama.cpp, vLLM, ...).
+
+    ``use_cache=False`` skips the disk cache entirely (neither read nor written)."""
+
+    def __init__(self, config: ModelConfig, *, use_cache: bool = True):
+        try:
+            import openai
+        except ImportError:
+            raise ModelError("the 'openai' package is not installed: pip install 'bklva[llm]'") from None
+        if config.concurrency < 1:
+            raise ModelError(f"concurrency must be at least 1, got {config.concurrency}")
+        if config.max_retries < 0:
+            raise ModelError(f"max_retries must be 0 or more, got {config.max_retries}")
+        key = config.api_key or os.environ.get("OPENAI_API_KEY") or None
+        base_url = config.base_url or os.environ.get("OPENAI_BASE_URL") or None
+        if not key and not base_url:
+            raise ModelError("no API key: set OPENAI_API_KEY or pass --base-url for a local server")
+        self.config = config
+        self.accounting = Accounting()
+        self._openai = openai
+        # Kept only to scrub it from server-provided error text, never printed.
+        self.__secret = key or PLACEHOLDER_KEY
+        self._client = openai.OpenAI(base_url=base_url, api_key=self.__secret,
+                                     timeout=config.timeout, max_retries=0)
+        self.base_url = str(self._client.base_url).rstrip("/")
+        self.cache_dir = Path(config.cache_dir) if config.cache_dir else default_cache_dir()
+        self.use_cache = use_cache
+        self._sem = threading.BoundedSemaphore(config.concurrency)
+        self._lock = threading.Lock()  # guards accounting and the remembered structured mode
+        self._first_mode = 0  # index into _MODES: modes below it were rejected by this server
+
+    def __repr__(self) -> str:
+        return f"OpenAIChat(model={self.config.model!r}, base_url={self.base_url!r})"
+
+    def close(self) -> None:
+        self._client.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- the ChatModel method -------------------------------------------------------------
+
+    def chat(self, messages: list[dict[str, Any]], *, temperature: float | None = None,
+             max_tokens: int | None = None, json_schema: dict[str, Any] | None = None,
+             sample: int = 0) -> ChatResult:
+        """One chat completion; see ``bklva.models.types.ChatModel.chat``."""
+        temperature = self.config.temperature if temperature is None else temperature
+        max_tokens = self.config.max_tokens if max_tokens is None else max_tokens
+        fields = self._key_fields(messages, temperature, max_tokens, json_schema, sample)
+        key = _digest(fields)
+        if self.use_cache:
+            hit = self._cache_read(key)
+            if hit is not None:
+                log.debug("cache hit %s (%s)", key[:12], self.config.model)
+                with self._lock:
+                    self.accounting.add(hit)
+                return hit
+        try:
+            result = self._complete(messages, temperature, max_tokens, json_schema)
+        except ModelError:
+            with self._lock:
+                self.accounting.failures += 1
+            raise
+        with self._lock:
+            self.accounting.add(result)
+        if self.use_cache:
+            self._cache_write(key, fields, result)
+        return result
+
+    # -- cache ----------------------------------------------------------------------------
+
+    def _key_fields(self, messages: list[dict[str, Any]], temperature: float, max_tokens: int,
+                    json_schema: dict[str, Any] | None, sample: int) -> dict[str, Any]:
+        return {"v": CACHE_VERSION, "model": self.config.model, "base_url": self.base_url,
+                "messages": normalise_messages(messages), "temperature": temperature,
+                "max_tokens": max_tokens, "json_schema": json_schema, "sample": sample}
+
+    def cache_key(self, messages: list[dict[str, Any]], *, temperature: float, max_tokens: int,
+                  json_schema: dict[str, Any] | None = None, sample: int = 0) -> str:
+        """The SHA-256 naming this call's cache file (the key is never part of it)."""
+        return _digest(self._key_fields(messages, temperature, max_tokens, json_schema, sample))
+
+    def cache_path(self, key: str) -> Path:
+        # Two-letter fan-out keeps directories small over long evaluations.
+        return self.cache_dir / key[:2] / f"{key}.json"
+
+    def _cache_read(self, key: str) -> ChatResult | None:
+        path = self.cache_path(key)
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+            r = data["result"]
+            return ChatResult(text=str(r["text"]), cached=True, input_tokens=int(r["input_tokens"]),
+                              output_tokens=int(r["output_tokens"]), latency=0.0,
+                              finish_reason=r.get("finish_reason"), structured=r.get("structured"))
+        except FileNotFoundError:
+            return None
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            # A half-written or hand-edited file: treat as a miss; the next write replaces it.
+            log.debug("ignoring unreadable cache file %s: %s", path, type(e).__name__)
+            return None
+
+    def _cache_write(self, key: str, fields: dict[str, Any], result: ChatResult) -> None:
+        path = self.cache_path(key)
+        record = {"key": key, "request": fields,
+                  "result": {"text": result.text, "input_tokens": result.input_tokens,
+                             "output_tokens": result.output_tokens, "latency": result.latency,
+                             "finish_reason": result.finish_reason, "structured": result.structured},
+                  "created": time.time()}
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
+            try:
+                with os.fdopen(fd, "w", encoding="utf-8") as f:
+                    json.dump(record, f, ensure_ascii=False, indent=1)
+                os.replace(tmp, path)  # readers see the old file or the new one, never half
+            except BaseException:
+                with contextlib.suppress(OSError):
+                    os.unlink(tmp)
+                raise
+        except OSError as e:
+            # A read-only or full disk must not lose a paid-for answer: return it uncached.
+            log.debug("could not write cache file %s: %s", path, e)
+
+    # -- requests -------------------------------------------------------------------------
+
+    def _complete(self, messages: list[dict[str, Any]], temperature: float, max_tokens: int,
+                  json_schema: dict[str, Any] | None) -> ChatResult:
+        start = time.monotonic()
+        if json_schema is None:
+            completion = self._send(messages, temperature, max_tokens, None, None)
+            return self._result(completion, time.monotonic() - start, None)
+        with self._lock:
+            i = self._first_mode
+        while True:
+            mode = _MODES[i]
+            try:
+                completion = self._send(messages, temperature, max_tokens, json_schema, mode)
+                return self._result(completion, time.monotonic() - start, _MODE_KIND[mode])
+            except _FormatRejected as e:
+                log.debug("server %s rejected response_format %s: %s", self.base_url, mode, e)
+                i += 1
+                with self._lock:
+                    self._first_mode = max(self._first_mode, i)  # remembered for this client
+
+    def _request(self, messages: list[dict[str, Any]], temperature: float, max_tokens: int,
+                 schema: dict[str, Any] | None, mode: str | None) -> dict[str, Any]:
+        kw: dict[str, Any] = {"model": self.config.model, "messages": messages,
+                              "temperature": temperature, "max_tokens": max_tokens}
+        if schema is None or mode is None:
+            return kw
+        if mode == "json_schema":
+            kw["response_format"] = {"type": "json_schema",
+                                     "json_schema": {"name": "answer", "schema": schema, "strict": True}}
+            return kw
+        # JSON mode needs the schema in the prompt (OpenAI also demands the word "JSON" there).
+        kw["messages"] = [_schema_prompt(schema), *messages]
+        if mode == "json_object_schema":
+            kw["response_format"] = {"type": "json_object", "schema": schema}
+        elif mode == "json_object":
+            kw["response_format"] = {"type": "json_object"}
+        return kw
+
+    def _send(self, messages: list[dict[str, Any]], temperature: float, max_tokens: int,
+              schema: dict[str, Any] | None, mode: str | None) -> Any:
+        oa = self._openai
+        kw = self._request(messages, temperature, max_tokens, schema, mode)
+        attempts = self.config.max_retries + 1
+        for attempt in range(attempts):
+            log.debug("request %s model=%s attempt=%d/%d response_format=%s", self.base_url,
+                      self.config.model, attempt + 1, attempts, mode or "none")
+            last = attempt + 1 == attempts
+            # Errors are built inside ``except`` and raised after it, so they carry no
+            # __context__: the openai exception may quote a key the server echoed back.
+            failure: Exception | None = None
+            retry_after: float | None = None
+            try:
+                with self._sem:
+                    return self._client.chat.completions.create(**kw)
+            except oa.APIConnectionError as e:  # includes APITimeoutError
+                why = "timed out" if isinstance(e, oa.APITimeoutError) else "connection failed"
+                if last:
+                    failure = ModelError(f"cannot reach the model server at {self.base_url} "
+                                         f"after {attempts} attempt(s): {why}")
+            except oa.APIStatusError as e:
+                status, detail = e.status_code, self._detail(e)
+                why = f"HTTP {status}"
+                if mode and mode != "text" and status in (400, 422, 500) and _mentions_format(detail):
+                    failure = _FormatRejected(f"HTTP {status}: {detail}")
+                elif status != 429 and status < 500:
+                    failure = ModelError(f"model server at {self.base_url} answered HTTP {status}: {detail}")
+                elif last:
+                    failure = ModelError(f"model server at {self.base_url} kept failing: HTTP {status} "
+                                         f"after {attempts} attempt(s): {detail}")
+                else:
+                    retry_after = _retry_after(e)
+            except (oa.APIError, ValueError) as e:
+                # An unparseable body (the client raises JSONDecodeError) will not improve by retrying.
+                failure = ModelError(f"model server at {self.base_url} sent a response that could not "
+                                     f"be read: {self._scrub(str(e))[:300]}")
+            if failure is not None:
+                raise failure
+            delay = self.config.backoff * (2 ** attempt) * random.uniform(1.0, 1.25)
+            if retry_after is not None:
+                delay = max(delay, min(retry_after, 60.0))  # honour the server, within reason
+            with self._lock:
+                self.accounting.retries += 1
+            log.debug("retrying %s in %.2fs after %s", self.base_url, delay, why)
+            time.sleep(delay)  # outside the semaphore, so other threads keep going
+        raise AssertionError("unreachable")  # the last attempt returns or raises
+
+    def _result(self, completion: Any, latency: float, structured: str | None) -> ChatResult:
+        choices = getattr(completion, "choices", None)
+        if not choices:
+            # The openai client hands back a bare string when the body is not JSON.
+            shown = self._scrub(repr(completion))[:200]
+            raise ModelError(f"model server at {self.base_url} sent a malformed chat completion "
+                             f"(no choices): {shown}")
+        choice = choices[0]
+        msg = getattr(choice, "message", None)
+        refusal = getattr(msg, "refusal", None)
+        if refusal:
+            text, finish = str(refusal), "refusal"
+        else:
+            text, finish = str(getattr(msg, "content", None) or ""), getattr(choice, "finish_reason", None)
+        usage = getattr(completion, "usage", None)
+        return ChatResult(text=text, cached=False,
+                          input_tokens=int(getattr(usage, "prompt_tokens", 0) or 0),
+                          output_tokens=int(getattr(usage, "completion_tokens", 0) or 0),
+                          latency=latency, finish_reason=finish, structured=structured)
+
+    # -- redaction ------------------------------------------------------------------------
+
+    def _scrub(self, text: str) -> str:
+        """Servers sometimes echo the key in an error message (OpenAI's 401 does, masked)."""
+        secret = self.__secret
+        if secret and secret != PLACEHOLDER_KEY:
+            text = text.replace(secret, "[redacted]")
+        return text
+
+    def _detail(self, e: Any) -> str:
+        body = getattr(e, "body", None)
+        msg = None
+        if isinstance(body, dict):
+            err = body.get("error", body)
+            msg = err.get("message") if isinstance(err, dict) else err
+        text = str(msg) if msg else str(getattr(e, "message", "") or e)
+        return self._scrub(" ".join(text.split()))[:500]
+
+
+def _digest(fields: dict[str, Any]) -> str:
+    blob = json.dumps(fields, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _mentions_format(detail: str) -> bool:
+    d = detail.lower()
+    return any(w in d for w in ("response_format", "json_schema", "json_object"))
+
+
+def _retry_after(e: Any) -> float | None:
+    try:
+        value = e.response.headers.get("retry-after")
+        return float(value) if value is not None else None
+    except (AttributeError, TypeError, ValueError):
+        return None
+
