@@ -69,10 +69,11 @@ class _Entry:
 
 
 def _import_pybullet():
-    """Import pybullet without letting its C-level banner ("pybullet build time: ...") reach stdout.
+    """Import pybullet without letting its C-level banner ("pybullet build time: ...") through.
 
-    bklva's stdout is a table or a step log that users pipe into other tools; the banner
-    is printed by C code, so it must be silenced at the file-descriptor level.
+    bklva's output is a table or a step log that users read or pipe into other tools, and
+    its errors are one line each; the banner is printed by C code, so it must be silenced
+    at the file-descriptor level.
     """
     import sys
 
@@ -81,14 +82,26 @@ def _import_pybullet():
     import os
 
     sys.stdout.flush()
-    saved = os.dup(1)
+    sys.stderr.flush()
+    saved = {fd: os.dup(fd) for fd in (1, 2)}
     try:
         with open(os.devnull, "wb") as null:
-            os.dup2(null.fileno(), 1)
+            for fd in saved:
+                os.dup2(null.fileno(), fd)
             import pybullet
+
+            # When the streams are files or pipes, C stdio may hold the banner in a buffer;
+            # flush it into /dev/null now, or it would come out later, at exit.
+            try:
+                import ctypes
+
+                ctypes.CDLL(None).fflush(None)
+            except (OSError, AttributeError):
+                pass
     finally:
-        os.dup2(saved, 1)
-        os.close(saved)
+        for fd, copy in saved.items():
+            os.dup2(copy, fd)
+            os.close(copy)
     return pybullet
 
 
