@@ -54,6 +54,18 @@ def _colors(rng: np.random.Generator, n: int) -> list[str]:
     return [names[order[i % len(names)]] for i in range(n)]
 
 
+def _some_true(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Each of ``n`` flags true with probability 1/2, at least one true.
+
+    An episode where nothing is empty would have its goal hold before any action, and
+    every method, doing nothing, would succeed on it.
+    """
+    flags = rng.random(n) < 0.5
+    if not flags.any():
+        flags[int(rng.integers(n))] = True
+    return flags
+
+
 def _cabinet(objects, anchors, x: float, drawers: int, prefix: str = "drawer") -> list[str]:
     height = 0.2 * drawers + 0.1
     objects.append(WorldObject("cabinet1", "surface", "wooden cabinet", "cabinet", (0.6, 0.5, height), WOOD))
@@ -113,7 +125,7 @@ def _build_empty_cup_removal(spec, rng, p):
     objects.append(WorldObject("bin1", "receptacle", "grey bin", "bin", (0.45, 0.45, 0.4), GREY))
     anchors["bin1"] = (1.2 * p["tables"], 1.0, 0.0)
     atoms = {A("handempty", ROBOT)}
-    empty = rng.random(p["cups"]) < 0.5
+    empty = _some_true(rng, p["cups"])
     for i, color in enumerate(_colors(rng, p["cups"])):
         c = f"cup{i + 1}"
         objects.append(WorldObject(c, "cup", f"{color} cup", "cup", (0.08, 0.08, 0.11), COLORS[color]))
@@ -133,7 +145,7 @@ def _build_sort_weight(spec, rng, p):
     anchors["bin1"] = (-0.75, 1.0, 0.0)  # the other side of the cabinet: all in the first view
     atoms = {A("handempty", ROBOT)} | {A("reachable", ROBOT, d) for d in drawers}
     where = rng.integers(0, len(drawers), size=p["boxes"])
-    empty = rng.random(p["boxes"]) < 0.5
+    empty = _some_true(rng, p["boxes"])
     for i, (color, d) in enumerate(zip(_colors(rng, p["boxes"]), where)):
         b = f"sealedbox{i + 1}"
         objects.append(WorldObject(b, "sealedbox", f"{color} sealed box", "sealedbox", (0.1, 0.1, 0.08), COLORS[color]))

@@ -1,0 +1,161 @@
+"""Reading episode and evaluation records for the report, with file:line errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from bklva.errors import BklvaError
+
+
+def read_jsonl(path: Path) -> list[tuple[int, dict]]:
+    """(line number, object) for every non-blank line; anything but a JSON object is an error."""
+    out = []
+    try:
+        with open(path, encoding="utf-8") as fh:
+            for i, line in enumerate(fh, 1):
+                if not line.strip():
+                    continue
+                try:
+                    doc = json.loads(line)
+                except json.JSONDecodeError as exc:
+                    raise BklvaError(f"not a JSON line: {exc.msg}", path=str(path), line=i) from None
+                if not isinstance(doc, dict):
+                    raise BklvaError(f"expected a JSON object, found {type(doc).__name__}", path=str(path), line=i)
+                out.append((i, doc))
+    except FileNotFoundError:
+        raise BklvaError("no such file", path=str(path)) from None
+    except UnicodeDecodeError:
+        raise BklvaError("not UTF-8 text", path=str(path)) from None
+    except OSError as exc:
+        raise BklvaError(f"cannot read: {exc.strerror}", path=str(path)) from None
+    return out
+
+
+class _Fields:
+    """Typed access to one record line; a field of the wrong shape names the file and line."""
+
+    def __init__(self, doc: dict, path: Path, line: int):
+        self.doc, self.path, self.line = doc, path, line
+
+    def _bad(self, key: str, want: str) -> BklvaError:
+        found = type(self.doc.get(key)).__name__
+        return BklvaError(f"field {key!r} should be {want}, found {found}", path=str(self.path), line=self.line)
+
+    def str(self, key: str, default: str | None = None) -> str | None:
+        v = self.doc.get(key, default)
+        if v is None or isinstance(v, str):
+            return v
+        if isinstance(v, (int, float, bool)):
+            return str(v)
+        raise self._bad(key, "a string")
+
+    def num(self, key: str) -> float | None:
+        v = self.doc.get(key)
+        if v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)):
+            return v
+        raise self._bad(key, "a number")
+
+    def bool(self, key: str) -> bool | None:
+        v = self.doc.get(key)
+        if v is None or isinstance(v, bool):
+            return v
+        raise self._bad(key, "true, false or null")
+
+    def strs(self, key: str) -> list[str]:
+        v = self.doc.get(key) or []
+        if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+            raise self._bad(key, "a list of strings")
+        return v
+
+    def answers(self, key: str = "answers") -> list[tuple[str, bool | None, str]]:
+        v = self.doc.get(key) or []
+        ok = isinstance(v, list) and all(
+            isinstance(a, list) and len(a) == 3 and isinstance(a[0], str) and (a[1] is None or isinstance(a[1], bool))
+            and (a[2] is None or isinstance(a[2], str)) for a in v)
+        if not ok:
+            raise self._bad(key, "a list of [atom, value, explanation]")
+        return [(a[0], a[1], a[2] or "") for a in v]
+
+    def dict(self, key: str) -> dict[str, Any]:
+        v = self.doc.get(key) or {}
+        if not isinstance(v, dict):
+            raise self._bad(key, "an object")
+        return v
+
+
+def load_episode(folder: Path) -> dict:
+    """The episode record as plain, validated data: header, initial, steps, summary."""
+    path = folder / "episode.jsonl"
+    lines = read_jsonl(path)
+    if not lines:
+        raise BklvaError("the episode record is empty", path=str(path))
+    header: dict = {}
+    summary: dict | None = None
+    initial: dict | None = None
+    steps: list[dict] = []
+    for line, doc in lines:
+        f = _Fields(doc, path, line)
+        kind = doc.get("type")
+        if kind == "episode":
+            header = doc
+            f.dict("sizes")
+            f.dict("noise")
+        elif kind == "initial":
+            objects = doc.get("objects") or []
+            if not isinstance(objects, list) or not all(isinstance(o, dict) for o in objects):
+                raise f._bad("objects", "a list of objects")
+            initial = {"visible": f.strs("visible"), "known_true": f.strs("known_true"),
+                       "known_false": f.strs("known_false"), "answers": f.answers(), "images": f.strs("images"),
+                       "objects": [_object(o, path, line) for o in objects]}
+        elif kind == "step":
+            n = doc.get("step")
+            if not isinstance(n, int) or isinstance(n, bool):
+                raise f._bad("step", "an integer")
+            belief = _Fields(f.dict("belief"), path, line)
+            steps.append({
+                "n": n, "line": line, "action": f.str("action", "") or "", "legal": f.bool("legal") is not False,
+                "expected": f.bool("expected"), "sensed": f.str("sensed"), "sensed_value": f.bool("sensed_value"),
+                "visible": f.strs("visible"), "answers": f.answers(), "new_objects": f.strs("new_objects"),
+                "gained_true": f.strs("gained_true"), "gained_false": f.strs("gained_false"), "lost": f.strs("lost"),
+                "contradictions": f.strs("contradictions"), "replan": f.str("replan"), "plan": f.strs("plan"),
+                "seconds": f.num("seconds"), "images": f.strs("images"),
+                "belief": None if "belief" not in doc else {
+                    "objects": belief.strs("objects"), "known_true": belief.strs("known_true"),
+                    "known_false": belief.strs("known_false")},
+            })
+        elif kind == "summary":
+            summary = doc
+            f.strs("replans")
+            f.dict("model_calls")
+            for key in ("executed", "optimal", "spl", "planner_calls", "planning_seconds", "wall_seconds"):
+                f.num(key)
+        # Other line types are left for newer writers; the report shows what it knows.
+    if not header and summary is None and not steps:
+        raise BklvaError("no episode, step or summary line: is this an episode record?", path=str(path))
+    return {"header": header, "initial": initial, "steps": steps, "summary": summary}
+
+
+def _object(o: dict, path: Path, line: int) -> dict:
+    f = _Fields(o, path, line)
+    pos = o.get("position")
+    if pos is not None and not (isinstance(pos, list) and all(isinstance(x, (int, float)) for x in pos)):
+        pos = None  # a pose we cannot read is left out, not fatal
+    return {"name": f.str("name", "?") or "?", "type": f.str("type", "") or "", "description": f.str("description", "") or "",
+            "position": pos, "discovered_at": f.num("discovered_at") or 0}
+
+
+def load_results(folder: Path) -> list[dict]:
+    """The rows of an evaluation's ``results.jsonl``, each with its line number."""
+    path = folder / "results.jsonl"
+    rows = []
+    for line, doc in read_jsonl(path):
+        f = _Fields(doc, path, line)
+        for key in ("spl", "executed", "optimal", "noise_wrong", "seed"):
+            f.num(key)
+        for key in ("task", "method", "reason", "episode_dir"):
+            f.str(key)
+        f.bool("success")
+        rows.append({**doc, "_line": line})
+    return rows
