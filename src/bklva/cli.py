@@ -108,6 +108,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_model_options(p)
 
+    p = sub.add_parser("report", help="turn a recorded episode (or a bklva eval folder) into an HTML page")
+    p.add_argument("folder", metavar="RUN_DIR", help="a folder from 'bklva run --out' or 'bklva eval --out'")
+    p.add_argument("--out", metavar="FILE", help="the page to write (default RUN_DIR/report.html or RUN_DIR/index.html)")
+    p.add_argument("--embed", action="store_true", help="embed the images in the page instead of linking them")
+
     p = sub.add_parser("goal", help="translate a goal stated in words into a domain-valid formula")
     p.add_argument("text", metavar="TEXT")
     p.add_argument("--task", required=True, metavar="TASK", help="the task whose domain and objects the goal is about")
@@ -429,6 +434,11 @@ def main(argv: list[str] | None = None) -> int:
             return _goal(args)
         if args.command == "eval":
             return _eval(args)
+        if args.command == "report":
+            from bklva.report import build_report
+
+            print(f"wrote {build_report(args.folder, args.out, embed=args.embed)}")
+            return EXIT_OK
     except BklvaError as exc:
         _print_err(f"bklva: error: {exc}")
         return EXIT_ERROR

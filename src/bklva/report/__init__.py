@@ -67,11 +67,17 @@ def _environment():
         lstrip_blocks=True,
     )
     env.filters["num"] = _num
-    env.filters["secs"] = lambda v: "–" if v is None else f"{v:.2f} s" if v < 100 else f"{v:.0f} s"
+    env.filters["secs"] = _secs
     env.filters["pct"] = lambda v: "–" if v is None else f"{100 * v:.0f}%"
     env.filters["tf"] = lambda v: "unknown" if v is None else "true" if v else "false"
     env.filters["slug"] = lambda v: re.sub(r"[^a-z0-9]+", "-", str(v).lower()).strip("-")
     return env
+
+
+def _secs(v) -> str:
+    if v is None:
+        return "–"
+    return f"{1000 * v:.0f} ms" if v < 0.1 else f"{v:.2f} s" if v < 100 else f"{v:.0f} s"
 
 
 def _num(v, digits: int = 2) -> str:

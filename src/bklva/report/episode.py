@@ -32,7 +32,7 @@ def image(folder: Path, rel: str, page_dir: Path, embed: bool) -> dict:
     m = _CAMERA.search(rel)
     camera = m.group(1) if m else Path(rel).stem
     path = (folder / rel)
-    inside = os.path.abspath(path).startswith(os.path.abspath(folder) + os.sep)
+    inside = os.path.realpath(path).startswith(os.path.realpath(folder) + os.sep)
     view = {"camera": camera, "rel": rel, "exists": False, "src": "", "full": "", "width": THUMB, "height": None}
     try:
         # Only files inside the record's folder are read, so a record cannot pull in other files.
@@ -145,8 +145,9 @@ def build_view(folder: Path, record: dict, page_dir: Path, embed: bool) -> dict:
             "plan_view": {
                 "new": s["n"] in new_plans, "reasons": gaps.get(s["n"], []), "position": offset + 1,
                 "next": _plan_item(plan_start[offset + 1])[0] if offset + 1 < len(plan_start) else None,
-                "actions": [{"action": a, "expect": e, "state": "done" if i < offset else "now" if i == offset else "todo"}
-                          for i, (a, e) in enumerate(map(_plan_item, plan_start))]},
+                "actions": [{"action": a, "expect": e,
+                             "state": "done" if i < offset else "now" if i == offset else "todo"}
+                            for i, (a, e) in enumerate(map(_plan_item, plan_start))]},
         })
         kt, kf = now_t, now_f
 
@@ -159,12 +160,14 @@ def build_view(folder: Path, record: dict, page_dir: Path, embed: bool) -> dict:
             "answers": _answers(initial["answers"], it, ifa),
             "belief": _belief(it, ifa, {a for a, _, _ in initial["answers"]} - it - ifa, set(), set(), set(), set()),
         }
+    cameras = sorted({im["camera"] for sv in step_views for im in sv["images"]})
     return {
-        "header": _header(header, summary), "summary": _summary(summary), "initial": init_view, "steps": step_views, "objects": objects,
+        "header": _header(header, summary), "summary": _summary(summary), "cameras": cameras,
+        "initial": init_view, "steps": step_views, "objects": objects,
         "goal_pretty": pretty_formula(header.get("goal") or ""),
         "goal_formula_pretty": pretty_formula(header.get("goal_formula") or ""),
         "end_reasons": gaps.get(last + 1, []) if steps else [r for k, v in gaps.items() for r in v if r != "initial plan"],
-        "model_calls": (summary or {}).get("model_calls") or None,
+        "model_calls": _model_calls((summary or {}).get("model_calls")),
         "model_log": _model_log((summary or {}).get("model_log")),
         "index": [{"n": s["n"], "replan": bool(s["replan"]), "sense": bool(s["sensed"]),
                    "mismatch": bool(s["sensed"]) and s["sensed_value"] != s["expected"],
@@ -197,6 +200,14 @@ def _summary(s: dict | None) -> dict | None:
     out = {k: s.get(k) for k in keys}
     out["replans"] = s.get("replans") or []
     return out
+
+
+def _model_calls(mc: dict | None) -> dict | None:
+    if not mc:
+        return None
+    keys = ("calls", "cache_hits", "input_tokens", "output_tokens", "latency_seconds", "retries", "failures")
+    # The known counters first, in a fixed order; anything a newer writer adds follows.
+    return {**{k: mc.get(k) for k in keys}, **{k: v for k, v in mc.items() if k not in keys}}
 
 
 def _model_log(log) -> list[dict]:
@@ -263,6 +274,9 @@ def pretty_formula(text: str, width: int = 88) -> str:
 
     try:
         tree = parse()
-    except IndexError:
-        return text  # unbalanced: show it as written
-    return show(tree, 0) if pos >= len(tokens) else text
+    except (IndexError, RecursionError):
+        return text  # unbalanced or absurdly deep: show it as written
+    try:
+        return show(tree, 0) if pos >= len(tokens) else text
+    except RecursionError:
+        return text

@@ -43,7 +43,7 @@ class _Fields:
         found = type(self.doc.get(key)).__name__
         return BklvaError(f"field {key!r} should be {want}, found {found}", path=str(self.path), line=self.line)
 
-    def str(self, key: str, default: str | None = None) -> str | None:
+    def text(self, key: str, default: str | None = None) -> str | None:
         v = self.doc.get(key, default)
         if v is None or isinstance(v, str):
             return v
@@ -51,19 +51,19 @@ class _Fields:
             return str(v)
         raise self._bad(key, "a string")
 
-    def num(self, key: str) -> float | None:
+    def number(self, key: str) -> float | None:
         v = self.doc.get(key)
         if v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)):
             return v
         raise self._bad(key, "a number")
 
-    def bool(self, key: str) -> bool | None:
+    def flag(self, key: str) -> bool | None:
         v = self.doc.get(key)
         if v is None or isinstance(v, bool):
             return v
         raise self._bad(key, "true, false or null")
 
-    def strs(self, key: str) -> list[str]:
+    def strings(self, key: str) -> list[str]:
         v = self.doc.get(key) or []
         if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
             raise self._bad(key, "a list of strings")
@@ -78,7 +78,7 @@ class _Fields:
             raise self._bad(key, "a list of [atom, value, explanation]")
         return [(a[0], a[1], a[2] or "") for a in v]
 
-    def dict(self, key: str) -> dict[str, Any]:
+    def obj(self, key: str) -> dict[str, Any]:
         v = self.doc.get(key) or {}
         if not isinstance(v, dict):
             raise self._bad(key, "an object")
@@ -100,37 +100,37 @@ def load_episode(folder: Path) -> dict:
         kind = doc.get("type")
         if kind == "episode":
             header = doc
-            f.dict("sizes")
-            f.dict("noise")
+            f.obj("sizes")
+            f.obj("noise")
         elif kind == "initial":
             objects = doc.get("objects") or []
             if not isinstance(objects, list) or not all(isinstance(o, dict) for o in objects):
                 raise f._bad("objects", "a list of objects")
-            initial = {"visible": f.strs("visible"), "known_true": f.strs("known_true"),
-                       "known_false": f.strs("known_false"), "answers": f.answers(), "images": f.strs("images"),
+            initial = {"visible": f.strings("visible"), "known_true": f.strings("known_true"),
+                       "known_false": f.strings("known_false"), "answers": f.answers(), "images": f.strings("images"),
                        "objects": [_object(o, path, line) for o in objects]}
         elif kind == "step":
             n = doc.get("step")
             if not isinstance(n, int) or isinstance(n, bool):
                 raise f._bad("step", "an integer")
-            belief = _Fields(f.dict("belief"), path, line)
+            belief = _Fields(f.obj("belief"), path, line)
             steps.append({
-                "n": n, "line": line, "action": f.str("action", "") or "", "legal": f.bool("legal") is not False,
-                "expected": f.bool("expected"), "sensed": f.str("sensed"), "sensed_value": f.bool("sensed_value"),
-                "visible": f.strs("visible"), "answers": f.answers(), "new_objects": f.strs("new_objects"),
-                "gained_true": f.strs("gained_true"), "gained_false": f.strs("gained_false"), "lost": f.strs("lost"),
-                "contradictions": f.strs("contradictions"), "replan": f.str("replan"), "plan": f.strs("plan"),
-                "seconds": f.num("seconds"), "images": f.strs("images"),
+                "n": n, "line": line, "action": f.text("action", "") or "", "legal": f.flag("legal") is not False,
+                "expected": f.flag("expected"), "sensed": f.text("sensed"), "sensed_value": f.flag("sensed_value"),
+                "visible": f.strings("visible"), "answers": f.answers(), "new_objects": f.strings("new_objects"),
+                "gained_true": f.strings("gained_true"), "gained_false": f.strings("gained_false"), "lost": f.strings("lost"),
+                "contradictions": f.strings("contradictions"), "replan": f.text("replan"), "plan": f.strings("plan"),
+                "seconds": f.number("seconds"), "images": f.strings("images"),
                 "belief": None if "belief" not in doc else {
-                    "objects": belief.strs("objects"), "known_true": belief.strs("known_true"),
-                    "known_false": belief.strs("known_false")},
+                    "objects": belief.strings("objects"), "known_true": belief.strings("known_true"),
+                    "known_false": belief.strings("known_false")},
             })
         elif kind == "summary":
             summary = doc
-            f.strs("replans")
-            f.dict("model_calls")
+            f.strings("replans")
+            f.obj("model_calls")
             for key in ("executed", "optimal", "spl", "planner_calls", "planning_seconds", "wall_seconds"):
-                f.num(key)
+                f.number(key)
         # Other line types are left for newer writers; the report shows what it knows.
     if not header and summary is None and not steps:
         raise BklvaError("no episode, step or summary line: is this an episode record?", path=str(path))
@@ -142,8 +142,8 @@ def _object(o: dict, path: Path, line: int) -> dict:
     pos = o.get("position")
     if pos is not None and not (isinstance(pos, list) and all(isinstance(x, (int, float)) for x in pos)):
         pos = None  # a pose we cannot read is left out, not fatal
-    return {"name": f.str("name", "?") or "?", "type": f.str("type", "") or "", "description": f.str("description", "") or "",
-            "position": pos, "discovered_at": f.num("discovered_at") or 0}
+    return {"name": f.text("name", "?") or "?", "type": f.text("type", "") or "", "description": f.text("description", "") or "",
+            "position": pos, "discovered_at": f.number("discovered_at") or 0}
 
 
 def load_results(folder: Path) -> list[dict]:
@@ -153,9 +153,10 @@ def load_results(folder: Path) -> list[dict]:
     for line, doc in read_jsonl(path):
         f = _Fields(doc, path, line)
         for key in ("spl", "executed", "optimal", "noise_wrong", "seed"):
-            f.num(key)
+            f.number(key)
         for key in ("task", "method", "reason", "episode_dir"):
-            f.str(key)
-        f.bool("success")
-        rows.append({**doc, "_line": line})
+            f.text(key)
+        f.flag("success")
+        keys = ("task", "method", "seed", "noise_wrong", "success", "spl", "executed", "optimal", "reason", "episode_dir")
+        rows.append({**{k: None for k in keys}, **doc, "_line": line})
     return rows
