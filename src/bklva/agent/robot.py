@@ -60,6 +60,8 @@ class RobotBelief:
     known_false: frozenset[Atom]
     # Perceiver answers (true, false) per atom since an action last changed it.
     votes: tuple[tuple[Atom, int, int], ...] = ()
+    # Drawers some object has been believed to lie in.
+    holders: frozenset[str] = frozenset()
 
     def object(self, name: str) -> BeliefObject | None:
         for o in self.objects:
@@ -238,7 +240,16 @@ class RobotAgent:
             (kt if new_value else kf).add(atom)
             (kf if new_value else kt).discard(atom)
         _one_place(kt, kf, votes, contradictions)
-        return (RobotBelief(tuple(objects), frozenset(kt), frozenset(kf), tuple((a, t, f) for a, (t, f) in sorted(votes.items()))),
+        holders = set(belief.holders) | {a.args[1] for a in kt if a.pred == "inside"}
+        # A drawer known not to be empty, in which no object was ever seen, still hides what it
+        # holds: its emptiness counts as unknown, so the agent looks again instead of declaring
+        # a goal over objects it has never seen.
+        for a in list(kf):
+            if a.pred == "containerempty" and types.get(a.args[0]) == "drawer" and a.args[0] not in holders:
+                kf.discard(a)
+                contradictions.append(f"{a}: not empty, but nothing seen inside it yet; looking again")
+        return (RobotBelief(tuple(objects), frozenset(kt), frozenset(kf), tuple((a, t, f) for a, (t, f) in sorted(votes.items())),
+                            frozenset(holders)),
                 answers, new, contradictions, visible)
 
     def _questions(self, visible: list[str], types: dict[str, str], obs: Observation) -> list[Atom]:

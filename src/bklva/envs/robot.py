@@ -32,9 +32,15 @@ _VIEW_OF = {
 
 
 def next_view(action: GroundAction, view: Viewpoint) -> Viewpoint:
-    """Where the robot looks after ``action``: moves turn its eyes, other actions do not."""
+    """Where the robot looks after ``action``: moves turn its eyes; handling a drawer puts the
+    hand camera on it (so what an opened drawer holds comes into view); other actions leave it."""
     mode = _VIEW_OF.get(action.schema)
+    if mode is None and action.schema in _DRAWER_ACTIONS:
+        return Viewpoint("hand", action.args[-1])
     return view if mode is None else Viewpoint(mode, action.args[-1])
+
+
+_DRAWER_ACTIONS = ("opendrawer", "closedrawer", "observedrawercontent")
 
 
 @dataclass(frozen=True)

@@ -66,18 +66,26 @@ def _some_true(rng: np.random.Generator, n: int) -> np.ndarray:
     return flags
 
 
-def _cabinet(objects, anchors, x: float, drawers: int, prefix: str = "drawer") -> list[str]:
-    height = 0.2 * drawers + 0.1
-    objects.append(WorldObject("cabinet1", "surface", "wooden cabinet", "cabinet", (0.6, 0.5, height), WOOD))
-    anchors["cabinet1"] = (x, 1.0, 0.0)
+DRAWERS_PER_CABINET = 4  # taller cabinets would put drawers above the robot's cameras
+
+
+def _cabinet(objects, anchors, x: float, drawers: int, prefix: str = "drawer") -> tuple[list[str], float]:
+    """Cabinets of up to four drawers side by side from ``x``; returns the drawers and the last cabinet's x."""
     names = []
-    for i in range(drawers):
-        name = f"{prefix}{i + 1}"
-        objects.append(WorldObject(name, "drawer", f"drawer {i + 1} of the cabinet (from the bottom)", "drawer",
-                                   (0.5, 0.45, 0.15), (0.7, 0.52, 0.32)))
-        anchors[name] = (x, 1.0, 0.05 + 0.2 * i)
-        names.append(name)
-    return names
+    n_cabinets = max(1, -(-drawers // DRAWERS_PER_CABINET))
+    for c in range(n_cabinets):
+        cx = x + 0.8 * c
+        in_this = min(DRAWERS_PER_CABINET, drawers - c * DRAWERS_PER_CABINET)
+        cab = f"cabinet{c + 1}"
+        objects.append(WorldObject(cab, "surface", "wooden cabinet", "cabinet", (0.6, 0.5, 0.2 * in_this + 0.1), WOOD))
+        anchors[cab] = (cx, 1.0, 0.0)
+        for i in range(in_this):
+            name = f"{prefix}{len(names) + 1}"
+            objects.append(WorldObject(name, "drawer", f"drawer {i + 1} (from the bottom) of cabinet {c + 1}", "drawer",
+                                       (0.5, 0.45, 0.15), (0.7, 0.52, 0.32)))
+            anchors[name] = (cx, 1.0, 0.05 + 0.2 * i)
+            names.append(name)
+    return names, x + 0.8 * (n_cabinets - 1)
 
 
 def _build_cup_pick_place(spec, rng, p):
@@ -98,9 +106,9 @@ def _build_cup_pick_place(spec, rng, p):
 def _build_drawer_cleaning(spec, rng, p):
     objects: list[WorldObject] = []
     anchors = {}
-    drawers = _cabinet(objects, anchors, 0.0, p["drawers"])
+    drawers, last = _cabinet(objects, anchors, 0.0, p["drawers"])
     objects.append(WorldObject("box1", "receptacle", "cardboard box", "box", (0.5, 0.4, 0.3), (0.76, 0.6, 0.42)))
-    anchors["box1"] = (0.9, 1.0, 0.0)
+    anchors["box1"] = (last + 0.9, 1.0, 0.0)
     atoms = {A("handempty", ROBOT), A("reachable", ROBOT, "box1")}
     atoms |= {A("reachable", ROBOT, d) for d in drawers}
     where = rng.integers(0, len(drawers), size=p["objects"])
@@ -110,20 +118,22 @@ def _build_drawer_cleaning(spec, rng, p):
         atoms.add(A("inside", b, drawers[int(d)]))
     full = {a.args[1] for a in atoms if a.pred == "inside"}
     atoms |= {A("containerempty", d) for d in drawers if d not in full}
-    return objects, atoms, anchors, Viewpoint("body", "cabinet1")
+    return objects, atoms, anchors, Viewpoint("body", None)
 
 
 def _build_empty_cup_removal(spec, rng, p):
     objects: list[WorldObject] = []
     anchors = {}
     tables = []
+    # Tables grow with the cups they carry (0.15 m a cup), so that no cup hides another.
+    width = max(0.8, 0.15 * -(-p["cups"] // p["tables"]))
     for t in range(p["tables"]):
         name = f"table{t + 1}"
-        objects.append(WorldObject(name, "surface", "table", "table", (0.8, 0.6, 0.7), WOOD))
-        anchors[name] = (1.2 * t, 1.0, 0.0)
+        objects.append(WorldObject(name, "surface", "table", "table", (width, 0.6, 0.7), WOOD))
+        anchors[name] = ((width + 0.4) * t, 1.0, 0.0)
         tables.append(name)
     objects.append(WorldObject("bin1", "receptacle", "grey bin", "bin", (0.45, 0.45, 0.4), GREY))
-    anchors["bin1"] = (1.2 * p["tables"], 1.0, 0.0)
+    anchors["bin1"] = ((width + 0.4) * p["tables"] - width / 2 + 0.2, 1.0, 0.0)
     atoms = {A("handempty", ROBOT)}
     empty = _some_true(rng, p["cups"])
     for i, color in enumerate(_colors(rng, p["cups"])):
@@ -138,9 +148,9 @@ def _build_empty_cup_removal(spec, rng, p):
 def _build_sort_weight(spec, rng, p):
     objects: list[WorldObject] = []
     anchors = {}
-    drawers = _cabinet(objects, anchors, 0.0, p["drawers"])
+    drawers, last = _cabinet(objects, anchors, 0.0, p["drawers"])
     objects.append(WorldObject("scale1", "scale", "kitchen scale", "scale", (0.35, 0.35, 0.06), (0.2, 0.2, 0.22)))
-    anchors["scale1"] = (0.65, 1.0, 0.0)
+    anchors["scale1"] = (last + 0.65, 1.0, 0.0)
     objects.append(WorldObject("bin1", "receptacle", "grey bin", "bin", (0.45, 0.45, 0.4), GREY))
     anchors["bin1"] = (-0.75, 1.0, 0.0)  # the other side of the cabinet: all in the first view
     atoms = {A("handempty", ROBOT)} | {A("reachable", ROBOT, d) for d in drawers}
@@ -154,7 +164,7 @@ def _build_sort_weight(spec, rng, p):
             atoms.add(A("containerempty", b))
     full = {a.args[1] for a in atoms if a.pred == "inside"}
     atoms |= {A("containerempty", d) for d in drawers if d not in full}
-    return objects, atoms, anchors, Viewpoint("body", "cabinet1")
+    return objects, atoms, anchors, Viewpoint("body", None)
 
 
 _DRAWERS_KNOWN = "(forall (?d - drawer) (or (ContainerEmpty ?d) (not (ContainerEmpty ?d))))"

@@ -91,8 +91,10 @@ def scene_state(world: World, state: frozenset[Atom], view: Viewpoint) -> SceneS
                             filled=(o.type == "cup" and Atom("containerempty", (held,)) not in state))
     target = view.target if view.target in bodies else None
     if target is None:
-        xs = [b.position[0] for b in bodies.values()]
-        robot = ((min(xs) + max(xs)) / 2 if xs else 0.0, -0.6)
+        # Stand back far enough for the body camera (about 75 degrees across) to frame every body.
+        xs = [b.position[0] for b in bodies.values()] or [0.0]
+        span = max(xs) - min(xs) + 1.0
+        robot = ((min(xs) + max(xs)) / 2, 1.0 - max(1.6, span / 1.4))
     else:
         t = bodies[target].position
         back = 1.2 if view.mode == "body" else 0.6
