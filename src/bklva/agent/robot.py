@@ -413,28 +413,10 @@ def _one_place(kt: set, kf: set, votes: dict, contradictions: list) -> None:
 
 
 def _predicates_read(domain, goal: Formula) -> frozenset[str]:
-    from bklva.pddl.model import And, Exists, Forall, Imply, Not, Or
+    from bklva.pddl.model import subformulas
 
-    out: set[str] = set()
-
-    def walk(f) -> None:
-        if isinstance(f, Atom):
-            out.add(f.pred)
-        elif isinstance(f, Not):
-            walk(f.arg)
-        elif isinstance(f, (And, Or)):
-            for a in f.args:
-                walk(a)
-        elif isinstance(f, Imply):
-            walk(f.lhs)
-            walk(f.rhs)
-        elif isinstance(f, (Forall, Exists)):
-            walk(f.body)
-
-    for a in domain.actions:
-        walk(a.precondition)
-    walk(goal)
-    return frozenset(out)
+    formulas = [a.precondition for a in domain.actions] + [goal]
+    return frozenset(n.pred for f in formulas for n in subformulas(f) if isinstance(n, Atom))
 
 
 def _show(origin) -> str:

@@ -37,8 +37,32 @@ def knows_k(f: Formula, known_true: frozenset[Atom], known_false: frozenset[Atom
     raise TypeError(f"not in negation normal form: {f!r}")
 
 
+class _Knowledge:
+    """Reading known literals; both beliefs have ``known_true`` and ``known_false``."""
+
+    known_true: frozenset[Atom]
+    known_false: frozenset[Atom]
+
+    def value(self, atom: Atom) -> bool | None:
+        """True or False when known, None when unknown."""
+        if atom in self.known_true:
+            return True
+        if atom in self.known_false:
+            return False
+        return None
+
+    def knows(self, formula: Formula) -> bool:
+        """Whether ``formula`` is known, read under the K semantics.
+
+        A literal is known when it holds in every possible world; a conjunction when
+        every part is known; a disjunction when some part is known. So
+        ``(or p (not p))`` means "whether p is known", as in the K-translation's goals.
+        """
+        return knows_k(simplify(formula), self.known_true, self.known_false)
+
+
 @dataclass(frozen=True)
-class Belief:
+class Belief(_Knowledge):
     fluents: tuple[Atom, ...]
     worlds: tuple[frozenset[Atom], ...]
 
@@ -63,23 +87,6 @@ class Belief:
         possible = frozenset.union(*self.worlds)
         return frozenset(p for p in self.fluents if p not in possible)
 
-    def value(self, atom: Atom) -> bool | None:
-        """True or False when known, None when unknown."""
-        if atom in self.known_true:
-            return True
-        if atom in self.known_false:
-            return False
-        return None
-
-    def knows(self, formula: Formula) -> bool:
-        """Whether ``formula`` is known, read under the K semantics.
-
-        A literal is known when it holds in every possible world; a conjunction when
-        every part is known; a disjunction when some part is known. So
-        ``(or p (not p))`` means "whether p is known", as in the K-translation's goals.
-        """
-        return knows_k(simplify(formula), self.known_true, self.known_false)
-
     def progress(self, action: GroundAction) -> "Belief":
         """The belief after executing ``action`` (assumed applicable in every world)."""
         return Belief(self.fluents, tuple(dict.fromkeys(apply(action, w) for w in self.worlds)))
@@ -100,7 +107,7 @@ class Belief:
 
 
 @dataclass(frozen=True)
-class LiteralBelief:
+class LiteralBelief(_Knowledge):
     """Known literals only, for beliefs too large to enumerate.
 
     Updated as the K-translation models it (support and cancellation for conditional
@@ -120,17 +127,6 @@ class LiteralBelief:
         uncertain = set(task.uncertain)
         kf = frozenset(p for p in task.fluents if p not in task.facts and p not in uncertain)
         return cls(task.fluents, task.facts, kf, task.invariant_clauses)._propagate()
-
-    def value(self, atom: Atom) -> bool | None:
-        if atom in self.known_true:
-            return True
-        if atom in self.known_false:
-            return False
-        return None
-
-    def knows(self, formula: Formula) -> bool:
-        """Whether ``formula`` is known, under the K semantics (see ``Belief.knows``)."""
-        return knows_k(simplify(formula), self.known_true, self.known_false)
 
     def progress(self, action: GroundAction) -> "LiteralBelief":
         kt, kf = set(self.known_true), set(self.known_false)

@@ -39,7 +39,7 @@ from bklva.errors import BklvaError, did_you_mean
 from bklva.pddl.ground import _Grounder, applicable, apply, holds
 from bklva.pddl.model import Atom, ContingentTask, Formula, Problem
 from bklva.tasks import make_world, robot_domain
-from bklva.tasks.world import ROBOT, scene_state
+from bklva.tasks.world import ROBOT, scene_state, sensable_atoms
 
 FORMAT = "rise"
 VERSION = 1
@@ -617,16 +617,7 @@ def _observed_atom(call: Atom) -> Atom | None:
 
 def _sensable(types: dict[str, str]) -> frozenset[Atom]:
     """Every atom some sensing schema can reveal over these objects (shown outright when fully observable)."""
-    domain = robot_domain()
-    out = set()
-    for act in domain.actions:
-        if act.observe is None:
-            continue
-        ptypes = dict(act.params)
-        pools = [[o for o, t in types.items() if domain.is_subtype(t, ptypes.get(a, "object"))] if a.startswith("?") else [a]
-                 for a in act.observe.args]
-        out.update(Atom(act.observe.pred, combo) for combo in itertools.product(*pools))
-    return frozenset(out)
+    return sensable_atoms(types)
 
 
 # --------------------------------------------------------------------------- export

@@ -21,7 +21,7 @@ from bklva.pddl.reader import parse_formula
 
 GOAL_SCHEMA = {
     "type": "object",
-    "properties": {"goal": {"type": "string", "description": "one PDDL goal formula"}},
+    "properties": {"goal": {"type": "string"}},
     "required": ["goal"],
     "additionalProperties": False,
 }
@@ -134,24 +134,13 @@ class GoalTranslator:
 
 def _check_quantified(formula: Formula) -> None:
     """Reject quantifiers over the root type: they would range over the robot too."""
-    from bklva.pddl.model import And, Exists, Forall, Imply, Not, Or
+    from bklva.pddl.model import Exists, Forall, subformulas
 
-    def walk(f) -> None:
-        if isinstance(f, (Forall, Exists)):
-            for v, t in f.params:
+    for node in subformulas(formula):
+        if isinstance(node, (Forall, Exists)):
+            for v, t in node.params:
                 if t == OBJECT:
                     raise ValueError(f"quantified variable {v} needs a type (e.g. '{v} - cup')")
-            walk(f.body)
-        elif isinstance(f, Not):
-            walk(f.arg)
-        elif isinstance(f, (And, Or)):
-            for a in f.args:
-                walk(a)
-        elif isinstance(f, Imply):
-            walk(f.lhs)
-            walk(f.rhs)
-
-    walk(formula)
 
 
 def translate_goal(text: str, task: str, model: ChatModel, *, max_attempts: int = 3) -> GoalTranslation:

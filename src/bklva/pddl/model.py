@@ -70,6 +70,21 @@ TRUE: Formula = And(())
 FALSE: Formula = Or(())
 
 
+def subformulas(f: "Formula"):
+    """Every node of a formula, ``f`` first (depth first)."""
+    yield f
+    if isinstance(f, Not):
+        yield from subformulas(f.arg)
+    elif isinstance(f, (And, Or)):
+        for a in f.args:
+            yield from subformulas(a)
+    elif isinstance(f, Imply):
+        yield from subformulas(f.lhs)
+        yield from subformulas(f.rhs)
+    elif isinstance(f, (Forall, Exists)):
+        yield from subformulas(f.body)
+
+
 @dataclass(frozen=True)
 class Literal:
     """An atom or its negation, as found in effects and initial clauses."""

@@ -105,10 +105,14 @@ def scene_state(world: World, state: frozenset[Atom], view: Viewpoint) -> SceneS
 
 def sensed_atoms(world: World) -> frozenset[Atom]:
     """Every ground atom some observation action of the domain can reveal, over the world's objects."""
+    return sensable_atoms(world.types)
+
+
+def sensable_atoms(types: dict[str, str]) -> frozenset[Atom]:
+    """Every ground atom some observation action of the robot domain can reveal, over typed objects."""
     from bklva.tasks import robot_domain
 
     domain = robot_domain()
-    types = world.types
     out = set()
     for act in domain.actions:
         if act.observe is None:
