@@ -130,13 +130,12 @@ def run_one(cfg: EvalConfig, task: str, method: str, seed: int, noise: float) ->
         row = {"task": task, "seed": seed, "sizes": sizes, "success": ep.success, "reason": ep.reason,
                "executed": len(ep.steps), "optimal": optimal, "spl": round(spl(ep.success, optimal, len(ep.steps)), 4),
                "planner_calls": 0, "planning_seconds": 0.0, "wall_seconds": round(ep.wall_seconds, 4), "replans": []}
+        writer_doc = row
         if method != "random":
-            accounting = {k: a + b for (k, a), b in zip(vlm.accounting.as_dict().items(),
-                                                        (llm.accounting.as_dict().values() if llm is not vlm else
-                                                         [0] * len(vlm.accounting.as_dict())))}
-            writer_doc = dict(row, model_calls=accounting, model_replies=getattr(policy, "replies", [])[-100:])
-        else:
-            writer_doc = row
+            accounting = vlm.accounting.as_dict()
+            if llm is not vlm:
+                accounting = {k: round(v + llm.accounting.as_dict()[k], 3) for k, v in accounting.items()}
+            writer_doc = dict(row, model_calls=accounting, model_replies=policy.replies[-100:])
         writer.summary(writer_doc)
     row.update({"key": key, "method": method, "noise_wrong": noise, "episode_dir": f"episodes/{key}",
                 "model_calls": accounting, "seconds": round(time.perf_counter() - t0, 3)})
