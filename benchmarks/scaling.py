@@ -1,0 +1,708 @@
+"""How the bklva agent's cost grows with the size of a robot task.
+
+Runs whole episodes (``bklva.evaluation.episode.run_task``: simulated world, rendering,
+oracle perception, belief update, Fast Downward replanning) on two tasks at growing sizes:
+
+* ``drawer-cleaning`` with drawers = 1, 2, 4, 8, 16 and as many objects as drawers
+  (objects = drawers, so that both dimensions of the task grow together);
+* ``empty-cup-removal`` with cups = 2, 4, 8, 16, 32 on 2 tables.
+
+Each configuration is run once per seed (0 .. N-1). Per run the script records whether
+the agent stopped with the goal known in its belief and whether the run is *solved*: that,
+and replaying the executed actions in the task's true world (independently of the agent)
+reaches the goal; the world's objects the agent never saw; the executed actions; the
+planner calls (the initial plan plus one per replan); the planning seconds (the agent's
+Fast Downward calls: writing the SAS task and the search, as
+``EpisodeResult.planning_seconds`` counts them) in total and per call (mean and max); the
+grounding + K-translation seconds the agent spends before each call, which those do not
+count; the episode's wall-clock seconds; the mean seconds per executed step outside
+planning (``StepRecord.seconds``: environment step with rendering, perception and belief
+update); and, for sizes up to ``--optimal-up-to``, the optimal plan length (A* with h_max
+on the world made known, 30 s limit) and SPL. The per-call figures come from timing
+``RobotAgent.plan`` around each call, which this script wraps while a run lasts.
+
+Rendering is on by default, since it is part of an episode's cost (and of what the agent
+can see); ``--no-render`` turns it off, ``--also-no-render`` runs the sweep a second time
+without it and reports both (the optimal lengths, which depend on the world only, are
+reused).
+
+By default one more episode of the largest size of each task is run under cProfile, and
+the report gets a "where the time goes" table: rendering, the rest of the environment,
+perception and belief update, the goal check, grounding, K-translation, writing the SAS
+file, and waiting for the Fast Downward process.
+
+It writes a markdown report (``docs/scaling.md`` by default) and, with ``--json``, the
+per-run records; progress goes to stderr. Exit status: 0 when every run is solved (checked
+in the world, not only claimed by the agent), 1 otherwise, 2 on a usage error.
+
+    python benchmarks/scaling.py                       # the full sweep, 3 seeds, rendered
+    python benchmarks/scaling.py --also-no-render      # and again without rendering
+    python benchmarks/scaling.py --seeds 1 --max-size 4 --out /tmp/scaling.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import cProfile
+import json
+import os
+import pstats
+import resource
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from statistics import mean
+
+REPO = Path(__file__).resolve().parent.parent
+DEFAULT_OUT = REPO / "docs" / "scaling.md"
+OPTIMAL_TIME_LIMIT = 30.0  # bklva.evaluation.metrics.optimal_length's default, which run_task uses
+BUSY_SHARE = 0.05  # other processes' share of the CPU above which the report warns about timings
+BUSY_LOAD = 0.5  # 1-minute load average before the start above which the report warns
+
+
+@dataclass(frozen=True)
+class Sweep:
+    task: str
+    label: str  # what the size counts
+    sizes: tuple[int, ...]
+    fixed: str  # how the other sizes are set, for the report
+
+    def params(self, n: int) -> dict[str, int]:
+        if self.task == "drawer-cleaning":
+            return {"drawers": n, "objects": n}
+        return {"cups": n, "tables": 2}
+
+
+SWEEPS = (
+    Sweep("drawer-cleaning", "drawers", (1, 2, 4, 8, 16), "objects = drawers"),
+    Sweep("empty-cup-removal", "cups", (2, 4, 8, 16, 32), "tables = 2"),
+)
+
+
+# --------------------------------------------------------------------------- measuring one run
+
+@contextlib.contextmanager
+def timed_plan_calls():
+    """Time every ``RobotAgent.plan`` call while the block runs.
+
+    Yields a list that receives, per call, ``(seconds of the whole call, seconds the
+    planner reported)``; the difference is grounding and K-translation.
+    """
+    from bklva.agent.robot import RobotAgent
+
+    calls: list[tuple[float, float]] = []
+    original = RobotAgent.plan
+
+    def plan(self, belief):
+        t0 = time.perf_counter()
+        out = original(self, belief)
+        total = time.perf_counter() - t0
+        result = out[2] if isinstance(out, tuple) and len(out) == 3 else None
+        calls.append((total, float(getattr(result, "seconds", float("nan")))))
+        return out
+
+    RobotAgent.plan = plan
+    try:
+        yield calls
+    finally:
+        RobotAgent.plan = original
+
+
+def check_in_world(task: str, seed: int, sizes: dict, episode) -> tuple[bool, str, list[str]]:
+    """Replay the executed actions in the task's true world, independently of the agent.
+
+    Returns (the goal holds at the end, what went wrong if not, the world's objects that
+    were never among the agent's visible objects during the episode).
+    """
+    from bklva.envs.robot import world_task
+    from bklva.pddl.ground import applicable, apply, holds
+    from bklva.tasks import make_world
+    from bklva.tasks.world import ROBOT
+
+    world = make_world(task, seed, sizes)
+    g = world_task(world)
+    state = frozenset(world.atoms)
+    seen = set(episode.initial.get("visible", ()))
+    problem = ""
+    for i, step in enumerate(episode.steps, 1):
+        seen.update(step.visible)
+        action = g.by_name.get(step.action)
+        if action is None or not applicable(action, state):
+            problem = f"step {i}: {step.action} is illegal in the world"
+            break
+        if action.observe is None:
+            state = apply(action, state)
+    never_seen = sorted(set(world.types) - seen - {ROBOT})
+    if not problem and not holds(g.goal, state):
+        problem = "the goal does not hold in the world at the end"
+    return not problem, problem, never_seen
+
+
+def run_one(sweep: Sweep, n: int, seed: int, *, render: bool, max_steps: int, optimal: bool,
+            known: dict | None = None) -> dict:
+    """One episode; ``known`` maps (task, size, seed) to an optimal length found earlier
+    (it depends on the world only, not on rendering), which is then not searched again."""
+    from bklva.evaluation.episode import run_task
+    from bklva.evaluation.metrics import spl
+
+    key = (sweep.task, n, seed)
+    reuse = optimal and known is not None and key in known
+    start = time.perf_counter()
+    with timed_plan_calls() as calls:
+        r = run_task(sweep.task, seed=seed, sizes=sweep.params(n), max_steps=max_steps, render=render,
+                     compute_optimal=optimal and not reuse)
+    run_seconds = time.perf_counter() - start
+    best = known[key] if reuse else r.optimal
+    ep = r.episode
+    holds_in_world, problem, never_seen = check_in_world(sweep.task, seed, dict(r.sizes), ep)
+    # r.success may already include a world check of run_task's own; ep.success is the agent's word.
+    solved = bool(ep.success) and bool(r.success) and holds_in_world
+    step_seconds = [s.seconds for s in ep.steps]
+    # The per-call timings are trusted only when they account for every planner call.
+    per_call = calls if len(calls) == r.planner_calls else None
+    rec = {
+        "task": sweep.task, "size": n, "sizes": dict(r.sizes), "seed": seed, "render": render,
+        # success: the run is solved: the agent stopped with the goal known in its belief AND
+        # replaying its actions in the true world reaches the goal (check_in_world).
+        "success": solved, "agent_success": bool(ep.success), "reason": ep.reason, "result_reason": r.reason,
+        "world_check": problem or "ok", "never_seen": never_seen,
+        "executed": r.executed,
+        "planner_calls": r.planner_calls, "replans": len(r.replans),
+        "planning_seconds": ep.planning_seconds,
+        "planning_per_call_mean": ep.planning_seconds / r.planner_calls if r.planner_calls else None,
+        "planning_per_call": [round(fd, 4) for _, fd in per_call] if per_call is not None else None,
+        "planning_per_call_max": max(fd for _, fd in per_call) if per_call else None,
+        "ground_translate_seconds": sum(t - fd for t, fd in per_call) if per_call is not None else None,
+        "wall_seconds": ep.wall_seconds,
+        "step_seconds_total": sum(step_seconds),
+        "step_seconds_mean": mean(step_seconds) if step_seconds else None,
+        "optimal_computed": optimal,
+        "optimal": best,  # None: not computed, or the optimal search hit its time limit
+        "optimal_reused": reuse,
+        # SPL from the checked success (run_task's may trust the agent's word).
+        "spl": spl(solved, best, r.executed) if optimal and best is not None else None,
+        "run_seconds": run_seconds,  # the episode plus the optimal search and setup
+    }
+    if r.planner_calls != len(r.replans) + 1:
+        rec["warning"] = f"planner calls ({r.planner_calls}) != replans ({len(r.replans)}) + 1"
+    return rec
+
+
+# --------------------------------------------------------------------------- profiling
+
+# (label, file suffix, function name, caller or None): cumulative seconds, matched in the cProfile
+# table; with a caller (file suffix, function name), only the time of the calls made from it.
+AGENT_PLAN = ("agent/robot.py", "plan")
+FD_PLAN = ("planners/fast_downward.py", "plan")
+PROFILE_KEYS = (
+    ("env_reset", "envs/robot.py", "reset", None),
+    ("env_step", "envs/robot.py", "step", None),
+    ("render", "envs/render.py", "render", None),
+    ("update", "agent/robot.py", "update", None),
+    ("detect", "perception/oracle.py", "detect", None),
+    ("evaluate", "perception/oracle.py", "evaluate", None),
+    ("goal_known", "agent/robot.py", "goal_known", None),
+    ("agent_plan", *AGENT_PLAN, None),
+    ("ground", "pddl/ground.py", "ground", AGENT_PLAN),
+    ("k_translate", "compile/ktranslate.py", "k_translate", AGENT_PLAN),
+    ("fd_plan", *FD_PLAN, AGENT_PLAN),
+    ("write_sas", "planners/sas.py", "write_sas", FD_PLAN),
+    ("fd_wait", "subprocess.py", "communicate", FD_PLAN),
+    ("agent_run", "agent/robot.py", "run", None),
+)
+
+
+def _matches(key: tuple, suffix: str, name: str) -> bool:
+    return key[2] == name and key[0].replace(os.sep, "/").endswith(suffix)
+
+
+def cumulative(stats: pstats.Stats) -> dict[str, float]:
+    out: dict[str, float] = {}
+    table = stats.stats  # {(file, line, name): (cc, nc, tt, ct, callers)}; callers: {key: (cc, nc, tt, ct)}
+    for label, suffix, name, caller in PROFILE_KEYS:
+        hits = []
+        for key, (_, _, _, ct, callers) in table.items():
+            if not _matches(key, suffix, name):
+                continue
+            if caller is None:
+                hits.append(ct)
+            else:
+                hits.append(sum(v[3] for k, v in callers.items() if _matches(k, *caller)))
+        if hits:
+            out[label] = max(hits)  # one definition of that name in that file
+    return out
+
+
+def profile_one(sweep: Sweep, n: int, plain: dict, *, render: bool, max_steps: int) -> dict:
+    """Seed 0 of one configuration again, under cProfile; ``plain`` is its unprofiled record."""
+    from bklva.evaluation.episode import run_task
+
+    prof = cProfile.Profile()
+    prof.enable()
+    try:
+        r = run_task(sweep.task, seed=0, sizes=sweep.params(n), max_steps=max_steps, render=render,
+                     compute_optimal=False)
+    finally:
+        prof.disable()
+    c = cumulative(pstats.Stats(prof))
+    if not render:
+        c.setdefault("render", 0.0)
+    total = c.get("agent_run", r.wall_seconds)
+
+    def minus(a, *bs):
+        """a - sum(bs), or None when a part was not found in the profile (a function renamed)."""
+        if a is None or any(b is None for b in bs):
+            return None
+        return a - sum(bs)
+
+    def plus(*xs):
+        return None if any(x is None for x in xs) else sum(xs)
+
+    g = c.get
+    env = plus(g("env_reset"), g("env_step"))
+    perception = plus(g("detect"), g("evaluate"))
+    parts = [  # (key, what the report calls it, seconds)
+        ("render", "rendering (PyBullet, body and hand cameras)" if render else "rendering (off)", g("render")),
+        ("env", "rest of the environment (reset, step, observation)", minus(env, g("render"))),
+        ("perception", "perception (oracle detect + evaluate)", perception),
+        ("update", "belief update, other than perception", minus(g("update"), perception)),
+        ("goal", "goal check after each step (grounding the goal over the belief)", g("goal_known")),
+        ("ground", "grounding the belief task for the planner", g("ground")),
+        ("translate", "K-translation", g("k_translate")),
+        ("sas", "planner call: writing the SAS task", g("write_sas")),
+        ("fd", "planner call: waiting for the Fast Downward process", g("fd_wait")),
+        ("fd_other", "planner call: other (temp dir, reading the plan)",
+         minus(g("fd_plan"), g("write_sas"), g("fd_wait"))),
+        ("plan_other", "agent plan(): other (belief task, mapping the plan back)",
+         minus(g("agent_plan"), g("ground"), g("k_translate"), g("fd_plan"))),
+        ("loop", "rest of the agent loop", minus(total, env, g("update"), g("goal_known"), g("agent_plan"))),
+    ]
+    return {
+        "task": sweep.task, "size": n, "sizes": dict(r.sizes), "seed": 0, "render": render,
+        "success": r.success, "executed": r.executed, "planner_calls": r.planner_calls,
+        "plain_wall_seconds": plain["wall_seconds"], "plain_planning_seconds": plain["planning_seconds"],
+        "plain_step_seconds": plain["step_seconds_total"],
+        "plain_ground_translate_seconds": plain["ground_translate_seconds"],
+        "profiled_wall_seconds": total,
+        "parts": parts,
+        "raw": c,
+    }
+
+
+# --------------------------------------------------------------------------- machine state
+
+def cpu_busy_seconds() -> float | None:
+    """Busy CPU seconds of the whole machine since boot, from /proc/stat (Linux only)."""
+    try:
+        with open("/proc/stat") as fh:
+            values = [int(v) for v in fh.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return None
+    idle = values[3] + (values[4] if len(values) > 4 else 0)
+    return (sum(values) - idle) / os.sysconf("SC_CLK_TCK")
+
+
+def own_cpu_seconds() -> float:
+    """CPU seconds of this process and the children it waited for (the planner processes)."""
+    usages = (resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+    return sum(u.ru_utime + u.ru_stime for u in usages)
+
+
+def loadavg() -> tuple[float, float, float] | None:
+    try:
+        with open("/proc/loadavg") as fh:
+            a, b, c = fh.read().split()[:3]
+        return float(a), float(b), float(c)
+    except (OSError, ValueError):
+        return None
+
+
+def git_revision() -> str | None:
+    try:
+        head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"],
+                              capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "--", "src"],
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return head + (" (with uncommitted changes under src/)" if dirty else "")
+
+
+def command_line() -> str:
+    cmd = shlex.join([sys.executable, *sys.argv])
+    cwd = Path.cwd().resolve()
+    return cmd if cwd == REPO else f"cd {shlex.quote(str(cwd))} && {cmd}"
+
+
+# --------------------------------------------------------------------------- report
+
+def fmt(x: float | None, digits: int = 3) -> str:
+    return "-" if x is None else f"{x:.{digits}f}"
+
+
+def summarize(records: list[dict]) -> dict:
+    runs = len(records)
+    calls = sum(r["planner_calls"] for r in records)
+    steps = sum(r["executed"] for r in records)
+    maxes = [r["planning_per_call_max"] for r in records]
+    gt = [r["ground_translate_seconds"] for r in records]
+    computed = [r for r in records if r["optimal_computed"]]
+    found = [r for r in computed if r["optimal"] is not None]
+    return {
+        "runs": runs,
+        "solved": sum(r["success"] for r in records),
+        "agent_success": sum(r["agent_success"] for r in records),
+        "actions": mean(r["executed"] for r in records),
+        "planner_calls": mean(r["planner_calls"] for r in records),
+        "planning_per_call": sum(r["planning_seconds"] for r in records) / calls if calls else None,
+        "planning_per_call_max": max(maxes) if maxes and None not in maxes else None,
+        "ground_translate_per_call": sum(gt) / calls if calls and None not in gt else None,
+        "step_seconds": sum(r["step_seconds_total"] for r in records) / steps if steps else None,
+        "wall_seconds": mean(r["wall_seconds"] for r in records),
+        "optimal_computed": len(computed), "optimal_found": len(found),
+        "optimal": mean(r["optimal"] for r in found) if found else None,
+        "spl": mean(r["spl"] for r in found) if found else None,
+        "size_seconds": sum(r["run_seconds"] for r in records),
+    }
+
+
+def optimal_cells(s: dict) -> tuple[str, str]:
+    if not s["optimal_computed"]:
+        return "-", "-"
+    if not s["optimal_found"]:
+        return f"- (timeout, {OPTIMAL_TIME_LIMIT:.0f} s)", "-"
+    note = "" if s["optimal_found"] == s["runs"] else f" ({s['optimal_found']}/{s['runs']})"
+    return f"{s['optimal']:.1f}{note}", f"{s['spl']:.3f}{note}"
+
+
+def task_table(sweep: Sweep, records: list[dict]) -> list[str]:
+    by_size = [(n, [r for r in records if r["task"] == sweep.task and r["size"] == n]) for n in sweep.sizes]
+    by_size = [(n, rs) for n, rs in by_size if rs]
+    summaries = [(n, summarize(rs)) for n, rs in by_size]
+    show_max = all(s["planning_per_call_max"] is not None for _, s in summaries)
+    show_gt = all(s["ground_translate_per_call"] is not None for _, s in summaries)
+    head = [sweep.label, "runs", "agent done", "solved", "mean actions", "mean planner calls", "mean planning s/call"]
+    if show_max:
+        head.append("max planning s/call")
+    if show_gt:
+        head.append("mean ground+translate s/call")
+    head += ["mean step s", "mean episode wall s", "mean optimal", "mean SPL", "size total s"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---:|" * len(head)]
+    for n, s in summaries:
+        row = [str(n), str(s["runs"]), str(s["agent_success"]), str(s["solved"]), f"{s['actions']:.1f}",
+               f"{s['planner_calls']:.1f}", fmt(s["planning_per_call"])]
+        if show_max:
+            row.append(fmt(s["planning_per_call_max"]))
+        if show_gt:
+            row.append(fmt(s["ground_translate_per_call"]))
+        row += [fmt(s["step_seconds"], 4), fmt(s["wall_seconds"], 2), *optimal_cells(s), f"{s['size_seconds']:.1f}"]
+        lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
+PLANNING_PARTS = ("ground", "translate", "sas", "fd", "fd_other", "plan_other")
+
+
+def split_sentence(p: dict) -> str:
+    """The profiled split in words: the shares of the big groups of parts."""
+    total = p["profiled_wall_seconds"]
+    secs = {key: v for key, _, v in p["parts"]}
+    if not total or any(v is None for v in secs.values()):
+        return ""
+
+    def share(*keys):
+        return 100 * sum(secs[k] for k in keys) / total
+
+    planning, fd = share(*PLANNING_PARTS), share("fd")
+    own = planning - fd
+    text = (f"In this profiled run, planning takes {planning:.0f}% of the episode: {fd:.0f}% waiting for the Fast "
+            f"Downward process and {own:.0f}% in bklva's own Python around it (grounding {share('ground'):.0f}%, "
+            f"K-translation {share('translate'):.0f}%, writing the SAS task {share('sas'):.0f}%, the rest "
+            f"{own - share('ground', 'translate', 'sas'):.0f}%). ")
+    if secs["render"]:
+        text += f"Rendering takes {share('render'):.0f}% and the rest of the environment {share('env'):.0f}%; "
+    else:
+        text += f"The environment (no rendering) takes {share('render', 'env'):.0f}%; "
+    text += (f"perception and the belief update {share('perception', 'update'):.0f}%, the goal check after every "
+             f"step {share('goal'):.0f}%, the rest of the agent loop {share('loop'):.0f}%.")
+    return text
+
+
+def profile_section(profiles: list[dict], level: str = "##") -> list[str]:
+    if not profiles:
+        return []
+    out = [f"{level} Where the time goes", "",
+           ("One extra episode (seed 0) of the largest size of each task, run under cProfile; cumulative "
+           "seconds of the functions that do each part. cProfile slows the Python parts (grounding, "
+           "translation, belief update) more than the C parts (PyBullet rendering) and not at all the Fast "
+           "Downward process, whose search shows as the time spent waiting for it; the shares are a guide, "
+           "not exact."), ""]
+    for p in profiles:
+        total = p["profiled_wall_seconds"]
+        sizes = ", ".join(f"{k}={v}" for k, v in p["sizes"].items())
+        out += [f"**{p['task']}** ({sizes}; {p['executed']} actions, {p['planner_calls']} planner calls; "
+                f"the same run in the sweep, without the profiler: {p['plain_wall_seconds']:.2f} s wall, of which "
+                f"{p['plain_step_seconds']:.2f} s in steps, {p['plain_planning_seconds']:.2f} s in planner calls"
+                + (f" and {p['plain_ground_translate_seconds']:.2f} s grounding + translating for them"
+                   if p['plain_ground_translate_seconds'] is not None else "")
+                + f"; under the profiler: {total:.2f} s)", "",
+                "| part | s | share |", "|---|---:|---:|"]
+        for _, name, secs in p["parts"]:
+            share = "-" if secs is None or not total else f"{100 * secs / total:.0f}%"
+            out.append(f"| {name} | {fmt(secs, 2)} | {share} |")
+        out.append("")
+        sentence = split_sentence(p)
+        if sentence:
+            out += [sentence, ""]
+    return out
+
+
+def growth_lines(sweep: Sweep, records: list[dict]) -> list[str]:
+    """From the smallest to the largest size run: how the per-episode and per-call costs grow."""
+    sizes = [n for n in sweep.sizes if any(r["task"] == sweep.task and r["size"] == n for r in records)]
+    if len(sizes) < 2:
+        return []
+    lo, hi = (summarize([r for r in records if r["task"] == sweep.task and r["size"] == n])
+              for n in (sizes[0], sizes[-1]))
+
+    def ratio(key):
+        return f"{hi[key] / lo[key]:.1f}x" if lo.get(key) and hi.get(key) is not None else "-"
+
+    return [(f"From {sweep.label} = {sizes[0]} to {sizes[-1]} ({sizes[-1] / sizes[0]:.0f}x): "
+             f"actions {ratio('actions')}, "
+            f"planner calls {ratio('planner_calls')}, planning s per call {ratio('planning_per_call')}, "
+            f"grounding + translation s per call {ratio('ground_translate_per_call')}, "
+            f"seconds per step {ratio('step_seconds')}, episode wall seconds {ratio('wall_seconds')}.")]
+
+
+def unsolved_lines(records: list[dict], level: str) -> list[str]:
+    unsolved = [r for r in records if not r["success"]]
+    if not unsolved:
+        return []
+    claimed = [r for r in unsolved if r["agent_success"]]
+    lines = [f"{level} Unsolved runs", ""]
+    if claimed:
+        blind = [r for r in claimed if r["never_seen"]]
+        text = (f"{len(claimed)} of the {len(unsolved)} unsolved runs ended with the agent sure the goal held "
+                "(\"goal known to hold\") while the replay in the true world says it does not.")
+        if blind:
+            text += (f" In {len(blind)} of them some of the world's objects never appeared among the agent's "
+                     "visible objects: an object never seen never enters the belief, and the goal's quantifiers "
+                     "range over the objects the agent knows, so the goal is \"known\" with those objects left "
+                     "undone.")
+        lines += [text, ""]
+    lines += [("*agent's reason* is why the agent stopped; *in the world* is the independent replay's verdict; "
+              "*never seen* lists the world's objects that never appeared among the agent's visible objects."), "",
+              "| task | sizes | seed | actions | agent's reason | in the world | never seen |",
+              "|---|---|---:|---:|---|---|---|"]
+    for r in unsolved:
+        sizes = ", ".join(f"{k}={v}" for k, v in r["sizes"].items())
+        never = r["never_seen"]
+        shown = ", ".join(never[:8]) + (f", ... ({len(never)} in all)" if len(never) > 8 else "") if never else "-"
+        lines.append(f"| {r['task']} | {sizes} | {r['seed']} | {r['executed']} | {r['reason']} | "
+                     f"{r['world_check']} | {shown} |")
+    lines.append("")
+    return lines
+
+
+def mode_name(render: bool) -> str:
+    return "with rendering" if render else "without rendering (--no-render)"
+
+
+def write_report(path: Path, args, header: dict, records: list[dict], profiles: list[dict], notes: list[str]) -> None:
+    modes = header["modes"]
+    lines = [
+        "# Scaling: the bklva agent on growing robot tasks", "",
+        ("Whole closed-loop episodes of the bklva agent (simulated world, rendering, oracle perception with the "
+        "default noise, belief update, replanning with Fast Downward `lama-first`) at growing task sizes, to see "
+        "which costs grow with the size. Written by `benchmarks/scaling.py`; its docstring says what is measured."),
+        "",
+        f"- Command (from the repository root): `{header['command']}`",
+        f"- Date: {header['date']}",
+        f"- Machine: {header['machine']}",
+        f"- Code: bklva {header['revision'] or 'unknown revision'}",
+        (f"- Seeds: {', '.join(map(str, range(args.seeds)))} per configuration; at most {args.max_steps} actions "
+        "per episode; agent defaults otherwise"),
+        f"- Rendering: {' and then '.join(mode_name(m) for m in modes)}"
+        + ("; the optimal lengths of the second sweep are those of the first (same worlds)"
+           if len(modes) > 1 else ""),
+        (f"- Sizes: drawer-cleaning with drawers = {', '.join(map(str, SWEEPS[0].sizes))} and objects = drawers; "
+        f"empty-cup-removal with cups = {', '.join(map(str, SWEEPS[1].sizes))} and tables = 2"),
+        (f"- Optimal length and SPL: computed only for sizes up to {args.optimal_up_to} (A* with h_max on the "
+        f"world made known, {OPTIMAL_TIME_LIMIT:.0f} s limit per search), \"-\" elsewhere"),
+        "- Runs one at a time in one process (no parallel workers), so the timings do not compete with each other",
+        f"- Total wall time of the benchmark: {header['total_seconds']:.1f} s",
+        f"- Machine load: {header['load_text']}",
+        "",
+    ]
+    if header["busy"]:
+        lines += [("**Caveat:** other work ran on the machine during the benchmark, so the seconds columns are "
+                  "pessimistic and noisy (the counts are not affected)."), ""]
+    for note in notes:
+        lines += [note, ""]
+    lines += [
+        ("Columns: *agent done* counts the runs whose agent stopped with the goal known in its belief; *solved* "
+        "counts those of them where replaying the executed actions in the true world (independently of the agent) "
+        "also reaches the goal, which is what the exit status and SPL use; *mean planner calls* is the initial plan "
+        "plus the replans; *planning s/call* is the time of the agent's Fast Downward calls (writing the SAS task, "
+        "running the search) over the calls, the mean over all calls of the size and the slowest single call; "
+        "*ground+translate s/call* is what the agent spends before each call grounding its belief task and "
+        "K-translating it, which the planning seconds do not count; *mean step s* is the mean over executed actions "
+        "of the time outside planning (environment step with rendering, perception, belief update); *mean episode "
+        "wall s* is the whole episode; *size total s* is the time of all runs of the size including the optimal "
+        "searches. SPL = optimal / max(executed, optimal) for a solved run, 0 otherwise."), "",
+    ]
+    several = len(modes) > 1
+    top, sub = ("##", "###") if several else ("", "##")
+    for render in modes:
+        recs = [r for r in records if r["render"] == render]
+        if several:
+            lines += [f"{top} Sweep {mode_name(render)}", ""]
+        for sweep in SWEEPS:
+            if any(r["task"] == sweep.task for r in recs):
+                lines += [f"{sub} {sweep.task} ({sweep.fixed}), {mode_name(render)}", "",
+                          *task_table(sweep, recs), ""]
+                lines += [*growth_lines(sweep, recs), ""]
+        lines += unsolved_lines(recs, sub)
+        lines += profile_section([p for p in profiles if p["render"] == render], sub)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("\n".join(lines).rstrip() + "\n")
+    tmp.replace(path)
+
+
+# --------------------------------------------------------------------------- main
+
+def progress_line(sweep: Sweep, rec: dict) -> str:
+    verdict = "solved" if rec["success"] else f"UNSOLVED ({rec['reason']}; world: {rec['world_check']})"
+    line = (f"{'render' if rec['render'] else 'no-render'} {sweep.task} {sweep.label}={rec['size']} "
+            f"seed {rec['seed']}: {verdict}, {rec['executed']} actions, {rec['planner_calls']} planner calls, "
+            f"planning {rec['planning_seconds']:.2f} s, wall {rec['wall_seconds']:.2f} s")
+    if rec["optimal_computed"]:
+        line += f", optimal {rec['optimal'] if rec['optimal'] is not None else 'timeout'}"
+    line += f" ({rec['run_seconds']:.1f} s)"
+    if "warning" in rec:
+        line += f"\n  warning: {rec['warning']}"
+    return line
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--seeds", type=int, default=3, help="runs per configuration, seeds 0..N-1 (default 3)")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="markdown report (default docs/scaling.md)")
+    p.add_argument("--json", type=Path, default=None, help="also write the per-run records to this JSON file")
+    p.add_argument("--no-render", action="store_true",
+                   help="do not render images (rendering is part of an episode's cost, so it is on by default)")
+    p.add_argument("--also-no-render", action="store_true",
+                   help="after the rendered sweep, run it again without rendering and report both")
+    p.add_argument("--max-steps", type=int, default=600, help="action limit per episode (default 600)")
+    p.add_argument("--optimal-up-to", type=int, default=4, metavar="K",
+                   help="compute the optimal length and SPL only for sizes up to K (default 4)")
+    p.add_argument("--max-size", type=int, default=None, metavar="N", help="skip sizes above N (quick checks)")
+    p.add_argument("--tasks", nargs="+", choices=[s.task for s in SWEEPS], default=None,
+                   help="only these tasks (default both)")
+    p.add_argument("--no-profile", action="store_true",
+                   help="skip the cProfile episode of the largest size of each task")
+    args = p.parse_args(argv)
+    if args.seeds < 1:
+        p.error("--seeds must be at least 1")
+    if args.max_steps < 1:
+        p.error("--max-steps must be at least 1")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    from bklva.evaluation.contingent import machine
+
+    sweeps = [s for s in SWEEPS if args.tasks is None or s.task in args.tasks]
+    plan = [(s, n) for s in sweeps for n in s.sizes if args.max_size is None or n <= args.max_size]
+    if not plan:
+        print("scaling: no configuration left to run (check --max-size / --tasks)", file=sys.stderr)
+        return 2
+    modes = [False] if args.no_render else ([True, False] if args.also_no_render else [True])
+    header = {"command": command_line(), "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+              "machine": machine(), "revision": git_revision(), "modes": modes}
+    load_before = loadavg()
+    busy0, own0 = cpu_busy_seconds(), own_cpu_seconds()
+    start = time.perf_counter()
+    records: list[dict] = []
+    profiles: list[dict] = []
+    known: dict = {}  # (task, size, seed) -> optimal length, shared by the sweeps
+    total_runs = len(plan) * args.seeds * len(modes)
+    for render in modes:
+        for sweep, n in plan:
+            optimal = n <= args.optimal_up_to
+            for seed in range(args.seeds):
+                rec = run_one(sweep, n, seed, render=render, max_steps=args.max_steps, optimal=optimal, known=known)
+                records.append(rec)
+                if optimal:
+                    known[(sweep.task, n, seed)] = rec["optimal"]
+                print(f"[{len(records)}/{total_runs}] {progress_line(sweep, rec)}", file=sys.stderr, flush=True)
+        if args.no_profile:
+            continue
+        for sweep in sweeps:
+            sizes = [n for s, n in plan if s is sweep]
+            if not sizes:
+                continue
+            print(f"profiling {'render' if render else 'no-render'} {sweep.task} {sweep.label}={sizes[-1]} "
+                  "(seed 0) ...", file=sys.stderr, flush=True)
+            plain = next(r for r in records if r["task"] == sweep.task and r["size"] == sizes[-1] and r["seed"] == 0
+                         and r["render"] == render)
+            profiles.append(profile_one(sweep, sizes[-1], plain, render=render, max_steps=args.max_steps))
+    total = time.perf_counter() - start
+    busy1, own1 = cpu_busy_seconds(), own_cpu_seconds()
+    load_after = loadavg()
+    cores = os.cpu_count() or 1
+    # An optimal search that hits its time limit is killed with its process group; the search
+    # process is then reaped by init, so its CPU time is not in RUSAGE_CHILDREN. Count it as ours
+    # (one core for the search's duration) rather than as other load.
+    killed = sum(r["run_seconds"] - r["wall_seconds"] for r in records
+                 if r["optimal_computed"] and not r["optimal_reused"] and r["optimal"] is None)
+    own = own1 - own0 + killed
+    other_share = None
+    if busy0 is not None and busy1 is not None and total > 0:
+        other = max(0.0, (busy1 - busy0) - own)
+        other_share = other / (total * cores)
+    parts = []
+    if load_before and load_after:
+        parts.append(f"1-minute load average {load_before[0]:.2f} before, {load_after[0]:.2f} after")
+    if other_share is not None:
+        parts.append(f"the benchmark used {own:.0f} CPU-seconds"
+                     + (f" (counting {killed:.0f} s of optimal searches killed at their time limit)"
+                        if killed else "")
+                     + ", other processes "
+                     f"{other_share * total * cores:.0f} CPU-seconds ({100 * other_share:.0f}% of the "
+                     f"machine's {cores} cores over the run)")
+    header["load_text"] = "; ".join(parts) + "." if parts else "not measured."
+    header["busy"] = bool((other_share is not None and other_share >= BUSY_SHARE)
+                          or (load_before is not None and load_before[0] >= BUSY_LOAD))
+    header["total_seconds"] = total
+    header["load_before"], header["load_after"], header["other_share"] = load_before, load_after, other_share
+    notes = []
+    if args.max_size is not None or args.tasks is not None:
+        notes.append("**Partial sweep:** only the configurations selected by `--max-size` / `--tasks` were run.")
+    write_report(args.out, args, header, records, profiles, notes)
+    if args.json is not None:
+        doc = {**header, "seeds": args.seeds, "max_steps": args.max_steps, "optimal_up_to": args.optimal_up_to,
+               "runs": records,
+               "summary": {f"{'render' if m else 'no-render'}/{s.task}/{n}":
+                           summarize([r for r in records
+                                      if r["task"] == s.task and r["size"] == n and r["render"] == m])
+                           for m in modes for s, n in plan},
+               "profiles": profiles}
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(doc, indent=1, default=str) + "\n")
+    solved = sum(r["success"] for r in records)
+    print(f"scaling: {solved}/{len(records)} runs solved in {total:.1f} s; report {args.out}", file=sys.stderr)
+    return 0 if solved == len(records) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
