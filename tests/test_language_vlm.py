@@ -145,3 +145,19 @@ def test_depth_window_fallback_mask():
     cam = CameraFrame("c", np.zeros((20, 20, 3), np.uint8), depth, np.zeros((20, 20), np.int32), ("",), np.eye(3), np.eye(4))
     mask = depth_window_mask(cam, 7, 7, radius=6)
     assert mask.sum() == 25 and mask[7, 7] and not mask[12, 12]
+
+
+def test_asking_again_about_one_observation_samples_afresh():
+    class Recording(Scripted):
+        def chat(self, messages, *, temperature=None, max_tokens=None, json_schema=None, sample=0):
+            self.samples = getattr(self, "samples", []) + [(sample, temperature)]
+            return super().chat(messages, temperature=temperature, max_tokens=max_tokens, sample=sample)
+
+    m = Recording(["1. a [Yes]\n2. b [No]\n3. c [No]"] * 3)
+    p = VLMPerceiver(m, config=VLMConfig(samples=1, parse_retries=0))
+    obs = _obs()
+    p.evaluate(obs, Q)
+    p.evaluate(obs, Q)  # the same observation: a new sample, not the cached one
+    p.evaluate(_obs(), Q)  # a new observation starts again from sample 0
+    assert [s for s, _ in m.samples] == [0, 1, 0]
+    assert m.samples[0][1] == 0.0 and m.samples[1][1] > 0.0

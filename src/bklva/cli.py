@@ -294,7 +294,7 @@ def _eval(args) -> int:
     cfg = EvalConfig(tasks=split(args.tasks), methods=split(args.methods), seeds=args.seeds, noise_wrong=noise or (0.0,),
                      workers=args.workers, out=args.out, max_steps=args.max_steps, render=not args.no_render,
                      model=args.model, llm_model=args.llm_model, base_url=args.base_url, samples=args.samples,
-                     cache_dir=args.cache_dir, model_timeout=args.model_timeout)
+                     cache_dir=args.cache_dir, model_timeout=args.model_timeout, send_images=not args.no_images)
     rows = run_eval(cfg, progress=not args.no_progress)
     print(open(f"{args.out}/summary.md").read())
     print(f"{len(rows)} episodes in {args.out}: results.jsonl, results.csv, results.json, summary.md, plots/")

@@ -17,6 +17,7 @@ import numpy as np
 
 from bklva.agent.robot import RobotEpisode, StepRecord
 from bklva.baselines.actions import format_action, options_text, parse_plan, type_hierarchy
+from bklva.errors import ModelError
 from bklva.models.types import ChatModel
 from bklva.perception.vlm import VLMConfig, VLMPerceiver, image_data_url, question_text
 from bklva.tasks import robot_domain
@@ -171,8 +172,10 @@ CAPTION = ("Describe what the robot's camera images show, for someone planning t
 
 
 class _ModelPolicy(Policy):
-    def __init__(self, goal_text: str, goal_pddl: str, *, history_images: int = 2):
+    def __init__(self, goal_text: str, goal_pddl: str, *, history_images: int = 2, send_images: bool = True):
         super().__init__()
+        # Text-only servers drop a message whose content is a list of parts: send plain text to them.
+        self.send_images = send_images
         self.goal_str = f"{goal_text}\n{goal_pddl}"
         self.history_images = history_images
         self.frames: list[list[str]] = []
@@ -198,6 +201,23 @@ class _ModelPolicy(Policy):
             "action_history": "\n".join(format_action(a, self.types) for a in self.history) or "(none)",
         }
 
+    def _message(self, text: str, images: list[str]) -> list[dict]:
+        if not self.send_images or not images:
+            return [{"role": "user", "content": text}]
+        parts = [{"type": "text", "text": text}] + [{"type": "image_url", "image_url": {"url": u}} for u in images]
+        return [{"role": "user", "content": parts}]
+
+    def act(self) -> str | None:
+        try:
+            return self._act()
+        except ModelError as exc:
+            # A server that fails is the end of this episode, recorded, not a crash.
+            self.stop_reason = f"model error: {exc.message}"
+            return None
+
+    def _act(self) -> str | None:
+        raise NotImplementedError
+
     def _first_action(self, reply: str) -> str | None:
         plan = parse_plan(reply, self.types)
         self.replies.append({"step": len(self.history), "reply": reply[:4000], "parsed": list(plan.actions),
@@ -217,11 +237,10 @@ class VLMEndToEnd(_ModelPolicy):
         super().__init__(goal_text, goal_pddl, **kw)
         self.vlm = vlm
 
-    def act(self) -> str | None:
+    def _act(self) -> str | None:
         prompt = VLM_PLANNER.format(**self._common())
         images = [u for frame in self.frames[-(self.history_images + 1):] for u in frame]
-        content = [{"type": "text", "text": prompt}] + [{"type": "image_url", "image_url": {"url": u}} for u in images]
-        return self._first_action(self.vlm.chat([{"role": "user", "content": content}]).text)
+        return self._first_action(self.vlm.chat(self._message(prompt, images)).text)
 
 
 class CaptionLLM(_ModelPolicy):
@@ -244,10 +263,12 @@ class CaptionLLM(_ModelPolicy):
 
     def _caption(self) -> str:
         text = CAPTION.format(names=", ".join(sorted(self.types)))
-        content = [{"type": "text", "text": text}] + [{"type": "image_url", "image_url": {"url": u}} for u in self.frames[-1]]
-        return self.vlm.chat([{"role": "user", "content": content}]).text.strip()
+        try:
+            return self.vlm.chat(self._message(text, self.frames[-1])).text.strip()
+        except ModelError as exc:
+            return f"(no caption: {exc.message})"
 
-    def act(self) -> str | None:
+    def _act(self) -> str | None:
         state = "\n".join(f"after step {i}: {c}" for i, c in enumerate(self.captions))
         prompt = LLM_PLANNER.format(state_str=state, **self._common())
         return self._first_action(self.llm.chat([{"role": "user", "content": prompt}]).text)
@@ -261,9 +282,9 @@ class LabelLLM(_ModelPolicy):
     def __init__(self, vlm: ChatModel, llm: ChatModel, goal_text: str, goal_pddl: str, *, samples: int = 1, **kw):
         super().__init__(goal_text, goal_pddl, **kw)
         self.llm = llm
-        self.labeller = VLMPerceiver(vlm, config=VLMConfig(samples=samples))
+        self.labeller = VLMPerceiver(vlm, config=VLMConfig(samples=samples, send_images=self.send_images))
 
-    def act(self) -> str | None:
+    def _act(self) -> str | None:
         domain = robot_domain()
         names = sorted(set(self.obs.objects) | {ROBOT})
         questions = []

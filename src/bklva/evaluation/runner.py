@@ -47,6 +47,7 @@ class EvalConfig:
     samples: int = 3
     cache_dir: str | None = None
     model_timeout: float = 60.0
+    send_images: bool = True  # False for text-only model servers
     sizes: dict = field(default_factory=dict)
 
 
@@ -103,7 +104,7 @@ def run_one(cfg: EvalConfig, task: str, method: str, seed: int, noise: float) ->
             from bklva.perception.vlm import VLMConfig, VLMPerceiver
 
             vlm, _ = _models(cfg)
-            perceiver = VLMPerceiver(vlm, config=VLMConfig(samples=cfg.samples))
+            perceiver = VLMPerceiver(vlm, config=VLMConfig(samples=cfg.samples, send_images=cfg.send_images))
         r = run_task(task, seed=seed, sizes=sizes, noise=NoiseModel(noise, 0.0, seed), max_steps=cfg.max_steps,
                      render=cfg.render, out_dir=out_dir, perceiver=perceiver)
         row = summary_dict(r)
@@ -114,9 +115,10 @@ def run_one(cfg: EvalConfig, task: str, method: str, seed: int, noise: float) ->
             policy = RandomPolicy()
         else:
             vlm, llm = _models(cfg)
-            policy = {"vlm-e2e": lambda: VLMEndToEnd(vlm, spec.goal_text, spec.goal_pddl),
-                      "caption-llm": lambda: CaptionLLM(vlm, llm, spec.goal_text, spec.goal_pddl),
-                      "label-llm": lambda: LabelLLM(vlm, llm, spec.goal_text, spec.goal_pddl, samples=1)}[method]()
+            kw = {"send_images": cfg.send_images}
+            policy = {"vlm-e2e": lambda: VLMEndToEnd(vlm, spec.goal_text, spec.goal_pddl, **kw),
+                      "caption-llm": lambda: CaptionLLM(vlm, llm, spec.goal_text, spec.goal_pddl, **kw),
+                      "label-llm": lambda: LabelLLM(vlm, llm, spec.goal_text, spec.goal_pddl, samples=1, **kw)}[method]()
         writer = EpisodeWriter(out_dir, {"task": task, "seed": seed, "sizes": sizes, "goal_text": spec.goal_text,
                                          "goal": spec.goal_pddl, "perceiver": method, "method": method,
                                          "noise": {"wrong": noise, "abstain": 0.0}, "max_steps": cfg.max_steps},

@@ -127,6 +127,10 @@ class VLMPerceiver:
         # Without a pointing model, objects come from the rendered segmentation masks.
         self.detector = detector or OraclePerceiver()
         self.log: list[dict] = []  # per request: questions, replies, parse results (for the episode record)
+        # Asked about the same observation again (the agent does, before giving up), the model must
+        # be sampled afresh, not answered from the cache: later rounds use later sample indices.
+        self._last_obs: int | None = None
+        self._round = 0
 
     @property
     def accounting(self) -> Accounting:
@@ -154,6 +158,8 @@ class VLMPerceiver:
         if not questions:
             return ()
         images = [image_data_url(c.rgb) for c in observation.cameras] if self.config.send_images else []
+        self._round = self._round + 1 if self._last_obs == id(observation) else 0
+        self._last_obs = id(observation)
         results: list[Answer] = []
         step = self.config.max_questions
         for start in range(0, len(questions), step):
@@ -171,9 +177,11 @@ class VLMPerceiver:
             parsed = None
             for attempt in range(self.config.parse_retries + 1):
                 try:
-                    r = self.model.chat(messages, temperature=0.0 if sample == 0 else self.config.temperature,
+                    per_round = self.config.samples * (self.config.parse_retries + 1)
+                    first = sample == 0 and self._round == 0
+                    r = self.model.chat(messages, temperature=0.0 if first else self.config.temperature,
                                         max_tokens=self.config.max_tokens,
-                                        sample=sample * (self.config.parse_retries + 1) + attempt)
+                                        sample=self._round * per_round + sample * (self.config.parse_retries + 1) + attempt)
                 except ModelError as exc:
                     self.log.append({"questions": len(batch), "sample": sample, "error": exc.message})
                     parsed = None
