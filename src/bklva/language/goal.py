@@ -111,7 +111,9 @@ class GoalTranslator:
         messages = build_prompt(text, self.domain, objects, self.descriptions)
         errors: list[str] = []
         for attempt in range(1, self.max_attempts + 1):
-            result = self.model.chat(messages, json_schema=GOAL_SCHEMA, sample=attempt - 1)
+            # Greedy first; a repair is sampled, so a model that repeats itself can still move.
+            result = self.model.chat(messages, json_schema=GOAL_SCHEMA, sample=attempt - 1,
+                                     temperature=None if attempt == 1 else 0.7)
             reply = result.text or ""
             try:
                 pddl = extract_formula(reply)
