@@ -33,7 +33,7 @@ from bklva.compile.ktranslate import k_translate
 from bklva.envs.base import Environment, Observation
 from bklva.pddl.ground import GroundAction, GroundTask, _Grounder, ground, simplify
 from bklva.pddl.model import Atom, ContingentTask, Formula, Problem
-from bklva.perception.base import Answer, Detection, Perceiver
+from bklva.perception.base import Detection, Perceiver
 from bklva.planners.fast_downward import FastDownward
 from bklva.tasks import robot_domain
 from bklva.tasks.library import property_atoms

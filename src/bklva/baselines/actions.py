@@ -11,6 +11,7 @@ import re
 from dataclasses import dataclass
 from functools import lru_cache
 
+from bklva.pddl.sexpr import balanced_end
 from bklva.tasks import robot_domain
 from bklva.tasks.predicates import domain_path
 
@@ -25,16 +26,9 @@ def _source() -> tuple[dict[str, str], dict[str, str]]:
     blocks: dict[str, str] = {}
     for m in re.finditer(r"\(:action\s+([^\s()]+)", text):
         start = m.start()
-        depth = 0
-        for i in range(start, len(text)):
-            if text[i] == "(":
-                depth += 1
-            elif text[i] == ")":
-                depth -= 1
-                if depth == 0:
-                    break
+        end = balanced_end(text, start) or len(text)
         names[m.group(1).lower()] = m.group(1)
-        block = "\n".join(line for line in text[start:i + 1].splitlines() if not line.strip().startswith(";"))
+        block = "\n".join(line for line in text[start:end].splitlines() if not line.strip().startswith(";"))
         blocks[m.group(1).lower()] = block
     return names, blocks
 
@@ -61,11 +55,7 @@ def options_text() -> str:
 
 
 def type_hierarchy() -> str:
-    domain = robot_domain()
-    children: dict[str, list[str]] = {}
-    for t, parent in sorted(domain.types.items()):
-        children.setdefault(parent, []).append(t)
-    return "\n".join(f"{' '.join(kids)} - {parent}" for parent, kids in sorted(children.items()))
+    return robot_domain().type_hierarchy()
 
 
 @dataclass(frozen=True)

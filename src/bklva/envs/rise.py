@@ -20,7 +20,6 @@ Names are case-insensitive (as in PDDL) and read in lower case. The robot,
 
 from __future__ import annotations
 
-import itertools
 import json
 import shutil
 from collections import deque

@@ -18,6 +18,7 @@ from bklva.errors import BklvaError
 from bklva.models.types import ChatModel
 from bklva.pddl.model import OBJECT, Domain, Formula
 from bklva.pddl.reader import parse_formula
+from bklva.pddl.sexpr import balanced_end
 
 GOAL_SCHEMA = {
     "type": "object",
@@ -47,13 +48,6 @@ class GoalTranslation:
     errors: tuple[str, ...] = field(default_factory=tuple)
 
 
-def _types_line(domain: Domain) -> str:
-    children: dict[str, list[str]] = {}
-    for t, parent in sorted(domain.types.items()):
-        children.setdefault(parent, []).append(t)
-    return "\n".join(f"  {' '.join(kids)} - {parent}" for parent, kids in sorted(children.items()))
-
-
 def build_prompt(text: str, domain: Domain, objects: dict[str, str], descriptions: dict[str, str]) -> list[dict]:
     preds = []
     for name, argtypes in sorted(domain.predicates.items()):
@@ -61,7 +55,8 @@ def build_prompt(text: str, domain: Domain, objects: dict[str, str], description
         desc = descriptions.get(name, "")
         preds.append(f"  ({name}{' ' + args if args else ''}){': ' + desc if desc else ''}")
     objs = "\n".join(f"  {o} - {t}" for o, t in sorted(objects.items())) or "  (none yet)"
-    user = (f"Predicates:\n" + "\n".join(preds) + f"\n\nTypes (child types - parent type):\n{_types_line(domain)}\n\n"
+    user = ("Predicates:\n" + "\n".join(preds) + "\n\nTypes (child types - parent type):\n"
+            + "\n".join("  " + line for line in domain.type_hierarchy().splitlines()) + "\n\n"
             f"Known objects:\n{objs}\n\nTask: {text}\n\nGoal formula as JSON:")
     return [{"role": "system", "content": SYSTEM}, {"role": "user", "content": user}]
 
@@ -86,15 +81,10 @@ def extract_formula(reply: str) -> str:
     start = reply.find("(")
     if start < 0:
         raise ValueError("the reply holds no formula (no '(' and no JSON 'goal')")
-    depth = 0
-    for i in range(start, len(reply)):
-        if reply[i] == "(":
-            depth += 1
-        elif reply[i] == ")":
-            depth -= 1
-            if depth == 0:
-                return reply[start:i + 1]
-    raise ValueError("the formula in the reply has unbalanced parentheses")
+    end = balanced_end(reply, start)
+    if end is None:
+        raise ValueError("the formula in the reply has unbalanced parentheses")
+    return reply[start:end]
 
 
 class GoalTranslator:

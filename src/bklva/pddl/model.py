@@ -148,6 +148,13 @@ class Domain:
                 return a
         raise KeyError(name)
 
+    def type_hierarchy(self) -> str:
+        """The types in PDDL style, one line per parent: ``child1 child2 - parent``."""
+        children: dict[str, list[str]] = {}
+        for t, parent in sorted(self.types.items()):
+            children.setdefault(parent, []).append(t)
+        return "\n".join(f"{' '.join(kids)} - {parent}" for parent, kids in sorted(children.items()))
+
     def is_subtype(self, sub: str, sup: str) -> bool:
         seen = set()
         t = sub

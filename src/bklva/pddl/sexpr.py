@@ -103,3 +103,16 @@ def parse_sexprs(text: str, path: str | None = None) -> list[SList]:
             "missing ')': the form opened here is never closed", path=path, line=stack[-1][1]
         )
     return top
+
+
+def balanced_end(text: str, start: int) -> int | None:
+    """Index just past the parenthesis that closes the one at ``text[start]``; None if it never closes."""
+    depth = 0
+    for i in range(start, len(text)):
+        if text[i] == "(":
+            depth += 1
+        elif text[i] == ")":
+            depth -= 1
+            if depth == 0:
+                return i + 1
+    return None

@@ -10,7 +10,7 @@ import numpy as np
 from bklva.envs.scene import Viewpoint
 from bklva.pddl.model import Atom
 from bklva.tasks.predicates import PREDICATES
-from bklva.tasks.world import ROBOT, World, WorldObject
+from bklva.tasks.world import ROBOT, WorldObject
 
 COLORS = {
     "red": (0.85, 0.15, 0.15), "blue": (0.15, 0.3, 0.85), "green": (0.15, 0.7, 0.25), "yellow": (0.95, 0.85, 0.1),
