@@ -146,7 +146,15 @@ def _print_err(msg: str) -> None:
 
 
 def _run(args, domain: str, problem: str, hidden: str | None) -> int:
-    from bklva.evaluation.contingent import JsonRecorder, format_row, machine, row, run_contingent, summarize, ROW_HEADER
+    from bklva.evaluation.contingent import (
+        ROW_HEADER,
+        JsonRecorder,
+        format_row,
+        machine,
+        row,
+        run_contingent,
+        summarize,
+    )
     from bklva.pddl.reader import load_task
     from bklva.planners.fast_downward import FastDownwardConfig
 

@@ -25,13 +25,13 @@ Belief update policy:
 from __future__ import annotations
 
 import time
-from typing import Protocol
 from dataclasses import asdict, dataclass, field, replace
+from typing import Protocol
 
 from bklva.belief.state import LiteralBelief, knows_k
 from bklva.compile.ktranslate import k_translate
 from bklva.envs.base import Environment, Observation
-from bklva.pddl.ground import GroundAction, GroundTask, _Grounder, ground, simplify
+from bklva.pddl.ground import GroundAction, GroundTask, ground, simplify
 from bklva.pddl.model import Atom, ContingentTask, Formula, Problem
 from bklva.perception.base import Detection, Perceiver
 from bklva.planners.fast_downward import FastDownward
@@ -168,26 +168,35 @@ class RobotAgent:
         self.config = config or RobotAgentConfig()
         # Ask only about visual predicates that some precondition or the goal reads.
         self.relevant = _predicates_read(self.domain, goal)
+        self._grounded: tuple[tuple, GroundTask] | None = None  # (object set, its ground task)
 
     # -- belief ---------------------------------------------------------------------
 
     def _task(self, belief: RobotBelief) -> ContingentTask:
+        """The belief's objects as a contingent task in which every visual and sensed atom is open.
+
+        Only the object set (and the properties its types give) shapes the task; what is known
+        enters at translation time as the initial state. So one grounding serves every replan
+        until an object is discovered.
+        """
         types = belief.types
-        facts = set(belief.known_true)
+        facts = frozenset(a for a in belief.known_true
+                          if PREDICATES.get(a.pred) is not None and PREDICATES[a.pred].kind == "property")
         unknown = set()
         for pred, info in PREDICATES.items():
-            if info.kind not in ("visual", "sensed"):
-                continue
-            for combo in _combos(self.domain.predicates[pred], types, self.domain):
-                atom = Atom(pred, combo)
-                if belief.value(atom) is None:
-                    unknown.add(atom)
-        problem = Problem("belief", self.domain.name, types, frozenset(facts), frozenset(unknown), (), self.goal)
+            if info.kind in ("visual", "sensed"):
+                unknown.update(Atom(pred, combo) for combo in _combos(self.domain.predicates[pred], types, self.domain))
+        problem = Problem("belief", self.domain.name, types, facts, frozenset(unknown), (), self.goal)
         return ContingentTask(self.domain, problem, {**self.domain.constants, **types})
 
+    def _ground(self, belief: RobotBelief) -> GroundTask:
+        key = tuple(sorted(belief.types.items()))
+        if self._grounded is None or self._grounded[0] != key:
+            self._grounded = (key, ground(self._task(belief)))
+        return self._grounded[1]
+
     def goal_known(self, belief: RobotBelief) -> bool:
-        g = _Grounder(self._task(belief)).ground_formula(self.goal, {})
-        return belief.knows(g)
+        return belief.knows(self._ground(belief).goal)
 
     def update(self, belief: RobotBelief, obs: Observation, step: int):
         """Fold an observation into the belief; returns (belief, answers, new objects, contradictions)."""
@@ -270,7 +279,7 @@ class RobotAgent:
     # -- planning --------------------------------------------------------------------
 
     def plan(self, belief: RobotBelief) -> tuple[list | None, GroundTask, object]:
-        g = ground(self._task(belief))
+        g = self._ground(belief)
         fl = set(g.fluents)
         kt = {a for a in belief.known_true if a in fl}
         kf = {a for a in fl if belief.value(a) is False}

@@ -16,7 +16,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from bklva.agent.robot import RobotEpisode, StepRecord
-from bklva.baselines.actions import format_action, options_text, parse_plan, type_hierarchy
+from bklva.baselines.actions import (
+    format_action,
+    options_text,
+    parse_plan,
+    type_hierarchy,
+)
 from bklva.errors import ModelError
 from bklva.models.types import ChatModel
 from bklva.perception.vlm import VLMConfig, VLMPerceiver, image_data_url, question_text

@@ -14,17 +14,21 @@ Each fluent ``p`` becomes ``K+p`` (known true) and ``K-p`` (known false):
   says nothing about later states once its atoms can change.
 
 The initial state is the agent's current knowledge, so the same function serves every
-replanning step.
+replanning step. Atoms that no action changes and that are already known are constants
+of this knowledge state: they are folded into the formulas and get no K-fluents, so a
+ground task can be reused across replans (grounding is the expensive part) while each
+translation stays as small as folding at grounding time would make it.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
+from dataclasses import replace
 
 from bklva.compile.classical import CEffect, ClassicalTask, Lit, Origin, TaskBuilder
 from bklva.compile.formulas import compile_formula
-from bklva.pddl.ground import GroundTask
-from bklva.pddl.model import Atom
+from bklva.pddl.ground import GroundTask, simplify
+from bklva.pddl.model import FALSE, TRUE, And, Atom, Not, Or
 
 
 def k_translate(
@@ -32,10 +36,19 @@ def k_translate(
 ) -> ClassicalTask:
     """Compile ``task`` from the knowledge state (known-true, known-false atoms) to a classical task."""
     b = TaskBuilder(name)
+    known_true, known_false = frozenset(known_true), frozenset(known_false)
+    changed = task.changed
+    fixed = {a: True for a in known_true if a not in changed}
+    fixed.update({a: False for a in known_false if a not in changed})
     # Number K-fluents in fluent order so the output never depends on set iteration order.
     for atom in task.fluents:
+        if atom in fixed:
+            continue
         b.fluent((atom, True), "kt", *b.atom_parts(atom))
         b.fluent((atom, False), "kf", *b.atom_parts(atom))
+
+    def fold(f):
+        return simplify(_substitute(f, fixed)) if fixed else f
 
     def k(atom: Atom, value: bool) -> Lit:
         return (b.fluent_index[(atom, value)], True)
@@ -44,10 +57,15 @@ def k_translate(
         return b.fluent_index[(atom, value)]
 
     for act in task.actions:
-        pre = compile_formula(b, act.precondition, k, "pre_" + act.schema)
+        folded = fold(act.precondition)
+        if folded == FALSE:
+            continue  # known never to apply in this knowledge state
+        pre = compile_formula(b, folded, k, "pre_" + act.schema)
         parts = (act.schema, *act.args)
         if act.observe is not None:
             p = act.observe
+            if p in fixed:
+                continue  # nothing left to learn
             unknown = ((kf(p, True), False), (kf(p, False), False))
             for value in (True, False):
                 b.add_action(
@@ -57,6 +75,9 @@ def k_translate(
             continue
         effects: list[CEffect] = []
         for e in act.effects:
+            if any(fixed.get(c.atom, c.positive) != c.positive for c in e.condition):
+                continue  # a condition known false: the effect never happens
+            e = replace(e, condition=tuple(c for c in e.condition if c.atom not in fixed))
             lit = e.literal
             known = kf(lit.atom, lit.positive)
             opposite = kf(lit.atom, not lit.positive)
@@ -72,7 +93,11 @@ def k_translate(
         b.add_action("a", parts, pre, effects, 1, Origin("act", act))
 
     for ci, clause in enumerate(task.invariant_clauses):
-        lits = clause.literals
+        if any(fixed.get(l.atom) == l.positive for l in clause.literals):
+            continue  # satisfied by what is known: nothing to infer from it
+        lits = tuple(l for l in clause.literals if l.atom not in fixed)
+        if not lits:
+            continue
         for i, li in enumerate(lits):
             others = [lj for j, lj in enumerate(lits) if j != i]
             pre = tuple(k(lj.atom, not lj.positive) for lj in others) + ((kf(li.atom, li.positive), False),)
@@ -89,5 +114,20 @@ def k_translate(
 
     init = {b.fluent_index[(a, True)] for a in known_true if (a, True) in b.fluent_index}
     init |= {b.fluent_index[(a, False)] for a in known_false if (a, False) in b.fluent_index}
-    goal = compile_formula(b, task.goal, k, "goal")
+    goal = compile_formula(b, fold(task.goal), k, "goal")
     return b.build(init, goal)
+
+
+def _substitute(f, fixed: dict[Atom, bool]):
+    """``f`` with every atom of ``fixed`` replaced by its truth value (simplify afterwards)."""
+    if isinstance(f, Atom):
+        if f in fixed:
+            return TRUE if fixed[f] else FALSE
+        return f
+    if isinstance(f, Not):
+        return Not(_substitute(f.arg, fixed))
+    if isinstance(f, And):
+        return And(tuple(_substitute(a, fixed) for a in f.args))
+    if isinstance(f, Or):
+        return Or(tuple(_substitute(a, fixed) for a in f.args))
+    raise TypeError(f"not a simplified ground formula: {f!r}")

@@ -19,7 +19,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from bklva.compile.classical import CEffect, ClassicalTask, Lit, Origin, Rule, TaskBuilder
+from bklva.compile.classical import (
+    CEffect,
+    ClassicalTask,
+    Lit,
+    Origin,
+    Rule,
+    TaskBuilder,
+)
 from bklva.compile.formulas import compile_formula
 from bklva.pddl.ground import GroundTask
 from bklva.pddl.model import Atom

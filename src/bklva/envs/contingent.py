@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from bklva.pddl.ground import GroundAction, GroundTask, apply, applicable, holds
+from bklva.pddl.ground import GroundAction, GroundTask, applicable, apply, holds
 from bklva.pddl.model import Atom
 
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from bklva.envs.base import Observation, StepInfo
 from bklva.envs.scene import Viewpoint
 from bklva.errors import BklvaError
-from bklva.pddl.ground import GroundAction, GroundTask, apply, applicable, ground, holds
+from bklva.pddl.ground import GroundAction, GroundTask, applicable, apply, ground, holds
 from bklva.pddl.model import Atom, ContingentTask, Problem
 from bklva.tasks import make_world, robot_domain
 from bklva.tasks.predicates import PREDICATES

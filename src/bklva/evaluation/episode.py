@@ -4,9 +4,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from bklva.errors import BklvaError
-from bklva.agent.robot import DEFAULT_MAX_STEPS, RobotAgent, RobotAgentConfig, RobotEpisode
+from bklva.agent.robot import (
+    DEFAULT_MAX_STEPS,
+    RobotAgent,
+    RobotAgentConfig,
+    RobotEpisode,
+)
 from bklva.envs.robot import EnvConfig, RobotEnv
+from bklva.errors import BklvaError
 from bklva.evaluation.metrics import optimal_length, spl
 from bklva.evaluation.records import EpisodeWriter, Tee
 from bklva.perception.oracle import NoiseModel, OraclePerceiver

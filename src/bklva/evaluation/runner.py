@@ -84,7 +84,13 @@ def _models(cfg: EvalConfig):
 
 def run_one(cfg: EvalConfig, task: str, method: str, seed: int, noise: float) -> dict:
     """One episode, recorded under OUT/episodes/<key>/; returns its result row."""
-    from bklva.baselines.policies import CaptionLLM, LabelLLM, RandomPolicy, VLMEndToEnd, run_policy
+    from bklva.baselines.policies import (
+        CaptionLLM,
+        LabelLLM,
+        RandomPolicy,
+        VLMEndToEnd,
+        run_policy,
+    )
     from bklva.envs.robot import EnvConfig, RobotEnv
     from bklva.evaluation.episode import run_task, summary_dict
     from bklva.evaluation.metrics import optimal_length, spl

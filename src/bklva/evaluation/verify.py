@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from bklva.belief.state import initial_belief
-from bklva.pddl.ground import GroundTask, apply, applicable, holds
+from bklva.pddl.ground import GroundTask, applicable, apply, holds
 from bklva.pddl.model import Atom
 
 

@@ -1,6 +1,15 @@
 """Contingent PDDL: read files into a typed model, ground it, write classical PDDL."""
 
-from bklva.pddl.model import Action, Atom, Clause, ContingentTask, Domain, HiddenWorld, Literal, Problem
+from bklva.pddl.model import (
+    Action,
+    Atom,
+    Clause,
+    ContingentTask,
+    Domain,
+    HiddenWorld,
+    Literal,
+    Problem,
+)
 from bklva.pddl.reader import load_task, parse_domain, parse_hidden, parse_problem
 
 __all__ = [

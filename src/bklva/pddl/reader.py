@@ -12,7 +12,12 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-from bklva.errors import PDDLSemanticError, PDDLSyntaxError, UnsupportedFeatureError, did_you_mean
+from bklva.errors import (
+    PDDLSemanticError,
+    PDDLSyntaxError,
+    UnsupportedFeatureError,
+    did_you_mean,
+)
 from bklva.pddl.model import (
     OBJECT,
     Action,

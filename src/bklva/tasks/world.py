@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 import itertools
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from bklva.envs.scene import Body, SceneState, Viewpoint
