@@ -53,7 +53,10 @@ class EpisodeWriter:
         self._line({"type": "initial", **initial, "images": self._save_images(0, obs)})
 
     def step(self, record, obs, belief) -> None:
+        found = [{"name": o.name, "type": getattr(o, "type", ""), "description": getattr(o, "description", ""),
+                  "position": getattr(o, "position", None)} for o in belief.objects if o.name in record.new_objects]
         self._line({"type": "step", **asdict(record), "images": self._save_images(record.step, obs),
+                    "new_object_details": found,
                     "belief": {"objects": [o.name for o in belief.objects],
                                "known_true": sorted(map(str, belief.known_true)),
                                "known_false": sorted(map(str, belief.known_false))}})

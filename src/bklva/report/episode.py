@@ -104,9 +104,12 @@ def build_view(folder: Path, record: dict, page_dir: Path, embed: bool) -> dict:
     objects = list(initial["objects"]) if initial else []
     known_names = {o["name"] for o in objects}
     for s in steps:
+        details = {o["name"]: o for o in s.get("new_object_details", [])}
         for name in s["new_objects"]:
             if name not in known_names:
-                objects.append({"name": name, "type": "", "description": "", "position": None, "discovered_at": s["n"]})
+                o = details.get(name, {})
+                objects.append({"name": name, "type": o.get("type", ""), "description": o.get("description", ""),
+                                "position": o.get("position"), "discovered_at": s["n"]})
                 known_names.add(name)
 
     gaps, new_plans = plan_gaps(steps, summary.get("replans") if summary else None)

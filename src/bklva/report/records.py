@@ -121,6 +121,8 @@ def load_episode(folder: Path) -> dict:
                 "gained_true": f.strings("gained_true"), "gained_false": f.strings("gained_false"), "lost": f.strings("lost"),
                 "contradictions": f.strings("contradictions"), "replan": f.text("replan"), "plan": f.strings("plan"),
                 "seconds": f.number("seconds"), "images": f.strings("images"),
+                "new_object_details": [_object(o, path, line) for o in (doc.get("new_object_details") or [])
+                                       if isinstance(o, dict)],
                 "belief": None if "belief" not in doc else {
                     "objects": belief.strings("objects"), "known_true": belief.strings("known_true"),
                     "known_false": belief.strings("known_false")},
