@@ -122,9 +122,10 @@ class ContingentAgent:
                 break  # a timeout or crash is not a reason to try a bigger task
         return None, result
 
-    def run(self, env: ContingentSimulator) -> Episode:
+    def run(self, env: ContingentSimulator, *, seed: int | None = None) -> Episode:
+        """One episode; ``seed`` (default: the config's) seeds the tag samples."""
         start = time.perf_counter()
-        rng = np.random.default_rng(self.config.seed)
+        rng = np.random.default_rng(self.config.seed if seed is None else seed)
         belief = self._initial_belief
         steps: list[ExecutedStep] = []
         calls: list[PlannerCall] = []

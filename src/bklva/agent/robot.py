@@ -31,14 +31,14 @@ from typing import Protocol
 from bklva.belief.state import LiteralBelief, knows_k
 from bklva.compile.ktranslate import k_translate
 from bklva.envs.base import Environment, Observation
-from bklva.pddl.ground import GroundAction, GroundTask, ground, simplify
+from bklva.pddl.ground import GroundAction, GroundTask, atoms_of, ground, simplify
 from bklva.pddl.model import Atom, ContingentTask, Formula, Problem
 from bklva.perception.base import Detection, Perceiver
 from bklva.planners.fast_downward import FastDownward
 from bklva.tasks import robot_domain
 from bklva.tasks.library import property_atoms
 from bklva.tasks.predicates import PREDICATES
-from bklva.tasks.world import ROBOT, WorldObject
+from bklva.tasks.world import ROBOT
 
 DEFAULT_MAX_STEPS = 200  # ten times the longest default-size optimum, room for many replans
 ASSOCIATION_RADIUS = 0.15  # metres: a detection this close to a known object of the same kind is that object
@@ -86,21 +86,10 @@ class RobotBelief:
         return None
 
     def knows(self, formula: Formula) -> bool:
-        return knows_k(simplify(formula), self.closed_true(), self.closed_false(formula))
-
-    def closed_true(self) -> frozenset[Atom]:
-        return self.known_true
-
-    def closed_false(self, formula: Formula | None = None) -> frozenset[Atom]:
-        """Known-false atoms, with the closed world of robot state and properties made explicit."""
-        from bklva.pddl.ground import atoms_of
-
-        extra = set()
-        if formula is not None:
-            for a in atoms_of(simplify(formula)):
-                if a not in self.known_true and self.value(a) is False:
-                    extra.add(a)
-        return self.known_false | extra
+        f = simplify(formula)
+        # The closed world of robot state and properties, made explicit for the atoms f reads.
+        closed = {a for a in atoms_of(f) if a not in self.known_false and self.value(a) is False}
+        return knows_k(f, self.known_true, self.known_false | closed)
 
 
 @dataclass(frozen=True)
@@ -222,8 +211,7 @@ class RobotAgent:
         kt = {a for a in kt if PREDICATES.get(a.pred) is None or PREDICATES[a.pred].kind != "robot"}
         kt |= {_rename(a, alias) for a in obs.facts}
         if new:
-            kt |= property_atoms([WorldObject(o.name, o.type, o.description, "", (0, 0, 0), (0, 0, 0))
-                                  for o in objects if o.name in new], self.domain)
+            kt |= property_atoms([o for o in objects if o.name in new], self.domain)
         types = {o.name: o.type for o in objects}
         types[ROBOT] = "robot"
         visible = sorted({alias[d.name] for d in detections})

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from bklva.agent.contingent import AgentConfig, ContingentAgent, Episode
-from bklva.belief.state import DEFAULT_MAX_WORLDS
+from bklva.belief.state import DEFAULT_MAX_WORLDS, initial_belief
 from bklva.belief.worlds import enumerate_worlds, iter_satisfies, sample_world
 from bklva.envs.contingent import ContingentSimulator
 from bklva.errors import BeliefError
@@ -94,20 +94,22 @@ def run_contingent(
     gtask = ground(task)
     cfg = agent or AgentConfig()
     worlds = hidden_worlds(task, gtask, runs, seed, cfg.max_worlds)
-    fd = FastDownward(planner)
+    # One agent and one checking belief for all runs: enumerating the initial worlds is the
+    # costly part of setting up a run (6,048 worlds for wumpus07).
+    bot = ContingentAgent(gtask, FastDownward(planner), cfg)
+    reference = initial_belief(gtask)
     records = []
     for i, world in enumerate(worlds):
-        bot = ContingentAgent(gtask, fd, AgentConfig(**{**asdict(cfg), "seed": cfg.seed + i}))
-        episode = bot.run(ContingentSimulator(gtask, world))
-        rec = _record(gtask, i, world, episode)
+        episode = bot.run(ContingentSimulator(gtask, world), seed=cfg.seed + i)
+        rec = _record(gtask, i, world, episode, reference)
         records.append(rec)
         if on_run is not None:
             on_run(rec)
     return records
 
 
-def _record(gtask: GroundTask, i: int, world: frozenset[Atom], ep: Episode) -> RunRecord:
-    verdict = verify_run(gtask, world, ep.steps)
+def _record(gtask: GroundTask, i: int, world: frozenset[Atom], ep: Episode, reference) -> RunRecord:
+    verdict = verify_run(gtask, world, ep.steps, initial=reference)
     actions = tuple(
         {"action": s.action, **({"observe": s.observed, "value": s.value, "expected": s.expected} if s.observed else {})}
         for s in ep.steps

@@ -21,10 +21,14 @@ class Verdict:
     problem: str = ""
 
 
-def verify_run(task: GroundTask, hidden_atoms: frozenset[Atom], steps) -> Verdict:
-    """``steps``: objects with ``action`` (ground PDDL text) and, for sensing, ``value``."""
+def verify_run(task: GroundTask, hidden_atoms: frozenset[Atom], steps, *, initial=None) -> Verdict:
+    """``steps``: objects with ``action`` (ground PDDL text) and, for sensing, ``value``.
+
+    ``initial``: the initial belief of ``task`` when the caller has it already (it is
+    immutable, so one serves every run); built here otherwise.
+    """
     state = task.initial_state(hidden_atoms)
-    belief = initial_belief(task)
+    belief = initial if initial is not None else initial_belief(task)
     for i, step in enumerate(steps, 1):
         action = task.by_name.get(step.action)
         if action is None:

@@ -101,20 +101,6 @@ def atoms_of(f: Formula) -> set[Atom]:
     raise TypeError(f"not a ground formula: {f!r}")
 
 
-def conjunction_literals(f: Formula) -> tuple[Literal, ...] | None:
-    """The literals of ``f`` if it is a conjunction of literals (after simplify), else None."""
-    parts = f.args if isinstance(f, And) else (f,)
-    out = []
-    for p in parts:
-        if isinstance(p, Atom):
-            out.append(Literal(p, True))
-        elif isinstance(p, Not) and isinstance(p.arg, Atom):
-            out.append(Literal(p.arg, False))
-        else:
-            return None
-    return tuple(out)
-
-
 def to_dnf(f: Formula, limit: int = 256) -> list[tuple[Literal, ...]] | None:
     """Disjunctive normal form of a simplified formula, or None when it exceeds ``limit`` terms."""
     if f == TRUE:

@@ -38,8 +38,8 @@ def A(pred: str, *args: str) -> Atom:
     return Atom(pred, args)
 
 
-def property_atoms(objects: list[WorldObject], domain) -> set[Atom]:
-    """The type-given properties (IsCup, IsPlaceable, ...) of each object."""
+def property_atoms(objects, domain) -> set[Atom]:
+    """The type-given properties (IsCup, IsPlaceable, ...) of each object (anything with ``name`` and ``type``)."""
     out = set()
     for o in objects:
         for p in PREDICATES.values():
