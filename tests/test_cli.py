@@ -90,7 +90,9 @@ def test_run_shows_steps_and_records(tmp_path):
     r = bklva("run", "drawer-cleaning", "--out", tmp_path / "run", "--json", tmp_path / "s.json")
     assert r.returncode == 0, r.stderr
     assert "discovered: block1, block2" in r.stdout and "replan: new objects block1, block2" in r.stdout
-    assert r.stdout.strip().splitlines()[-2].startswith("success: goal known to hold; steps 9, optimal 9, SPL 1.00")
+    lines = r.stdout.strip().splitlines()
+    assert lines[-3].startswith("success: goal known to hold; steps 9, optimal 9, SPL 1.00")
+    assert lines[-2:] == [f"episode recorded in {tmp_path / 'run'}", f"summary written to {tmp_path / 's.json'}"]
     assert json.loads((tmp_path / "s.json").read_text())["spl"] == 1.0
     assert sorted(p.name for p in (tmp_path / "run" / "images").iterdir())[:2] == ["step000_body.png", "step000_hand.png"]
 

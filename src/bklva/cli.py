@@ -10,6 +10,7 @@ from pathlib import Path
 from bklva import __version__
 from bklva.agent.contingent import TRANSLATIONS, AgentConfig
 from bklva.errors import BklvaError
+from bklva.outputs import output_file, same_file, write_atomic
 
 EXIT_OK, EXIT_UNSOLVED, EXIT_ERROR = 0, 1, 2
 
@@ -84,8 +85,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise-wrong", type=float, default=0.0, metavar="P", help="oracle's wrong-answer probability")
     p.add_argument("--noise-abstain", type=float, default=0.0, metavar="Q", help="oracle's abstention probability")
     p.add_argument("--max-steps", type=int, default=None, metavar="N", help="executed-action limit (default 200)")
-    p.add_argument("--out", metavar="DIR", help="record the episode into DIR as it runs (one JSON line per step, images)")
-    p.add_argument("--json", metavar="FILE", help="write the episode summary to FILE")
+    p.add_argument("--out", metavar="DIR", help="record the episode into DIR as it runs (one JSON line per step, images); "
+                   "DIR must be empty or new")
+    p.add_argument("--overwrite", action="store_true", help="let --out replace an earlier episode record in DIR")
+    p.add_argument("--json", metavar="FILE", help="write the episode summary to FILE (replaced in one step)")
     p.add_argument("--no-render", action="store_true", help="skip the images (visibility from the scene alone)")
     p.add_argument("--quiet", action="store_true", help="print only the final summary")
     p.add_argument("--perceiver", choices=("oracle", "vlm"), default="oracle",
@@ -137,7 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("domain", metavar="DOMAIN")
     p.add_argument("problem", metavar="PROBLEM")
     p.add_argument("--translation", choices=("k", "tagged"), default="k")
-    p.add_argument("--out", metavar="DIR", default=".", help="folder for domain.pddl and problem.pddl (default .)")
+    p.add_argument("--out", metavar="DIR", default="compiled",
+                   help="folder that receives domain.pddl and problem.pddl (default ./compiled, created if missing); "
+                        "files of an earlier compile there are replaced, the input files never")
     return parser
 
 
@@ -163,6 +168,8 @@ def _run(args, domain: str, problem: str, hidden: str | None) -> int:
             raise BklvaError(f"--{name.replace('_', '-')} must be at least 1")
     if args.planner_timeout <= 0:
         raise BklvaError("--planner-timeout must be positive")
+    if args.json:
+        output_file(args.json, "the runs (--json)")  # refused before any work, not after it
     task, warnings = load_task(domain, problem, hidden)
     for w in warnings:
         _print_err(f"bklva: warning: {w}")
@@ -209,6 +216,17 @@ def _compile(args) -> int:
     from bklva.pddl.reader import load_task
     from bklva.pddl.writer import write_pddl
 
+    # Where the output goes is checked before any work: never onto an input file, never onto
+    # a folder or a device.
+    out = Path(args.out)
+    targets = (out / "domain.pddl", out / "problem.pddl")
+    for t in targets:
+        for given in (args.domain, args.problem):
+            if same_file(t, given):
+                raise BklvaError(f"writing the translation here would replace the input file {given}; "
+                                 "choose another --out folder", path=str(t))
+        if out.is_dir():
+            output_file(t, "the translation")
     task, warnings = load_task(args.domain, args.problem)
     for w in warnings:
         _print_err(f"bklva: warning: {w}")
@@ -219,15 +237,14 @@ def _compile(args) -> int:
     else:
         ctask = tagged_translate(gtask, belief.worlds)
     dom, prob = write_pddl(ctask)
-    out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
-        (out / "domain.pddl").write_text(dom)
-        (out / "problem.pddl").write_text(prob)
     except OSError as exc:
-        raise BklvaError(f"cannot write the translation: {exc.strerror}", path=str(out)) from None
+        raise BklvaError(f"cannot create the output folder: {exc.strerror}", path=str(out)) from None
+    for t, text in zip(targets, (dom, prob)):
+        write_atomic(t, text, "the translation")
     print(f"{len(ctask.fluents)} fluents, {len(ctask.actions)} actions, {len(ctask.axioms)} axioms -> "
-          f"{out / 'domain.pddl'}, {out / 'problem.pddl'}")
+          f"{targets[0]}, {targets[1]}")
     return EXIT_OK
 
 
@@ -376,6 +393,13 @@ def _run_task(args) -> int:
     if args.max_steps is not None and args.max_steps < 1:
         raise BklvaError("--max-steps must be at least 1")
     sizes = _parse_sizes(args.size)
+    # Where the episode goes is checked before any work (and before any model call).
+    if args.json:
+        output_file(args.json, "the episode summary (--json)")
+    if args.out:
+        from bklva.evaluation.records import check_episode_dir
+
+        check_episode_dir(args.out, overwrite=args.overwrite)
     perceiver = None
     goal = None
     model = None
@@ -403,7 +427,7 @@ def _run_task(args) -> int:
                  noise=NoiseModel(args.noise_wrong, args.noise_abstain, args.seed),
                  max_steps=args.max_steps or DEFAULT_MAX_STEPS, render=not args.no_render, out_dir=args.out,
                  observer=None if args.quiet else _Console(), rise=args.rise, perceiver=perceiver, goal=goal,
-                 goal_text=args.goal_text)
+                 goal_text=args.goal_text, overwrite=args.overwrite)
     opt = "?" if r.optimal is None else str(r.optimal)
     print(f"{'success' if r.success else 'FAILURE'}: {r.reason}; steps {r.executed}, optimal {opt}, SPL {r.spl:.2f}, "
           f"planner calls {r.planner_calls} ({r.planning_seconds:.2f} s), wall {r.wall_seconds:.2f} s")
@@ -414,11 +438,8 @@ def _run_task(args) -> int:
     if args.out:
         print(f"episode recorded in {args.out}")
     if args.json:
-        try:
-            with open(args.json, "w") as fh:
-                json.dump(summary_dict(r), fh, indent=1)
-        except OSError as exc:
-            raise BklvaError(f"cannot write the summary: {exc.strerror}", path=args.json) from None
+        write_atomic(args.json, json.dumps(summary_dict(r), indent=1) + "\n", "the episode summary (--json)")
+        print(f"summary written to {args.json}")
     return EXIT_OK if r.success else EXIT_UNSOLVED
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import platform
-import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -18,6 +17,7 @@ from bklva.belief.worlds import enumerate_worlds, iter_satisfies, sample_world
 from bklva.envs.contingent import ContingentSimulator
 from bklva.errors import BeliefError
 from bklva.evaluation.verify import verify_run
+from bklva.outputs import write_atomic
 from bklva.pddl.ground import GroundTask, ground
 from bklva.pddl.model import Atom, ContingentTask
 from bklva.planners.fast_downward import FastDownward, FastDownwardConfig
@@ -170,12 +170,9 @@ class JsonRecorder:
         doc = dict(self.header)
         doc["runs"] = [asdict(r) for r in self.records]
         doc["summary"] = summarize(self.records)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=".bklva-", suffix=".json")
-        with os.fdopen(fd, "w") as fh:
-            json.dump(doc, fh, indent=1)
-            fh.write("\n")
-        os.replace(tmp, self.path)
+        # Checked at every write (the target may have changed); a folder, a device or a
+        # missing parent folder is refused, and no temporary file is left behind.
+        write_atomic(self.path, json.dumps(doc, indent=1) + "\n", "the runs (--json)")
 
 
 ROW_HEADER = ("world", "solved", "actions", "sensing", "calls", "plan_s", "wall_s")

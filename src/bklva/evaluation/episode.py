@@ -52,12 +52,14 @@ def run_task(
     rise=None,
     goal=None,
     goal_text: str | None = None,
+    overwrite: bool = False,
 ) -> EpisodeResult:
     """Run the bklva agent on ``task``; ``out_dir`` records the episode as it runs.
 
     With ``rise`` (a RISE dataset folder) the agent runs on the dataset instead of a
     generated scene; ``task`` is then the dataset's task, and the optimum is computed
     only for datasets exported from a generated task (they record its seed and sizes).
+    ``out_dir`` must be empty or new; ``overwrite=True`` replaces an earlier episode there.
     """
     env = None
     given_goal = goal
@@ -83,7 +85,7 @@ def run_task(
             "perceiver": type(perceiver).__name__, "noise": {"wrong": noise.wrong, "abstain": noise.abstain},
             "max_steps": max_steps, "environment": f"rise:{rise}" if rise is not None else "generated",
             "goal_translated_from": goal_text, "goal_formula": None if given_goal is None else str(given_goal),
-        }, images=render)
+        }, images=render, overwrite=overwrite)
     if env is None:
         env = RobotEnv(task, params, EnvConfig(render=render))
     agent = RobotAgent(goal, perceiver, FastDownward(planner), RobotAgentConfig(max_steps=max_steps))

@@ -16,6 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from bklva.errors import BklvaError
+from bklva.outputs import check_output_dir, prepare_output_dir
+
+# What an episode record consists of; ``--overwrite`` removes exactly these.
+EPISODE_FILE = "episode.jsonl"
+EPISODE_OWNED = ("images", "report.html")
 
 
 def _png(path: Path, rgb: np.ndarray) -> None:
@@ -24,12 +29,22 @@ def _png(path: Path, rgb: np.ndarray) -> None:
     Image.fromarray(np.asarray(rgb, dtype=np.uint8)).save(path, optimize=False)
 
 
+def check_episode_dir(out_dir: str | Path, *, overwrite: bool = False) -> Path:
+    """Refuse a folder that already holds something, unless ``overwrite`` and it is an earlier episode record."""
+    return check_output_dir(out_dir, overwrite=overwrite, owned=EPISODE_OWNED, marker=EPISODE_FILE,
+                            what="the episode record")
+
+
 class EpisodeWriter:
-    def __init__(self, out_dir: str | Path, header: dict, *, images: bool = True):
-        self.dir = Path(out_dir)
+    """Writes ``episode.jsonl`` and the images into a folder that is empty (or, with ``overwrite``, emptied
+    of an earlier episode record: its ``episode.jsonl``, ``images/`` and ``report.html``)."""
+
+    def __init__(self, out_dir: str | Path, header: dict, *, images: bool = True, overwrite: bool = False):
+        self.dir = prepare_output_dir(out_dir, overwrite=overwrite, owned=EPISODE_OWNED, marker=EPISODE_FILE,
+                                      what="the episode record")
         try:
             (self.dir / "images").mkdir(parents=True, exist_ok=True)
-            self._fh = open(self.dir / "episode.jsonl", "w", encoding="utf-8")
+            self._fh = open(self.dir / EPISODE_FILE, "x", encoding="utf-8")
         except OSError as exc:
             raise BklvaError(f"cannot write the episode record: {exc.strerror}", path=str(self.dir)) from None
         self.images = images

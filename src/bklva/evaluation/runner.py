@@ -11,6 +11,7 @@ the whole run) and plots.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 import statistics
@@ -21,6 +22,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from bklva.errors import BklvaError, did_you_mean
+from bklva.outputs import write_atomic
 
 ORACLE_METHODS = ("bklva", "random")
 MODEL_METHODS = ("bklva-vlm", "vlm-e2e", "caption-llm", "label-llm")
@@ -112,7 +114,7 @@ def run_one(cfg: EvalConfig, task: str, method: str, seed: int, noise: float) ->
             vlm, _ = _models(cfg)
             perceiver = VLMPerceiver(vlm, config=VLMConfig(samples=cfg.samples, send_images=cfg.send_images))
         r = run_task(task, seed=seed, sizes=sizes, noise=NoiseModel(noise, 0.0, seed), max_steps=cfg.max_steps,
-                     render=cfg.render, out_dir=out_dir, perceiver=perceiver)
+                     render=cfg.render, out_dir=out_dir, perceiver=perceiver, overwrite=True)
         row = summary_dict(r)
         if perceiver is not None:
             accounting = perceiver.accounting.as_dict()
@@ -128,7 +130,7 @@ def run_one(cfg: EvalConfig, task: str, method: str, seed: int, noise: float) ->
         writer = EpisodeWriter(out_dir, {"task": task, "seed": seed, "sizes": sizes, "goal_text": spec.goal_text,
                                          "goal": spec.goal_pddl, "perceiver": method, "method": method,
                                          "noise": {"wrong": noise, "abstain": 0.0}, "max_steps": cfg.max_steps},
-                               images=cfg.render)
+                               images=cfg.render, overwrite=True)
         env = RobotEnv(task, sizes, EnvConfig(render=cfg.render))
         try:
             ep = run_policy(policy, env, seed=seed, max_steps=cfg.max_steps, recorder=writer)
@@ -272,19 +274,20 @@ def summary_markdown(cfg: EvalConfig, rows: list[dict]) -> str:
 
 def write_outputs(cfg: EvalConfig, rows: list[dict]) -> None:
     out = Path(cfg.out)
-    (out / "results.json").write_text(json.dumps(rows, indent=1, default=str) + "\n")
+    write_atomic(out / "results.json", json.dumps(rows, indent=1, default=str) + "\n", "results.json")
     fields = ["task", "method", "noise_wrong", "seed", "success", "spl", "executed", "optimal", "planner_calls",
               "planning_seconds", "wall_seconds", "reason", "episode_dir"]
-    with open(out / "results.csv", "w", newline="", encoding="utf-8") as fh:
-        w = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
-        w.writeheader()
-        for r in rows:
-            w.writerow(r)
-    (out / "summary.md").write_text(summary_markdown(cfg, rows))
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
+    w.writeheader()
+    for r in rows:
+        w.writerow(r)
+    write_atomic(out / "results.csv", buf.getvalue(), "results.csv")
+    write_atomic(out / "summary.md", summary_markdown(cfg, rows), "summary.md")
     agg = aggregate(rows)
-    (out / "summary.json").write_text(json.dumps(
+    write_atomic(out / "summary.json", json.dumps(
         {"config": asdict(cfg), "groups": [{"task": t, "method": m, "noise_wrong": n, **v} for (t, m, n), v in agg.items()],
-         "model_calls": total_accounting(rows)}, indent=1, default=str) + "\n")
+         "model_calls": total_accounting(rows)}, indent=1, default=str) + "\n", "summary.json")
     plot(cfg, agg, out / "plots")
 
 

@@ -14,6 +14,7 @@ import re
 from pathlib import Path
 
 from bklva.errors import BklvaError
+from bklva.outputs import write_atomic
 from bklva.report.episode import build_view, href, image
 from bklva.report.evaluation import aggregate, parse_markdown, plots
 from bklva.report.records import load_episode, load_results
@@ -48,7 +49,7 @@ def build_report(run_dir: str | os.PathLike, out: str | os.PathLike | None = Non
         page = page / default
     env = _environment()
     if kind == "episode":
-        _write(page, _episode_html(env, run, page, embed))
+        _write(page, _episode_html(env, run, page, embed), follow_symlinks=out is not None)
     else:
         _evaluation(env, run, page, embed, separate=out is not None)
     return page
@@ -92,14 +93,19 @@ def _num(v, digits: int = 2) -> str:
     return str(v)
 
 
-def _write(page: Path, text: str) -> None:
+def _write(page: Path, text: str, *, follow_symlinks: bool = True) -> None:
     try:
         page.parent.mkdir(parents=True, exist_ok=True)
-        tmp = page.with_name(page.name + ".tmp")
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, page)  # a reader never sees half a page
     except OSError as exc:
         raise BklvaError(f"cannot write the report: {exc.strerror or exc}", path=str(page)) from None
+    # In one step: a reader never sees half a page; a device or a folder is never replaced.
+    write_atomic(page, text, "the report", follow_symlinks=follow_symlinks)
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    """Whether ``path`` (links resolved) lies inside ``folder`` (links resolved)."""
+    p, f = os.path.realpath(path), os.path.realpath(folder)
+    return p == f or p.startswith(f.rstrip(os.sep) + os.sep)
 
 
 def _episode_html(env, folder: Path, page: Path, embed: bool, *, back: str | None = None,
@@ -121,6 +127,10 @@ def _evaluation(env, run: Path, page: Path, embed: bool, *, separate: bool) -> N
             r["note"] = "not recorded"
             continue
         folder = (run / ed).resolve()
+        if not _inside(folder, run) or folder == run.resolve():
+            # A record may name any path; the report reads and writes only inside the evaluation folder.
+            r["note"] = "outside the evaluation folder: not followed"
+            continue
         if not (folder / "episode.jsonl").is_file():
             r["note"] = "no episode.jsonl"
             continue
@@ -135,8 +145,10 @@ def _evaluation(env, run: Path, page: Path, embed: bool, *, separate: bool) -> N
                 ep_page = pages_dir / f"{name}.html"
             else:
                 ep_page = folder / EPISODE_PAGE
+            # A link named report.html is replaced, not written through, so nothing lands outside.
             _write(ep_page, _episode_html(env, folder, ep_page, embed, back=href(page, ep_page.parent),
-                                          context={k: r.get(k) for k in ("method", "noise_wrong")}))
+                                          context={k: r.get(k) for k in ("method", "noise_wrong")}),
+                   follow_symlinks=False)
             built[folder] = href(ep_page, page.parent)
         r["link"] = built[folder]
     summary_md = run / "summary.md"
@@ -150,4 +162,4 @@ def _evaluation(env, run: Path, page: Path, embed: bool, *, separate: bool) -> N
     text = env.get_template("evaluation.html.j2").render(
         rows=rows, groups=aggregate(rows), plots=plot_views, summary_md=md, source=str(run), name=run.resolve().name,
         embed=embed)
-    _write(page, text)
+    _write(page, text, follow_symlinks=separate)
