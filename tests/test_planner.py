@@ -10,7 +10,16 @@ from bklva.compile.ktranslate import k_translate
 from bklva.compile.tagged import tagged_translate
 from bklva.pddl.ground import ground
 from bklva.pddl.reader import load_task
-from bklva.planners.fast_downward import FastDownward, FastDownwardConfig, PlanStatus, driver_path
+from bklva.errors import PlannerError
+from bklva.planners.fast_downward import (
+    VIAS,
+    FastDownward,
+    FastDownwardConfig,
+    PlanStatus,
+    driver_path,
+    search_binary,
+    search_options,
+)
 
 
 def _chain(n: int, reachable: bool = True) -> ClassicalTask:
@@ -21,14 +30,14 @@ def _chain(n: int, reachable: bool = True) -> ClassicalTask:
                          ((n, True),), tuple(acts), ())
 
 
-@pytest.mark.parametrize("via", ["sas", "pddl"])
+@pytest.mark.parametrize("via", VIAS)
 def test_plan_found(via):
     r = FastDownward(FastDownwardConfig(via=via)).plan(_chain(4))
     assert r.status is PlanStatus.PLAN_FOUND
     assert r.plan == ("step0", "step1", "step2", "step3") and r.cost == 4
 
 
-@pytest.mark.parametrize("via", ["sas", "pddl"])
+@pytest.mark.parametrize("via", VIAS)
 def test_unsolvable(via):
     r = FastDownward(FastDownwardConfig(via=via)).plan(_chain(4, reachable=False))
     assert r.status in (PlanStatus.UNSOLVABLE, PlanStatus.INCOMPLETE) and r.plan is None
@@ -58,9 +67,11 @@ def _downward_processes() -> set[int]:
     return pids
 
 
-def test_timeout_kills_the_whole_process_group():
+@pytest.mark.parametrize("via", ["sas", "sas-driver"])
+def test_timeout_kills_the_whole_process_group(via):
     # The search string carries a marker so the test can look for survivors afterwards.
-    cfg = FastDownwardConfig(alias=None, search="astar(blind(description=\"bklva-timeout-probe\"))", time_limit=1.0)
+    cfg = FastDownwardConfig(alias=None, search="astar(blind(description=\"bklva-timeout-probe\"))", time_limit=1.0,
+                             via=via)
     r = FastDownward(cfg).plan(_toggles(26))
     assert r.status is PlanStatus.TIMEOUT, r.output[-1500:]
     assert r.seconds < 10
@@ -73,9 +84,41 @@ def test_bad_search_is_an_error_with_output():
     assert "no_such_search" in r.output
 
 
-def test_memory_limit_is_passed(tmp_path):
-    r = FastDownward(FastDownwardConfig(memory_limit_mb=1)).plan(_chain(2))
+@pytest.mark.parametrize("via", VIAS)
+def test_memory_limit_is_passed(via):
+    r = FastDownward(FastDownwardConfig(memory_limit_mb=1, via=via)).plan(_chain(2))
     assert r.status in (PlanStatus.OUT_OF_MEMORY, PlanStatus.ERROR)
+
+
+def test_search_runs_out_of_memory_with_its_own_exit_code():
+    # Blind search over 2**26 states needs far more than 30 MB; the binary starts within it.
+    cfg = FastDownwardConfig(alias=None, search="astar(blind())", memory_limit_mb=30, time_limit=60)
+    r = FastDownward(cfg).plan(_toggles(26))
+    assert r.status is PlanStatus.OUT_OF_MEMORY and r.exit_code == 22, r.output[-1500:]
+
+
+def test_direct_search_runs_the_binary_not_the_driver():
+    fd = FastDownward()
+    assert fd.direct and search_binary().name == "downward"
+    r = fd.plan(_chain(3))
+    assert r.solved
+    assert "Running search" not in r.output  # the driver's log line
+    assert "Search time" in r.output  # the search binary's own report
+
+
+def test_aliases_come_from_the_drivers_table():
+    opts = search_options(FastDownwardConfig(alias="lama-first"))
+    assert opts[0] == "--search" and opts[1].startswith("let(hlm") and "lazy_greedy" in opts[1]
+    assert search_options(FastDownwardConfig(alias=None, search="astar(blind())")) == ["--search", "astar(blind())"]
+    assert search_options(FastDownwardConfig(alias="seq-opt-fdss-1")) is None  # a portfolio: the driver runs it
+    with pytest.raises(PlannerError, match="unknown Fast Downward alias"):
+        FastDownward(FastDownwardConfig(alias="no-such-alias"))
+
+
+def test_anytime_alias_and_portfolio_give_plans():
+    for alias in ("lama", "seq-opt-fdss-1"):
+        r = FastDownward(FastDownwardConfig(alias=alias, time_limit=30)).plan(_chain(3))
+        assert r.status is PlanStatus.PLAN_FOUND and r.plan == ("step0", "step1", "step2"), (alias, r.output[-1500:])
 
 
 def test_driver_is_the_wheels():
@@ -89,7 +132,7 @@ def test_sas_and_pddl_paths_agree_on_optimal_cost(fetch_paths, kind):
     b = Belief.initial(g)
     ct = k_translate(g, b.known_true, b.known_false) if kind == "k" else tagged_translate(g, b.worlds)
     costs = set()
-    for via in ("sas", "pddl"):
+    for via in VIAS:
         r = FastDownward(FastDownwardConfig(alias=None, search="astar(blind())", via=via)).plan(ct)
         assert r.status is PlanStatus.PLAN_FOUND, r.output[-2000:]
         costs.add(r.cost)

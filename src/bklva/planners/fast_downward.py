@@ -1,23 +1,38 @@
 """Fast Downward behind a small interface: a classical task in, a status and a plan out.
 
 The planner comes from the ``up-fast-downward`` wheel, which ships the compiled
-search binary and the ``fast-downward.py`` driver; the driver runs with the
-current interpreter. Each call gets its own temporary directory (the driver
-writes ``output.sas`` and plan files into its working directory), a wall-clock
-limit that kills the whole process group, and a memory limit.
+search binary and the ``fast-downward.py`` driver. Both translations are already
+ground, so by default (``via="sas"``) bklva writes the SAS+ task itself and runs
+the search binary directly on it: the driver is a Python program whose start-up
+(an interpreter, its imports, a second process for the search) cost about 50 ms
+per call, ten times what the search binary needs to start. The driver stays
+available: ``via="pddl"`` writes PDDL and runs translator and search through it,
+``via="sas-driver"`` hands the driver the SAS+ file (the path before the direct
+one, kept so that the two can be compared). Portfolio aliases (``seq-opt-fdss-1``
+...) need the driver, which runs them.
+
+Every path gets its own temporary directory per call (the planner writes its
+plan files into its working directory), a wall-clock limit that kills the whole
+process group, and a memory limit (``RLIMIT_AS`` on the search process, as the
+driver sets it). The direct path reads the same exit codes the driver passes on.
 """
 
 from __future__ import annotations
 
 import enum
+import errno
+import importlib
 import importlib.util
+import math
 import os
+import resource
 import signal
 import subprocess
 import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 from bklva.compile.classical import ClassicalTask
@@ -64,8 +79,9 @@ class FastDownwardConfig:
 
     ``alias`` is a driver alias (``lama-first``, ``seq-opt-lmcut``, ...); ``search``, when
     given, is an explicit search string used instead. ``via`` picks the input: ``"sas"``
-    writes the SAS+ task and runs the search component alone; ``"pddl"`` writes PDDL and runs
-    the full driver (translator and search). Both must give the same answers.
+    writes the SAS+ task and runs the search binary on it directly; ``"sas-driver"`` hands
+    the same SAS+ file to the driver; ``"pddl"`` writes PDDL and runs the full driver
+    (translator and search). All must give the same answers.
     """
 
     alias: str | None = "lama-first"
@@ -75,15 +91,68 @@ class FastDownwardConfig:
     via: str = "sas"
 
 
-def driver_path() -> Path:
-    """The ``fast-downward.py`` driver inside the installed ``up-fast-downward`` wheel."""
+VIAS = ("sas", "sas-driver", "pddl")
+
+
+def _downward_dir() -> Path:
     spec = importlib.util.find_spec("up_fast_downward")
     if spec is None or not spec.submodule_search_locations:
         raise PlannerError("Fast Downward is not installed: pip install 'up-fast-downward>=1.0,<2'")
-    path = Path(list(spec.submodule_search_locations)[0]) / "downward" / "fast-downward.py"
+    return Path(list(spec.submodule_search_locations)[0]) / "downward"
+
+
+def driver_path() -> Path:
+    """The ``fast-downward.py`` driver inside the installed ``up-fast-downward`` wheel."""
+    path = _downward_dir() / "fast-downward.py"
     if not path.exists():
         raise PlannerError(f"the up-fast-downward wheel has no driver at {path}")
     return path
+
+
+def search_binary() -> Path:
+    """The compiled search component (``builds/release/bin/downward``) inside the wheel."""
+    path = _downward_dir() / "builds" / "release" / "bin" / "downward"
+    if not path.exists():
+        raise PlannerError(f"the up-fast-downward wheel has no search binary at {path}")
+    return path
+
+
+@lru_cache(maxsize=1)
+def _driver_aliases() -> tuple[dict[str, list[str]], frozenset[str]]:
+    """The driver's own alias table (``driver/aliases.py`` of the wheel) and its portfolio names.
+
+    Read from the driver, not copied, so an alias means exactly what it means to the driver.
+    The driver package is loaded under a private name: its own name, ``driver``, is too
+    generic to put on ``sys.path``.
+    """
+    import sys as _sys
+
+    pkg_dir = _downward_dir() / "driver"
+    name = "_bklva_fd_driver"
+    if name not in _sys.modules:
+        spec = importlib.util.spec_from_file_location(name, pkg_dir / "__init__.py",
+                                                      submodule_search_locations=[str(pkg_dir)])
+        if spec is None or spec.loader is None:
+            raise PlannerError(f"cannot read Fast Downward's driver at {pkg_dir}")
+        module = importlib.util.module_from_spec(spec)
+        _sys.modules[name] = module
+        spec.loader.exec_module(module)
+    aliases = importlib.import_module(f"{name}.aliases")
+    return dict(aliases.ALIASES), frozenset(aliases.PORTFOLIOS)
+
+
+def search_options(config: FastDownwardConfig) -> list[str] | None:
+    """The search binary's command-line options for ``config``; None for a portfolio (driver only)."""
+    if config.search:
+        return ["--search", config.search]
+    table, portfolios = _driver_aliases()
+    if config.alias in table:
+        # as the driver's set_options_for_alias does
+        return [x.replace(" ", "").replace("\n", "") for x in table[config.alias]]
+    if config.alias in portfolios:
+        return None
+    raise PlannerError(f"unknown Fast Downward alias {config.alias!r}; known: {', '.join(sorted(table))}, "
+                       f"and the portfolios {', '.join(sorted(portfolios))}")
 
 
 class FastDownward:
@@ -91,11 +160,20 @@ class FastDownward:
 
     def __init__(self, config: FastDownwardConfig | None = None):
         self.config = config or FastDownwardConfig()
-        if self.config.via not in ("sas", "pddl"):
-            raise PlannerError(f"unknown planner input {self.config.via!r}: expected 'sas' or 'pddl'")
+        if self.config.via not in VIAS:
+            raise PlannerError(f"unknown planner input {self.config.via!r}: expected one of {', '.join(VIAS)}")
         if not self.config.alias and not self.config.search:
             raise PlannerError("give Fast Downward an alias or a search string")
         self.driver = driver_path()
+        self._options: list[str] | None = None
+        if self.config.via == "sas":
+            self._options = search_options(self.config)  # None: a portfolio, which the driver runs
+            self.binary = search_binary()
+
+    @property
+    def direct(self) -> bool:
+        """Whether calls run the search binary directly (SAS+ input, no driver)."""
+        return self._options is not None
 
     def plan(self, task: ClassicalTask) -> PlanResult:
         goal = dict()
@@ -105,42 +183,79 @@ class FastDownward:
         start = time.perf_counter()
         with tempfile.TemporaryDirectory(prefix="bklva-fd-") as tmp:
             tmpdir = Path(tmp)
-            if self.config.via == "sas":
-                (tmpdir / "task.sas").write_text(write_sas(task))
-                inputs = ["task.sas"]
+            stdin_text = None
+            preexec = None
+            if self.direct:
+                stdin_text = write_sas(task)
+                cmd = [str(self.binary), *self._options, "--internal-plan-file", "plan"]
+                preexec = _limits(self.config.memory_limit_mb, self.config.time_limit)
             else:
-                dom, prob = write_pddl(task)
-                (tmpdir / "domain.pddl").write_text(dom)
-                (tmpdir / "problem.pddl").write_text(prob)
-                inputs = ["domain.pddl", "problem.pddl"]
-            cmd = [sys.executable, str(self.driver), "--plan-file", "plan",
-                   "--overall-memory-limit", f"{self.config.memory_limit_mb}M"]
-            if self.config.search:
-                cmd += inputs + ["--search", self.config.search]
-            else:
-                cmd += ["--alias", self.config.alias] + inputs
+                if self.config.via in ("sas", "sas-driver"):
+                    (tmpdir / "task.sas").write_text(write_sas(task))
+                    inputs = ["task.sas"]
+                else:
+                    dom, prob = write_pddl(task)
+                    (tmpdir / "domain.pddl").write_text(dom)
+                    (tmpdir / "problem.pddl").write_text(prob)
+                    inputs = ["domain.pddl", "problem.pddl"]
+                cmd = [sys.executable, str(self.driver), "--plan-file", "plan",
+                       "--overall-memory-limit", f"{self.config.memory_limit_mb}M"]
+                if self.config.search:
+                    cmd += inputs + ["--search", self.config.search]
+                else:
+                    cmd += ["--alias", self.config.alias] + inputs
+                    if self.config.alias in _driver_aliases()[1]:
+                        # portfolios divide a time budget among their searches; the driver needs it
+                        cmd[2:2] = ["--search-time-limit", f"{max(1, math.floor(self.config.time_limit))}s"]
             try:
                 proc = subprocess.Popen(
-                    cmd, cwd=tmpdir, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                    start_new_session=True,
+                    cmd, cwd=tmpdir, stdin=subprocess.PIPE if stdin_text is not None else subprocess.DEVNULL,
+                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                    start_new_session=True, preexec_fn=preexec,
                 )
             except OSError as exc:
+                if preexec is not None and exc.errno == errno.ENOMEM:
+                    # the memory limit is below what the binary needs to start at all
+                    return PlanResult(PlanStatus.OUT_OF_MEMORY, None, None, time.perf_counter() - start, None,
+                                      f"[bklva] the search binary cannot start within {self.config.memory_limit_mb} MB: {exc}")
                 raise PlannerError(f"cannot start Fast Downward: {exc}") from None
             try:
-                out, _ = proc.communicate(timeout=self.config.time_limit)
+                out, _ = proc.communicate(stdin_text, timeout=self.config.time_limit)
             except subprocess.TimeoutExpired:
                 _kill_group(proc)
                 out, _ = proc.communicate()
                 return PlanResult(PlanStatus.TIMEOUT, None, None, time.perf_counter() - start, None, out or "")
+            finally:
+                if proc.poll() is None:  # an exception other than the timeout (KeyboardInterrupt)
+                    _kill_group(proc)
             seconds = time.perf_counter() - start
             code = proc.returncode
             status = _EXIT_STATUS.get(code, PlanStatus.ERROR)
+            if code is not None and code < 0:
+                out += f"\n[bklva] the planner was killed by signal {-code}"
             if status is not PlanStatus.PLAN_FOUND:
                 return PlanResult(status, None, None, seconds, code, out)
             plan, cost = _read_plan(tmpdir)
             if plan is None:
                 return PlanResult(PlanStatus.ERROR, None, None, seconds, code, out + "\n[bklva] exit 0 but no plan file")
             return PlanResult(status, plan, cost, seconds, code, out)
+
+
+def _limits(memory_limit_mb: int, time_limit: float):
+    """A pre-exec function setting the search process's address-space and CPU-time limits.
+
+    Memory is limited as the driver limits it (``RLIMIT_AS``); the search reports running out
+    as exit code 22. The wall-clock limit is enforced by the caller; the CPU-time limit is
+    only a backstop (a few seconds beyond it) so that a search whose caller died still ends.
+    """
+    memory = memory_limit_mb * 1024 * 1024
+    cpu = math.ceil(time_limit) + 5
+
+    def set_limits() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (memory, memory))
+        resource.setrlimit(resource.RLIMIT_CPU, (cpu, cpu + 1))
+
+    return set_limits
 
 
 def _kill_group(proc: subprocess.Popen) -> None:
