@@ -114,10 +114,17 @@ def test_wrong_line_count_is_asked_again_then_unknown():
     assert [a.value for a in p.evaluate(_obs(), Q)] == [None, None, None]
 
 
-def test_network_failure_makes_answers_unknown_not_a_crash():
-    p = VLMPerceiver(Scripted([ModelError("server gone")]), config=VLMConfig(samples=1))
-    assert [a.value for a in p.evaluate(_obs(), Q)] == [None, None, None]
+def test_a_server_that_never_replies_is_a_model_error_not_unknown_answers():
+    p = VLMPerceiver(Scripted([ModelError("server gone")]), config=VLMConfig(samples=3))
+    with pytest.raises(ModelError, match="server gone"):
+        p.evaluate(_obs(), Q)
     assert p.log[-1]["error"] == "server gone"
+
+
+def test_one_failed_sample_among_replies_only_loses_its_vote():
+    p = VLMPerceiver(Scripted(["1. a [Yes]\n2. b [No]\n3. c [No]", "1. a [Yes]\n2. b [No]\n3. c [No]",
+                               ModelError("blip")]), config=VLMConfig(samples=3))
+    assert [a.value for a in p.evaluate(_obs(), Q)] == [True, False, False]
 
 
 def test_prompt_holds_questions_predicates_and_images():

@@ -206,11 +206,21 @@ def test_unreachable_server_names_the_url(tmp_path: Path) -> None:
     assert c.accounting.retries == 2 and c.accounting.failures == 1
 
 
-def test_timeout_is_retried_then_reported(fake: FakeServer, tmp_path: Path) -> None:
-    fake.delay = 0.5
-    c = make(fake.base_url, tmp_path / "c", timeout=0.1, max_retries=1)
-    with pytest.raises(ModelError, match="timed out"):
+def test_timeout_bounds_the_whole_request_retries_included(fake: FakeServer, tmp_path: Path) -> None:
+    fake.delay = 3.0  # a server that hangs
+    c = make(fake.base_url, tmp_path / "c", timeout=0.5, max_retries=4)
+    t0 = time.monotonic()
+    with pytest.raises(ModelError, match=r"within the 0.5 s timeout \(1 attempt"):
         c.chat(HELLO)
+    assert time.monotonic() - t0 < 1.5  # not (max_retries + 1) x timeout
+    assert len(fake.requests) == 1 and c.accounting.failures == 1
+
+
+def test_a_slow_failure_is_retried_while_the_timeout_allows(fake: FakeServer, tmp_path: Path) -> None:
+    fake.delay = 0.2
+    fake.reply("openai_server_error")
+    c = make(fake.base_url, tmp_path / "c", timeout=5.0, max_retries=2)
+    assert c.chat(HELLO).text
     assert len(fake.requests) == 2 and c.accounting.retries == 1
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from bklva import __version__
 from bklva.agent.contingent import TRANSLATIONS, AgentConfig
-from bklva.errors import BklvaError
+from bklva.errors import BklvaError, ModelError
 from bklva.outputs import output_file, same_file, write_atomic
 
 EXIT_OK, EXIT_UNSOLVED, EXIT_ERROR = 0, 1, 2
@@ -52,8 +52,6 @@ def _model(args):
 
     if not args.model:
         raise BklvaError("this needs a model: --model NAME (and --base-url URL for a local server)")
-    if args.model_timeout <= 0:
-        raise BklvaError("--model-timeout must be positive")
     return OpenAIChat(ModelConfig(model=args.model, base_url=args.base_url, timeout=args.model_timeout,
                                   cache_dir=args.cache_dir))
 
@@ -150,6 +148,42 @@ def _print_err(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+# Every numeric option of every command, checked here before any command starts (argparse
+# takes "nan", "inf" and negative numbers as numbers): option dest -> (kind, least value).
+# An option a command does not have is skipped. Add new numeric options here.
+NUMERIC_OPTIONS: dict[str, tuple[str, float]] = {
+    "seed": ("int", 0), "runs": ("int", 1), "max_steps": ("int", 1), "max_worlds": ("int", 1),
+    "planner_memory": ("int", 1), "samples": ("int", 1), "seeds": ("int", 1), "workers": ("int", 1),
+    "attempts": ("int", 1), "max_states": ("int", 1),
+    "planner_timeout": ("seconds", 0), "model_timeout": ("seconds", 0),
+    "noise_wrong": ("probability", 0), "noise_abstain": ("probability", 0),
+}
+
+
+def check_number(option: str, value, kind: str, least: float = 0) -> None:
+    """Raise a BklvaError unless ``value`` is a valid value of ``--option`` (see NUMERIC_OPTIONS)."""
+    import math
+
+    name = "--" + option.replace("_", "-")
+    if kind == "int":
+        if value < least:
+            raise BklvaError(f"{name} must be at least {int(least)}, got {value}")
+    elif kind == "seconds":
+        if not (math.isfinite(value) and value > least):
+            raise BklvaError(f"{name} must be a finite number of seconds above {least:g}, got {value}")
+    elif kind == "probability":
+        if not 0.0 <= value <= 1.0:  # NaN fails this too
+            raise BklvaError(f"{name} must be a probability in [0, 1], got {value}")
+
+
+def check_options(args) -> None:
+    for dest, (kind, least) in NUMERIC_OPTIONS.items():
+        value = getattr(args, dest, None)
+        if value is None or isinstance(value, str):
+            continue  # not this command's option, left at None, or a list parsed by its command
+        check_number(dest, value, kind, least)
+
+
 def _run(args, domain: str, problem: str, hidden: str | None) -> int:
     from bklva.evaluation.contingent import (
         ROW_HEADER,
@@ -163,11 +197,6 @@ def _run(args, domain: str, problem: str, hidden: str | None) -> int:
     from bklva.pddl.reader import load_task
     from bklva.planners.fast_downward import FastDownwardConfig
 
-    for name in ("runs", "max_steps", "max_worlds"):
-        if getattr(args, name) is not None and getattr(args, name) < 1:
-            raise BklvaError(f"--{name.replace('_', '-')} must be at least 1")
-    if args.planner_timeout <= 0:
-        raise BklvaError("--planner-timeout must be positive")
     if args.json:
         output_file(args.json, "the runs (--json)")  # refused before any work, not after it
     task, warnings = load_task(domain, problem, hidden)
@@ -316,6 +345,8 @@ def _eval(args) -> int:
         noise = tuple(float(x) for x in split(args.noise_wrong))
     except ValueError:
         raise BklvaError(f"--noise-wrong expects numbers separated by commas, got {args.noise_wrong!r}") from None
+    for p in noise:
+        check_number("noise_wrong", p, "probability")
     cfg = EvalConfig(tasks=split(args.tasks), methods=split(args.methods), seeds=args.seeds, noise_wrong=noise or (0.0,),
                      workers=args.workers, out=args.out, max_steps=args.max_steps, render=not args.no_render,
                      model=args.model, llm_model=args.llm_model, base_url=args.base_url, samples=args.samples,
@@ -331,8 +362,6 @@ def _goal(args) -> int:
     from bklva.tasks import task_spec
 
     task_spec(args.task)
-    if args.attempts < 1:
-        raise BklvaError("--attempts must be at least 1")
     model = _model(args)
     try:
         t = translate_goal(args.text, args.task, model, max_attempts=args.attempts)
@@ -360,8 +389,6 @@ def _rise(args) -> int:
     from bklva.evaluation.episode import run_task
 
     sizes = _parse_sizes(args.size)
-    if args.max_states < 1:
-        raise BklvaError("--max-states must be at least 1")
     # The agent's own run is always part of the export, so the same agent can replay it.
     r = run_task(args.task, seed=args.seed, sizes=sizes, compute_optimal=False)
     path = export_rise(args.task, args.folder, seed=args.seed, sizes=sizes, max_states=args.max_states,
@@ -369,6 +396,14 @@ def _rise(args) -> int:
                        overwrite=args.overwrite)
     print(f"wrote {path}")
     return EXIT_OK
+
+
+def _print_accounting(model) -> None:
+    a = model.accounting
+    failed = f", {a.failures} failed" if a.failures else ""
+    retries = f", {a.retries} retries" if a.retries else ""
+    print(f"model calls {a.calls} answered{failed}{retries}, cache hits {a.cache_hits}, "
+          f"tokens in {a.input_tokens} out {a.output_tokens}, latency {a.latency:.1f} s")
 
 
 def _run_task(args) -> int:
@@ -386,12 +421,6 @@ def _run_task(args) -> int:
 
         args.task = load_rise(args.rise).task
     spec = task_spec(args.task)
-    for name in ("noise_wrong", "noise_abstain"):
-        v = getattr(args, name)
-        if not 0.0 <= v <= 1.0:
-            raise BklvaError(f"--{name.replace('_', '-')} must be a probability in [0, 1], got {v}")
-    if args.max_steps is not None and args.max_steps < 1:
-        raise BklvaError("--max-steps must be at least 1")
     sizes = _parse_sizes(args.size)
     # Where the episode goes is checked before any work (and before any model call).
     if args.json:
@@ -408,8 +437,6 @@ def _run_task(args) -> int:
     if args.perceiver == "vlm":
         from bklva.perception.vlm import VLMConfig, VLMPerceiver
 
-        if args.samples < 1:
-            raise BklvaError("--samples must be at least 1")
         perceiver = VLMPerceiver(model, config=VLMConfig(samples=args.samples, send_images=not args.no_images))
     if args.goal_text:
         from bklva.language.goal import GoalTranslationError, translate_goal
@@ -423,18 +450,24 @@ def _run_task(args) -> int:
             print(f"goal from text: {t.pddl}", flush=True)
     if not args.quiet:
         print(f"{spec.name} (seed {args.seed}): {args.goal_text or spec.goal_text}", flush=True)
-    r = run_task(args.task, seed=args.seed, sizes=sizes,
-                 noise=NoiseModel(args.noise_wrong, args.noise_abstain, args.seed),
-                 max_steps=args.max_steps or DEFAULT_MAX_STEPS, render=not args.no_render, out_dir=args.out,
-                 observer=None if args.quiet else _Console(), rise=args.rise, perceiver=perceiver, goal=goal,
-                 goal_text=args.goal_text, overwrite=args.overwrite)
+    try:
+        r = run_task(args.task, seed=args.seed, sizes=sizes,
+                     noise=NoiseModel(args.noise_wrong, args.noise_abstain, args.seed),
+                     max_steps=args.max_steps or DEFAULT_MAX_STEPS, render=not args.no_render, out_dir=args.out,
+                     observer=None if args.quiet else _Console(), rise=args.rise, perceiver=perceiver, goal=goal,
+                     goal_text=args.goal_text, overwrite=args.overwrite)
+    except ModelError as exc:
+        if model is None:
+            raise
+        # The model server failed mid-episode: the episode is stuck, and the counts say how.
+        print(f"FAILURE: stuck: model error: {exc.message}")
+        _print_accounting(model)
+        return EXIT_UNSOLVED
     opt = "?" if r.optimal is None else str(r.optimal)
     print(f"{'success' if r.success else 'FAILURE'}: {r.reason}; steps {r.executed}, optimal {opt}, SPL {r.spl:.2f}, "
           f"planner calls {r.planner_calls} ({r.planning_seconds:.2f} s), wall {r.wall_seconds:.2f} s")
     if model is not None:
-        a = model.accounting
-        print(f"model calls {a.calls}, cache hits {a.cache_hits}, tokens in {a.input_tokens} out {a.output_tokens}, "
-              f"latency {a.latency:.1f} s")
+        _print_accounting(model)
     if args.out:
         print(f"episode recorded in {args.out}")
     if args.json:
@@ -446,6 +479,7 @@ def _run_task(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        check_options(args)
         if args.command == "contingent":
             return _run(args, args.domain, args.problem, args.hidden)
         if args.command == "demo":

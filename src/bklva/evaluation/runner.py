@@ -13,15 +13,18 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
+import signal
 import statistics
 import sys
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from bklva.errors import BklvaError, did_you_mean
+from bklva.errors import BklvaError, ModelError, did_you_mean
 from bklva.outputs import write_atomic
 
 ORACLE_METHODS = ("bklva", "random")
@@ -57,6 +60,61 @@ def episode_key(task: str, method: str, seed: int, noise: float) -> str:
     return f"{task}__{method}__s{seed}__n{noise:g}"
 
 
+# Fields of EvalConfig that do not change what an episode does: which episodes to run
+# (they are in the key), where, how fast, and where the model cache lies.
+_NOT_SETTINGS = frozenset({"tasks", "methods", "seeds", "noise_wrong", "workers", "out", "cache_dir", "model_timeout"})
+_MODEL_SETTINGS = {"model": MODEL_METHODS, "base_url": MODEL_METHODS, "send_images": MODEL_METHODS,
+                   "samples": ("bklva-vlm",), "llm_model": ("caption-llm", "label-llm")}
+
+
+def episode_settings(cfg: EvalConfig, task: str, method: str) -> dict:
+    """Everything besides the key that shapes one episode; a resumed run must ask for the same.
+
+    Model settings count only for the methods that call a model (``--model`` does not change
+    a ``random`` episode); the server is the one actually used (``$OPENAI_BASE_URL`` when
+    ``--base-url`` is not given).
+    """
+    out = {}
+    for name, value in asdict(cfg).items():
+        if name in _NOT_SETTINGS or (name in _MODEL_SETTINGS and method not in _MODEL_SETTINGS[name]):
+            continue
+        if name == "sizes":
+            value = dict(cfg.sizes.get(task) or {})
+        elif name == "base_url":
+            value = value or os.environ.get("OPENAI_BASE_URL") or None
+        elif name == "llm_model":
+            value = value or cfg.model
+        out[name] = value
+    return json.loads(json.dumps(out, sort_keys=True, default=str))  # the form it has when read back
+
+
+def _settings_text(d: dict) -> str:
+    return ", ".join(f"{k} {v!r}" for k, v in sorted(d.items())) or "none"
+
+
+def check_resume(cfg: EvalConfig, done: dict[str, dict], jobs: list[tuple]) -> None:
+    """Refuse to reuse finished episodes that were run with other settings than ``cfg`` asks for."""
+    clash = []
+    for t, m, s, n in jobs:
+        row = done.get(episode_key(t, m, s, n))
+        if row is None:
+            continue
+        want = episode_settings(cfg, t, m)
+        if row.get("settings") != want:
+            clash.append((row, want))
+    if not clash:
+        return
+    row, want = clash[0]
+    had = row.get("settings")
+    if not isinstance(had, dict):
+        what = "without a record of its settings (an older bklva)"
+    else:
+        diff = sorted(k for k in set(had) | set(want) if had.get(k) != want.get(k))
+        what = "with " + "; ".join(f"{k} {had.get(k)!r} (now {want.get(k)!r})" for k in diff)
+    raise BklvaError(f"{cfg.out} already holds {len(clash)} of these episodes, run {what}; "
+                     "choose another --out, or rerun with the same settings to resume", path=None)
+
+
 def check_config(cfg: EvalConfig) -> None:
     from bklva.tasks import task_spec
 
@@ -67,10 +125,16 @@ def check_config(cfg: EvalConfig) -> None:
             raise BklvaError(f"unknown method {m!r}{did_you_mean(m, METHODS)}; methods: {', '.join(METHODS)}")
     if any(m in MODEL_METHODS for m in cfg.methods) and not cfg.model:
         raise BklvaError(f"methods {', '.join(m for m in cfg.methods if m in MODEL_METHODS)} need a model: --model NAME")
-    if cfg.seeds < 1 or cfg.workers < 1:
-        raise BklvaError("--seeds and --workers must be at least 1")
+    for name in ("seeds", "workers", "max_steps", "samples"):
+        v = getattr(cfg, name)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise BklvaError(f"--{name.replace('_', '-')} must be a whole number of at least 1, got {v!r}")
+    if not (isinstance(cfg.model_timeout, (int, float)) and math.isfinite(cfg.model_timeout) and cfg.model_timeout > 0):
+        raise BklvaError(f"--model-timeout must be a finite number of seconds above 0, got {cfg.model_timeout!r}")
+    if not cfg.noise_wrong:
+        raise BklvaError("--noise-wrong needs at least one rate")
     for p in cfg.noise_wrong:
-        if not 0.0 <= p <= 1.0:
+        if not 0.0 <= p <= 1.0:  # NaN fails this too
             raise BklvaError(f"--noise-wrong values must be probabilities in [0, 1], got {p}")
 
 
@@ -113,8 +177,18 @@ def run_one(cfg: EvalConfig, task: str, method: str, seed: int, noise: float) ->
 
             vlm, _ = _models(cfg)
             perceiver = VLMPerceiver(vlm, config=VLMConfig(samples=cfg.samples, send_images=cfg.send_images))
-        r = run_task(task, seed=seed, sizes=sizes, noise=NoiseModel(noise, 0.0, seed), max_steps=cfg.max_steps,
-                     render=cfg.render, out_dir=out_dir, perceiver=perceiver, overwrite=True)
+        try:
+            # overwrite: an episode of this key that is not in results.jsonl was cut by a kill.
+            r = run_task(task, seed=seed, sizes=sizes, noise=NoiseModel(noise, 0.0, seed), max_steps=cfg.max_steps,
+                         render=cfg.render, out_dir=out_dir, perceiver=perceiver, overwrite=True)
+        except ModelError as exc:
+            if perceiver is None:
+                raise
+            # The model server failed: the episode is stuck, and its accounting says how.
+            row = _error_row(cfg, task, method, seed, noise, f"stuck: model error: {exc.message}",
+                             perceiver.accounting.as_dict())
+            row.update({"episode_dir": f"episodes/{key}", "seconds": round(time.perf_counter() - t0, 3)})
+            return row
         row = summary_dict(r)
         if perceiver is not None:
             accounting = perceiver.accounting.as_dict()
@@ -148,25 +222,50 @@ def run_one(cfg: EvalConfig, task: str, method: str, seed: int, noise: float) ->
             writer_doc = dict(row, model_calls=accounting, model_replies=policy.replies[-100:])
         writer.summary(writer_doc)
     row.update({"key": key, "method": method, "noise_wrong": noise, "episode_dir": f"episodes/{key}",
-                "model_calls": accounting, "seconds": round(time.perf_counter() - t0, 3)})
+                "model_calls": accounting, "seconds": round(time.perf_counter() - t0, 3),
+                "settings": episode_settings(cfg, task, method)})
     return row
 
 
 def _done(path: Path) -> dict[str, dict]:
+    """The finished episodes of ``results.jsonl`` by key (the last row of a key wins).
+
+    A line cut short by a kill (or otherwise unreadable) is skipped and said so on stderr:
+    that episode simply runs again.
+    """
     rows: dict[str, dict] = {}
     if not path.exists():
         return rows
-    with open(path, encoding="utf-8") as fh:
-        for line in fh:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                continue  # a line cut by a kill: that episode simply runs again
-            rows[row["key"]] = row
+    bad = []
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            for i, line in enumerate(fh, 1):
+                line = line.strip()
+                if not line:
+                    continue
+                try:
+                    row = json.loads(line)
+                except json.JSONDecodeError:
+                    bad.append(i)
+                    continue
+                if not isinstance(row, dict) or not isinstance(row.get("key"), str):
+                    bad.append(i)
+                    continue
+                rows[row["key"]] = row
+    except OSError as exc:
+        raise BklvaError(f"cannot read: {exc.strerror}", path=str(path)) from None
+    if bad:
+        print(f"bklva: warning: {path}: skipped {len(bad)} unreadable line(s) ({', '.join(map(str, bad[:5]))}"
+              f"{', ...' if len(bad) > 5 else ''}), probably cut by a kill; those episodes run again",
+              file=sys.stderr, flush=True)
     return rows
+
+
+def _error_row(cfg, task, method, seed, noise, reason: str, accounting: dict | None = None) -> dict:
+    return {"key": episode_key(task, method, seed, noise), "task": task, "method": method, "seed": seed,
+            "noise_wrong": noise, "success": False, "spl": 0.0, "executed": 0, "optimal": None,
+            "reason": reason, "episode_dir": None, "model_calls": accounting,
+            "settings": episode_settings(cfg, task, method)}
 
 
 def _run_one_safe(cfg, task, method, seed, noise) -> dict:
@@ -174,12 +273,60 @@ def _run_one_safe(cfg, task, method, seed, noise) -> dict:
         return run_one(cfg, task, method, seed, noise)
     except BklvaError as exc:
         # Recorded as a failed episode with its reason; the evaluation goes on.
-        return {"key": episode_key(task, method, seed, noise), "task": task, "method": method, "seed": seed,
-                "noise_wrong": noise, "success": False, "spl": 0.0, "executed": 0, "optimal": None,
-                "reason": f"error: {exc}", "episode_dir": None, "model_calls": None}
+        return _error_row(cfg, task, method, seed, noise, f"error: {exc}")
+    except Exception as exc:  # a bug in one episode must not take the finished ones with it
+        return _error_row(cfg, task, method, seed, noise, f"error: internal error: {type(exc).__name__}: {exc}")
+
+
+def _watch_parent(parent: int) -> None:
+    while True:
+        if os.getppid() != parent:
+            os._exit(1)
+        time.sleep(0.5)
+
+
+def _worker_init(parent: int) -> None:
+    """Make a worker die with the evaluation that started it, even when that is SIGKILLed.
+
+    Linux delivers SIGKILL to the worker the moment its parent dies (PR_SET_PDEATHSIG);
+    elsewhere a thread notices within half a second that the parent is gone. Ctrl-C is the
+    parent's to handle: it stops the pool itself.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # the parent died before the call above took effect
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="bklva-parent-watch").start()
+
+
+def _append_newline_if_cut(path: Path) -> None:
+    """A line cut by a kill has no newline; the next row must not be glued to it."""
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(0, os.SEEK_END)
+            if fh.tell() == 0:
+                return
+            fh.seek(-1, os.SEEK_END)
+            cut = fh.read(1) != b"\n"
+    except FileNotFoundError:
+        return
+    if cut:
+        with open(path, "ab") as fh:
+            fh.write(b"\n")
 
 
 def run_eval(cfg: EvalConfig, *, progress: bool = True) -> list[dict]:
+    """Run every episode ``cfg`` asks for that ``cfg.out`` does not already hold; returns all its rows.
+
+    Raises BklvaError for bad settings, for an output folder that holds the same episodes run
+    with other settings, and when model methods ran and not one model call was answered.
+    """
     check_config(cfg)
     out = Path(cfg.out)
     try:
@@ -187,21 +334,28 @@ def run_eval(cfg: EvalConfig, *, progress: bool = True) -> list[dict]:
     except OSError as exc:
         raise BklvaError(f"cannot create the output folder: {exc.strerror}", path=str(out)) from None
     results_path = out / "results.jsonl"
+    if results_path.exists() and not results_path.is_file():
+        raise BklvaError("not a regular file", path=str(results_path))
     done = _done(results_path)
-    jobs = [(t, m, s, n) for t in cfg.tasks for m in cfg.methods for n in cfg.noise_wrong for s in range(cfg.seeds)
-            if episode_key(t, m, s, n) not in done]
+    wanted = [(t, m, s, n) for t in cfg.tasks for m in cfg.methods for n in cfg.noise_wrong for s in range(cfg.seeds)]
+    check_resume(cfg, done, wanted)
+    jobs = [job for job in wanted if episode_key(*job) not in done]
     bar = None
     if progress:
         from tqdm import tqdm
 
+        skipped = len(wanted) - len(jobs)
         bar = tqdm(total=len(jobs), desc="episodes", unit="ep", file=sys.stderr, dynamic_ncols=True,
-                   initial=0, postfix={"skipped (done)": len(done)} if done else None)
+                   initial=0, postfix={"skipped (done)": skipped} if skipped else None)
+    _append_newline_if_cut(results_path)
+    ran: list[dict] = []
     with open(results_path, "a", encoding="utf-8") as fh:
         def record(row: dict) -> None:
             fh.write(json.dumps(row, default=str) + "\n")
             fh.flush()
             os.fsync(fh.fileno())
             done[row["key"]] = row
+            ran.append(row)
             if bar is not None:
                 bar.update(1)
 
@@ -209,17 +363,41 @@ def run_eval(cfg: EvalConfig, *, progress: bool = True) -> list[dict]:
             for job in jobs:
                 record(_run_one_safe(cfg, *job))
         else:
-            with ProcessPoolExecutor(max_workers=cfg.workers) as pool:
+            pool = ProcessPoolExecutor(max_workers=min(cfg.workers, len(jobs)), initializer=_worker_init,
+                                       initargs=(os.getpid(),))
+            try:
                 futures = [pool.submit(_run_one_safe, cfg, *job) for job in jobs]
                 for fut in as_completed(futures):
                     record(fut.result())
+            except BaseException:
+                # Ctrl-C or a broken pool: stop the episodes still running, keep what is recorded.
+                for p in list(getattr(pool, "_processes", {}).values()):
+                    p.kill()
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+            pool.shutdown(wait=True)
     if bar is not None:
         bar.close()
-    rows = sorted((r for r in done.values() if r["task"] in cfg.tasks and r["method"] in cfg.methods
-                   and r["noise_wrong"] in cfg.noise_wrong and r["seed"] < cfg.seeds),
+    rows = sorted((r for r in done.values() if r.get("task") in cfg.tasks and r.get("method") in cfg.methods
+                   and r.get("noise_wrong") in cfg.noise_wrong and isinstance(r.get("seed"), int)
+                   and 0 <= r["seed"] < cfg.seeds),
                   key=lambda r: (r["task"], r["method"], r["noise_wrong"], r["seed"]))
     write_outputs(cfg, rows)
+    check_model_calls(ran)
     return rows
+
+
+def check_model_calls(rows: list[dict]) -> None:
+    """A run whose model episodes got not one answer from the model measured nothing: say so."""
+    model_rows = [r for r in rows if r.get("method") in MODEL_METHODS]
+    if not model_rows:
+        return
+    acc = total_accounting(model_rows)
+    if acc.get("calls", 0) + acc.get("cache_hits", 0) > 0:
+        return
+    first = next((r["reason"] for r in model_rows if str(r.get("reason", "")).find("error") >= 0), model_rows[0]["reason"])
+    raise BklvaError(f"every model call failed ({len(model_rows)} model episodes, {int(acc.get('failures', 0))} failed "
+                     f"calls); the results are recorded but measure nothing. First: {first}")
 
 
 def aggregate(rows: list[dict]) -> dict:

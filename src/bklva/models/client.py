@@ -37,6 +37,10 @@ class _FormatRejected(Exception):
     """The server refused the response_format we sent; try the next mode."""
 
 
+class _Expired(Exception):
+    """The request's deadline passed while it waited for a free slot."""
+
+
 def default_cache_dir() -> Path:
     env = os.environ.get("BKLVA_CACHE")
     return Path(env) if env else Path.home() / ".cache" / "bklva" / "models"
@@ -211,15 +215,16 @@ class OpenAIChat:
     def _complete(self, messages: list[dict[str, Any]], temperature: float, max_tokens: int,
                   json_schema: dict[str, Any] | None) -> ChatResult:
         start = time.monotonic()
+        deadline = start + self.config.timeout  # one deadline for every mode and attempt
         if json_schema is None:
-            completion = self._send(messages, temperature, max_tokens, None, None)
+            completion = self._send(messages, temperature, max_tokens, None, None, deadline)
             return self._result(completion, time.monotonic() - start, None)
         with self._lock:
             i = self._first_mode
         while True:
             mode = _MODES[i]
             try:
-                completion = self._send(messages, temperature, max_tokens, json_schema, mode)
+                completion = self._send(messages, temperature, max_tokens, json_schema, mode, deadline)
                 return self._result(completion, time.monotonic() - start, _MODE_KIND[mode])
             except _FormatRejected as e:
                 log.debug("server %s rejected response_format %s: %s", self.base_url, mode, e)
@@ -246,24 +251,38 @@ class OpenAIChat:
         return kw
 
     def _send(self, messages: list[dict[str, Any]], temperature: float, max_tokens: int,
-              schema: dict[str, Any] | None, mode: str | None) -> Any:
+              schema: dict[str, Any] | None, mode: str | None, deadline: float) -> Any:
         oa = self._openai
         kw = self._request(messages, temperature, max_tokens, schema, mode)
         attempts = self.config.max_retries + 1
+        # ``timeout`` bounds the whole request: every attempt, the waits between them and the
+        # wait for a free slot share one deadline, so a server that hangs costs ``timeout``
+        # seconds, not (retries + 1) times it.
+        budget = self.config.timeout
         for attempt in range(attempts):
             log.debug("request %s model=%s attempt=%d/%d response_format=%s", self.base_url,
                       self.config.model, attempt + 1, attempts, mode or "none")
-            last = attempt + 1 == attempts
             # Errors are built inside ``except`` and raised after it, so they carry no
             # __context__: the openai exception may quote a key the server echoed back.
             failure: Exception | None = None
             retry_after: float | None = None
+            remaining = deadline - time.monotonic()
+            timed_out = ModelError(f"no answer from the model server at {self.base_url} within the "
+                                   f"{budget:g} s timeout ({attempt + 1} attempt(s))")
+            if remaining <= 0 or not self._sem.acquire(timeout=remaining):
+                raise timed_out
             try:
-                with self._sem:
-                    return self._client.chat.completions.create(**kw)
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise _Expired
+                return self._client.chat.completions.create(**kw, timeout=remaining)
+            except _Expired:
+                failure = timed_out
             except oa.APIConnectionError as e:  # includes APITimeoutError
                 why = "timed out" if isinstance(e, oa.APITimeoutError) else "connection failed"
-                if last:
+                if time.monotonic() >= deadline - 0.05:
+                    failure = timed_out
+                elif attempt + 1 == attempts:
                     failure = ModelError(f"cannot reach the model server at {self.base_url} "
                                          f"after {attempts} attempt(s): {why}")
             except oa.APIStatusError as e:
@@ -273,7 +292,7 @@ class OpenAIChat:
                     failure = _FormatRejected(f"HTTP {status}: {detail}")
                 elif status != 429 and status < 500:
                     failure = ModelError(f"model server at {self.base_url} answered HTTP {status}: {detail}")
-                elif last:
+                elif attempt + 1 == attempts:
                     failure = ModelError(f"model server at {self.base_url} kept failing: HTTP {status} "
                                          f"after {attempts} attempt(s): {detail}")
                 else:
@@ -282,11 +301,17 @@ class OpenAIChat:
                 # An unparseable body (the client raises JSONDecodeError) will not improve by retrying.
                 failure = ModelError(f"model server at {self.base_url} sent a response that could not "
                                      f"be read: {self._scrub(str(e))[:300]}")
+            finally:
+                self._sem.release()
             if failure is not None:
                 raise failure
             delay = self.config.backoff * (2 ** attempt) * random.uniform(1.0, 1.25)
             if retry_after is not None:
                 delay = max(delay, min(retry_after, 60.0))  # honour the server, within reason
+            if time.monotonic() + delay >= deadline:
+                # The next attempt could not start in time: stop now with the last failure.
+                raise ModelError(f"model server at {self.base_url} kept failing ({why}) and the "
+                                 f"{budget:g} s timeout leaves no time to retry ({attempt + 1} attempt(s))")
             with self._lock:
                 self.accounting.retries += 1
             log.debug("retrying %s in %.2fs after %s", self.base_url, delay, why)

@@ -18,7 +18,7 @@ class ModelConfig:
     model: str
     base_url: str | None = None
     api_key: str | None = field(default=None, repr=False)
-    timeout: float = 60.0  # seconds per request
+    timeout: float = 60.0  # seconds per request, every retry and wait between them included
     max_retries: int = 4  # on rate limits, server errors, timeouts, connection failures
     backoff: float = 0.5  # first retry delay in seconds, doubled each time
     concurrency: int = 4  # requests in flight at once, per client

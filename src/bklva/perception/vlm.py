@@ -173,6 +173,8 @@ class VLMPerceiver:
         content += [{"type": "image_url", "image_url": {"url": url}} for url in images]
         messages = [{"role": "user", "content": content if images else prompt}]
         votes: list[list[tuple[bool, str]]] = [[] for _ in batch]
+        failed: ModelError | None = None
+        replied = False
         for sample in range(self.config.samples):
             parsed = None
             for attempt in range(self.config.parse_retries + 1):
@@ -184,14 +186,21 @@ class VLMPerceiver:
                                         sample=self._round * per_round + sample * (self.config.parse_retries + 1) + attempt)
                 except ModelError as exc:
                     self.log.append({"questions": len(batch), "sample": sample, "error": exc.message})
+                    failed = exc
                     parsed = None
                     break
+                replied = True
                 answers, complete = parse_answers(r.text, len(batch))
                 self.log.append({"questions": len(batch), "sample": sample, "attempt": attempt, "complete": complete,
                                  "cached": r.cached, "reply": r.text[:4000]})
                 parsed = answers
                 if complete:
                     break
+            if failed is not None and not replied:
+                # The server gave no reply at all (down, refusing, hanging): that is not an
+                # unknown answer but a failed perceiver. The agent ends the episode on it
+                # ("stuck: model error: ...") instead of planning on a belief it never got.
+                raise ModelError(failed.message)
             if parsed is None:
                 continue
             for i, (value, why) in enumerate(parsed):
