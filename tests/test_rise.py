@@ -43,7 +43,8 @@ def test_round_trip_replays_the_simulated_episode(tmp_path, task, images):
     sim = _run(task, RobotEnv(task, config=EnvConfig(W, H, render=images)))
     actions = [s.action for s in sim.steps]
     assert sim.success, sim.reason
-    export_rise(task, tmp_path / "rise", max_states=30, trajectories=[actions], width=W, height=H, images=images)
+    export_rise(task, tmp_path / "rise", max_states=30, trajectories=[actions], width=W, height=H, images=images,
+                depth=True)
     env = RiseEnv(tmp_path / "rise")
     replay = _run(task, env)
     assert replay.success == sim.success, replay.reason
@@ -72,8 +73,13 @@ def test_export_is_deterministic_across_hash_seeds(tmp_path):
 
 
 def test_trajectory_states_are_kept_beyond_max_states(tmp_path):
-    export_rise("drawer-cleaning", tmp_path / "r", max_states=1, trajectories=[[OPEN, LOOK]], images=False)
-    ds = load_rise(tmp_path / "r")
+    said = []
+    export_rise("drawer-cleaning", tmp_path / "r", max_states=1, trajectories=[[OPEN, LOOK]], images=False,
+                log=said.append)
+    assert len(said) == 1 and said[0].startswith("warning: stopped at 2 states (max_states 1)"), said
+    # Cut short, the export does not reach the goal: the full check says so, the names still read.
+    assert any("$.goal_pddl" in p for p in validate_rise(tmp_path / "r"))
+    ds = load_rise(tmp_path / "r", graph=False)
     assert len(ds.states) == 2
     start = ds.states[ds.initial]
     edges = {t.action: t for t in start.transitions}
@@ -94,7 +100,8 @@ def test_trajectory_states_are_kept_beyond_max_states(tmp_path):
 def small(tmp_path_factory) -> Path:
     """A tiny dataset whose initial state carries a user photograph (no depth, no segmentation)."""
     folder = tmp_path_factory.mktemp("rise") / "small"
-    export_rise("drawer-cleaning", folder, max_states=3, trajectories=[[OPEN, LOOK]], images=False)
+    plan = [s.action for s in _run("drawer-cleaning", RobotEnv("drawer-cleaning", config=EnvConfig(render=False))).steps]
+    export_rise("drawer-cleaning", folder, max_states=3, trajectories=[plan], images=False)
     photo = folder / "states" / "s0000" / "photo.png"
     photo.parent.mkdir(parents=True)
     Image.fromarray(np.full((12, 16, 3), 200, np.uint8)).save(photo)
@@ -136,7 +143,7 @@ def test_the_small_folder_is_valid_and_its_photo_is_served(small):
 def test_missing_image(broken):
     (broken / "states" / "s0000" / "photo.png").unlink()
     msg = _only_problem(broken)
-    assert "state 's0000'" in msg and "view 'photo'" in msg and "missing rgb file states/s0000/photo.png" in msg
+    assert "$.states[0].views[0].rgb: missing rgb file states/s0000/photo.png" in msg
 
 
 def test_image_that_is_not_an_image(broken):
@@ -147,13 +154,13 @@ def test_image_that_is_not_an_image(broken):
 def test_unknown_state_in_a_transition(broken):
     _edit(broken, lambda d: d["states"][0]["transitions"][0].update(to="s0042"))
     msg = _only_problem(broken)
-    assert "state 's0000' transition #0" in msg and "unknown state 's0042'" in msg
+    assert "$.states[0].transitions[0].to" in msg and "unknown state 's0042'" in msg
 
 
 def test_transition_to_nowhere(broken):
     _edit(broken, lambda d: d["states"][1]["transitions"][2].pop("to"))
     msg = _only_problem(broken)
-    assert "state 's0001' transition #2" in msg and "transition to nowhere" in msg
+    assert "$.states[1].transitions[2]: missing required key 'to'" in msg
 
 
 def test_paths_must_stay_inside_the_folder(broken):
@@ -175,9 +182,8 @@ def test_malformed_json_names_the_line(broken):
     assert err.value.line == 5
 
 
-def test_unknown_names_and_version_are_reported_together(broken):
+def test_unknown_names_are_reported_together(broken):
     def change(d):
-        d["version"] = 99
         s = d["states"][0]
         s["atoms"].append("(on block7 box1)")
         s["visible"].append("ghost")
@@ -185,12 +191,16 @@ def test_unknown_names_and_version_are_reported_together(broken):
 
     _edit(broken, change)
     problems = validate_rise(broken)
-    assert len(problems) == 4, problems
+    assert len(problems) == 3, problems
     text = "\n".join(problems)
-    assert "unsupported format version 99" in text
-    assert "atom (on block7 box1): unknown object 'block7'" in text
-    assert "unknown object 'ghost' in 'visible'" in text
-    assert "unknown operator 'opendrawr' (did you mean 'opendrawer'?)" in text
+    assert "$.states[0].atoms[" in text and "atom (on block7 box1): unknown object 'block7'" in text
+    assert "$.states[0].visible[3]: unknown object 'ghost'" in text
+    assert "$.states[0].transitions[0].operator: unknown operator 'opendrawr' (did you mean 'opendrawer'?)" in text
+
+
+def test_unsupported_version(broken):
+    _edit(broken, lambda d: d.update(version=99))
+    assert "$.version: unsupported format version 99; this bklva reads version 1" in _only_problem(broken)
 
 
 def test_unknown_initial_state(broken):
@@ -239,7 +249,7 @@ def test_export_refuses_a_folder_it_did_not_write(tmp_path):
         export_rise("drawer-cleaning", tmp_path, max_states=2, images=False, overwrite=True)
     export_rise("drawer-cleaning", tmp_path / "r", max_states=2, images=False)
     export_rise("drawer-cleaning", tmp_path / "r", max_states=3, images=False, overwrite=True)
-    assert len(load_rise(tmp_path / "r").states) == 3
+    assert len(load_rise(tmp_path / "r", graph=False).states) == 3
 
 
 def test_parse_atom():

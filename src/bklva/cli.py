@@ -120,19 +120,39 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--attempts", type=int, default=3, metavar="N", help="tries before giving up (default 3)")
     _add_model_options(p)
 
-    p = sub.add_parser("rise", help="RISE datasets: export a generated task, or check a folder")
+    p = sub.add_parser("rise", help="RISE datasets: write, check, fill, import and export them (docs/rise.md)")
     rsub = p.add_subparsers(dest="rise_command", metavar="ACTION")
     rsub.required = True
-    q = rsub.add_parser("export", help="write a generated task as a RISE dataset")
+    q = rsub.add_parser("new", help="write a starter dataset for a task: states, objects, photo placeholders")
+    q.add_argument("folder", metavar="DIR")
+    q.add_argument("--task", required=True, metavar="TASK", help="the task the dataset is a variant of (see 'bklva tasks')")
+    q.add_argument("--seed", type=int, default=0, metavar="S", help="which hidden world to start from (default 0)")
+    q.add_argument("--size", action="append", default=[], metavar="KEY=VALUE")
+    q.add_argument("--overwrite", action="store_true", help="replace an earlier dataset bklva wrote in DIR")
+    q = rsub.add_parser("fill", help="add the failed transitions the domain's preconditions imply")
+    q.add_argument("folder", metavar="DIR")
+    q = rsub.add_parser("check", help="validate a RISE dataset folder and list every problem and warning")
+    q.add_argument("folder", metavar="DIR")
+    q = rsub.add_parser("import", help="convert a reference-implementation folder (graph.json, images/) to RISE")
+    q.add_argument("source", metavar="SRC")
+    q.add_argument("folder", metavar="DIR")
+    q.add_argument("--goal", metavar="PDDL", help="the goal formula (or --task to take a task's goal)")
+    q.add_argument("--goal-text", metavar="TEXT", help="the goal in words")
+    q.add_argument("--task", metavar="TASK", help="take the goal of this task (see 'bklva tasks')")
+    q.add_argument("--type", action="append", default=[], metavar="NAME=TYPE",
+                   help="the robot-domain type of an object, e.g. --type table=surface")
+    q.add_argument("--initial", metavar="ID", help="the initial state (default: state 0, else the first)")
+    q.add_argument("--overwrite", action="store_true", help="replace an earlier dataset bklva wrote in DIR")
+    q = rsub.add_parser("export", help="write a generated task's state graph as a RISE dataset")
     q.add_argument("task", metavar="TASK")
     q.add_argument("folder", metavar="DIR")
     q.add_argument("--seed", type=int, default=0, metavar="S")
     q.add_argument("--size", action="append", default=[], metavar="KEY=VALUE")
     q.add_argument("--max-states", type=int, default=200, metavar="N", help="states explored breadth-first (default 200)")
-    q.add_argument("--no-depth", action="store_true", help="write RGB images only (no depth or segmentation arrays)")
+    q.add_argument("--depth", action="store_true", help="also write depth and segmentation arrays (about 20x the size)")
+    q.add_argument("--no-depth", action="store_true", help=argparse.SUPPRESS)  # the default now; kept for old scripts
     q.add_argument("--overwrite", action="store_true", help="replace an earlier export in DIR")
-    q = rsub.add_parser("check", help="validate a RISE dataset folder and list every problem")
-    q.add_argument("folder", metavar="DIR")
+    q = rsub.add_parser("schema", help="print the JSON Schema of rise.json")
 
     p = sub.add_parser("compile", help="write the K-translation of a problem's initial belief as classical PDDL")
     p.add_argument("domain", metavar="DOMAIN")
@@ -375,25 +395,59 @@ def _goal(args) -> int:
 
 
 def _rise(args) -> int:
-    from bklva.envs.rise import export_rise, validate_rise
+    from bklva.envs import rise
 
+    if args.rise_command == "schema":
+        print(rise.schema_path().read_text(encoding="utf-8"), end="")
+        return EXIT_OK
     if args.rise_command == "check":
-        problems = validate_rise(args.folder)
-        for msg in problems:
+        result = rise.check_rise(args.folder)
+        for msg in result.problems:
             _print_err(msg)
-        if problems:
-            _print_err(f"bklva: {len(problems)} problem(s) in {args.folder}")
+        for msg in result.warnings:
+            _print_err(f"warning: {msg}")
+        if result.problems:
+            _print_err(f"bklva: {len(result.problems)} problem(s) in {args.folder}")
             return EXIT_ERROR
-        print(f"{args.folder}: a valid RISE dataset")
+        ds = result.dataset
+        optimum = rise.rise_optimum(ds)
+        print(f"{args.folder}: a valid RISE dataset: task {ds.task}, {len(ds.objects)} objects, {len(ds.states)} states, "
+              f"{sum(len(s.transitions) for s in ds.states.values())} transitions; the goal is reached (and known) "
+              f"in {optimum} steps at best" + (f"; {len(result.warnings)} warning(s)" if result.warnings else ""))
+        return EXIT_OK
+    if args.rise_command == "fill":
+        print(f"{args.folder}: {rise.fill_rise(args.folder).summary()}")
+        return EXIT_OK
+    if args.rise_command == "new":
+        path = rise.new_rise(args.folder, args.task, seed=args.seed, sizes=_parse_sizes(args.size),
+                             overwrite=args.overwrite)
+        ds = rise.load_rise(args.folder, files=False, graph=False)
+        print(f"wrote {path}: {len(ds.states)} states of {args.task} with placeholder photos (states/*/photo.png); "
+              f"replace them with photographs, then run 'bklva rise fill {args.folder}' and 'bklva rise check {args.folder}'")
+        return EXIT_OK
+    if args.rise_command == "import":
+        types = {}
+        for item in args.type:
+            name, sep, typ = item.partition("=")
+            if not sep or not name or not typ:
+                raise BklvaError(f"--type expects NAME=TYPE, got {item!r}")
+            types[name.strip()] = typ.strip()
+        r = rise.import_reference(args.source, args.folder, goal_pddl=args.goal, task=args.task,
+                                  goal_text=args.goal_text, types=types, initial=args.initial,
+                                  overwrite=args.overwrite)
+        dropped = f"; left out (belief or derived): {', '.join(r.dropped_predicates)}" if r.dropped_predicates else ""
+        print(f"wrote {r.path}: {r.states} states, {r.transitions} transitions{dropped}")
         return EXIT_OK
     from bklva.evaluation.episode import run_task
 
     sizes = _parse_sizes(args.size)
+    if args.max_states < 1:
+        raise BklvaError("--max-states must be at least 1")
     # The agent's own run is always part of the export, so the same agent can replay it.
-    r = run_task(args.task, seed=args.seed, sizes=sizes, compute_optimal=False)
-    path = export_rise(args.task, args.folder, seed=args.seed, sizes=sizes, max_states=args.max_states,
-                       trajectories=[[s.action for s in r.episode.steps]], depth=not args.no_depth,
-                       overwrite=args.overwrite)
+    r = run_task(args.task, seed=args.seed, sizes=sizes, compute_optimal=False, render=False)
+    path = rise.export_rise(args.task, args.folder, seed=args.seed, sizes=sizes, max_states=args.max_states,
+                            trajectories=[[s.action for s in r.episode.steps]], depth=args.depth,
+                            overwrite=args.overwrite, log=lambda msg: _print_err(f"bklva: {msg}"))
     print(f"wrote {path}")
     return EXIT_OK
 
@@ -416,12 +470,24 @@ def _run_task(args) -> int:
 
     if args.task is None and args.rise is None:
         raise BklvaError("name a task (see 'bklva tasks') or give --rise DIR")
-    if args.rise is not None and args.task is None:
+    sizes = _parse_sizes(args.size)
+    dataset = None
+    if args.rise is not None:
         from bklva.envs.rise import load_rise
 
-        args.task = load_rise(args.rise).task
-    spec = task_spec(args.task)
-    sizes = _parse_sizes(args.size)
+        dataset = load_rise(args.rise)
+        if args.task is not None and args.task != dataset.task:
+            raise BklvaError(f"--rise {args.rise} holds a dataset of task {dataset.task!r}, not {args.task!r}; "
+                             f"leave TASK out to run the dataset's own task")
+        if sizes:
+            raise BklvaError("--size does not apply with --rise: a dataset has the objects it was photographed with")
+        title, goal_shown = f"{dataset.task} (RISE {args.rise})", dataset.goal_text or dataset.goal_pddl
+    else:
+        from bklva.tasks import resolve_sizes
+
+        spec = task_spec(args.task)
+        resolve_sizes(spec, sizes)  # a bad --size is an error before anything is printed
+        title, goal_shown = f"{spec.name} (seed {args.seed})", spec.goal_text
     # Where the episode goes is checked before any work (and before any model call).
     if args.json:
         output_file(args.json, "the episode summary (--json)")
@@ -442,19 +508,28 @@ def _run_task(args) -> int:
         from bklva.language.goal import GoalTranslationError, translate_goal
 
         try:
-            t = translate_goal(args.goal_text, args.task, model)
+            if dataset is not None:
+                from bklva.language.goal import GoalTranslator
+                from bklva.tasks import robot_domain
+                from bklva.tasks.predicates import PREDICATES
+
+                t = GoalTranslator(model, robot_domain(), descriptions={n: p.prompt for n, p in PREDICATES.items()
+                                                                        if p.prompt}).translate(args.goal_text,
+                                                                                                dataset.types)
+            else:
+                t = translate_goal(args.goal_text, args.task, model)
         except GoalTranslationError as exc:
             raise BklvaError(f"no valid goal from --goal-text: {exc.message}") from None
         goal = t.formula
         if not args.quiet:
             print(f"goal from text: {t.pddl}", flush=True)
     if not args.quiet:
-        print(f"{spec.name} (seed {args.seed}): {args.goal_text or spec.goal_text}", flush=True)
+        print(f"{title}: {args.goal_text or goal_shown}", flush=True)
     try:
         r = run_task(args.task, seed=args.seed, sizes=sizes,
                      noise=NoiseModel(args.noise_wrong, args.noise_abstain, args.seed),
                      max_steps=args.max_steps or DEFAULT_MAX_STEPS, render=not args.no_render, out_dir=args.out,
-                     observer=None if args.quiet else _Console(), rise=args.rise, perceiver=perceiver, goal=goal,
+                     observer=None if args.quiet else _Console(), rise=dataset, perceiver=perceiver, goal=goal,
                      goal_text=args.goal_text, overwrite=args.overwrite)
     except ModelError as exc:
         if model is None:
@@ -464,7 +539,8 @@ def _run_task(args) -> int:
         _print_accounting(model)
         return EXIT_UNSOLVED
     opt = "?" if r.optimal is None else str(r.optimal)
-    print(f"{'success' if r.success else 'FAILURE'}: {r.reason}; steps {r.executed}, optimal {opt}, SPL {r.spl:.2f}, "
+    score = "n/a" if r.spl is None else f"{r.spl:.2f}"
+    print(f"{'success' if r.success else 'FAILURE'}: {r.reason}; steps {r.executed}, optimal {opt}, SPL {score}, "
           f"planner calls {r.planner_calls} ({r.planning_seconds:.2f} s), wall {r.wall_seconds:.2f} s")
     if model is not None:
         _print_accounting(model)

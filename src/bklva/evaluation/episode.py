@@ -28,7 +28,7 @@ class EpisodeResult:
     reason: str
     executed: int
     optimal: int | None
-    spl: float
+    spl: float | None  # None: a success whose optimum is unknown (a RISE dataset without one)
     planner_calls: int
     planning_seconds: float
     wall_seconds: float
@@ -56,35 +56,43 @@ def run_task(
 ) -> EpisodeResult:
     """Run the bklva agent on ``task``; ``out_dir`` records the episode as it runs.
 
-    With ``rise`` (a RISE dataset folder) the agent runs on the dataset instead of a
-    generated scene; ``task`` is then the dataset's task, and the optimum is computed
-    only for datasets exported from a generated task (they record its seed and sizes).
+    With ``rise`` (a RISE dataset folder, or a loaded ``RiseDataset``) the agent runs on
+    the dataset instead of a generated scene: the task's name, goal (text and formula),
+    sizes and objects are the dataset's (``task`` may be left empty; naming another task
+    is an error), and the optimum is a shortest path in the dataset's own graph.
     ``out_dir`` must be empty or new; ``overwrite=True`` replaces an earlier episode there.
     """
     env = None
     given_goal = goal
+    ds = None
     if rise is not None:
-        from bklva.envs.rise import RiseEnv
+        from bklva.envs.rise import RiseDataset, RiseEnv, load_rise
 
-        env = RiseEnv(rise)
-        ds = env.dataset
-        task = task or ds.task
+        ds = rise if isinstance(rise, RiseDataset) else load_rise(rise)
+        if task and task != ds.task:
+            raise BklvaError(f"the RISE dataset in {ds.folder} is of task {ds.task!r}, not {task!r}; "
+                             f"leave the task out to run the dataset's own", path=str(ds.index))
+        env = RiseEnv(ds)
+        task = ds.task
         goal = given_goal or ds.goal()
-        if ds.seed is not None:
-            seed = ds.seed
-        sizes = dict(ds.sizes) or sizes
-    spec = task_spec(task)
-    params = resolve_sizes(spec, sizes)
+        params = dict(ds.sizes)
+        shown_text, shown_pddl = ds.goal_text, ds.goal_pddl
+    else:
+        spec = task_spec(task)
+        params = resolve_sizes(spec, sizes)
+        shown_text, shown_pddl = spec.goal_text, spec.goal_pddl
     goal = goal if goal is not None else task_goal(task)
     noise = noise or NoiseModel(seed=seed)
     perceiver = perceiver or OraclePerceiver(noise)
     writer = None
     if out_dir is not None:
         writer = EpisodeWriter(out_dir, {
-            "task": task, "seed": seed, "sizes": params, "goal_text": spec.goal_text, "goal": spec.goal_pddl,
+            "task": task, "seed": seed, "sizes": params, "goal_text": shown_text, "goal": shown_pddl,
             "perceiver": type(perceiver).__name__, "noise": {"wrong": noise.wrong, "abstain": noise.abstain},
-            "max_steps": max_steps, "environment": f"rise:{rise}" if rise is not None else "generated",
+            "max_steps": max_steps, "environment": f"rise:{ds.folder}" if ds is not None else "generated",
             "goal_translated_from": goal_text, "goal_formula": None if given_goal is None else str(given_goal),
+            **({"objects": [{"name": o.name, "type": o.type, "description": o.description} for o in ds.objects]}
+               if ds is not None else {}),
         }, images=render, overwrite=overwrite)
     if env is None:
         env = RobotEnv(task, params, EnvConfig(render=render))
@@ -102,10 +110,18 @@ def run_task(
     success, reason = episode.success, episode.reason
     if success and not in_world:
         success, reason = False, "the agent believes the goal holds, but the task's goal does not hold in the world"
-    generated = rise is None or env.dataset.seed is not None
-    optimal = optimal_length(make_world(task, seed, params)) if compute_optimal and generated else None
-    result = EpisodeResult(task, seed, params, success, reason, episode.executed, optimal,
-                           spl(success, optimal, episode.executed), episode.planner_calls,
+    if not compute_optimal:
+        optimal = None
+    elif ds is not None:
+        from bklva.envs.rise import rise_optimum
+
+        optimal = rise_optimum(ds)  # a shortest path in the dataset's graph to its goal, known
+    else:
+        optimal = optimal_length(make_world(task, seed, params))
+    score = spl(success, optimal, episode.executed)
+    if ds is not None and success and optimal is None:
+        score = None  # no optimum to measure against: SPL is unknown, not 0
+    result = EpisodeResult(task, seed, params, success, reason, episode.executed, optimal, score, episode.planner_calls,
                            round(episode.planning_seconds, 4), round(episode.wall_seconds, 4), episode.replans[1:], episode)
     if writer is not None:
         doc = summary_dict(result)
@@ -120,5 +136,6 @@ def run_task(
 
 def summary_dict(r: EpisodeResult) -> dict:
     return {"task": r.task, "seed": r.seed, "sizes": r.sizes, "success": r.success, "reason": r.reason,
-            "executed": r.executed, "optimal": r.optimal, "spl": round(r.spl, 4), "planner_calls": r.planner_calls,
+            "executed": r.executed, "optimal": r.optimal,
+            "spl": None if r.spl is None else round(r.spl, 4), "planner_calls": r.planner_calls,
             "planning_seconds": r.planning_seconds, "wall_seconds": r.wall_seconds, "replans": list(r.replans)}

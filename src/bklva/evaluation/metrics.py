@@ -47,4 +47,6 @@ def spl(success: bool, optimal: int | None, executed: int) -> float:
     """Success weighted by path length: optimal / max(executed, optimal) for a success, else 0."""
     if not success or optimal is None:
         return 0.0
-    return optimal / max(executed, optimal, 1)
+    if optimal == 0:
+        return 1.0 if executed == 0 else 0.0  # the goal held at the start: only doing nothing is optimal
+    return optimal / max(executed, optimal)

@@ -1,0 +1,143 @@
+"""The ``Environment`` interface over a RISE dataset: the agent steps through the graph."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from bklva.envs.base import CameraFrame, Observation, StepInfo
+from bklva.envs.rise.dataset import INDEX, RiseDataset, RiseState, RiseView, load_rise, parse_atom
+from bklva.envs.robot import build_observation
+from bklva.errors import BklvaError
+from bklva.pddl.model import Atom
+from bklva.tasks import robot_domain
+from bklva.tasks.world import sensable_atoms
+
+
+class RiseEnv:
+    """The ``Environment`` interface over a RISE dataset.
+
+    ``step(action)`` follows the current state's transition for that action. A state
+    without views gives an observation with no cameras; a view without depth or
+    segmentation gives zeros and the background label alone.
+    """
+
+    def __init__(self, folder: str | Path | RiseDataset):
+        self.dataset = folder if isinstance(folder, RiseDataset) else load_rise(folder)
+        ds = self.dataset
+        self._graph = None
+        self._types = ds.types
+        self._descriptions = {o.name: o.description for o in ds.objects}
+        self._edges = {sid: {(t.operator, t.args): t for t in s.transitions} for sid, s in ds.states.items()}
+        self._frames: dict[str, tuple[CameraFrame, ...]] = {}
+        self._shown = _sensable(self._types) if ds.fully_observable else frozenset()
+        self._state: str | None = None
+        self._seen: set[str] = set()
+
+    # -- interface -------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None) -> Observation:
+        """Back to the initial state; ``seed`` is accepted for the interface (a dataset is one world)."""
+        self._state = self.dataset.initial
+        self._seen = set()
+        return self._observe(None)
+
+    def step(self, action: str) -> tuple[Observation, StepInfo]:
+        if self._state is None:
+            raise BklvaError("step() before reset()")
+        here = self._state
+        try:
+            call = parse_atom(action)
+        except BklvaError as e:
+            return self._observe(None), StepInfo(False, f"{action}: not an action call ({e.message})")
+        t = self._edges[here].get((call.pred, call.args))
+        if t is None:
+            return self._observe(None), StepInfo(False, f"the dataset has no transition for {action} from state {here!r}")
+        self._state = t.to
+        if not t.success:
+            why = t.reason or "the dataset marks it as failing"
+            return self._observe(None), StepInfo(False, f"{action}: {why} (state {here!r})")
+        return self._observe(observed_atom(call)), StepInfo(True)
+
+    def close(self) -> None:
+        self._frames.clear()
+
+    # -- for evaluation only (the agent never calls these) ---------------------------------
+
+    @property
+    def current_state(self) -> str | None:
+        return self._state
+
+    @property
+    def hidden_state(self) -> frozenset[Atom]:
+        if self._state is None:
+            raise BklvaError("hidden_state before reset()")
+        return self.dataset.states[self._state].atoms
+
+    def goal_reached(self) -> bool:
+        """The dataset's goal is true in the current state."""
+        from bklva.envs.rise.graph import Graph
+
+        if self._state is None:
+            raise BklvaError("goal_reached before reset()")
+        if self._graph is None:
+            self._graph = Graph(self.dataset)
+        return self._graph.holds(self._state)
+
+    # -- internals ---------------------------------------------------------------------
+
+    def _observe(self, sensed: Atom | None) -> Observation:
+        state = self.dataset.states[self._state]
+        visible = set(state.visible) | set(state.held)  # what the gripper holds is in view
+        self._seen |= visible
+        return build_observation(self._types, self._descriptions, state.atoms, visible, self._seen,
+                                 self._cameras(state), sensed, self._shown)
+
+    def _cameras(self, state: RiseState) -> tuple[CameraFrame, ...]:
+        if state.id not in self._frames:
+            self._frames[state.id] = tuple(self._frame(state.id, v) for v in state.views)
+        return self._frames[state.id]
+
+    def _frame(self, sid: str, view: RiseView) -> CameraFrame:
+        from PIL import Image
+
+        folder = self.dataset.folder
+        where = f"state {sid!r} view {view.camera!r}"
+        with Image.open(folder / view.rgb) as im:
+            rgb = np.asarray(im.convert("RGB"), dtype=np.uint8)
+        h, w = rgb.shape[:2]
+        depth = np.zeros((h, w), np.float32) if view.depth is None else _load_npy(folder, view.depth, where)
+        seg = np.zeros((h, w), np.int32) if view.segmentation is None else _load_npy(folder, view.segmentation, where)
+        labels = view.labels if view.segmentation is not None else ("",)
+        for name, arr in (("depth", depth), ("segmentation", seg)):
+            if arr.shape != (h, w):
+                raise BklvaError(f"{where}: {name} is {arr.shape[1]}x{arr.shape[0]} but the image is {w}x{h}",
+                                 path=str(folder / INDEX))
+        if seg.size and (seg.min() < 0 or seg.max() >= len(labels)):
+            raise BklvaError(f"{where}: segmentation indices run to {int(seg.max())} but there are {len(labels)} labels",
+                             path=str(folder / INDEX))
+        intr = np.eye(3) if view.intrinsics is None else np.array(view.intrinsics, dtype=float)
+        pose = np.eye(4) if view.pose is None else np.array(view.pose, dtype=float)
+        return CameraFrame(view.camera, rgb, depth.astype(np.float32), seg.astype(np.int32), labels, intr, pose)
+
+
+def _load_npy(folder: Path, rel: str, where: str) -> np.ndarray:
+    try:
+        return np.load(folder / rel, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise BklvaError(f"{where}: {rel} is not a NumPy array file: {e}", path=str(folder / INDEX)) from e
+
+
+def observed_atom(call: Atom) -> Atom | None:
+    """The atom a sensing action looks at, its schema's ``observe`` with the arguments put in."""
+    schema = robot_domain().action(call.pred)
+    if schema.observe is None:
+        return None
+    return schema.observe.substitute({v: a for (v, _), a in zip(schema.params, call.args)})
+
+
+def _sensable(types: dict[str, str]) -> frozenset[Atom]:
+    """Every atom some sensing schema can reveal over these objects (shown outright when fully observable)."""
+    return sensable_atoms(types)
+
