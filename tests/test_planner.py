@@ -45,10 +45,15 @@ def test_unsolvable(via):
 
 
 def _toggles(n: int) -> ClassicalTask:
-    """n independent switches and an unreachable goal: blind search must visit all 2**n states."""
+    """n independent switches and an unreachable goal: blind search must visit all 2**n states.
+
+    The goal needs every switch on and a fluent nothing sets, so every switch is relevant to it.
+    """
     acts = [CAction(f"on{i}", (), (CEffect((), i, True),), 1, Origin("infer")) for i in range(n)]
     acts += [CAction(f"off{i}", (), (CEffect((), i, False),), 1, Origin("infer")) for i in range(n)]
-    return ClassicalTask("toggles", tuple(f"s{i}" for i in range(n + 1)), frozenset(), frozenset(),
+    acts.append(CAction("finish", tuple((i, True) for i in range(n)) + ((n + 1, True),),
+                        (CEffect((), n, True),), 1, Origin("infer")))
+    return ClassicalTask("toggles", tuple(f"s{i}" for i in range(n + 2)), frozenset(), frozenset(),
                          ((n, True),), tuple(acts), ())
 
 

@@ -125,3 +125,137 @@ def test_tagged_knowledge_is_derived_over_worlds(fetch_paths):
     # Seeing the cup in the kitchen rules out every world where it is elsewhere.
     assert len(look_true.effects) == len(b.worlds)
     assert {ct.fluents[e.fluent].split("_")[0] for e in look_true.effects} == {"out"}
+
+
+# -- incremental translation and the SAS+ template -------------------------------------
+
+from bklva.compile.classical import CAction, CEffect, ClassicalTask, Origin  # noqa: E402
+from bklva.compile.incremental import Translator  # noqa: E402
+from bklva.planners.fast_downward import FastDownward, FastDownwardConfig  # noqa: E402
+from bklva.planners.sas import relevant_fluents, sas_template  # noqa: E402
+
+
+def _knowledge_states(g, b, limit=6):
+    """The belief after sensing, one by one, the atoms the sensing actions observe (values from one world)."""
+    world = b.worlds[0]
+    states = [b]
+    for a in g.actions:
+        if a.observe is not None and a.observe not in b.known_true | b.known_false:
+            b = b.observe(a.observe, a.observe in world)
+            states.append(b)
+            if len(states) > limit:
+                break
+    return states
+
+
+def _optimal_cost(ct):
+    r = FastDownward(FastDownwardConfig(alias=None, search="astar(blind())", time_limit=60)).plan(ct)
+    return r.status, r.cost
+
+
+def test_exact_reuse_gives_the_fresh_translation(fetch_paths):
+    g, b = _fetch(fetch_paths)
+    tr = Translator(exact=True)
+    for s in _knowledge_states(g, b) + [b]:
+        fresh = k_translate(g, s.known_true, s.known_false)
+        got = tr.k(g, s.known_true, s.known_false)
+        assert (write_pddl(got), write_sas(got)) == (write_pddl(fresh), write_sas(fresh))
+    assert tr.stats.k_calls > tr.stats.k_translations  # the initial belief again: reused
+
+
+def _doors5():
+    from conftest import CLG
+
+    task, _ = load_task(CLG / "doors" / "doors5" / "d.pddl", CLG / "doors" / "doors5" / "p.pddl")
+    g = ground(task)
+    return g, Belief.initial(g)
+
+
+@needs_clg
+def test_growing_reuse_plans_the_same_knowledge():
+    g, b = _doors5()  # sensing tells where the doors are: atoms no action changes
+    tr = Translator()
+    states = _knowledge_states(g, b, limit=4)
+    first, last = (k_translate(g, s.known_true, s.known_false) for s in (states[0], states[-1]))
+    assert len(last.fluents) < len(first.fluents)  # a fresh translation would fold more each time
+    for s in states:
+        got = tr.k(g, s.known_true, s.known_false)
+        assert _optimal_cost(got) == _optimal_cost(k_translate(g, s.known_true, s.known_false))
+    assert tr.stats.k_translations == 1  # knowledge only grew: one translation served every state
+    assert tr.stats.k_calls == len(states)
+
+
+@needs_clg
+def test_a_folded_atom_that_is_no_longer_known_forces_a_fresh_translation():
+    g, b = _doors5()
+    states = _knowledge_states(g, b, limit=2)
+    tr = Translator()
+    last = states[-1]
+    tr.k(g, last.known_true, last.known_false)
+    # back to the initial knowledge: atoms folded above are unknown again
+    got = tr.k(g, b.known_true, b.known_false)
+    assert tr.stats.k_translations == 2
+    assert write_sas(got) == write_sas(k_translate(g, b.known_true, b.known_false))
+
+
+def test_incremental_off_translates_every_time(fetch_paths):
+    g, b = _fetch(fetch_paths)
+    tr = Translator(incremental=False)
+    for _ in range(3):
+        tr.k(g, b.known_true, b.known_false)
+    assert tr.stats.k_translations == 3
+
+
+def test_tagged_reuse_rules_out_the_spare_tags(fetch_paths):
+    g, b = _fetch(fetch_paths)
+    tr = Translator()
+    worlds = b.worlds
+    first = tr.tagged(g, worlds)
+    fewer = worlds[: max(len(worlds) // 2, 1) + (len(worlds) % 2)]  # at least half of them
+    got = tr.tagged(g, fewer)
+    assert tr.stats.tagged_translations == 1 and got.fluents == first.fluents
+    assert _optimal_cost(got) == _optimal_cost(tagged_translate(g, fewer))
+    exact = Translator(exact=True)
+    exact.tagged(g, worlds)
+    again = exact.tagged(g, worlds)
+    assert exact.stats.tagged_translations == 1 and write_sas(again) == write_sas(tagged_translate(g, worlds))
+    exact.tagged(g, fewer)
+    assert exact.stats.tagged_translations == 2
+
+
+def test_sas_template_rewrites_only_the_initial_state(fetch_paths):
+    g, b = _fetch(fetch_paths)
+    ct = k_translate(g, b.known_true, b.known_false)
+    template = sas_template(ct)  # built when the planner first writes the task
+    other = ct.with_init(set(list(ct.init)[:1]))
+    assert sas_template(other) is template  # carried over, not rebuilt
+    fresh = ClassicalTask(ct.name, ct.fluents, ct.derived, other.init, ct.goal, ct.actions, ct.axioms)
+    assert write_sas(other) == write_sas(fresh)
+
+
+def test_relevance_leaves_out_what_the_goal_never_reads():
+    # f0 -> f1 is the way to the goal f1; f2 is only written (by both actions), f3 only by 'noise'.
+    acts = (
+        CAction("go", ((0, True),), (CEffect((), 1, True), CEffect((), 2, True)), 1, Origin("infer")),
+        CAction("noise", ((2, True),), (CEffect((), 3, True),), 1, Origin("infer")),
+    )
+    ct = ClassicalTask("t", ("f0", "f1", "f2", "f3"), frozenset(), frozenset({0}), ((1, True),), acts, ())
+    assert relevant_fluents(ct) == {0, 1}
+    text = write_sas(ct)
+    assert "f2" not in text and "f3" not in text and "noise" not in text
+    assert "f2" in write_sas(ct, relevant=False)
+    for relevant_only in (True, False):
+        r = FastDownward(FastDownwardConfig(relevant_only=relevant_only)).plan(ct)
+        assert r.solved and r.plan == ("go",)
+
+
+@pytest.mark.parametrize("kind", ["k", "tagged"])
+def test_relevant_part_has_the_same_optimum(fetch_paths, kind):
+    g, b = _fetch(fetch_paths)
+    ct = k_translate(g, b.known_true, b.known_false) if kind == "k" else tagged_translate(g, b.worlds)
+    costs = set()
+    for relevant_only in (True, False):
+        r = FastDownward(FastDownwardConfig(alias=None, search="astar(blind())", relevant_only=relevant_only)).plan(ct)
+        assert r.solved
+        costs.add(r.cost)
+    assert len(costs) == 1

@@ -18,8 +18,7 @@ import numpy as np
 
 from bklva.belief.state import Belief, LiteralBelief, initial_belief
 from bklva.compile.classical import ClassicalTask, Origin
-from bklva.compile.ktranslate import k_translate
-from bklva.compile.tagged import tagged_translate
+from bklva.compile.incremental import Translator
 from bklva.envs.contingent import ContingentSimulator
 from bklva.errors import BeliefError
 from bklva.pddl.ground import GroundTask
@@ -96,15 +95,17 @@ class ContingentAgent:
         if self.config.translation not in TRANSLATIONS:
             raise ValueError(f"unknown translation {self.config.translation!r}")
         self._initial_belief = initial_belief(task, self.config.max_worlds)
+        # Reuses a translation where a fresh one would be the same task, so plans stay as they were.
+        self.translator = Translator(exact=True)
 
     def _translate(self, kind: str, belief: Belief | LiteralBelief, rng: np.random.Generator) -> ClassicalTask:
         if kind == "k":
-            return k_translate(self.task, belief.known_true, belief.known_false)
+            return self.translator.k(self.task, belief.known_true, belief.known_false)
         worlds = belief.worlds
         if len(worlds) > self.config.tagged_max_worlds:
             idx = sorted(rng.choice(len(worlds), self.config.tagged_max_worlds, replace=False))
             worlds = tuple(worlds[i] for i in idx)
-        return tagged_translate(self.task, worlds)
+        return self.translator.tagged(self.task, worlds)
 
     def _plan(self, belief: Belief | LiteralBelief, rng, calls: list[PlannerCall], reason: str) -> tuple[list[Origin] | None, PlanResult | None]:
         kinds = {"auto": ("k", "tagged"), "k": ("k",), "tagged": ("tagged",)}[self.config.translation]
@@ -126,6 +127,7 @@ class ContingentAgent:
         """One episode; ``seed`` (default: the config's) seeds the tag samples."""
         start = time.perf_counter()
         rng = np.random.default_rng(self.config.seed if seed is None else seed)
+        self.translator.clear()  # an episode's plans never depend on the episodes before it
         belief = self._initial_belief
         steps: list[ExecutedStep] = []
         calls: list[PlannerCall] = []

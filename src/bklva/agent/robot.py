@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Protocol
 
 from bklva.belief.state import LiteralBelief, knows_k
-from bklva.compile.ktranslate import k_translate
+from bklva.compile.incremental import Translator
 from bklva.envs.base import Environment, Observation
 from bklva.pddl.ground import GroundAction, GroundTask, atoms_of, ground, simplify
 from bklva.pddl.model import Atom, ContingentTask, Formula, Problem
@@ -158,6 +158,7 @@ class RobotAgent:
         # Ask only about visual predicates that some precondition or the goal reads.
         self.relevant = _predicates_read(self.domain, goal)
         self._grounded: tuple[tuple, GroundTask] | None = None  # (object set, its ground task)
+        self.translator = Translator()  # reuses the translated task between replans (cleared per run)
 
     # -- belief ---------------------------------------------------------------------
 
@@ -271,7 +272,7 @@ class RobotAgent:
         fl = set(g.fluents)
         kt = {a for a in belief.known_true if a in fl}
         kf = {a for a in fl if belief.value(a) is False}
-        ct = k_translate(g, kt, kf)
+        ct = self.translator.k(g, kt, kf)
         result = self.planner.plan(ct)
         if not result.solved:
             return None, g, result
@@ -281,6 +282,7 @@ class RobotAgent:
 
     def run(self, env: Environment, *, seed: int | None = None, recorder: "EpisodeObserver | None" = None) -> RobotEpisode:
         start = time.perf_counter()
+        self.translator.clear()  # an episode's plans never depend on the episodes before it
         obs = env.reset(seed=seed)
         belief = RobotBelief((), frozenset(), frozenset())
         belief, answers, new, contradictions, visible = self.update(belief, obs, 0)

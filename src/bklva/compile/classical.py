@@ -10,7 +10,7 @@ as a SAS+ file.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from bklva.pddl.ground import GroundAction
 from bklva.pddl.model import Atom, Clause
@@ -80,6 +80,19 @@ class ClassicalTask:
 
     def action_named(self, name: str) -> CAction:
         return self._by_name()[name]
+
+    def with_init(self, init) -> ClassicalTask:
+        """The same task from another initial state, sharing what was derived from the rest.
+
+        Everything kept on the task object (the name map, the SAS+ templates) depends on
+        fluents, goal, actions and axioms only, so the new task carries it over and a
+        planner writes just its initial-state section.
+        """
+        t = replace(self, init=frozenset(init))
+        for key, value in self.__dict__.items():
+            if key.startswith("_"):
+                object.__setattr__(t, key, value)
+        return t
 
     def _by_name(self) -> dict[str, CAction]:
         cache = self.__dict__.get("_names")

@@ -22,7 +22,7 @@ translation stays as small as folding at grounding time would make it.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import replace
 
 from bklva.compile.classical import CEffect, ClassicalTask, Lit, Origin, TaskBuilder
@@ -32,14 +32,35 @@ from bklva.pddl.model import FALSE, TRUE, And, Atom, Not, Or
 
 
 def k_translate(
-    task: GroundTask, known_true: Iterable[Atom], known_false: Iterable[Atom], *, name: str = "k"
+    task: GroundTask, known_true: Iterable[Atom], known_false: Iterable[Atom], *, name: str = "k",
+    fold: Mapping[Atom, bool] | None = None,
 ) -> ClassicalTask:
-    """Compile ``task`` from the knowledge state (known-true, known-false atoms) to a classical task."""
+    """Compile ``task`` from the knowledge state (known-true, known-false atoms) to a classical task.
+
+    ``fold`` names the known unchanging atoms to fold (default: all of them); any other known
+    atom gets K-fluents and enters the initial state instead, which is the same knowledge
+    (an unchanging atom's K-fluents never change). ``bklva.compile.incremental`` uses this to
+    keep one translation while more unchanging atoms become known.
+    """
+    return k_translate_indexed(task, known_true, known_false, name=name, fold=fold)[0]
+
+
+def k_translate_indexed(
+    task: GroundTask, known_true: Iterable[Atom], known_false: Iterable[Atom], *, name: str = "k",
+    fold: Mapping[Atom, bool] | None = None,
+) -> tuple[ClassicalTask, dict[tuple[Atom, bool], int], dict[Atom, bool]]:
+    """``k_translate``, also returning the K-fluent of each (atom, value) and the folded atoms."""
     b = TaskBuilder(name)
     known_true, known_false = frozenset(known_true), frozenset(known_false)
     changed = task.changed
-    fixed = {a: True for a in known_true if a not in changed}
-    fixed.update({a: False for a in known_false if a not in changed})
+    if fold is None:
+        fixed = {a: True for a in known_true if a not in changed}
+        fixed.update({a: False for a in known_false if a not in changed})
+    else:
+        fixed = dict(fold)
+        bad = [a for a, v in fixed.items() if a in changed or a not in (known_true if v else known_false)]
+        if bad:
+            raise ValueError(f"can fold only known unchanging atoms, not {bad[0]}")
     # Number K-fluents in fluent order so the output never depends on set iteration order.
     for atom in task.fluents:
         if atom in fixed:
@@ -47,7 +68,7 @@ def k_translate(
         b.fluent((atom, True), "kt", *b.atom_parts(atom))
         b.fluent((atom, False), "kf", *b.atom_parts(atom))
 
-    def fold(f):
+    def fold_formula(f):
         return simplify(_substitute(f, fixed)) if fixed else f
 
     def k(atom: Atom, value: bool) -> Lit:
@@ -57,7 +78,7 @@ def k_translate(
         return b.fluent_index[(atom, value)]
 
     for act in task.actions:
-        folded = fold(act.precondition)
+        folded = fold_formula(act.precondition)
         if folded == FALSE:
             continue  # known never to apply in this knowledge state
         pre = compile_formula(b, folded, k, "pre_" + act.schema)
@@ -114,8 +135,10 @@ def k_translate(
 
     init = {b.fluent_index[(a, True)] for a in known_true if (a, True) in b.fluent_index}
     init |= {b.fluent_index[(a, False)] for a in known_false if (a, False) in b.fluent_index}
-    goal = compile_formula(b, fold(task.goal), k, "goal")
-    return b.build(init, goal)
+    goal = compile_formula(b, fold_formula(task.goal), k, "goal")
+    index = {key: i for key, i in b.fluent_index.items() if isinstance(key, tuple) and len(key) == 2
+             and isinstance(key[0], Atom) and isinstance(key[1], bool)}
+    return b.build(init, goal), index, fixed
 
 
 def _substitute(f, fixed: dict[Atom, bool]):

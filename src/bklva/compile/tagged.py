@@ -18,6 +18,7 @@ the belief is large (the agent's monitor catches what a sample misses).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 from bklva.compile.classical import (
     CEffect,
@@ -34,10 +35,46 @@ from bklva.pddl.model import Atom
 
 def tagged_translate(task: GroundTask, worlds: Sequence[frozenset[Atom]], *, name: str = "tagged") -> ClassicalTask:
     """Compile ``task`` from the belief ``worlds`` (possible current states) to a classical task."""
+    return tagged_translate_indexed(task, worlds, name=name)[0]
+
+
+@dataclass(frozen=True)
+class TagIndex:
+    """Where a tagged task keeps its tags: enough to write another belief into its initial state.
+
+    ``fluent[(p, t)]`` is ``p@t``; ``out[t]`` marks tag ``t`` ruled out; ``truth`` is the
+    always-true fluent; ``constant`` holds the atoms folded as constants, with their value.
+    """
+
+    fluent: dict[tuple[Atom, int], int]
+    out: tuple[int, ...]
+    truth: int
+    constant: dict[Atom, bool]
+
+    def init(self, worlds: Sequence[frozenset[Atom]]) -> set[int]:
+        """The initial state for ``worlds`` (at most as many as there are tags; the rest ruled out)."""
+        init = {self.truth}
+        fluent = self.fluent
+        for t, w in enumerate(worlds):
+            for p in w:
+                i = fluent.get((p, t))
+                if i is not None:
+                    init.add(i)
+        init.update(self.out[len(worlds):])
+        return init
+
+
+def tagged_translate_indexed(
+    task: GroundTask, worlds: Sequence[frozenset[Atom]], *, name: str = "tagged", tags: int | None = None,
+) -> tuple[ClassicalTask, TagIndex]:
+    """``tagged_translate`` with ``tags`` tags (default: one per world; extra tags start ruled out)."""
     if not worlds:
         raise ValueError("the belief holds no world")
+    n = len(worlds) if tags is None else tags
+    if n < len(worlds):
+        raise ValueError(f"{len(worlds)} worlds need at least as many tags, not {n}")
     b = TaskBuilder(name)
-    tags = range(len(worlds))
+    tags = range(n)
     changed = task.changed
     # Atoms with one value in every world and no effect on them are constants of this belief.
     varying = [p for p in task.fluents if p in changed or len({p in w for w in worlds}) > 1]
@@ -109,10 +146,6 @@ def tagged_translate(task: GroundTask, worlds: Sequence[frozenset[Atom]], *, nam
                     effects.append(CEffect(tuple(cond), target[0], e.literal.positive))
         b.add_action("a", parts, pre, effects, 1, Origin("act", act))
 
-    init = {truth}
-    for t, w in zip(tags, worlds):
-        for p in varying:
-            if p in w:
-                init.add(b.fluent_index[(p, t)])
+    index = TagIndex({(p, t): b.fluent_index[(p, t)] for p in varying for t in tags}, tuple(out), truth, constant)
     goal = compile_formula(b, task.goal, known, "goal")
-    return b.build(init, goal)
+    return b.build(index.init(worlds), goal), index

@@ -81,7 +81,9 @@ class FastDownwardConfig:
     given, is an explicit search string used instead. ``via`` picks the input: ``"sas"``
     writes the SAS+ task and runs the search binary on it directly; ``"sas-driver"`` hands
     the same SAS+ file to the driver; ``"pddl"`` writes PDDL and runs the full driver
-    (translator and search). All must give the same answers.
+    (translator and search). All must give the same answers. ``relevant_only`` writes only
+    the part of the SAS+ task the goal depends on (``bklva.planners.sas``); ``False`` writes
+    all of it, as before that analysis existed (for comparisons).
     """
 
     alias: str | None = "lama-first"
@@ -89,6 +91,7 @@ class FastDownwardConfig:
     time_limit: float = 60.0
     memory_limit_mb: int = 4096
     via: str = "sas"
+    relevant_only: bool = True
 
 
 VIAS = ("sas", "sas-driver", "pddl")
@@ -186,12 +189,12 @@ class FastDownward:
             stdin_text = None
             preexec = None
             if self.direct:
-                stdin_text = write_sas(task)
+                stdin_text = write_sas(task, relevant=self.config.relevant_only)
                 cmd = [str(self.binary), *self._options, "--internal-plan-file", "plan"]
                 preexec = _limits(self.config.memory_limit_mb, self.config.time_limit)
             else:
                 if self.config.via in ("sas", "sas-driver"):
-                    (tmpdir / "task.sas").write_text(write_sas(task))
+                    (tmpdir / "task.sas").write_text(write_sas(task, relevant=self.config.relevant_only))
                     inputs = ["task.sas"]
                 else:
                     dom, prob = write_pddl(task)

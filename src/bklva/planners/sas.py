@@ -6,6 +6,20 @@ ground. Writing the SAS+ task ourselves lets the driver run the search
 component alone. Variables are binary (value 1 = true); derived fluents are
 axiom variables in layer 0 whose default is false (their rules only use
 derived fluents positively, so one layer suffices).
+
+Only the relevant part of the task is written (``relevant=True``, the default):
+a fluent is relevant when the goal reads it, or a precondition or effect
+condition of an operator with a relevant effect, or the body of a rule with a
+relevant head; effects on other fluents are left out, and so are operators
+left with none. No plan needs what is left out (an operator that changes only
+irrelevant fluents can be removed from any plan without breaking the rest),
+so the search answers the same, but it no longer builds its data structures
+for the K-fluents of atoms nothing reads (most of a robot scene's spatial
+relations): at 16 drawers 811 of 3,752 fluents are relevant. This is the
+relevance analysis Fast Downward's own translator does on PDDL input.
+
+The text is split at the initial-state section (``SasTemplate``): replans
+that change only the initial state rewrite only that section.
 """
 
 from __future__ import annotations
@@ -17,10 +31,13 @@ from bklva.compile.classical import CAction, ClassicalTask
 SAS_VERSION = 3
 
 
-def _operator_lines(task: ClassicalTask, a: CAction) -> list[str] | None:
+def _operator_lines(task: ClassicalTask, a: CAction, var: dict[int, int] | None = None) -> list[str] | None:
+    """The operator's SAS+ lines, fluents renumbered by ``var`` (effects on fluents outside it dropped)."""
     pre = dict(a.precondition)
     by_var: dict[int, list[tuple[tuple[tuple[int, bool], ...], bool]]] = defaultdict(list)
     for e in a.effects:
+        if var is not None and e.fluent not in var:
+            continue  # irrelevant: nothing reads it
         cond = []
         ok = True
         for f, v in e.condition:
@@ -40,24 +57,25 @@ def _operator_lines(task: ClassicalTask, a: CAction) -> list[str] | None:
         if cvals.get(e.fluent) == e.value:
             continue  # sets a value the condition already requires
         by_var[e.fluent].append((tuple(sorted(set(cond))), e.value))
+    num = (lambda f: f) if var is None else var.__getitem__
     pre_post: list[str] = []
-    for var in sorted(by_var):
-        effs = by_var[var]
+    for fl in sorted(by_var, key=num):
+        effs = by_var[fl]
         adds = [c for c, v in effs if v]
         # PDDL semantics: when an add and a delete of the same fluent both fire, the add wins.
         # Deletes whose condition implies some add's condition can never win; drop them, and
         # list the rest before the adds (the search applies a variable's last firing effect).
         dels = [c for c, v in effs if not v and not any(set(ac) <= set(c) for ac in adds)]
-        pv = pre.get(var)
+        pv = pre.get(fl)
         pre_val = -1 if pv is None else int(pv)
         for cond, value in [(c, False) for c in dels] + [(c, True) for c in adds]:
-            conds = " ".join(f"{f} {int(v)}" for f, v in cond)
-            pre_post.append(f"{len(cond)} {conds + ' ' if conds else ''}{var} {pre_val} {int(value)}")
+            conds = " ".join(f"{num(f)} {int(v)}" for f, v in cond)
+            pre_post.append(f"{len(cond)} {conds + ' ' if conds else ''}{num(fl)} {pre_val} {int(value)}")
     if not pre_post:
         return None  # an operator that changes nothing can be left out
-    prevail = [(f, v) for f, v in sorted(pre.items()) if f not in by_var]
+    prevail = [(f, v) for f, v in sorted(pre.items(), key=lambda fv: num(fv[0])) if f not in by_var]
     lines = ["begin_operator", a.name, str(len(prevail))]
-    lines.extend(f"{f} {int(v)}" for f, v in prevail)
+    lines.extend(f"{num(f)} {int(v)}" for f, v in prevail)
     lines.append(str(len(pre_post)))
     lines.extend(pre_post)
     lines.append(str(a.cost))
@@ -65,27 +83,82 @@ def _operator_lines(task: ClassicalTask, a: CAction) -> list[str] | None:
     return lines
 
 
-def write_sas(task: ClassicalTask) -> str:
-    out = ["begin_version", str(SAS_VERSION), "end_version", "begin_metric", "1", "end_metric"]
-    out.append(str(len(task.fluents)))
-    for i, name in enumerate(task.fluents):
-        layer = 0 if i in task.derived else -1
-        out += ["begin_variable", f"var{i}", str(layer), "2", f"NegatedAtom {name}()", f"Atom {name}()", "end_variable"]
-    out.append("0")  # no mutex groups
-    out.append("begin_state")
-    out.extend("1" if (i in task.init and i not in task.derived) else "0" for i in range(len(task.fluents)))
-    out.append("end_state")
-    goal = dict(task.goal)
-    out += ["begin_goal", str(len(goal))]
-    out.extend(f"{f} {int(v)}" for f, v in sorted(goal.items()))
-    out.append("end_goal")
-    ops = [lines for a in task.actions if (lines := _operator_lines(task, a)) is not None]
-    out.append(str(len(ops)))
-    for lines in ops:
-        out.extend(lines)
-    out.append(str(len(task.axioms)))
+def relevant_fluents(task: ClassicalTask) -> frozenset[int]:
+    """The fluents the goal depends on (see the module docstring), by a backward closure from the goal."""
+    writers: dict[int, list[tuple[int, tuple]]] = defaultdict(list)  # fluent -> (action index, effect condition)
+    for i, a in enumerate(task.actions):
+        for e in a.effects:
+            writers[e.fluent].append((i, e.condition))
+    rules: dict[int, list[tuple]] = defaultdict(list)
     for r in task.axioms:
-        out += ["begin_rule", str(len(r.body))]
-        out.extend(f"{f} {int(v)}" for f, v in r.body)
-        out += [f"{r.head} 0 1", "end_rule"]
-    return "\n".join(out) + "\n"
+        rules[r.head].append(r.body)
+    relevant: set[int] = set()
+    used_actions: set[int] = set()
+    todo = [f for f, _ in task.goal]
+    while todo:
+        f = todo.pop()
+        if f in relevant:
+            continue
+        relevant.add(f)
+        for i, cond in writers.get(f, ()):
+            todo.extend(g for g, _ in cond)
+            if i not in used_actions:
+                used_actions.add(i)
+                todo.extend(g for g, _ in task.actions[i].precondition)
+        for body in rules.get(f, ()):
+            todo.extend(g for g, _ in body)
+    return frozenset(relevant)
+
+
+class SasTemplate:
+    """A task's SAS+ text with the initial-state section left open: ``text(init)`` fills it in."""
+
+    def __init__(self, task: ClassicalTask, relevant: bool = True):
+        keep = sorted(relevant_fluents(task)) if relevant else range(len(task.fluents))
+        var = {f: i for i, f in enumerate(keep)} if relevant else None
+        num = (lambda f: f) if var is None else var.__getitem__
+        out = ["begin_version", str(SAS_VERSION), "end_version", "begin_metric", "1", "end_metric"]
+        out.append(str(len(keep)))
+        for i, f in enumerate(keep):
+            layer = 0 if f in task.derived else -1
+            out += ["begin_variable", f"var{i}", str(layer), "2", f"NegatedAtom {task.fluents[f]}()",
+                    f"Atom {task.fluents[f]}()", "end_variable"]
+        out.append("0")  # no mutex groups
+        out.append("begin_state")
+        self.head = "\n".join(out) + "\n"
+        # the basic (non-derived) fluents in variable order; derived ones start false
+        self.state_fluents = tuple(-1 if f in task.derived else f for f in keep)
+        goal = dict(task.goal)
+        out = ["end_state", "begin_goal", str(len(goal))]
+        out.extend(f"{num(f)} {int(v)}" for f, v in sorted(goal.items(), key=lambda fv: num(fv[0])))
+        out.append("end_goal")
+        ops = [lines for a in task.actions if (lines := _operator_lines(task, a, var)) is not None]
+        out.append(str(len(ops)))
+        for lines in ops:
+            out.extend(lines)
+        rules = [r for r in task.axioms if var is None or r.head in var]
+        out.append(str(len(rules)))
+        for r in rules:
+            out += ["begin_rule", str(len(r.body))]
+            out.extend(f"{num(f)} {int(v)}" for f, v in r.body)
+            out += [f"{num(r.head)} 0 1", "end_rule"]
+        self.tail = "\n".join(out) + "\n"
+
+    def text(self, init: frozenset[int]) -> str:
+        state = "\n".join("1" if f in init else "0" for f in self.state_fluents)
+        return self.head + state + "\n" + self.tail
+
+
+def sas_template(task: ClassicalTask, relevant: bool = True) -> SasTemplate:
+    """The task's template, built once per task object (tasks are immutable) and kept on it."""
+    key = "_sas_relevant" if relevant else "_sas_all"
+    cached = task.__dict__.get(key)
+    if cached is None:
+        cached = SasTemplate(task, relevant)
+        object.__setattr__(task, key, cached)
+    return cached
+
+
+def write_sas(task: ClassicalTask, *, relevant: bool = True) -> str:
+    """The task as a SAS+ file; ``relevant=False`` writes every fluent and operator."""
+    return sas_template(task, relevant).text(task.init)
