@@ -87,7 +87,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "DIR must be empty or new")
     p.add_argument("--overwrite", action="store_true", help="let --out replace an earlier episode record in DIR")
     p.add_argument("--json", metavar="FILE", help="write the episode summary to FILE (replaced in one step)")
-    p.add_argument("--no-render", action="store_true", help="skip the images (visibility from the scene alone)")
+    p.add_argument("--no-render", action="store_true",
+                   help="skip the images (what is in view still comes from the cameras' frusta and occlusion)")
     p.add_argument("--quiet", action="store_true", help="print only the final summary")
     p.add_argument("--perceiver", choices=("oracle", "vlm"), default="oracle",
                    help="oracle: what the views truly show (with --noise-*); vlm: a vision-language model")

@@ -47,7 +47,7 @@ _DRAWER_ACTIONS = ("opendrawer", "closedrawer", "observedrawercontent")
 class EnvConfig:
     width: int = 320
     height: int = 240
-    render: bool = True  # False: no images; visibility from the scene alone (for fast sweeps)
+    render: bool = True  # False: no images; visibility from the cameras' frusta and occlusion (fast sweeps)
     min_pixels: int = 12
 
 
@@ -138,7 +138,13 @@ class RobotEnv:
             for cam in cameras:
                 visible |= {n for n in cam.visible_objects(self.config.min_pixels) if ":" not in n}
         else:
-            visible = {b.name for b in scene.bodies if b.visible}
+            # Without images, what is in view still follows from where the cameras point:
+            # their frusta and what stands in front of what, as in the rendered masks.
+            from bklva.envs.visibility import visible_bodies
+
+            views = visible_bodies(scene, self._view, width=self.config.width, height=self.config.height,
+                                   min_pixels=self.config.min_pixels)
+            visible = set().union(*views.values())
         if scene.held:
             visible.add(scene.held)
         self._seen |= visible
