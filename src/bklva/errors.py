@@ -50,6 +50,10 @@ class ModelError(BklvaError):
     """A foundation-model server could not be reached, refused us, or kept failing."""
 
 
+class PerceptionError(BklvaError):
+    """A perceiver gave something the belief cannot take (a probability outside [0, 1], NaN)."""
+
+
 class ExecutionError(BklvaError):
     """An action could not be executed in the environment."""
 

@@ -1,25 +1,21 @@
 """The paper's Algorithm 1: observe, update the belief, plan, execute - for the robot tasks.
 
-The belief holds the objects believed to exist (type, description, pose where
-known) and a three-valued value for every atom over them: known true, known
-false, or unknown. At every replanning step the belief becomes a contingent
-problem over the objects known *then* (so a lifted goal covers objects found
-mid-run), goes through the K-translation and Fast Downward, and the agent
+The belief (``bklva.belief.robot``) holds the objects believed to exist and a
+log-odds value per atom; the planner sees an atom as known only when its posterior
+passes the confidence threshold. At every replanning step the belief becomes a
+contingent problem over the objects known *then* (so a lifted goal covers objects
+found mid-run), goes through the K-translation and Fast Downward, and the agent
 executes the plan's first actions until something differs from what the plan
-assumed: a sensing result, a new object, an expected effect not seen, an
-unknown precondition.
+assumed: a sensing result, a new object, an expected effect not seen, an unknown
+precondition, or a look that left its atom still uncertain.
 
-Belief update policy:
-
-* the robot's own state (gripper, what it holds and reaches) is taken from the
-  observation as a whole;
-* an answer from the perceiver is a vote for the atom's value; the value is the majority
-  of the votes since an action last changed the atom (a tie keeps the value held). Unknown
-  answers change nothing, so a known value never reverts to unknown by observation;
-* an answer that disagrees with a known value is recorded as a contradiction in the
-  episode, whether it overturns the value or is outvoted;
-* action effects update the belief as the K-translation models them, and clear the
-  votes of the atoms they change.
+Looking again is the planner's choice, not a retry loop: an atom whose evidence is
+not yet strong enough stays unknown, so the K-translation plans a sensing action for
+it again when the goal or a precondition needs it. For such an atom, the plan may
+assume only the outcome the evidence leans to (planning for the most likely outcome),
+and visual facts - read off the cameras every step - can be looked at anew by the
+domain's Observe* actions only where some evidence exists: an atom never seen is not
+worth a look, and an exact perceiver never needs one.
 """
 
 from __future__ import annotations
@@ -28,68 +24,34 @@ import time
 from dataclasses import asdict, dataclass, field, replace
 from typing import Protocol
 
-from bklva.belief.state import LiteralBelief, knows_k
+from bklva.belief.evidence import DEFAULT_ASSUMED_WRONG_MODEL, DEFAULT_CONFIDENCE, check_assumed_wrong, check_confidence
+from bklva.belief.robot import (
+    ASSOCIATION_RADIUS,
+    LOCATION,
+    BeliefObject,
+    RobotBelief,
+    associate,
+    progress,
+    take_self_state,
+    update_beliefs,
+)
+from bklva.compile.classical import ClassicalTask
 from bklva.compile.incremental import Translator
 from bklva.envs.base import Environment, Observation
-from bklva.pddl.ground import GroundAction, GroundTask, atoms_of, ground, simplify
+from bklva.errors import ModelError
+from bklva.pddl.ground import GroundAction, GroundTask, ground
 from bklva.pddl.model import Atom, ContingentTask, Formula, Problem
-from bklva.perception.base import Detection, Perceiver
+from bklva.perception.base import Perceiver
 from bklva.planners.fast_downward import FastDownward
 from bklva.tasks import robot_domain
 from bklva.tasks.library import property_atoms
 from bklva.tasks.predicates import PREDICATES
 from bklva.tasks.world import ROBOT
 
+__all__ = ["ASSOCIATION_RADIUS", "LOCATION", "BeliefObject", "RobotAgent", "RobotAgentConfig", "RobotBelief",
+           "RobotEpisode", "StepRecord", "DEFAULT_MAX_STEPS"]
+
 DEFAULT_MAX_STEPS = 200  # ten times the longest default-size optimum, room for many replans
-ASSOCIATION_RADIUS = 0.15  # metres: a detection this close to a known object of the same kind is that object
-
-
-@dataclass(frozen=True)
-class BeliefObject:
-    name: str
-    type: str
-    description: str
-    position: tuple[float, float, float] | None = None
-    discovered_at: int = 0
-
-
-@dataclass(frozen=True)
-class RobotBelief:
-    objects: tuple[BeliefObject, ...]
-    known_true: frozenset[Atom]
-    known_false: frozenset[Atom]
-    # Perceiver answers (true, false) per atom since an action last changed it.
-    votes: tuple[tuple[Atom, int, int], ...] = ()
-    # Drawers some object has been believed to lie in.
-    holders: frozenset[str] = frozenset()
-
-    def object(self, name: str) -> BeliefObject | None:
-        for o in self.objects:
-            if o.name == name:
-                return o
-        return None
-
-    @property
-    def types(self) -> dict[str, str]:
-        out = {o.name: o.type for o in self.objects}
-        out[ROBOT] = "robot"
-        return out
-
-    def value(self, atom: Atom) -> bool | None:
-        if atom in self.known_true:
-            return True
-        if atom in self.known_false:
-            return False
-        info = PREDICATES.get(atom.pred)
-        if info is not None and info.kind in ("robot", "property"):
-            return False  # the robot knows its own state and the properties types give
-        return None
-
-    def knows(self, formula: Formula) -> bool:
-        f = simplify(formula)
-        # The closed world of robot state and properties, made explicit for the atoms f reads.
-        closed = {a for a in atoms_of(f) if a not in self.known_false and self.value(a) is False}
-        return knows_k(f, self.known_true, self.known_false | closed)
 
 
 @dataclass(frozen=True)
@@ -110,6 +72,9 @@ class StepRecord:
     replan: str | None
     plan: tuple[str, ...]  # the plan in force when the action was chosen, this action first
     seconds: float
+    # P(true) after this step of every atom whose evidence the step changed (answers and effects).
+    posteriors: tuple[tuple[str, float], ...] = ()
+    look_again: bool = False  # a sensing action on an atom the agent had already observed
 
 
 @dataclass(frozen=True)
@@ -122,17 +87,33 @@ class RobotEpisode:
     wall_seconds: float
     replans: tuple[str, ...]
     initial: dict = field(default_factory=dict)
+    belief: RobotBelief | None = None  # the final belief
 
     @property
     def executed(self) -> int:
         return len(self.steps)
+
+    @property
+    def looks_again(self) -> int:
+        """Actions spent looking again at something already observed."""
+        return sum(1 for s in self.steps if s.look_again)
 
 
 @dataclass(frozen=True)
 class RobotAgentConfig:
     max_steps: int = DEFAULT_MAX_STEPS
     max_planner_calls: int = 400
-    look_again: int = 3  # times to re-ask the perceiver about one observation when no plan exists
+    confidence: float = DEFAULT_CONFIDENCE  # P an atom needs to count as known (either way)
+    # The error rate the agent assumes for answers that carry no probability of their own;
+    # None: the perceiver's own default (the oracle's true noise rate), else 0.1.
+    assume_wrong: float | None = None
+    # Where no plan exists, how many times to doubt the least certain knowledge before giving up.
+    doubt_levels: int = 3
+
+    def __post_init__(self) -> None:
+        check_confidence(self.confidence)
+        if self.assume_wrong is not None:
+            check_assumed_wrong(self.assume_wrong)
 
 
 class EpisodeObserver(Protocol):
@@ -145,6 +126,18 @@ class EpisodeObserver(Protocol):
     def end(self, episode: RobotEpisode) -> None: ...
 
 
+@dataclass(frozen=True)
+class Perceived:
+    """One observation folded into the belief."""
+
+    belief: RobotBelief
+    answers: tuple
+    new: tuple[str, ...]
+    contradictions: tuple[str, ...]
+    visible: tuple[str, ...]
+    changed: tuple[Atom, ...]
+
+
 class RobotAgent:
     """Runs one episode; the environment is reached only through ``reset`` and ``step``."""
 
@@ -155,9 +148,14 @@ class RobotAgent:
         self.perceiver = perceiver
         self.planner = planner or FastDownward()
         self.config = config or RobotAgentConfig()
+        q = self.config.assume_wrong
+        if q is None:
+            q = getattr(perceiver, "default_assumed_wrong", DEFAULT_ASSUMED_WRONG_MODEL)
+        self.assumed_wrong = check_assumed_wrong(q)
         # Ask only about visual predicates that some precondition or the goal reads.
         self.relevant = _predicates_read(self.domain, goal)
         self._grounded: tuple[tuple, GroundTask] | None = None  # (object set, its ground task)
+        self.planned_confidence = self.config.confidence  # the threshold the plan in force was made at
         self.translator = Translator()  # reuses the translated task between replans (cleared per run)
 
     # -- belief ---------------------------------------------------------------------
@@ -170,7 +168,7 @@ class RobotAgent:
         until an object is discovered.
         """
         types = belief.types
-        facts = frozenset(a for a in belief.known_true
+        facts = frozenset(a for a in belief.facts
                           if PREDICATES.get(a.pred) is not None and PREDICATES[a.pred].kind == "property")
         unknown = set()
         for pred, info in PREDICATES.items():
@@ -188,69 +186,20 @@ class RobotAgent:
     def goal_known(self, belief: RobotBelief) -> bool:
         return belief.knows(self._ground(belief).goal)
 
-    def update(self, belief: RobotBelief, obs: Observation, step: int):
-        """Fold an observation into the belief; returns (belief, answers, new objects, contradictions)."""
-        detections = self.perceiver.detect(obs)
-        objects = list(belief.objects)
-        names = {o.name for o in objects}
-        alias: dict[str, str] = {}
-        new: list[str] = []
-        for d in detections:
-            match = d.name if d.name in names else _associate(d, objects)
-            if match is not None:
-                alias[d.name] = match
-                i = next(k for k, o in enumerate(objects) if o.name == match)
-                if d.position is not None:
-                    objects[i] = replace(objects[i], position=d.position)
-                continue
-            objects.append(BeliefObject(d.name, d.type, d.description, d.position, step))
-            names.add(d.name)
-            alias[d.name] = d.name
-            new.append(d.name)
-        kt, kf = set(belief.known_true), set(belief.known_false)
-        # The robot's own state comes whole from the observation.
-        kt = {a for a in kt if PREDICATES.get(a.pred) is None or PREDICATES[a.pred].kind != "robot"}
-        kt |= {_rename(a, alias) for a in obs.facts}
-        if new:
-            kt |= property_atoms([o for o in objects if o.name in new], self.domain)
-        types = {o.name: o.type for o in objects}
-        types[ROBOT] = "robot"
-        visible = sorted({alias[d.name] for d in detections})
-        questions = self._questions(visible, types, obs)
+    def update(self, belief: RobotBelief, obs: Observation, step: int) -> Perceived:
+        """Fold an observation into the belief: detect, associate, ask, fuse, apply the place rules."""
+        assoc = associate(belief.objects, self.perceiver.detect(obs), step)
+        new_objects = [o for o in assoc.objects if o.name in assoc.new]
+        facts = take_self_state(belief.facts, obs.facts, assoc.alias,
+                                property_atoms(new_objects, self.domain) if new_objects else ())
+        staged = replace(belief, objects=assoc.objects, facts=facts)
+        questions = self._questions(list(assoc.visible), staged, obs)
         answers = self.perceiver.evaluate(obs, questions)
-        contradictions = []
-        votes = {a: (t, f) for a, t, f in belief.votes}
-        for ans in answers:
-            if ans.value is None:
-                continue
-            atom = ans.atom
-            t, f = votes.get(atom, (0, 0))
-            t, f = (t + 1, f) if ans.value else (t, f + 1)
-            votes[atom] = (t, f)
-            old = True if atom in kt else False if atom in kf else None
-            # The majority of the answers since the last modelled change decides; a tie keeps
-            # what the belief held. Without noise every answer agrees, and this is plain update.
-            new_value = True if t > f else False if f > t else (ans.value if old is None else old)
-            if old is not None and old != new_value:
-                contradictions.append(f"{atom}: was {str(old).lower()}, now observed {str(new_value).lower()} ({t} yes, {f} no)")
-            elif old is not None and old != ans.value:
-                contradictions.append(f"{atom}: observed {str(ans.value).lower()}, kept {str(old).lower()} ({t} yes, {f} no)")
-            (kt if new_value else kf).add(atom)
-            (kf if new_value else kt).discard(atom)
-        _one_place(kt, kf, votes, contradictions)
-        holders = set(belief.holders) | {a.args[1] for a in kt if a.pred == "inside"}
-        # A drawer known not to be empty, in which no object was ever seen, still hides what it
-        # holds: its emptiness counts as unknown, so the agent looks again instead of declaring
-        # a goal over objects it has never seen.
-        for a in list(kf):
-            if a.pred == "containerempty" and types.get(a.args[0]) == "drawer" and a.args[0] not in holders:
-                kf.discard(a)
-                contradictions.append(f"{a}: not empty, but nothing seen inside it yet; looking again")
-        return (RobotBelief(tuple(objects), frozenset(kt), frozenset(kf), tuple((a, t, f) for a, (t, f) in sorted(votes.items())),
-                            frozenset(holders)),
-                answers, new, contradictions, visible)
+        updated, fused, notes = update_beliefs(belief, assoc, facts, answers, assumed_wrong=self.assumed_wrong)
+        return Perceived(updated, tuple(answers), assoc.new, fused.contradictions + notes, assoc.visible, fused.changed)
 
-    def _questions(self, visible: list[str], types: dict[str, str], obs: Observation) -> list[Atom]:
+    def _questions(self, visible: list[str], belief: RobotBelief, obs: Observation) -> list[Atom]:
+        types = belief.types
         names = sorted(set(visible) | {ROBOT})
         out = []
         for pred, info in PREDICATES.items():
@@ -259,21 +208,47 @@ class RobotAgent:
             for combo in _combos(self.domain.predicates[pred], {n: types[n] for n in names}, self.domain):
                 out.append(Atom(pred, combo))
         if obs.sensed is not None:
-            out.append(obs.sensed)
-        elif any(True for a in obs.ground_truth if PREDICATES.get(a.pred) and PREDICATES[a.pred].kind == "sensed"):
-            # A fully observable task shows contents without an observation action.
-            out.extend(a for a in sorted(obs.ground_truth) if PREDICATES[a.pred].kind == "sensed")
+            if obs.sensed not in out:
+                out.append(obs.sensed)
+        elif obs.shows_contents:
+            # A fully observable scene shows what the visible containers hold without an
+            # observation action: ask about every content the domain could observe.
+            shown = set(visible)
+            out.extend(sorted({a.observe for a in self._ground(belief).actions
+                               if a.observe is not None and _kind(a.observe) == "sensed" and set(a.observe.args) <= shown}))
         return out
 
     # -- planning --------------------------------------------------------------------
 
-    def plan(self, belief: RobotBelief) -> tuple[list | None, GroundTask, object]:
+    def translate(self, belief: RobotBelief, *, likely_only: bool = True) -> tuple[ClassicalTask, GroundTask]:
+        """The K-translation of the belief, with the looks the evidence allows (see ``restrict_looks``)."""
         g = self._ground(belief)
         fl = set(g.fluents)
         kt = {a for a in belief.known_true if a in fl}
         kf = {a for a in fl if belief.value(a) is False}
         ct = self.translator.k(g, kt, kf)
-        result = self.planner.plan(ct)
+        hopes = None if likely_only else _precondition_atoms(g)
+        return restrict_looks(ct, belief, hopes=hopes), g
+
+    def plan(self, belief: RobotBelief) -> tuple[list | None, GroundTask, object]:
+        """Plan for the outcomes the evidence leans to; where that has no plan, hope against the
+        evidence for what stands in the way of acting; where that has none either, doubt the
+        least certain knowledge (its looks become possible again), a few times at most."""
+        seconds = 0.0
+        attempts = [(belief, True), (belief, False)]
+        for c in _doubt_levels(belief, self.config.doubt_levels):
+            attempts.append((replace(belief, confidence=c), False))
+        result = None
+        for b, likely in attempts:
+            if result is not None and not likely and not _has_lean(b):
+                continue  # nothing to hope against: the same task again
+            ct, g = self.translate(b, likely_only=likely)
+            result = self.planner.plan(ct)
+            seconds += result.seconds
+            if result.solved:
+                break
+        result = replace(result, seconds=seconds)
+        self.planned_confidence = b.confidence
         if not result.solved:
             return None, g, result
         return [ct.action_named(n).origin for n in result.plan], g, result
@@ -283,29 +258,36 @@ class RobotAgent:
     def run(self, env: Environment, *, seed: int | None = None, recorder: "EpisodeObserver | None" = None) -> RobotEpisode:
         start = time.perf_counter()
         self.translator.clear()  # an episode's plans never depend on the episodes before it
-        obs = env.reset(seed=seed)
-        belief = RobotBelief((), frozenset(), frozenset())
-        belief, answers, new, contradictions, visible = self.update(belief, obs, 0)
-        initial = {"visible": visible, "objects": [asdict(o) for o in belief.objects],
-                   "known_true": sorted(map(str, belief.known_true)), "known_false": sorted(map(str, belief.known_false)),
-                   "answers": [(str(a.atom), a.value, a.explanation) for a in answers if a.value is not None]}
-        if recorder:
-            recorder.start(initial, obs, belief)
         steps: list[StepRecord] = []
         replans: list[str] = []
         calls = 0
         planning = 0.0
-        plan: list | None = None
-        reason = "initial plan"
-        stuck = 0
-        looks = 0
+        initial: dict = {}
+        belief = RobotBelief(confidence=self.config.confidence)
 
         def done(success: bool, why: str) -> RobotEpisode:
             ep = RobotEpisode(success, why, tuple(steps), calls, planning, time.perf_counter() - start,
-                              tuple(replans), initial)
+                              tuple(replans), initial, belief)
             if recorder:
                 recorder.end(ep)
             return ep
+
+        obs = env.reset(seed=seed)
+        try:
+            seen = self.update(belief, obs, 0)
+        except ModelError as exc:
+            return done(False, f"stuck: model error: {exc.message}")
+        belief = seen.belief
+        initial.update({"visible": list(seen.visible), "objects": [asdict(o) for o in belief.objects],
+                        "known_true": sorted(map(str, belief.known_true)), "known_false": sorted(map(str, belief.known_false)),
+                        "answers": [(str(a.atom), a.value, a.explanation) for a in seen.answers if a.value is not None],
+                        "posteriors": _posteriors(belief, seen.changed), "confidence": self.config.confidence,
+                        "assumed_wrong": self.assumed_wrong})
+        if recorder:
+            recorder.start(initial, obs, belief)
+        plan: list | None = None
+        reason = "initial plan"
+        stuck = 0
 
         while True:
             if self.goal_known(belief):
@@ -320,22 +302,22 @@ class RobotAgent:
                 planning += result.seconds
                 replans.append(reason)
                 if plan is None:
-                    if looks < self.config.look_again:
-                        # No plan may be a perception error (a wrong "blocked", say): ask the
-                        # perceiver about the same observation again before giving up.
-                        looks += 1
-                        belief, _, new, contradictions, _ = self.update(belief, obs, len(steps))
-                        reason = (f"no plan ({result.status.value}); asked the perceiver again"
-                                  + (f", {len(contradictions)} answer(s) changed" if contradictions else ""))
-                        continue
                     return done(False, f"stuck: no plan from the current belief ({result.status.value})")
-                looks = 0
                 plan = [o for o in plan if o.executes]
                 if not plan:
                     return done(False, "stuck: the plan holds no executable action but the goal is not known")
             origin = plan[0]
             in_force = tuple(_show(o) for o in plan)
             action: GroundAction = origin.action
+            known = (replace(belief, confidence=self.planned_confidence).value(action.observe)
+                     if origin.kind == "sense" else None)
+            if known is not None:
+                # Every step's views are asked afresh, so a planned look may have become needless.
+                plan.pop(0)
+                if known != origin.value:
+                    plan, reason = None, (f"{action.observe} became known {str(known).lower()} before it was looked at, "
+                                          f"plan assumed {str(origin.value).lower()}")
+                continue
             if not belief.knows(action.precondition):
                 stuck += 1
                 if stuck > 3:
@@ -344,42 +326,53 @@ class RobotAgent:
                 continue
             stuck = 0
             plan.pop(0)
+            look_again = action.observe is not None and action.observe in belief.log_odds
             t0 = time.perf_counter()
             obs, info = env.step(action.name)
             if not info.legal:
                 steps.append(StepRecord(len(steps) + 1, action.name, False, origin.value, None, None, (), (), (),
-                                        (), (), (), (), None, in_force, time.perf_counter() - t0))
+                                        (), (), (), (), None, in_force, time.perf_counter() - t0, (), look_again))
                 if recorder:
                     recorder.step(steps[-1], obs, belief)
                 return done(False, f"illegal transition: {info.reason}")
             before = belief
-            progressed = LiteralBelief((), belief.known_true, belief.known_false, ()).progress(action)
-            changed = (belief.known_true ^ progressed.known_true) | (belief.known_false ^ progressed.known_false)
-            belief = replace(belief, known_true=progressed.known_true, known_false=progressed.known_false,
-                             votes=tuple(v for v in belief.votes if v[0] not in changed))
-            belief, answers, new, contradictions, visible = self.update(belief, obs, len(steps) + 1)
+            belief = progress(belief, action)
+            effect_changed = tuple(a for a in belief.log_odds if before.log_odds.get(a) != belief.log_odds[a])
+            try:
+                seen = self.update(belief, obs, len(steps) + 1)
+            except ModelError as exc:
+                return done(False, f"stuck: model error: {exc.message}")
+            belief = seen.belief
             replan = None
             sensed_value = None
             if action.observe is not None:
                 sensed_value = belief.value(action.observe)
                 if sensed_value is None:
-                    replan = f"{action.observe} could not be observed"
+                    p = belief.probability(action.observe)
+                    if p is None:
+                        replan = f"{action.observe} could not be observed"
+                    else:
+                        replan = (f"{action.observe} still uncertain (P={p:.3f}, "
+                                  f"confidence {self.config.confidence:g} needed)")
                 elif sensed_value != origin.value:
                     replan = f"{action.observe} observed {str(sensed_value).lower()}, plan assumed {str(origin.value).lower()}"
-            if replan is None and new:
-                replan = "new object" + ("s " if len(new) > 1 else " ") + ", ".join(new)
+            if replan is None and seen.new:
+                replan = "new object" + ("s " if len(seen.new) > 1 else " ") + ", ".join(seen.new)
             if replan is None:
                 for e in action.effects:
                     if not e.condition and belief.value(e.literal.atom) == (not e.literal.positive):
                         replan = f"expected {e.literal} after {action.name}, observed otherwise"
                         break
+            changed = tuple(dict.fromkeys(effect_changed + seen.changed))
             rec = StepRecord(
                 len(steps) + 1, action.name, True, origin.value, str(action.observe) if action.observe else None,
-                sensed_value, tuple(visible), tuple((str(a.atom), a.value, a.explanation) for a in answers if a.value is not None),
-                tuple(new), tuple(sorted(str(a) for a in belief.known_true - before.known_true)),
+                sensed_value, tuple(seen.visible),
+                tuple((str(a.atom), a.value, a.explanation) for a in seen.answers if a.value is not None),
+                tuple(seen.new), tuple(sorted(str(a) for a in belief.known_true - before.known_true)),
                 tuple(sorted(str(a) for a in belief.known_false - before.known_false)),
                 tuple(sorted(str(a) for a in (before.known_true | before.known_false) - (belief.known_true | belief.known_false))),
-                tuple(contradictions), replan, in_force, time.perf_counter() - t0,
+                tuple(seen.contradictions), replan, in_force, time.perf_counter() - t0,
+                tuple(_posteriors(belief, changed)), look_again,
             )
             steps.append(rec)
             if recorder:
@@ -388,27 +381,73 @@ class RobotAgent:
                 plan, reason = None, replan
 
 
-LOCATION = ("on", "inside")  # a movable stands on, or lies inside, one thing at a time
+def restrict_looks(ct: ClassicalTask, belief: RobotBelief, *, hopes: frozenset[Atom] | None = None) -> ClassicalTask:
+    """Drop the sensing outcomes the evidence argues against, and looks at facts never observed.
+
+    For an atom the belief has evidence on but does not yet know, the plan may assume only the
+    outcome the evidence leans to - or, for atoms in ``hopes``, either outcome (the planner then
+    hopes against the evidence; the agent passes the atoms some precondition reads, never the
+    goal's alone, so a goal is never "looked" true against the evidence). Visual facts can be
+    looked at again only where there is some evidence: with none, the atom was never in view,
+    and the K-replanner's optimism would otherwise look goals true. Without evidence a sensed
+    atom keeps both outcomes, as the K-translation gives them; with an exact perceiver nothing
+    is dropped but those looks.
+    """
+    keep = []
+    for a in ct.actions:
+        o = a.origin
+        if o.kind == "sense":
+            atom = o.action.observe
+            evidence = atom in belief.log_odds and atom not in belief.withheld
+            lean = belief.lean(atom) if evidence else None
+            if _kind(atom) == "visual" and lean is None:
+                continue
+            if lean is not None and lean != o.value and (hopes is None or atom not in hopes):
+                continue
+        keep.append(a)
+    if len(keep) == len(ct.actions):
+        return ct
+    return replace(ct, actions=tuple(keep))
 
 
-def _one_place(kt: set, kf: set, votes: dict, contradictions: list) -> None:
-    """Keep one believed place per movable: the best-supported one, the others become false."""
-    places: dict[str, list[Atom]] = {}
-    for a in kt:
-        if a.pred in LOCATION:
-            places.setdefault(a.args[0], []).append(a)
-    for m, atoms in places.items():
-        if len(atoms) < 2:
-            continue
-        # An atom with no votes was set by an action's modelled effect: it outweighs one
-        # answer against it, not two.
-        margin = {a: (votes[a][0] - votes[a][1]) if a in votes else 1.5 for a in atoms}
-        keep = max(sorted(atoms), key=lambda a: margin[a])
-        for a in atoms:
-            if a != keep:
-                kt.discard(a)
-                kf.add(a)
-                contradictions.append(f"{a}: {m} is already believed at {keep}; set false")
+def _precondition_atoms(g: GroundTask) -> frozenset[Atom]:
+    from bklva.pddl.ground import atoms_of
+
+    return frozenset(a for act in g.actions if act.observe is None for a in atoms_of(act.precondition))
+
+
+def _doubt_levels(belief: RobotBelief, n: int) -> list[float]:
+    """Confidence thresholds just above the posteriors of the least certain known atoms (finite evidence)."""
+    from bklva.belief.evidence import probability, threshold
+
+    t = threshold(belief.confidence)
+    strengths = sorted({abs(l) for l in belief.log_odds.values() if t <= abs(l) < float("inf")})
+    out = []
+    for l in strengths[:n]:
+        c = probability(l + 1e-6)
+        if c < 1.0:
+            out.append(c)
+    return out
+
+
+def _has_lean(belief: RobotBelief) -> bool:
+    """Whether some atom has evidence that is not yet knowledge (so outcomes were dropped)."""
+    kt, kf = belief.known_true, belief.known_false
+    return any(l != 0 and a not in kt and a not in kf for a, l in belief.log_odds.items())
+
+
+def _kind(atom: Atom) -> str | None:
+    info = PREDICATES.get(atom.pred)
+    return None if info is None else info.kind
+
+
+def _posteriors(belief: RobotBelief, atoms) -> list[tuple[str, float]]:
+    out = []
+    for a in atoms:
+        p = belief.probability(a)
+        if p is not None:
+            out.append((str(a), round(p, 4)))
+    return out
 
 
 def _predicates_read(domain, goal: Formula) -> frozenset[str]:
@@ -422,24 +461,6 @@ def _show(origin) -> str:
     if origin.kind == "sense":
         return f"{origin.action.name} [expect {'true' if origin.value else 'false'}]"
     return origin.action.name
-
-
-def _rename(atom: Atom, alias: dict[str, str]) -> Atom:
-    return Atom(atom.pred, tuple(alias.get(a, a) for a in atom.args))
-
-
-def _associate(d: Detection, objects: list[BeliefObject]) -> str | None:
-    """A known object of the same type and description near the detection, if any."""
-    if d.position is None:
-        return None
-    best = None
-    for o in objects:
-        if o.type != d.type or o.description != d.description or o.position is None:
-            continue
-        dist = sum((a - b) ** 2 for a, b in zip(o.position, d.position)) ** 0.5
-        if dist <= ASSOCIATION_RADIUS and (best is None or dist < best[0]):
-            best = (dist, o.name)
-    return None if best is None else best[1]
 
 
 def _combos(argtypes, types: dict[str, str], domain):

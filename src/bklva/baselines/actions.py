@@ -13,7 +13,7 @@ from functools import lru_cache
 
 from bklva.pddl.sexpr import balanced_end
 from bklva.tasks import robot_domain
-from bklva.tasks.predicates import domain_path
+from bklva.tasks.predicates import LOOK_SCHEMAS, domain_path
 
 _SKILL = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)\((.*)\)\[(.*)\]$")
 
@@ -37,6 +37,11 @@ def display_name(schema: str) -> str:
     return _source()[0].get(schema, schema)
 
 
+def paper_actions(domain):
+    """The domain's operators a baseline may use: the paper's, without bklva's looks at visual facts."""
+    return [a for a in domain.actions if a.name not in LOOK_SCHEMAS]
+
+
 def format_action(action: str, types: dict[str, str]) -> str:
     """``(pickobjectfromtop robot cup1 table1)`` -> ``PickObjectFromTop(robot:robot, cup1:cup, table1:surface)[]``."""
     parts = action.strip("()").split()
@@ -48,7 +53,7 @@ def options_text() -> str:
     names, blocks = _source()
     domain = robot_domain()
     out = []
-    for a in domain.actions:
+    for a in paper_actions(domain):
         types = ", ".join(t for _, t in a.params)
         out.append(f"{names.get(a.name, a.name)}: types=[{types}], params_space=Box([], [], (0,), float32)\n{blocks.get(a.name, '')}")
     return "\n\n".join(out)
@@ -68,7 +73,7 @@ class ParsedPlan:
 def parse_plan(text: str, types: dict[str, str]) -> ParsedPlan:
     """Read the lines after ``Plan:``; stop at the first line that is not a valid skill call."""
     domain = robot_domain()
-    schemas = {a.name: a for a in domain.actions}
+    schemas = {a.name: a for a in paper_actions(domain)}
     body = text or ""
     idx = body.find("Plan:")
     if idx < 0:

@@ -17,6 +17,7 @@ import numpy as np
 
 from bklva.agent.robot import RobotEpisode, StepRecord
 from bklva.baselines.actions import (
+    paper_actions,
     format_action,
     options_text,
     parse_plan,
@@ -86,7 +87,7 @@ class RandomPolicy(Policy):
         domain = robot_domain()
         names = sorted(self.types)
         choices = []
-        for a in domain.actions:
+        for a in paper_actions(domain):
             pools = [[n for n in names if domain.is_subtype(self.types[n], t)] for _, t in a.params]
             choices.extend("(" + " ".join((a.name, *combo)) + ")" for combo in itertools.product(*pools))
         if not choices:

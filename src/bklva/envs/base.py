@@ -60,6 +60,9 @@ class Observation:
     ground_truth: Mapping[Atom, bool] = field(default_factory=dict)
     objects: Mapping[str, tuple[str, str]] = field(default_factory=dict)  # name -> (type, description)
     sensed: Atom | None = None  # the atom the step's sensing action looked at
+    # The views show what visible containers hold (a fully observable scene): contents can be
+    # asked about without an observation action. Says nothing of what they hold.
+    shows_contents: bool = False
 
     def visible_objects(self, min_pixels: int = 20) -> frozenset[str]:
         out: set[str] = set()

@@ -19,7 +19,7 @@ from bklva.errors import BklvaError
 from bklva.pddl.ground import GroundAction, GroundTask, applicable, apply, ground, holds
 from bklva.pddl.model import Atom, ContingentTask, Problem
 from bklva.tasks import make_world, robot_domain
-from bklva.tasks.predicates import PREDICATES
+from bklva.tasks.predicates import LOOK_SCHEMAS, PREDICATES
 from bklva.tasks.world import ROBOT, World, scene_state, sensed_atoms
 
 # Which action moves the robot's eyes where.
@@ -78,12 +78,19 @@ class RobotEnv:
         self._state = frozenset(self.world.atoms)
         self._view = self.world.start_view
         self._seen: set[str] = set()
-        self._sensable = frozenset(a.observe for a in self._g.actions if a.observe is not None)
+        self._sensable = frozenset(a.observe for a in self._g.actions
+                                   if a.observe is not None and PREDICATES[a.observe.pred].kind == "sensed")
         return self._observe(None)
 
     def step(self, action: str) -> tuple[Observation, StepInfo]:
         if self.world is None:
             raise BklvaError("step() before reset()")
+        look = _look(action, self.world.types)
+        if look is not None:
+            # A look at a visual fact changes nothing in the world: the body camera turns to
+            # the object and the views are rendered (and asked) afresh.
+            self._view = Viewpoint("body", look.args[0])
+            return self._observe(look), StepInfo(True)
         ga = self._g.by_name.get(action)
         if ga is None:
             # Grounding drops actions whose precondition can never hold in this world
@@ -153,6 +160,20 @@ class RobotEnv:
                                  self._sensable if world.fully_observable else frozenset())
 
 
+def _look(action: str, types: dict[str, str]) -> Atom | None:
+    """The visual atom a look action (``LOOK_SCHEMAS``) observes, or None for any other action."""
+    parts = action.strip().strip("()").split()
+    if not parts or parts[0] not in LOOK_SCHEMAS:
+        return None
+    domain = robot_domain()
+    schema = domain.action(parts[0])
+    args = parts[1:]
+    if len(args) != len(schema.params) or any(
+            a not in types or not domain.is_subtype(types[a], t) for a, (_, t) in zip(args, schema.params)):
+        return None  # malformed: judged like any unknown action
+    return schema.observe.substitute({v: a for (v, _), a in zip(schema.params, args)})
+
+
 def build_observation(
     types: dict[str, str],
     descriptions: dict[str, str],
@@ -190,4 +211,4 @@ def build_observation(
         if set(atom.args) <= set(visible):
             truth[atom] = atom in state
     objects = {n: (types[n], descriptions[n]) for n in sorted(visible) if n in descriptions}
-    return Observation(cameras, facts, truth, objects, sensed)
+    return Observation(cameras, facts, truth, objects, sensed, shows_contents=bool(shown_contents))

@@ -19,6 +19,7 @@ from bklva.envs.base import Observation
 from bklva.pddl.model import Atom
 from bklva.perception.base import Answer, Detection
 from bklva.perception.geometry import mask_position
+from bklva.tasks.world import ROBOT
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,11 @@ class OraclePerceiver:
         self.noise = noise or NoiseModel()
         self.min_pixels = min_pixels
         self._rng = np.random.default_rng(self.noise.seed)
+
+    @property
+    def default_assumed_wrong(self) -> float:
+        """The error rate the agent assumes by default: the oracle's true one (its noise is known)."""
+        return self.noise.wrong
 
     def detect(self, observation: Observation) -> tuple[Detection, ...]:
         out = []
@@ -61,16 +67,32 @@ class OraclePerceiver:
         return None if p is None else tuple(round(float(x), 3) for x in p)
 
     def evaluate(self, observation: Observation, questions: Sequence[Atom]) -> tuple[Answer, ...]:
+        """One answer per question and per view that shows it.
+
+        A fact the views show outright (a visual fact, or a content in a fully observable scene)
+        seen by both the body and the hand camera is looked at twice, each look independently
+        noisy; the fact the step's observation action reveals, and every fact when nothing is
+        rendered, are looked at once. Questions the views do not show get one answer
+        "cannot tell".
+        """
         out = []
+        shown = [cam.visible_objects(self.min_pixels) for cam in observation.cameras]
         for atom in questions:
             truth = observation.ground_truth.get(atom)
             if truth is None:
                 out.append(Answer(atom, None, "not shown by the views"))
                 continue
-            if self.noise.abstain and self._rng.random() < self.noise.abstain:
-                out.append(Answer(atom, None, "abstained (noise)"))
-            elif self.noise.wrong and self._rng.random() < self.noise.wrong:
-                out.append(Answer(atom, not truth, "wrong answer (noise)"))
-            else:
-                out.append(Answer(atom, truth, "seen"))
+            looks = 1
+            if atom != observation.sensed and shown:
+                objects = {a for a in atom.args if a != ROBOT}
+                looks = max(1, sum(1 for names in shown if objects <= names))
+            for _ in range(looks):
+                out.append(self._answer(atom, truth))
         return tuple(out)
+
+    def _answer(self, atom: Atom, truth: bool) -> Answer:
+        if self.noise.abstain and self._rng.random() < self.noise.abstain:
+            return Answer(atom, None, "abstained (noise)")
+        if self.noise.wrong and self._rng.random() < self.noise.wrong:
+            return Answer(atom, not truth, "wrong answer (noise)")
+        return Answer(atom, truth, "seen")

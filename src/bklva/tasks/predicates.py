@@ -64,6 +64,11 @@ PREDICATES: dict[str, PredicateInfo] = {
 }
 
 
+# The domain's looks at a visual fact (bklva's agent-side "look again", not the paper's operators):
+# the baselines and RISE transition lists leave them out; environments answer them by a fresh view.
+LOOK_SCHEMAS = frozenset({"observeon", "observeinside", "observenotblocked", "observenotinsideanycontainer"})
+
+
 def domain_path() -> Path:
     """The robot domain's PDDL file inside the installed package."""
     return Path(str(resources.files("bklva") / "data" / "robot" / "domain.pddl"))

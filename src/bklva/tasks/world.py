@@ -111,12 +111,13 @@ def sensed_atoms(world: World) -> frozenset[Atom]:
 def sensable_atoms(types: dict[str, str]) -> frozenset[Atom]:
     """Every ground atom some observation action of the robot domain can reveal, over typed objects."""
     from bklva.tasks import robot_domain
+    from bklva.tasks.predicates import LOOK_SCHEMAS
 
     domain = robot_domain()
     out = set()
     for act in domain.actions:
-        if act.observe is None:
-            continue
+        if act.observe is None or act.name in LOOK_SCHEMAS:
+            continue  # looks at visual facts reveal nothing hidden
         ptypes = dict(act.params)
         choices = [[o for o, t in types.items() if domain.is_subtype(t, ptypes.get(arg, "object"))] if arg.startswith("?") else [arg]
                    for arg in act.observe.args]

@@ -111,4 +111,25 @@
   (:action WeighObject
     :parameters (?r - robot ?b - sealedbox ?s - scale)
     :precondition (and (On ?b ?s) (Reachable ?r ?s) (HandEmpty ?r))
-    :observe (ContainerEmpty ?b)))
+    :observe (ContainerEmpty ?b))
+
+  ; Looking again. A visual fact is read off the cameras at every step; where the belief
+  ; holds evidence on one but is not yet sure of it, the robot can turn its body camera to
+  ; the object and ask the views afresh. These are bklva's agent-side looks, not operators
+  ; of the paper: the baselines and RISE transition lists leave them out, and an
+  ; environment answers them by rendering (or showing) the object's view anew.
+  (:action ObserveOn
+    :parameters (?r - robot ?m - movable ?s - immovable)
+    :observe (On ?m ?s))
+
+  (:action ObserveInside
+    :parameters (?r - robot ?m - movable ?c - immovable)
+    :observe (Inside ?m ?c))
+
+  (:action ObserveNotBlocked
+    :parameters (?r - robot ?o - baseobject)
+    :observe (NotBlocked ?o))
+
+  (:action ObserveNotInsideAnyContainer
+    :parameters (?r - robot ?m - movable)
+    :observe (NotInsideAnyContainer ?m)))

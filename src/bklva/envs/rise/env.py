@@ -8,7 +8,8 @@ import numpy as np
 
 from bklva.envs.base import CameraFrame, Observation, StepInfo
 from bklva.envs.rise.dataset import INDEX, RiseDataset, RiseState, RiseView, load_rise, parse_atom
-from bklva.envs.robot import build_observation
+from bklva.envs.robot import _look, build_observation
+from bklva.tasks.predicates import LOOK_SCHEMAS
 from bklva.errors import BklvaError
 from bklva.pddl.model import Atom
 from bklva.tasks import robot_domain
@@ -51,6 +52,14 @@ class RiseEnv:
             call = parse_atom(action)
         except BklvaError as e:
             return self._observe(None), StepInfo(False, f"{action}: not an action call ({e.message})")
+        if call.pred in LOOK_SCHEMAS:
+            look = _look(action, self._types)
+            if look is not None:
+                # A look at a visual fact stays in the state: its views are shown, and asked, again.
+                # A dataset holds one set of images per state, so a second look is a fresh answer
+                # of the perceiver about the same images (fresh noise for the oracle, a fresh
+                # sample for a model), not a new viewpoint.
+                return self._observe(look), StepInfo(True)
         t = self._edges[here].get((call.pred, call.args))
         if t is None:
             return self._observe(None), StepInfo(False, f"the dataset has no transition for {action} from state {here!r}")

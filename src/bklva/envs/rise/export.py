@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from bklva.tasks.predicates import LOOK_SCHEMAS
 from bklva.envs.base import CameraFrame
 from bklva.envs.rise.dataset import FAILED, FORMAT, INDEX, VERSION
 from bklva.envs.robot import EnvConfig, next_view, world_task
@@ -60,7 +61,8 @@ def export_rise(
     _check_target(folder, overwrite)
     g = world_task(world)
     # Sorted, because grounding may visit objects in set order; the ids must not depend on it.
-    actions = sorted(g.actions, key=lambda a: a.name)
+    # The looks at visual facts stay in the state they start from: the dataset needs no transitions for them.
+    actions = sorted((a for a in g.actions if a.schema not in LOOK_SCHEMAS), key=lambda a: a.name)
     Key = tuple[frozenset[Atom], Viewpoint]
 
     def successor(key: Key, ga) -> Key | None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections import deque
 from functools import lru_cache
 
+from bklva.tasks.predicates import LOOK_SCHEMAS
 from bklva.pddl.ground import _Grounder, simplify
 from bklva.pddl.model import And, Atom, ContingentTask, Formula, Not, Or, Problem
 from bklva.tasks import robot_domain
@@ -150,6 +151,8 @@ def all_calls(types: dict[str, str]) -> list[tuple[str, tuple[str, ...]]]:
     domain = robot_domain()
     out = []
     for a in domain.actions:
+        if a.name in LOOK_SCHEMAS:
+            continue  # looks at visual facts need no transitions (the environment answers them in place)
         pools = [sorted(n for n, t in types.items() if domain.is_subtype(t, pt)) for _, pt in a.params]
         out.extend((a.name, combo) for combo in itertools.product(*pools))
     return out
