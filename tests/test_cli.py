@@ -67,10 +67,17 @@ def test_missing_file_and_bad_flag(fetch_paths, tmp_path):
     assert r.returncode == 2 and "--runs must be at least 1" in r.stderr
 
 
-def test_planner_failure_is_reported_not_raised(fetch_paths):
+def test_an_unknown_alias_is_bad_input_before_any_run(fetch_paths):
     r = bklva("contingent", *fetch_paths, "--runs", 1, "--alias", "no-such-alias")
+    assert r.returncode == 2 and "Traceback" not in r.stderr and r.stdout == ""
+    assert r.stderr.startswith("bklva: error: unknown Fast Downward alias 'no-such-alias'; known: lama,")
+
+
+def test_planner_failure_is_reported_not_raised(fetch_paths):
+    # 4 MB cannot hold the search: every call fails, and the world is reported unsolved.
+    r = bklva("contingent", *fetch_paths, "--runs", 1, "--planner-memory", 4)
     assert r.returncode == 1 and "Traceback" not in r.stderr
-    assert "no plan from the current belief (error)" in r.stderr
+    assert "bklva: world 0 not solved: no plan from the current belief" in r.stderr
 
 
 def test_compile_writes_pddl(fetch_paths, tmp_path):

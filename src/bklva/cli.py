@@ -216,10 +216,11 @@ def _run(args, domain: str, problem: str, hidden: str | None) -> int:
         summarize,
     )
     from bklva.pddl.reader import load_task
-    from bklva.planners.fast_downward import FastDownwardConfig
+    from bklva.planners.fast_downward import FastDownwardConfig, search_options
 
     if args.json:
         output_file(args.json, "the runs (--json)")  # refused before any work, not after it
+    search_options(FastDownwardConfig(alias=args.alias))  # an unknown alias is bad input, not an unsolved world
     task, warnings = load_task(domain, problem, hidden)
     for w in warnings:
         _print_err(f"bklva: warning: {w}")
