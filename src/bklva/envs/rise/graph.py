@@ -210,6 +210,10 @@ def check_graph(ds, reader) -> None:
                 reader.warn(f"{where}.transitions[{j}]", f"{t.action} succeeds here, but its precondition in the robot "
                                                          f"domain does not hold in state {sid!r}; the planner will not "
                                                          f"choose it")
+    seen = set().union(*(set(s.visible) | set(s.held) for s in ds.states.values()))
+    for i, o in enumerate(ds.objects):
+        if o.name not in seen:
+            reader.warn(f"$.objects[{i}]", f"{o.name!r} is in no state's 'visible' list: the agent never learns it exists")
     if reader.problems:
         return
     unreachable = [sid for sid in ids if sid not in graph.reachable()]
