@@ -102,3 +102,36 @@ def test_literal_belief_agent_solves_fetch(fetch_paths):
         ep = agent.run(ContingentSimulator(g, hw.atoms))
         assert ep.solved, ep.reason
         assert verify_run(g, hw.atoms, ep.steps).ok
+
+
+def _reachable(root, kind, limit=200_000):
+    """Instances of ``kind`` reachable from ``root`` through attributes and containers
+    (not through classes, modules or functions, which reach everything)."""
+    import gc
+    import types
+
+    skip = (type, types.ModuleType, types.FunctionType, types.BuiltinFunctionType, types.MethodType, types.CodeType)
+    seen, stack, found = set(), [root], []
+    while stack and len(seen) < limit:
+        obj = stack.pop()
+        if id(obj) in seen or isinstance(obj, skip):
+            continue
+        seen.add(id(obj))
+        if isinstance(obj, kind):
+            found.append(obj)
+        stack.extend(gc.get_referents(obj))
+    return found
+
+
+def test_the_agent_cannot_reach_the_hidden_worlds(fetch_paths):
+    from bklva.evaluation.contingent import hidden_worlds
+    from bklva.pddl.model import HiddenWorld
+
+    task, _ = load_task(*fetch_paths)
+    assert task.problem.hidden  # the problem names its true worlds ...
+    gtask = ground(task)
+    assert not _reachable(gtask, HiddenWorld)  # ... the ground task the agent gets does not
+    world = hidden_worlds(task, gtask, 1, 0)[0]
+    agent = ContingentAgent(gtask, FastDownward())
+    assert agent.run(ContingentSimulator(gtask, world), seed=0).solved
+    assert not _reachable(agent, HiddenWorld) and not _reachable(agent, ContingentSimulator)

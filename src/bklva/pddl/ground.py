@@ -10,7 +10,7 @@ simulator, the belief and both translations.
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 from bklva.errors import UnsupportedFeatureError
@@ -163,9 +163,16 @@ class GroundAction:
         return self.name
 
 
+def without_hidden_worlds(task: ContingentTask) -> ContingentTask:
+    """``task`` with its problem's ``(:hidden ...)`` worlds removed (what an agent may know)."""
+    if not task.problem.hidden:
+        return task
+    return replace(task, problem=replace(task.problem, hidden=()))
+
+
 @dataclass(frozen=True)
 class GroundTask:
-    """The whole contingent task, ground."""
+    """The whole contingent task, ground; ``source`` is the task read, less its hidden worlds."""
 
     source: ContingentTask
     actions: tuple[GroundAction, ...]
@@ -332,7 +339,9 @@ def ground(task: ContingentTask) -> GroundTask:
             fluents.add(act.observe)
     fluents |= atoms_of(goal)
     return GroundTask(
-        source=task,
+        # The ground task is what the agent plans with: it carries the problem without its
+        # (:hidden ...) true worlds, so no agent can read them from its own inputs.
+        source=without_hidden_worlds(task),
         actions=tuple(actions),
         fluents=tuple(sorted(fluents)),
         facts=frozenset(a for a in task.problem.facts if a in fluents),
