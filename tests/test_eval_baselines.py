@@ -80,7 +80,7 @@ def test_small_evaluation_end_to_end(tmp_path):
     for name in ("results.jsonl", "results.csv", "results.json", "summary.md", "summary.json", "plots/tasks.png", "plots/noise.png"):
         assert (out / name).exists(), name
     md = (out / "summary.md").read_text()
-    assert "| bklva (oracle perceiver) | 100% | 1.00 ± 0.00 | 100% | 1.00 ± 0.00 |" in md
+    assert "| bklva (oracle perceiver) | 100% | 1.00 ± 0.00 | 0 | 100% | 1.00 ± 0.00 | 0 |" in md
     for r in rows:
         assert (out / r["episode_dir"] / "episode.jsonl").exists()
     # A rerun finds everything done and runs nothing.

@@ -37,6 +37,15 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", metavar="FILE", help="write every run, with its executed actions, to FILE as it finishes")
 
 
+def _add_belief_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--confidence", type=float, default=0.95, metavar="C",
+                   help="probability an atom needs to count as known, in (0.5, 1) (default 0.95); "
+                        "below it the agent looks again where the goal needs it")
+    p.add_argument("--assume-wrong", type=float, default=None, metavar="Q",
+                   help="error rate the belief assumes for each answer, in [0, 0.5) "
+                        "(default: the oracle's true --noise-wrong; 0.1 for a model perceiver)")
+
+
 def _add_model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", metavar="NAME", help="model name on the OpenAI-compatible server (e.g. gpt-4o)")
     p.add_argument("--base-url", metavar="URL", help="server URL (default $OPENAI_BASE_URL, else OpenAI's)")
@@ -93,6 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--perceiver", choices=("oracle", "vlm"), default="oracle",
                    help="oracle: what the views truly show (with --noise-*); vlm: a vision-language model")
     p.add_argument("--goal-text", metavar="TEXT", help="translate this goal with the model instead of the task's formal goal")
+    _add_belief_options(p)
     _add_model_options(p)
 
     p = sub.add_parser("eval", help="run every (task, method, seed, noise) episode; tables and plots")
@@ -106,6 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="eval", metavar="DIR", help="output folder (default ./eval); a rerun resumes it")
     p.add_argument("--max-steps", type=int, default=200, metavar="N")
     p.add_argument("--no-render", action="store_true", help="skip images (faster; the VLM methods need images)")
+    _add_belief_options(p)
     p.add_argument("--llm-model", metavar="NAME", help="the planning LLM of the two-model baselines (default: --model)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_model_options(p)
@@ -372,7 +383,8 @@ def _eval(args) -> int:
     cfg = EvalConfig(tasks=split(args.tasks), methods=split(args.methods), seeds=args.seeds, noise_wrong=noise or (0.0,),
                      workers=args.workers, out=args.out, max_steps=args.max_steps, render=not args.no_render,
                      model=args.model, llm_model=args.llm_model, base_url=args.base_url, samples=args.samples,
-                     cache_dir=args.cache_dir, model_timeout=args.model_timeout, send_images=not args.no_images)
+                     cache_dir=args.cache_dir, model_timeout=args.model_timeout, send_images=not args.no_images,
+                     confidence=args.confidence, assume_wrong=args.assume_wrong)
     rows = run_eval(cfg, progress=not args.no_progress)
     print(open(f"{args.out}/summary.md").read())
     print(f"{len(rows)} episodes in {args.out}: results.jsonl, results.csv, results.json, summary.md, plots/")
@@ -466,6 +478,11 @@ def _run_task(args) -> int:
     import json
 
     from bklva.agent.robot import DEFAULT_MAX_STEPS
+    from bklva.belief.evidence import check_assumed_wrong, check_confidence
+
+    check_confidence(args.confidence)  # before anything is printed
+    if args.assume_wrong is not None:
+        check_assumed_wrong(args.assume_wrong)
     from bklva.evaluation.episode import run_task, summary_dict
     from bklva.perception.oracle import NoiseModel
     from bklva.tasks import task_spec
@@ -532,7 +549,8 @@ def _run_task(args) -> int:
                      noise=NoiseModel(args.noise_wrong, args.noise_abstain, args.seed),
                      max_steps=args.max_steps or DEFAULT_MAX_STEPS, render=not args.no_render, out_dir=args.out,
                      observer=None if args.quiet else _Console(), rise=dataset, perceiver=perceiver, goal=goal,
-                     goal_text=args.goal_text, overwrite=args.overwrite)
+                     goal_text=args.goal_text, overwrite=args.overwrite, confidence=args.confidence,
+                     assume_wrong=args.assume_wrong)
     except ModelError as exc:
         if model is None:
             raise
@@ -544,6 +562,11 @@ def _run_task(args) -> int:
     score = "n/a" if r.spl is None else f"{r.spl:.2f}"
     print(f"{'success' if r.success else 'FAILURE'}: {r.reason}; steps {r.executed}, optimal {opt}, SPL {score}, "
           f"planner calls {r.planner_calls} ({r.planning_seconds:.2f} s), wall {r.wall_seconds:.2f} s")
+    if r.episode.looks_again:
+        print(f"looked again {r.episode.looks_again} time(s) where the evidence was not yet enough")
+    if r.wrong_beliefs:
+        print(("a lucky success: " if r.success else "") + "the final belief was wrong about "
+              + "; ".join(r.wrong_beliefs))
     if model is not None:
         _print_accounting(model)
     if args.out:

@@ -183,6 +183,12 @@ class RobotAgent:
             self._grounded = (key, ground(self._task(belief)))
         return self._grounded[1]
 
+    def goal_atoms(self, belief: RobotBelief) -> frozenset[Atom]:
+        """The ground atoms the goal reads over the belief's objects."""
+        from bklva.pddl.ground import atoms_of
+
+        return frozenset(atoms_of(self._ground(belief).goal))
+
     def goal_known(self, belief: RobotBelief) -> bool:
         return belief.knows(self._ground(belief).goal)
 

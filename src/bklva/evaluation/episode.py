@@ -12,6 +12,7 @@ from bklva.agent.robot import (
 )
 from bklva.envs.robot import EnvConfig, RobotEnv
 from bklva.errors import BklvaError
+from bklva.belief.evidence import DEFAULT_CONFIDENCE
 from bklva.evaluation.metrics import optimal_length, spl
 from bklva.evaluation.records import EpisodeWriter, Tee
 from bklva.perception.oracle import NoiseModel, OraclePerceiver
@@ -34,6 +35,14 @@ class EpisodeResult:
     wall_seconds: float
     replans: tuple[str, ...]
     episode: RobotEpisode
+    # Whether the final belief agreed with the world on every atom of the goal it held a value
+    # for (None where the world cannot be read); a success with a wrong belief is luck.
+    belief_agrees: bool | None = None
+    wrong_beliefs: tuple[str, ...] = ()
+
+    @property
+    def lucky(self) -> bool:
+        return self.success and self.belief_agrees is False
 
 
 def run_task(
@@ -53,6 +62,8 @@ def run_task(
     goal=None,
     goal_text: str | None = None,
     overwrite: bool = False,
+    confidence: float = DEFAULT_CONFIDENCE,
+    assume_wrong: float | None = None,
 ) -> EpisodeResult:
     """Run the bklva agent on ``task``; ``out_dir`` records the episode as it runs.
 
@@ -89,6 +100,7 @@ def run_task(
         writer = EpisodeWriter(out_dir, {
             "task": task, "seed": seed, "sizes": params, "goal_text": shown_text, "goal": shown_pddl,
             "perceiver": type(perceiver).__name__, "noise": {"wrong": noise.wrong, "abstain": noise.abstain},
+            "confidence": confidence, "assume_wrong": assume_wrong,
             "max_steps": max_steps, "environment": f"rise:{ds.folder}" if ds is not None else "generated",
             "goal_translated_from": goal_text, "goal_formula": None if given_goal is None else str(given_goal),
             **({"objects": [{"name": o.name, "type": o.type, "description": o.description} for o in ds.objects]}
@@ -96,9 +108,12 @@ def run_task(
         }, images=render, overwrite=overwrite)
     if env is None:
         env = RobotEnv(task, params, EnvConfig(render=render))
-    agent = RobotAgent(goal, perceiver, FastDownward(planner), RobotAgentConfig(max_steps=max_steps))
+    agent = RobotAgent(goal, perceiver, FastDownward(planner),
+                       RobotAgentConfig(max_steps=max_steps, confidence=confidence, assume_wrong=assume_wrong))
+    wrong: tuple[str, ...] | None = None
     try:
         episode = agent.run(env, seed=seed, recorder=Tee(writer, observer))
+        wrong = _wrong_beliefs(agent, episode, env)
         # The agent's word is not enough: the task's own goal must hold in the hidden world
         # (a noisy perceiver, or a goal translated wrongly, can make the agent stop early).
         try:
@@ -122,7 +137,8 @@ def run_task(
     if ds is not None and success and optimal is None:
         score = None  # no optimum to measure against: SPL is unknown, not 0
     result = EpisodeResult(task, seed, params, success, reason, episode.executed, optimal, score, episode.planner_calls,
-                           round(episode.planning_seconds, 4), round(episode.wall_seconds, 4), episode.replans[1:], episode)
+                           round(episode.planning_seconds, 4), round(episode.wall_seconds, 4), episode.replans[1:], episode,
+                           None if wrong is None else not wrong, wrong or ())
     if writer is not None:
         doc = summary_dict(result)
         accounting = getattr(perceiver, "accounting", None)
@@ -138,4 +154,23 @@ def summary_dict(r: EpisodeResult) -> dict:
     return {"task": r.task, "seed": r.seed, "sizes": r.sizes, "success": r.success, "reason": r.reason,
             "executed": r.executed, "optimal": r.optimal,
             "spl": None if r.spl is None else round(r.spl, 4), "planner_calls": r.planner_calls,
-            "planning_seconds": r.planning_seconds, "wall_seconds": r.wall_seconds, "replans": list(r.replans)}
+            "planning_seconds": r.planning_seconds, "wall_seconds": r.wall_seconds, "replans": list(r.replans),
+            "belief_agrees": r.belief_agrees, "lucky": r.lucky, "wrong_beliefs": list(r.wrong_beliefs),
+            "looks_again": r.episode.looks_again}
+
+
+def _wrong_beliefs(agent: RobotAgent, episode: RobotEpisode, env) -> tuple[str, ...] | None:
+    """The goal's atoms the final belief holds with the wrong value (evaluation only: reads the world)."""
+    belief = episode.belief
+    try:
+        world = env.hidden_state
+    except (BklvaError, AttributeError):
+        return None
+    if belief is None:
+        return None
+    out = []
+    for atom in sorted(agent.goal_atoms(belief)):
+        value = belief.value(atom)
+        if value is not None and value != (atom in world):
+            out.append(f"{atom}: believed {str(value).lower()}, {str(atom in world).lower()} in the world")
+    return tuple(out)

@@ -24,6 +24,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from bklva.belief.evidence import check_assumed_wrong, check_confidence
 from bklva.errors import BklvaError, ModelError, did_you_mean
 from bklva.outputs import write_atomic
 
@@ -54,6 +55,8 @@ class EvalConfig:
     model_timeout: float = 60.0
     send_images: bool = True  # False for text-only model servers
     sizes: dict = field(default_factory=dict)
+    confidence: float = 0.95  # P an atom needs to count as known (the evidence belief)
+    assume_wrong: float | None = None  # the error rate bklva assumes; None: the oracle's true rate, 0.1 for models
 
 
 def episode_key(task: str, method: str, seed: int, noise: float) -> str:
@@ -136,6 +139,9 @@ def check_config(cfg: EvalConfig) -> None:
     for p in cfg.noise_wrong:
         if not 0.0 <= p <= 1.0:  # NaN fails this too
             raise BklvaError(f"--noise-wrong values must be probabilities in [0, 1], got {p}")
+    check_confidence(cfg.confidence)
+    if cfg.assume_wrong is not None:
+        check_assumed_wrong(cfg.assume_wrong)
 
 
 def _models(cfg: EvalConfig):
@@ -180,7 +186,8 @@ def run_one(cfg: EvalConfig, task: str, method: str, seed: int, noise: float) ->
         try:
             # overwrite: an episode of this key that is not in results.jsonl was cut by a kill.
             r = run_task(task, seed=seed, sizes=sizes, noise=NoiseModel(noise, 0.0, seed), max_steps=cfg.max_steps,
-                         render=cfg.render, out_dir=out_dir, perceiver=perceiver, overwrite=True)
+                         render=cfg.render, out_dir=out_dir, perceiver=perceiver, overwrite=True,
+                         confidence=cfg.confidence, assume_wrong=cfg.assume_wrong)
         except ModelError as exc:
             if perceiver is None:
                 raise
@@ -408,7 +415,10 @@ def aggregate(rows: list[dict]) -> dict:
     for k, rs in sorted(groups.items()):
         spls = [float(r["spl"]) for r in rs]
         out[k] = {"n": len(rs), "success_rate": sum(bool(r["success"]) for r in rs) / len(rs),
-                  "spl_mean": statistics.mean(spls), "spl_std": statistics.pstdev(spls) if len(spls) > 1 else 0.0}
+                  "spl_mean": statistics.mean(spls), "spl_std": statistics.pstdev(spls) if len(spls) > 1 else 0.0,
+                  # Successes whose final belief held some goal atom with the wrong value: luck, not knowledge.
+                  "lucky": sum(1 for r in rs if r.get("lucky")),
+                  "looks_again_mean": statistics.mean(float(r.get("looks_again") or 0) for r in rs)}
     return out
 
 
@@ -427,15 +437,18 @@ def summary_markdown(cfg: EvalConfig, rows: list[dict]) -> str:
     for noise in cfg.noise_wrong:
         lines.append(f"## Oracle wrong-answer rate {noise:g}" if len(cfg.noise_wrong) > 1 or noise else "## Results")
         lines.append("")
-        head = "| method | " + " | ".join(f"{t} success | {t} SPL" for t in cfg.tasks) + " |"
-        lines += [head, "|---|" + "---:|---:|" * len(cfg.tasks)]
+        head = "| method | " + " | ".join(f"{t} success | {t} SPL | {t} lucky" for t in cfg.tasks) + " |"
+        lines += [head, "|---|" + "---:|---:|---:|" * len(cfg.tasks)]
         for m in cfg.methods:
             cells = []
             for t in cfg.tasks:
                 a = agg.get((t, m, noise))
-                cells += ["-", "-"] if a is None else [f"{100 * a['success_rate']:.0f}%", f"{a['spl_mean']:.2f} ± {a['spl_std']:.2f}"]
+                cells += ["-", "-", "-"] if a is None else [f"{100 * a['success_rate']:.0f}%",
+                                                            f"{a['spl_mean']:.2f} ± {a['spl_std']:.2f}", str(a["lucky"])]
             lines.append(f"| {METHOD_TITLES.get(m, m)} | " + " | ".join(cells) + " |")
         lines.append("")
+    lines += ["\"lucky\": successes with a wrong belief - the goal holds in the world, but the agent's final belief held "
+              "some atom of the goal with the wrong value.", ""]
     acc = total_accounting(rows)
     if acc:
         lines += ["## Foundation-model calls", "", "| " + " | ".join(acc) + " |", "|" + "---:|" * len(acc),
@@ -453,7 +466,8 @@ def summary_markdown(cfg: EvalConfig, rows: list[dict]) -> str:
 def write_outputs(cfg: EvalConfig, rows: list[dict]) -> None:
     out = Path(cfg.out)
     write_atomic(out / "results.json", json.dumps(rows, indent=1, default=str) + "\n", "results.json")
-    fields = ["task", "method", "noise_wrong", "seed", "success", "spl", "executed", "optimal", "planner_calls",
+    fields = ["task", "method", "noise_wrong", "seed", "success", "lucky", "spl", "executed", "optimal", "looks_again",
+              "planner_calls",
               "planning_seconds", "wall_seconds", "reason", "episode_dir"]
     buf = io.StringIO(newline="")
     w = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
