@@ -76,7 +76,8 @@ def test_trajectory_states_are_kept_beyond_max_states(tmp_path):
     said = []
     export_rise("drawer-cleaning", tmp_path / "r", max_states=1, trajectories=[[OPEN, LOOK]], images=False,
                 log=said.append)
-    assert len(said) == 1 and said[0].startswith("warning: stopped at 2 states (max_states 1)"), said
+    assert len(said) == 2 and said[0].startswith("warning: stopped at 2 states (max_states 1)"), said
+    assert said[1].startswith("writing 2 states without images to ") and said[1].endswith(" of index")
     # Cut short, the export does not reach the goal: the full check says so, the names still read.
     assert any("$.goal_pddl" in p for p in validate_rise(tmp_path / "r"))
     ds = load_rise(tmp_path / "r", graph=False)

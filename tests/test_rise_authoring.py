@@ -182,7 +182,7 @@ def test_export_says_what_it_does(tmp_path):
     said = []
     export_rise(TASK, tmp_path / "r", max_states=12, width=64, height=48, log=said.append)
     assert said[0].startswith("warning: stopped at 12 states (max_states 12);")
-    assert said[1].startswith("writing 12 states with ") and "of images in" in said[1]
+    assert said[1].startswith("writing 12 states with ") and "of images (estimated from the first view) and " in said[1]
     doc = json.loads((tmp_path / "r" / "rise.json").read_text())
     views = [v for s in doc["states"] for v in s["views"]]
     assert views and not any("depth" in v for v in views)  # depth only when asked

@@ -104,6 +104,19 @@ def export_rise(
             f"(raise --max-states for the whole graph)")
 
     scenes = [scene_state(world, atoms, view) for atoms, view in order]
+    transitions_of: dict[str, list[dict]] = {}
+    for sid, key in zip(ids, order):
+        transitions_of[sid] = out = []
+        for ga in actions:
+            if not applicable(ga, key[0]):
+                out.append({"operator": ga.schema, "args": list(ga.args), "success": False, "to": sid, "reason": FAILED})
+                continue
+            nxt = successor(key, ga)
+            if nxt in index:
+                out.append({"operator": ga.schema, "args": list(ga.args), "success": True, "to": ids[index[nxt]]})
+    # The index is mostly atoms and transitions: their size is known before anything is rendered.
+    index_bytes = len(json.dumps([{"atoms": sorted(str(a) for a in key[0]), "transitions": transitions_of[sid]}
+                                  for sid, key in zip(ids, order)], indent=1)) + 250 * len(order)
     renderer = None
     distinct = len({(scene, view) for scene, (_, view) in zip(scenes, order)})
     if images:
@@ -118,8 +131,12 @@ def export_rise(
         if renderer is not None:
             first = renderer.render(scenes[0], order[0][1])
             per_render = sum(_encoded_size(cam, depth) for cam in first)
-            say(f"writing {len(order)} states with {distinct} distinct views of {len(first)} cameras: about "
-                f"{_human(per_render * distinct)} of images{' and depth' if depth else ''} in {folder}")
+            index_bytes += len(order) * len(json.dumps([_view_entry("v0000", cam, depth) for cam in first], indent=1))
+            say(f"writing {len(order)} states with {distinct} distinct views of {len(first)} cameras to {folder}: "
+                f"about {_human(per_render * distinct)} of images{' and depth' if depth else ''} "
+                f"(estimated from the first view) and {_human(index_bytes)} of index")
+        else:
+            say(f"writing {len(order)} states without images to {folder}: about {_human(index_bytes)} of index")
         _clear(folder, overwrite)
         states = []
         for sid, key, scene in zip(ids, order, scenes):
@@ -142,16 +159,7 @@ def export_rise(
                 visible = {b.name for b in scene.bodies if b.visible}
             held = [scene.held] if scene.held else []
             visible |= set(held)
-            transitions = []
-            for ga in actions:
-                if not applicable(ga, atoms):
-                    transitions.append({"operator": ga.schema, "args": list(ga.args), "success": False,
-                                        "to": sid, "reason": FAILED})
-                    continue
-                nxt = successor(key, ga)
-                if nxt in index:
-                    transitions.append({"operator": ga.schema, "args": list(ga.args), "success": True,
-                                        "to": ids[index[nxt]]})
+            transitions = transitions_of[sid]
             states.append({
                 "id": sid,
                 "viewpoint": {"mode": view.mode, "target": view.target},
@@ -249,19 +257,26 @@ def _clear(folder: Path, overwrite: bool) -> None:
     folder.mkdir(parents=True, exist_ok=True)
 
 
-def _write_view(folder: Path, stem: str, cam: CameraFrame, depth: bool) -> dict:
-    from PIL import Image
-
+def _view_entry(stem: str, cam: CameraFrame, depth: bool) -> dict:
+    """The index entry of one view (its files named after ``stem``)."""
     rel = PurePosixPath("images")
-    (folder / rel).mkdir(parents=True, exist_ok=True)
     view: dict[str, Any] = {"camera": cam.name, "rgb": str(rel / f"{stem}-{cam.name}.png")}
-    Image.fromarray(np.ascontiguousarray(cam.rgb, dtype=np.uint8), "RGB").save(folder / view["rgb"])
     if depth:
         view["depth"] = str(rel / f"{stem}-{cam.name}.depth.npy")
         view["segmentation"] = str(rel / f"{stem}-{cam.name}.seg.npy")
-        np.save(folder / view["depth"], np.asarray(cam.depth, dtype=np.float32), allow_pickle=False)
-        np.save(folder / view["segmentation"], np.asarray(cam.segmentation, dtype=np.int32), allow_pickle=False)
         view["labels"] = list(cam.labels)
     view["intrinsics"] = np.asarray(cam.intrinsics, dtype=float).tolist()
     view["pose"] = np.asarray(cam.pose, dtype=float).tolist()
+    return view
+
+
+def _write_view(folder: Path, stem: str, cam: CameraFrame, depth: bool) -> dict:
+    from PIL import Image
+
+    view = _view_entry(stem, cam, depth)
+    (folder / view["rgb"]).parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(np.ascontiguousarray(cam.rgb, dtype=np.uint8), "RGB").save(folder / view["rgb"])
+    if depth:
+        np.save(folder / view["depth"], np.asarray(cam.depth, dtype=np.float32), allow_pickle=False)
+        np.save(folder / view["segmentation"], np.asarray(cam.segmentation, dtype=np.int32), allow_pickle=False)
     return view
