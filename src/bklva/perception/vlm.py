@@ -6,7 +6,11 @@ URLs, in the prompt of the paper's appendix. Answers are numbered lines ending i
 ``[Yes]`` or ``[No]`` with a one-line explanation. Parsing never raises: a reply with
 the wrong number of lines or an unreadable line is asked again (a bounded number of
 times), and what is still unreadable is unknown. ``samples`` replies are drawn and
-each question's answer is the majority; a tie is unknown.
+each question's answer is the majority; a tie is unknown. Each answer carries how much
+it should move the belief: the vote fraction under a Jeffreys prior (``vote_probability``),
+so one sample is not certainty and unanimous samples are stronger than split ones. Token
+log-probabilities of the Yes/No answer are not used yet: the answer's weight comes from the
+votes alone.
 """
 
 from __future__ import annotations
@@ -112,6 +116,20 @@ def parse_answers(text: str, n: int) -> tuple[list[tuple[bool | None, str]], boo
     return out, count == n and len(found) == n
 
 
+# A Jeffreys prior, Beta(1/2, 1/2), on how often the model says Yes about this question:
+# 1 of 1 is P = 0.75, 3 of 3 is 0.875 - agreement raises confidence, but never to certainty,
+# since samples of one model on the same images are not independent looks at the world.
+VOTE_PRIOR = 0.5
+
+
+def vote_probability(yes: int, no: int) -> float | None:
+    """P(atom true) from ``yes`` and ``no`` votes of the samples, with the Jeffreys prior; None without votes."""
+    n = yes + no
+    if n == 0:
+        return None
+    return (yes + VOTE_PRIOR) / (n + 2 * VOTE_PRIOR)
+
+
 class VLMPerceiver:
     """Predicate answers from a VLM; detections from a pointer (or the views' masks)."""
 
@@ -131,6 +149,10 @@ class VLMPerceiver:
         # be sampled afresh, not answered from the cache: later rounds use later sample indices.
         self._last_obs: int | None = None
         self._round = 0
+
+    # Nobody measured this model's error rate: the agent assumes 0.1 unless told (--assume-wrong);
+    # each answer's own vote probability is clipped to [q, 1 - q].
+    default_assumed_wrong = 0.1
 
     @property
     def accounting(self) -> Accounting:
@@ -210,10 +232,11 @@ class VLMPerceiver:
         for atom, vs in zip(batch, votes):
             yes = [w for v, w in vs if v]
             no = [w for v, w in vs if not v]
+            p = vote_probability(len(yes), len(no))
             if len(yes) > len(no):
-                out.append(Answer(atom, True, yes[0]))
+                out.append(Answer(atom, True, yes[0], p_true=p))
             elif len(no) > len(yes):
-                out.append(Answer(atom, False, no[0]))
+                out.append(Answer(atom, False, no[0], p_true=p))
             else:
                 why = "no readable answer" if not vs else f"tie: {len(yes)} yes, {len(no)} no"
                 out.append(Answer(atom, None, why))
