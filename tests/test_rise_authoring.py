@@ -212,3 +212,25 @@ def test_overwrite_deletes_nothing_until_everything_is_checked(tmp_path):
     assert r.returncode == 2 and "Traceback" not in r.stderr and (folder / "rise.json").is_file()
     r = _cli("rise", "export", TASK, folder, "--max-states", 3)
     assert r.returncode == 2 and "give --overwrite" in r.stderr
+
+
+def test_a_goal_in_words_is_translated_over_the_datasets_objects(tmp_path):
+    from bklva.envs.rise import translate_dataset_goal
+    from bklva.models.types import Accounting, ChatResult
+
+    class Scripted:  # a ChatModel that plays back one reply, written by hand in the shape the prompt asks for
+        def __init__(self, reply):
+            self.reply, self.messages, self.accounting = reply, [], Accounting()
+
+        def chat(self, messages, **kw):
+            self.messages.append(messages)
+            return ChatResult(self.reply, False, 10, 5, 0.01)
+
+    ds = load_rise(write(tmp_path / "ds", block_in_box()))
+    model = Scripted('{"goal": "(Inside block1 box1)"}')
+    t = translate_dataset_goal("put the wooden block into the cardboard box", ds, model)
+    assert str(t.formula) == "(inside block1 box1)"
+    prompt = model.messages[0][-1]["content"]
+    assert "box1 - receptacle" in prompt and "block1 - block" in prompt
+    r = run_task(None, rise=ds, goal=t.formula, goal_text="put the wooden block into the cardboard box", render=False)
+    assert r.success and r.optimal == 4

@@ -528,13 +528,9 @@ def _run_task(args) -> int:
 
         try:
             if dataset is not None:
-                from bklva.language.goal import GoalTranslator
-                from bklva.tasks import robot_domain
-                from bklva.tasks.predicates import PREDICATES
+                from bklva.envs.rise import translate_dataset_goal
 
-                t = GoalTranslator(model, robot_domain(), descriptions={n: p.prompt for n, p in PREDICATES.items()
-                                                                        if p.prompt}).translate(args.goal_text,
-                                                                                                dataset.types)
+                t = translate_dataset_goal(args.goal_text, dataset, model)
             else:
                 t = translate_goal(args.goal_text, args.task, model)
         except GoalTranslationError as exc:

@@ -34,6 +34,7 @@ from bklva.envs.rise.dataset import (
     parse_atom,
     rise_schema,
     schema_path,
+    translate_dataset_goal,
     validate_rise,
 )
 from bklva.envs.rise.env import RiseEnv, observed_atom
@@ -44,4 +45,4 @@ from bklva.envs.rise.reference import import_reference
 __all__ = ["FAILED", "FORMAT", "INDEX", "VERSION", "FillResult", "RiseCheck", "RiseDataset", "RiseEnv", "RiseObject",
            "RiseState", "RiseTransition", "RiseView", "check_rise", "export_rise", "fill_rise", "import_reference",
            "load_rise", "new_rise", "observed_atom", "parse_atom", "rise_optimum", "rise_schema", "rise_shortest_path",
-           "schema_path", "validate_rise"]
+           "schema_path", "translate_dataset_goal", "validate_rise"]

@@ -532,3 +532,15 @@ class _Reader:
                         elif arr.size and (arr.min() < 0 or arr.max() >= len(view.labels)):
                             self.problem(f"{vw}.segmentation", f"{rel}: indices run from {int(arr.min())} to "
                                                                f"{int(arr.max())} but there are {len(view.labels)} labels")
+
+
+def translate_dataset_goal(text: str, dataset: RiseDataset, model, *, max_attempts: int = 3):
+    """Translate a goal in words into a formula over ``dataset``'s objects (as ``translate_goal``
+    does for a task), checked against the robot domain; raises ``GoalTranslationError``."""
+    from bklva.language.goal import GoalTranslator
+    from bklva.tasks.predicates import PREDICATES
+
+    descriptions = {n: p.prompt for n, p in PREDICATES.items() if p.prompt}
+    descriptions.update({n: f"the robot's own state ({n})" for n, p in PREDICATES.items() if p.kind == "robot"})
+    return GoalTranslator(model, robot_domain(), descriptions=descriptions,
+                          max_attempts=max_attempts).translate(text, dataset.types)
