@@ -81,6 +81,18 @@ def test_import_checks_and_runs(tmp_path, with_ts_transitions):
         assert im.size == (32, 24) and im.mode == "RGB"
 
 
+def test_operators_named_without_arguments_are_resolved_from_the_states(tmp_path):
+    bare = [("0", "MoveToHandViewObject", "1"), ("1", "PickObjectFromTop", "2"), ("2", "MoveToReachObject", "3"),
+            ("3", "DropObjectInside", "4")]
+    src = _reference(tmp_path / "ref", keys=bare)
+    import_reference(src, tmp_path / "out", goal_pddl=GOAL, types=TYPES)
+    ds = load_rise(tmp_path / "out")
+    # Walking to the table would be legal too; only walking to the target leads to state 3's atoms.
+    assert [t.action for t in ds.states["s2"].transitions] == ["(movetoreachobject robot target)"]
+    assert ds.states["s1"].transitions[0].action == "(pickobjectfromtop robot block1 table)"
+    assert rise_optimum(ds) == 4
+
+
 def test_the_goal_of_a_task(tmp_path):
     src = _reference(tmp_path / "ref")
     with pytest.raises(BklvaError, match="give goal_pddl"):
@@ -88,7 +100,7 @@ def test_the_goal_of_a_task(tmp_path):
 
 
 @pytest.mark.parametrize("step, message", [
-    (("0", "MoveToHandViewObject", "1"), "names no arguments; write it MoveToHandViewObject(robot, ...)"),
+    (("0", "PickObjectFromTop", "1"), "names no arguments, and no call of pickobjectfromtop fits the two states' atoms"),
     (("0", "SweepIntoContainer(robot, block1, target)", "1"), "operator 'SweepIntoContainer' does not map"),
     (("0", "PickObjectFromTop(robot, block1)", "1"), "PickObjectFromTop takes 3 arguments"),
     (("0", "MoveToHandViewObject(robot, block1)", "9"), "names a state not in 'observations'"),

@@ -12,9 +12,11 @@ That environment stores a transition graph of captured states in a folder::
     {"observations": {"<state>": {"gripper_open": true, "objects_in_view": [...], "objects_in_hand": [...]}},
      "transitions":  {"<state>": {"<Operator>(<arg>, ...)": "<next state>", ...}}}
 
-Its transitions name the operator, with the arguments in parentheses (``Op(robot, cup1)``,
-or ``Op(robot:robot, cup1:container)`` as the reference prints ground operators); a
-transition without arguments cannot be mapped and is an error. The true atoms of a
+Its transitions name the operator, alone (as the reference's graph.json stores them) or with
+the arguments in parentheses (``Op(robot, cup1)``, or ``Op(robot:robot, cup1:container)`` as
+the reference prints ground operators). An operator named alone is resolved to the one call
+of it whose precondition holds in the source state and whose effects (in bklva's domain)
+lead to the target state's atoms; none or several is an error. The true atoms of a
 state, the objects' types and transitions with argument lists come from
 ``transition_system.json`` when it is there (``"states": {"<state>": {"atoms": [...]}}``,
 ``"objects": {"<name>": {"type": ...}}``, ``"transitions": [[src, {"name": op, "objects":
@@ -193,19 +195,45 @@ def import_reference(src: str | Path, out: str | Path, *, goal_pddl: str | None 
     # Transitions.
     edges: dict[str, dict[tuple, str]] = {sid: {} for sid in ids}
 
+    from bklva.envs.rise.graph import _ground_actions, _rigid_atoms, all_calls
+    from bklva.pddl.ground import applicable, apply
+
+    all_types = {**{o["name"]: o["type"] for o in objects}, ROBOT: "robot"}
+    prop_atoms = frozenset(_parse(p) for p in props)
+
+    def _resolve(name: str, sid: str, dst: str, where: str, op: str) -> tuple[str, ...]:
+        here, there = frozenset(atoms[sid]) | prop_atoms, frozenset(atoms[dst]) | prop_atoms
+        ground = _ground_actions(tuple(sorted(all_types.items())), _rigid_atoms(here))
+        legal = [c for n, c in all_calls(all_types) if n == name and (n, c) in ground and applicable(ground[(n, c)], here)]
+        exact = [c for c in legal if (here if ground[(name, c)].observe is not None else apply(ground[(name, c)], here))
+                 == there]
+        found = exact or legal
+        if len(found) != 1:
+            shown = ", ".join(str(Atom(name, c)) for c in found[:4]) or "none"
+            raise BklvaError(f"{where}: transition {op!r} from state {sid!r} to {dst!r} names no arguments, and "
+                             f"{'no' if not found else 'more than one'} call of {name} fits the two states' atoms "
+                             f"({shown}); write it {op}(robot, ...)")
+        return found[0]
+
     def add(sid: str, op: str, args: tuple[str, ...] | None, dst: str, where: str) -> None:
         if sid not in edges or dst not in edges:
             raise BklvaError(f"{where}: transition {sid!r} -> {dst!r} names a state not in 'observations'")
         if op not in OPERATORS:
             raise BklvaError(f"{where}: operator {op!r} does not map to the robot domain{did_you_mean(op, OPERATORS)}; "
                              f"mapped: {', '.join(OPERATORS)}")
+        name, keep = OPERATORS[op]
         if args is None:
-            raise BklvaError(f"{where}: transition {op!r} from state {sid!r} names no arguments; write it "
-                             f"{op}(robot, ...) or give transition_system.json")
+            # The reference's graph.json names the operator alone: find the one call of it whose
+            # precondition holds here and whose effects lead to the target state's atoms.
+            call = _resolve(name, sid, dst, where, op)
+            key = (name, call)
+            if edges[sid].get(key, dst) != dst:
+                raise BklvaError(f"{where}: from state {sid!r}, {op} leads to {dst!r} and to {edges[sid][key]!r}")
+            edges[sid][key] = dst
+            return
         need = REFERENCE_ARITY.get(op, 2)
         if len(args) != need:
             raise BklvaError(f"{where}: {op}({', '.join(args)}) from state {sid!r}: {op} takes {need} arguments")
-        name, keep = OPERATORS[op]
         call = tuple(args[i].lower() for i in keep)
         if name == "observecupcontent":
             under = sorted(a.args[1] for a in atoms[sid] if a.pred == "on" and a.args[0] == call[1])
@@ -262,6 +290,11 @@ def import_reference(src: str | Path, out: str | Path, *, goal_pddl: str | None 
     path.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
     load_rise(out)  # the same check as 'bklva rise check'
     return ImportResult(path, len(states), sum(len(s["transitions"]) for s in states), tuple(sorted(dropped)))
+
+
+def _parse(text: str) -> Atom:
+    parts = text.strip("()").split()
+    return Atom(parts[0], tuple(parts[1:]))
 
 
 def _state_id(sid: str) -> str:
