@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 from bklva.envs.rise.dataset import FAILED, INDEX, PLACEHOLDER_KEY, PLACEHOLDER_VALUE, load_rise
 from bklva.envs.rise.graph import all_calls, precondition_holds
 from bklva.errors import BklvaError
+from bklva.outputs import write_atomic
 from bklva.pddl.model import Atom
 
 PHOTO_SIZE = (640, 480)
@@ -129,11 +128,4 @@ def fill_rise(folder: str | Path) -> FillResult:
 
 def _write_json(path: Path, doc: dict) -> None:
     """Replace ``path`` in one step, so an interrupted write leaves the old file."""
-    fd, tmp = tempfile.mkstemp(prefix=".rise-", suffix=".json", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(json.dumps(doc, indent=1) + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomic(path, json.dumps(doc, indent=1) + "\n", "the RISE index", follow_symlinks=False)

@@ -18,6 +18,7 @@ from bklva.envs.rise.dataset import FAILED, FORMAT, INDEX, VERSION
 from bklva.envs.robot import EnvConfig, next_view, world_task
 from bklva.envs.scene import Viewpoint
 from bklva.errors import BklvaError
+from bklva.outputs import write_atomic
 from bklva.pddl.ground import applicable, apply
 from bklva.pddl.model import Atom
 from bklva.tasks import make_world
@@ -186,7 +187,7 @@ def export_rise(
         "states": states,
     }
     path = folder / INDEX
-    path.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+    write_atomic(path, json.dumps(doc, indent=1) + "\n", "the RISE index", follow_symlinks=False)
     return path
 
 

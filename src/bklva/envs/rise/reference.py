@@ -41,6 +41,7 @@ import numpy as np
 
 from bklva.envs.rise.dataset import FORMAT, INDEX, VERSION
 from bklva.errors import BklvaError, did_you_mean
+from bklva.outputs import write_atomic
 from bklva.pddl.model import Atom
 from bklva.tasks import robot_domain
 from bklva.tasks.world import ROBOT
@@ -287,7 +288,7 @@ def import_reference(src: str | Path, out: str | Path, *, goal_pddl: str | None 
         doc["goal_text"] = goal_text
     doc.update({"objects": objects, "initial": _state_id(start), "states": states})
     path = out / INDEX
-    path.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+    write_atomic(path, json.dumps(doc, indent=1) + "\n", "the RISE index", follow_symlinks=False)
     load_rise(out)  # the same check as 'bklva rise check'
     return ImportResult(path, len(states), sum(len(s["transitions"]) for s in states), tuple(sorted(dropped)))
 
