@@ -394,7 +394,8 @@ def restrict_looks(ct: ClassicalTask, belief: RobotBelief, *, hopes: frozenset[A
     outcome the evidence leans to - or, for atoms in ``hopes``, either outcome (the planner then
     hopes against the evidence; the agent passes the atoms some precondition reads, never the
     goal's alone, so a goal is never "looked" true against the evidence). Visual facts can be
-    looked at again only where there is some evidence: with none, the atom was never in view,
+    looked at again only where there is some evidence (an answer, or an effect that made it
+    uncertain; evidence balanced at even odds allows either outcome): with none, the atom was never in view,
     and the K-replanner's optimism would otherwise look goals true. Without evidence a sensed
     atom keeps both outcomes, as the K-translation gives them; with an exact perceiver nothing
     is dropped but those looks.
@@ -406,7 +407,7 @@ def restrict_looks(ct: ClassicalTask, belief: RobotBelief, *, hopes: frozenset[A
             atom = o.action.observe
             evidence = atom in belief.log_odds and atom not in belief.withheld
             lean = belief.lean(atom) if evidence else None
-            if _kind(atom) == "visual" and lean is None:
+            if _kind(atom) == "visual" and not evidence:
                 continue
             if lean is not None and lean != o.value and (hopes is None or atom not in hopes):
                 continue
