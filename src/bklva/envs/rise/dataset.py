@@ -283,7 +283,7 @@ class _Reader:
             elif v == "type":
                 want = e.validator_value if isinstance(e.validator_value, str) else " or ".join(e.validator_value)
                 self.problem(where, f"must be {'an' if want[0] in 'aeiou' else 'a'} {want}, found {_short(inst)}")
-            elif v == "pattern" and "atom" in json.dumps(e.schema.get("description", "")):
+            elif v == "pattern" and e.validator_value == rise_schema()["$defs"]["atom"]["pattern"]:
                 self.problem(where, f"{_short(inst)} is not an atom: write \"(predicate arg ...)\", without nesting")
             elif v == "pattern":
                 self.problem(where, f"{_short(inst)} is not a name: letters, digits, '_' and '-', starting with a letter")
