@@ -6,7 +6,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from bklva.envs.rise.dataset import FAILED, INDEX, PLACEHOLDER_KEY, PLACEHOLDER_VALUE, load_rise
+from bklva.envs.rise.dataset import FAILED, INDEX, PLACEHOLDER_KEY, PLACEHOLDER_VALUE, dumps_index, load_rise
 from bklva.envs.rise.graph import all_calls, precondition_holds
 from bklva.errors import BklvaError
 from bklva.outputs import write_atomic
@@ -64,7 +64,8 @@ def new_rise(folder: str | Path, task: str, *, seed: int = 0, sizes: dict[str, i
     for s in doc["states"]:
         facts = [a for a in s["atoms"] if a.strip("()").split()[0] in _SHOWN]
         where = came_from.get(s["id"], "the start of an episode")
-        s["note"] = f"reached from {where}; photograph a scene where: {', '.join(facts) or 'nothing is placed'}"
+        s["note"] = (f"reached from {where}; photograph, {_camera(s.get('viewpoint'))}, a scene where: "
+                     f"{', '.join(facts) or 'nothing is placed'}")
         rel = f"states/{s['id']}/photo.png"
         _placeholder(folder / rel, s["id"], where, facts)
         s["views"] = [{"camera": "photo", "rgb": rel}]
@@ -74,6 +75,15 @@ def new_rise(folder: str | Path, task: str, *, seed: int = 0, sizes: dict[str, i
         s.update(s_sorted)
     _write_json(path, doc)
     return path
+
+
+def _camera(viewpoint: dict | None) -> str:
+    """Where the robot's camera is in a state, in words."""
+    mode, target = (viewpoint or {}).get("mode", "body"), (viewpoint or {}).get("target")
+    if target is None:
+        return "standing back so that the whole scene is in view"
+    return {"body": f"standing back, facing {target}", "hand": f"with the hand camera close to {target}",
+            "hand_top": f"with the hand camera straight above {target}, looking into it"}.get(mode, f"facing {target}")
 
 
 def _placeholder(path: Path, sid: str, where: str, facts: list[str]) -> None:
@@ -128,4 +138,4 @@ def fill_rise(folder: str | Path) -> FillResult:
 
 def _write_json(path: Path, doc: dict) -> None:
     """Replace ``path`` in one step, so an interrupted write leaves the old file."""
-    write_atomic(path, json.dumps(doc, indent=1) + "\n", "the RISE index", follow_symlinks=False)
+    write_atomic(path, dumps_index(doc) + "\n", "the RISE index", follow_symlinks=False)

@@ -544,3 +544,21 @@ def translate_dataset_goal(text: str, dataset: RiseDataset, model, *, max_attemp
     descriptions.update({n: f"the robot's own state ({n})" for n, p in PREDICATES.items() if p.kind == "robot"})
     return GoalTranslator(model, robot_domain(), descriptions=descriptions,
                           max_attempts=max_attempts).translate(text, dataset.types)
+
+
+def dumps_index(doc: Any, indent: str = "") -> str:
+    """``rise.json`` text for people: one line for a list of names or atoms, for a transition and for a
+    view that fit in 120 columns; everything else nested one space a level (as in docs/rise.md)."""
+    one = json.dumps(doc)
+    if not isinstance(doc, (dict, list)) or (len(one) + len(indent) <= 120 and not _holds_list_of_objects(doc)):
+        return one
+    inner = indent + " "
+    if isinstance(doc, list):
+        return "[\n" + ",\n".join(inner + dumps_index(v, inner) for v in doc) + "\n" + indent + "]"
+    return "{\n" + ",\n".join(f"{inner}{json.dumps(k)}: {dumps_index(v, inner)}" for k, v in doc.items()) + "\n" + indent + "}"
+
+
+def _holds_list_of_objects(doc: Any) -> bool:
+    values = doc.values() if isinstance(doc, dict) else doc
+    return any(isinstance(v, list) and any(isinstance(x, dict) for x in v) for v in values) or (
+        isinstance(doc, list) and any(isinstance(x, dict) and len(x) > 3 for x in doc))

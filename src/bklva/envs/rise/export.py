@@ -14,7 +14,7 @@ import numpy as np
 
 from bklva.tasks.predicates import LOOK_SCHEMAS
 from bklva.envs.base import CameraFrame
-from bklva.envs.rise.dataset import FAILED, FORMAT, INDEX, VERSION
+from bklva.envs.rise.dataset import FAILED, FORMAT, INDEX, VERSION, dumps_index
 from bklva.envs.robot import EnvConfig, next_view, world_task
 from bklva.envs.scene import Viewpoint
 from bklva.errors import BklvaError
@@ -116,8 +116,9 @@ def export_rise(
             if nxt in index:
                 out.append({"operator": ga.schema, "args": list(ga.args), "success": True, "to": ids[index[nxt]]})
     # The index is mostly atoms and transitions: their size is known before anything is rendered.
-    index_bytes = len(json.dumps([{"atoms": sorted(str(a) for a in key[0]), "transitions": transitions_of[sid]}
-                                  for sid, key in zip(ids, order)], indent=1)) + 250 * len(order)
+    index_bytes = len(dumps_index([{"id": sid, "atoms": sorted(str(a) for a in key[0]), "transitions": transitions_of[sid],
+                                    "viewpoint": {"mode": key[1].mode, "target": key[1].target}}
+                                   for sid, key in zip(ids, order)])) + 60 * len(order)
     renderer = None
     distinct = len({(scene, view) for scene, (_, view) in zip(scenes, order)})
     if images:
@@ -132,7 +133,7 @@ def export_rise(
         if renderer is not None:
             first = renderer.render(scenes[0], order[0][1])
             per_render = sum(_encoded_size(cam, depth) for cam in first)
-            index_bytes += len(order) * len(json.dumps([_view_entry("v0000", cam, depth) for cam in first], indent=1))
+            index_bytes += len(order) * len(dumps_index([_view_entry("v0000", cam, depth) for cam in first], "   "))
             say(f"writing {len(order)} states with {distinct} distinct views of {len(first)} cameras to {folder}: "
                 f"about {_human(per_render * distinct)} of images{' and depth' if depth else ''} "
                 f"(estimated from the first view) and {_human(index_bytes)} of index")
@@ -187,7 +188,7 @@ def export_rise(
         "states": states,
     }
     path = folder / INDEX
-    write_atomic(path, json.dumps(doc, indent=1) + "\n", "the RISE index", follow_symlinks=False)
+    write_atomic(path, dumps_index(doc) + "\n", "the RISE index", follow_symlinks=False)
     return path
 
 

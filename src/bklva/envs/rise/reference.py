@@ -39,7 +39,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from bklva.envs.rise.dataset import FORMAT, INDEX, VERSION
+from bklva.envs.rise.dataset import FORMAT, INDEX, VERSION, dumps_index
 from bklva.errors import BklvaError, did_you_mean
 from bklva.outputs import write_atomic
 from bklva.pddl.model import Atom
@@ -288,7 +288,7 @@ def import_reference(src: str | Path, out: str | Path, *, goal_pddl: str | None 
         doc["goal_text"] = goal_text
     doc.update({"objects": objects, "initial": _state_id(start), "states": states})
     path = out / INDEX
-    write_atomic(path, json.dumps(doc, indent=1) + "\n", "the RISE index", follow_symlinks=False)
+    write_atomic(path, dumps_index(doc) + "\n", "the RISE index", follow_symlinks=False)
     load_rise(out)  # the same check as 'bklva rise check'
     return ImportResult(path, len(states), sum(len(s["transitions"]) for s in states), tuple(sorted(dropped)))
 
