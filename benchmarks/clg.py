@@ -47,15 +47,24 @@ BUSY_SHARE = 0.05  # other processes' share of the CPU above which the report wa
 
 # --------------------------------------------------------------------------- worker side
 
-def run_instance(name: str, folder: str, runs: int | None, planner_input: str) -> dict:
+def run_instance(name: str, folder: str, runs: int | None, planner_input: str, before: bool = False) -> dict:
     """Run one instance over its hidden worlds in this (worker) process; returns a plain dict.
+
+    ``before`` runs the planning path as it was before the direct search binary, the
+    relevance analysis and the incremental translation: the SAS+ task of every fluent,
+    through Fast Downward's driver, translated afresh at every replan.
 
     Any failure to load or run the instance is returned as ``error`` rather than raised,
     so one broken instance does not stop the benchmark.
     """
+    from bklva.compile.incremental import set_incremental_default
     from bklva.evaluation.contingent import run_contingent, summarize
     from bklva.pddl.reader import load_task
     from bklva.planners.fast_downward import FastDownwardConfig
+
+    set_incremental_default(not before)
+    planner = (FastDownwardConfig(via="sas-driver", relevant_only=False) if before
+               else FastDownwardConfig(via=planner_input))
 
     start = time.perf_counter()
     d = Path(folder)
@@ -70,12 +79,13 @@ def run_instance(name: str, folder: str, runs: int | None, planner_input: str) -
         else:
             result["hidden_source"] = "sampled"
         result["worlds_available"] = available
-        records = run_contingent(task, runs=runs, seed=SEED, planner=FastDownwardConfig(via=planner_input))
+        records = run_contingent(task, runs=runs, seed=SEED, planner=planner)
     except Exception as exc:  # reported in the table, never a crash of the whole benchmark
         result["error"] = f"{type(exc).__name__}: {exc}"
         result["seconds"] = round(time.perf_counter() - start, 2)
         return result
     result["summary"] = summarize(records)
+    result["per_world"] = [[r.executed, r.planner_calls] for r in records]
     result["unsolved"] = [
         {"world": r.world, "reason": r.reason, "verified": r.verified, "hidden": list(r.hidden)}
         for r in records if not r.solved
@@ -128,7 +138,7 @@ def shown_path(p: Path) -> str:
 
 def command_line() -> str:
     """The command as it was typed, preceded by a ``cd`` when not run from the repository root."""
-    cmd = shlex.join([sys.executable, *sys.argv])
+    cmd = shlex.join(["python", *sys.argv])
     cwd = Path.cwd().resolve()
     return cmd if cwd == REPO else f"cd {shlex.quote(str(cwd))} && {cmd}"
 
@@ -189,6 +199,45 @@ def table(results: list[dict]) -> list[str]:
     return lines
 
 
+def comparison(before: list[dict], after: list[dict], meta: dict) -> list[str]:
+    """Before/after table: the same instances and worlds, the previous planning path and the current one."""
+    b_total, a_total = meta["before_seconds"], meta["total_seconds"]
+    lines = [
+        "## Before and after",
+        "",
+        "Both passes ran in this one invocation, on the same machine, one after the other (`--before`). "
+        "*Before* is the planning path as it was: every replan translated afresh, the SAS+ task of every "
+        "fluent handed to Fast Downward's driver (`via=\"sas-driver\"`, `relevant_only=False`, incremental "
+        "translation off). *After* is the current default: the search binary run directly on the relevant "
+        "part of the SAS+ task, translations reused between replans where a fresh one would be identical. "
+        "*worlds same* counts the worlds whose run executed the same number of actions with the same number "
+        "of planner calls in both passes; *worse* those with more of either.",
+        "",
+        f"- Total wall time: before {b_total:.1f} s, after {a_total:.1f} s "
+        f"({a_total / b_total:.2f} of before; target at most 1/3)" if b_total else "- Total wall time: n/a",
+        "",
+        "| instance | solved before | solved after | mean actions before | after | mean calls before | after "
+        "| worlds same | worse | planning s/run before | after | instance s before | after |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    by_name = {r["instance"]: r for r in before}
+    for r in after:
+        b = by_name.get(r["instance"])
+        if r.get("error") or b is None or b.get("error"):
+            lines.append(f"| {r['instance']} | – | – | – | – | – | – | – | – | – | – | – | – |")
+            continue
+        sb, sa = b["summary"], r["summary"]
+        pairs = list(zip(b.get("per_world", []), r.get("per_world", [])))
+        same = sum(1 for x, y in pairs if x == y)
+        worse = sum(1 for x, y in pairs if y[0] > x[0] or y[1] > x[1])
+        lines.append(
+            f"| {r['instance']} | {sb['solved']}/{sb['runs']} | {sa['solved']}/{sa['runs']} "
+            f"| {sb['mean_executed']:.1f} | {sa['mean_executed']:.1f} | {sb['mean_planner_calls']:.1f} "
+            f"| {sa['mean_planner_calls']:.1f} | {same} | {worse} | {sb['mean_planning_seconds']:.3f} "
+            f"| {sa['mean_planning_seconds']:.3f} | {b['seconds']:.1f} | {r['seconds']:.1f} |")
+    return lines
+
+
 def unsolved_lines(results: list[dict]) -> list[str]:
     lines = []
     for r in results:
@@ -224,11 +273,11 @@ def markdown(results: list[dict], meta: dict) -> str:
         f"- Machine: {meta['machine']}",
         f"- Code: bklva {meta['revision']}" if meta.get("revision") else "- Code: bklva (revision unknown)",
         f"- Planner: Fast Downward `{meta['alias']}`, {meta['time_limit']:g} s and {meta['memory_limit_mb']} MB "
-        f"per call, {meta['planner_input']} input; agent defaults (translation `{meta['translation']}`, "
+        f"per call, {meta['planner_input']} input (the search binary directly), relevant part of the SAS+ task, incremental translation; agent defaults (translation `{meta['translation']}`, "
         f"at most {meta['max_steps']} actions per run)",
         f"- Worlds per instance: {worlds_rule}",
         f"- Parallelism: {meta['workers']} worker process(es), one instance at a time each",
-        f"- Total wall time of the benchmark: {meta['total_seconds']:.1f} s",
+        f"- Total wall time of the benchmark: {meta['total_seconds']:.1f} s" + (f" (and {meta['before_seconds']:.1f} s for the before pass)" if meta.get("before_seconds") else ""),
     ]
     if load is not None:
         lines.append(
@@ -241,6 +290,8 @@ def markdown(results: list[dict], meta: dict) -> str:
                          "seconds columns are pessimistic and noisy (the counts would change only if a "
                          "planner call hit its time limit).")
     warnings = [f"- `{r['instance']}`: {w}" for r in results for w in r["warnings"]] or ["none"]
+    if meta.get("before"):
+        lines += ["", *comparison(meta["before"], results, meta)]
     lines += ["", "## Results", "", *table(results), "", "## Unsolved runs", "", *unsolved_lines(results),
               "", "## Reader warnings", "", *warnings, ""]
     return "\n".join(lines)
@@ -268,6 +319,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         "worlds when an instance has none)")
     p.add_argument("--planner-input", choices=("sas", "pddl"), default="sas",
                    help="hand Fast Downward SAS+ (search only, default) or PDDL (translator and search)")
+    p.add_argument("--before", action="store_true",
+                   help="first run every instance on the previous planning path (driver, all fluents, no "
+                        "incremental translation) and report both passes side by side")
     p.add_argument("--json", metavar="FILE", type=Path,
                    help="also write per-instance summaries and every unsolved run's reason as JSON")
     args = p.parse_args(argv)
@@ -314,41 +368,58 @@ def main(argv: list[str] | None = None) -> int:
         "runs_cap": args.runs,
     }
     print(f"clg.py: {len(instances)} instance(s), {workers} worker(s)", file=sys.stderr, flush=True)
-    busy0, own0, start = cpu_busy_seconds(), own_cpu_seconds(), time.perf_counter()
-    results: dict[str, dict] = {}
-    # spawn: each worker starts a fresh interpreter and imports bklva itself
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
-    try:
-        futures = {pool.submit(run_instance, name, str(folder), args.runs, args.planner_input): name
-                   for name, folder in instances}
-        for fut in as_completed(futures):
-            name = futures[fut]
-            try:
-                r = fut.result()
-            except Exception as exc:  # the worker process itself died
-                r = {"instance": name, "error": f"worker failed: {type(exc).__name__}: {exc}",
-                     "seconds": 0.0, "warnings": []}
-            results[name] = r
-            for w in r["warnings"]:
-                print(f"clg.py: warning: {name}: {w}", file=sys.stderr)
-            if r["error"]:
-                status = f"ERROR {r['error']}"
-            else:
-                s = r["summary"]
-                status = f"{s['solved']}/{s['runs']} solved"
-            print(f"[{len(results)}/{len(instances)}] {name}: {status} ({r['seconds']:.1f} s, "
-                  f"{time.perf_counter() - start:.0f} s elapsed)", file=sys.stderr, flush=True)
-    except KeyboardInterrupt:
-        pool.shutdown(wait=False, cancel_futures=True)
-        print("clg.py: interrupted", file=sys.stderr)
+    busy0, own0 = cpu_busy_seconds(), own_cpu_seconds()
+
+    def run_pass(before: bool) -> dict[str, dict] | None:
+        label = "before: " if before else ("after: " if args.before else "")
+        results: dict[str, dict] = {}
+        # spawn: each worker starts a fresh interpreter and imports bklva itself
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+        start = time.perf_counter()
+        try:
+            futures = {pool.submit(run_instance, name, str(folder), args.runs, args.planner_input, before): name
+                       for name, folder in instances}
+            for fut in as_completed(futures):
+                name = futures[fut]
+                try:
+                    r = fut.result()
+                except Exception as exc:  # the worker process itself died
+                    r = {"instance": name, "error": f"worker failed: {type(exc).__name__}: {exc}",
+                         "seconds": 0.0, "warnings": []}
+                results[name] = r
+                for w in r["warnings"]:
+                    if not before:
+                        print(f"clg.py: warning: {name}: {w}", file=sys.stderr)
+                if r["error"]:
+                    status = f"ERROR {r['error']}"
+                else:
+                    s = r["summary"]
+                    status = f"{s['solved']}/{s['runs']} solved"
+                print(f"{label}[{len(results)}/{len(instances)}] {name}: {status} ({r['seconds']:.1f} s, "
+                      f"{time.perf_counter() - start:.0f} s elapsed)", file=sys.stderr, flush=True)
+        except KeyboardInterrupt:
+            pool.shutdown(wait=False, cancel_futures=True)
+            print("clg.py: interrupted", file=sys.stderr)
+            return None
+        pool.shutdown()
+        results["__seconds__"] = round(time.perf_counter() - start, 1)
+        return results
+
+    if args.before:
+        before = run_pass(True)
+        if before is None:
+            return 130
+        meta["before_seconds"] = before.pop("__seconds__")
+        meta["before"] = [before[name] for name, _ in instances]
+    results = run_pass(False)
+    if results is None:
         return 130
-    pool.shutdown()
-    meta["total_seconds"] = round(time.perf_counter() - start, 1)
+    meta["total_seconds"] = results.pop("__seconds__")
     busy1 = cpu_busy_seconds()
     if busy0 is not None and busy1 is not None:
         own = own_cpu_seconds() - own0
         other = max(0.0, (busy1 - busy0) - own)
-        capacity = meta["total_seconds"] * (os.cpu_count() or 1)
+        capacity = (meta["total_seconds"] + meta.get("before_seconds", 0.0)) * (os.cpu_count() or 1)
         meta["load"] = {"own": own, "other": other, "other_share": other / capacity if capacity else 0.0}
 
     ordered = [results[name] for name, _ in instances]

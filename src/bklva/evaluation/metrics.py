@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 from dataclasses import replace
 
 from bklva.compile.ktranslate import k_translate
@@ -14,15 +15,36 @@ from bklva.tasks.world import World, sensed_atoms
 
 OPTIMAL_SEARCH = "astar(hmax())"  # admissible and, unlike LM-cut, handles conditional effects
 
+# Optimal planners that support conditional effects and axioms (LM-cut supports neither).
+# Measured on the known-world tasks (benchmarks/scaling.py --optimal-compare, docs/scaling.md):
+# SymK's bidirectional symbolic search on the task as Fast Downward's translator writes it
+# (multi-valued variables and mutex groups, which our own binary SAS+ file lacks) solves
+# sizes where A* with h_max or blind search times out, but pays several seconds for the
+# translator; A* with h_max solves the small tasks in well under a second. So the default,
+# "auto", runs A* with h_max for a few seconds and then SymK for the rest of the limit.
+OPTIMAL_PLANNERS = {
+    "symk": FastDownwardConfig(planner="symk", alias=None, search="sym_bd()", via="pddl"),
+    "fd-hmax": FastDownwardConfig(alias=None, search=OPTIMAL_SEARCH, via="sas"),
+    "fd-blind": FastDownwardConfig(alias=None, search="astar(blind())", via="sas"),
+}
+DEFAULT_OPTIMAL_PLANNER = "auto"
+AUTO_FIRST_SECONDS = 5.0  # "auto": A* with h_max first (fast on small tasks), SymK with the rest
+OPTIMAL_TIME_LIMIT = 60.0
 
-def optimal_length(world: World, *, time_limit: float = 30.0) -> int | None:
+
+def optimal_length(world: World, *, time_limit: float = OPTIMAL_TIME_LIMIT,
+                   planner: str = DEFAULT_OPTIMAL_PLANNER) -> int | None:
     """The shortest plan with the hidden world known, still doing the sensing the goal needs.
 
     Every atom but the sensed ones (what is in a cup, drawer or sealed box) starts known;
     sensed atoms start unknown, and each observation action may only return the true value,
     so the plan pays for exactly the observations the goal needs. Returns None when the
-    optimal search does not finish in ``time_limit`` seconds.
+    optimal search does not finish in ``time_limit`` seconds (or runs out of memory).
+    ``planner`` names one of ``OPTIMAL_PLANNERS``; without the SymK wheel installed the
+    default falls back to Fast Downward's A* with h_max.
     """
+    if planner not in OPTIMAL_PLANNERS and planner != "auto":
+        raise BklvaError(f"unknown optimal planner {planner!r}: expected auto or one of {', '.join(OPTIMAL_PLANNERS)}")
     domain = robot_domain()
     problem = Problem(f"{world.task}-{world.seed}", domain.name, world.types, world.atoms, frozenset(), (), world.goal)
     task = ContingentTask(domain, problem, {**domain.constants, **world.types})
@@ -34,8 +56,19 @@ def optimal_length(world: World, *, time_limit: float = 30.0) -> int | None:
     truthful = tuple(a for a in ct.actions
                      if a.origin.kind != "sense" or a.origin.value == (a.origin.action.observe in world.atoms))
     ct = replace(ct, actions=truthful)
-    result = FastDownward(FastDownwardConfig(alias=None, search=OPTIMAL_SEARCH, time_limit=time_limit)).plan(ct)
-    if result.status is PlanStatus.TIMEOUT:
+    if planner == "auto" and importlib.util.find_spec("up_symk") is None:
+        stages = [("fd-hmax", time_limit)]  # without SymK, A* with h_max gets the whole limit
+    elif planner == "auto":
+        first = min(AUTO_FIRST_SECONDS, time_limit)
+        stages = [("fd-hmax", first)] + ([("symk", time_limit - first)] if time_limit > first else [])
+    else:
+        stages = [(planner, time_limit)]
+    result = None
+    for name, limit in stages:
+        result = FastDownward(replace(OPTIMAL_PLANNERS[name], time_limit=limit)).plan(ct)
+        if result.status not in (PlanStatus.TIMEOUT, PlanStatus.OUT_OF_MEMORY):
+            break
+    else:
         return None
     if not result.solved:
         raise BklvaError(f"task {world.task} (seed {world.seed}) has no plan even with the world known: "

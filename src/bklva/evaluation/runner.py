@@ -219,7 +219,7 @@ def run_one(cfg: EvalConfig, task: str, method: str, seed: int, noise: float) ->
             env.close()
         optimal = optimal_length(make_world(task, seed, sizes))
         row = {"task": task, "seed": seed, "sizes": sizes, "success": ep.success, "reason": ep.reason,
-               "executed": len(ep.steps), "optimal": optimal, "spl": round(spl(ep.success, optimal, len(ep.steps)), 4),
+               "executed": len(ep.steps), "optimal": optimal, "spl": _rounded(spl(ep.success, optimal, len(ep.steps))),
                "planner_calls": 0, "planning_seconds": 0.0, "wall_seconds": round(ep.wall_seconds, 4), "replans": []}
         writer_doc = row
         if method != "random":
@@ -407,15 +407,22 @@ def check_model_calls(rows: list[dict]) -> None:
                      f"calls); the results are recorded but measure nothing. First: {first}")
 
 
+def _rounded(x: float | None) -> float | None:
+    return None if x is None else round(x, 4)
+
+
 def aggregate(rows: list[dict]) -> dict:
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
         groups.setdefault((r["task"], r["method"], r["noise_wrong"]), []).append(r)
     out = {}
     for k, rs in sorted(groups.items()):
-        spls = [float(r["spl"]) for r in rs]
+        # SPL is None for a success whose optimum timed out: left out of the mean, counted in spl_na
+        spls = [float(r["spl"]) for r in rs if r.get("spl") is not None]
         out[k] = {"n": len(rs), "success_rate": sum(bool(r["success"]) for r in rs) / len(rs),
-                  "spl_mean": statistics.mean(spls), "spl_std": statistics.pstdev(spls) if len(spls) > 1 else 0.0,
+                  "spl_mean": statistics.mean(spls) if spls else float("nan"),
+                  "spl_std": statistics.pstdev(spls) if len(spls) > 1 else 0.0,
+                  "spl_na": len(rs) - len(spls),
                   # Successes whose final belief held some goal atom with the wrong value: luck, not knowledge.
                   "lucky": sum(1 for r in rs if r.get("lucky")),
                   "looks_again_mean": statistics.mean(float(r.get("looks_again") or 0) for r in rs)}

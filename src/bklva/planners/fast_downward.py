@@ -83,7 +83,9 @@ class FastDownwardConfig:
     the same SAS+ file to the driver; ``"pddl"`` writes PDDL and runs the full driver
     (translator and search). All must give the same answers. ``relevant_only`` writes only
     the part of the SAS+ task the goal depends on (``bklva.planners.sas``); ``False`` writes
-    all of it, as before that analysis existed (for comparisons).
+    all of it, as before that analysis existed (for comparisons). ``planner`` picks the
+    wheel: ``fast-downward`` or ``symk`` (SymK, Fast Downward's code base with symbolic
+    search: ``search="sym_bd()"`` is optimal and supports conditional effects and axioms).
     """
 
     alias: str | None = "lama-first"
@@ -92,36 +94,47 @@ class FastDownwardConfig:
     memory_limit_mb: int = 4096
     via: str = "sas"
     relevant_only: bool = True
+    planner: str = "fast-downward"
 
 
 VIAS = ("sas", "sas-driver", "pddl")
 
 
-def _downward_dir() -> Path:
-    spec = importlib.util.find_spec("up_fast_downward")
+# Planners built on Fast Downward's code base, each from its own wheel: (module, folder, pip name).
+PLANNERS = {
+    "fast-downward": ("up_fast_downward", "downward", "up-fast-downward>=1.0,<2"),
+    "symk": ("up_symk", "symk", "up-symk>=1.3"),  # SymK: symbolic (BDD) search, optimal with conditional effects
+}
+
+
+def _downward_dir(planner: str = "fast-downward") -> Path:
+    if planner not in PLANNERS:
+        raise PlannerError(f"unknown planner {planner!r}: expected one of {', '.join(PLANNERS)}")
+    module, folder, pip_name = PLANNERS[planner]
+    spec = importlib.util.find_spec(module)
     if spec is None or not spec.submodule_search_locations:
-        raise PlannerError("Fast Downward is not installed: pip install 'up-fast-downward>=1.0,<2'")
-    return Path(list(spec.submodule_search_locations)[0]) / "downward"
+        raise PlannerError(f"{planner} is not installed: pip install '{pip_name}'")
+    return Path(list(spec.submodule_search_locations)[0]) / folder
 
 
-def driver_path() -> Path:
-    """The ``fast-downward.py`` driver inside the installed ``up-fast-downward`` wheel."""
-    path = _downward_dir() / "fast-downward.py"
+def driver_path(planner: str = "fast-downward") -> Path:
+    """The ``fast-downward.py`` driver inside the planner's installed wheel."""
+    path = _downward_dir(planner) / "fast-downward.py"
     if not path.exists():
-        raise PlannerError(f"the up-fast-downward wheel has no driver at {path}")
+        raise PlannerError(f"the {planner} wheel has no driver at {path}")
     return path
 
 
-def search_binary() -> Path:
-    """The compiled search component (``builds/release/bin/downward``) inside the wheel."""
-    path = _downward_dir() / "builds" / "release" / "bin" / "downward"
+def search_binary(planner: str = "fast-downward") -> Path:
+    """The compiled search component (``builds/release/bin/downward``) inside the planner's wheel."""
+    path = _downward_dir(planner) / "builds" / "release" / "bin" / "downward"
     if not path.exists():
-        raise PlannerError(f"the up-fast-downward wheel has no search binary at {path}")
+        raise PlannerError(f"the {planner} wheel has no search binary at {path}")
     return path
 
 
-@lru_cache(maxsize=1)
-def _driver_aliases() -> tuple[dict[str, list[str]], frozenset[str]]:
+@lru_cache(maxsize=None)
+def _driver_aliases(planner: str = "fast-downward") -> tuple[dict[str, list[str]], frozenset[str]]:
     """The driver's own alias table (``driver/aliases.py`` of the wheel) and its portfolio names.
 
     Read from the driver, not copied, so an alias means exactly what it means to the driver.
@@ -130,13 +143,13 @@ def _driver_aliases() -> tuple[dict[str, list[str]], frozenset[str]]:
     """
     import sys as _sys
 
-    pkg_dir = _downward_dir() / "driver"
-    name = "_bklva_fd_driver"
+    pkg_dir = _downward_dir(planner) / "driver"
+    name = "_bklva_driver_" + planner.replace("-", "_")
     if name not in _sys.modules:
         spec = importlib.util.spec_from_file_location(name, pkg_dir / "__init__.py",
                                                       submodule_search_locations=[str(pkg_dir)])
         if spec is None or spec.loader is None:
-            raise PlannerError(f"cannot read Fast Downward's driver at {pkg_dir}")
+            raise PlannerError(f"cannot read the {planner} driver at {pkg_dir}")
         module = importlib.util.module_from_spec(spec)
         _sys.modules[name] = module
         spec.loader.exec_module(module)
@@ -148,7 +161,7 @@ def search_options(config: FastDownwardConfig) -> list[str] | None:
     """The search binary's command-line options for ``config``; None for a portfolio (driver only)."""
     if config.search:
         return ["--search", config.search]
-    table, portfolios = _driver_aliases()
+    table, portfolios = _driver_aliases(config.planner)
     if config.alias in table:
         # as the driver's set_options_for_alias does
         return [x.replace(" ", "").replace("\n", "") for x in table[config.alias]]
@@ -167,11 +180,11 @@ class FastDownward:
             raise PlannerError(f"unknown planner input {self.config.via!r}: expected one of {', '.join(VIAS)}")
         if not self.config.alias and not self.config.search:
             raise PlannerError("give Fast Downward an alias or a search string")
-        self.driver = driver_path()
+        self.driver = driver_path(self.config.planner)
         self._options: list[str] | None = None
         if self.config.via == "sas":
             self._options = search_options(self.config)  # None: a portfolio, which the driver runs
-            self.binary = search_binary()
+            self.binary = search_binary(self.config.planner)
 
     @property
     def direct(self) -> bool:
@@ -207,7 +220,7 @@ class FastDownward:
                     cmd += inputs + ["--search", self.config.search]
                 else:
                     cmd += ["--alias", self.config.alias] + inputs
-                    if self.config.alias in _driver_aliases()[1]:
+                    if self.config.alias in _driver_aliases(self.config.planner)[1]:
                         # portfolios divide a time budget among their searches; the driver needs it
                         cmd[2:2] = ["--search-time-limit", f"{max(1, math.floor(self.config.time_limit))}s"]
             try:
