@@ -23,7 +23,7 @@ class Scripted:
         self.messages = []
         self.accounting = Accounting()
 
-    def chat(self, messages, *, temperature=None, max_tokens=None, json_schema=None, sample=0):
+    def chat(self, messages, *, temperature=None, max_tokens=None, json_schema=None, sample=0, logprobs=False):
         self.messages.append(messages)
         reply = self.replies.pop(0)
         if isinstance(reply, Exception):
@@ -156,7 +156,7 @@ def test_depth_window_fallback_mask():
 
 def test_asking_again_about_one_observation_samples_afresh():
     class Recording(Scripted):
-        def chat(self, messages, *, temperature=None, max_tokens=None, json_schema=None, sample=0):
+        def chat(self, messages, *, temperature=None, max_tokens=None, json_schema=None, sample=0, logprobs=False):
             self.samples = getattr(self, "samples", []) + [(sample, temperature)]
             return super().chat(messages, temperature=temperature, max_tokens=max_tokens, sample=sample)
 

@@ -10,6 +10,7 @@ import copy
 import hashlib
 import json
 import logging
+import math
 import os
 import random
 import tempfile
@@ -114,6 +115,7 @@ class OpenAIChat:
         self._sem = threading.BoundedSemaphore(config.concurrency)
         self._lock = threading.Lock()  # guards accounting and the remembered structured mode
         self._first_mode = 0  # index into _MODES: modes below it were rejected by this server
+        self._logprobs_ok = True  # False once the server refused log-probabilities
 
     def __repr__(self) -> str:
         return f"OpenAIChat(model={self.config.model!r}, base_url={self.base_url!r})"
@@ -131,11 +133,13 @@ class OpenAIChat:
 
     def chat(self, messages: list[dict[str, Any]], *, temperature: float | None = None,
              max_tokens: int | None = None, json_schema: dict[str, Any] | None = None,
-             sample: int = 0) -> ChatResult:
+             sample: int = 0, logprobs: bool = False) -> ChatResult:
         """One chat completion; see ``bklva.models.types.ChatModel.chat``."""
         temperature = self.config.temperature if temperature is None else temperature
         max_tokens = self.config.max_tokens if max_tokens is None else max_tokens
         fields = self._key_fields(messages, temperature, max_tokens, json_schema, sample)
+        if logprobs:
+            fields["logprobs"] = TOP_LOGPROBS  # only then: keys of calls without log-probabilities stay as they were
         key = _digest(fields)
         if self.use_cache:
             hit = self._cache_read(key)
@@ -145,7 +149,7 @@ class OpenAIChat:
                     self.accounting.add(hit)
                 return hit
         try:
-            result = self._complete(messages, temperature, max_tokens, json_schema)
+            result = self._complete(messages, temperature, max_tokens, json_schema, logprobs)
         except ModelError:
             with self._lock:
                 self.accounting.failures += 1
@@ -178,9 +182,12 @@ class OpenAIChat:
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
             r = data["result"]
+            lp = r.get("logprobs")
             return ChatResult(text=str(r["text"]), cached=True, input_tokens=int(r["input_tokens"]),
                               output_tokens=int(r["output_tokens"]), latency=0.0,
-                              finish_reason=r.get("finish_reason"), structured=r.get("structured"))
+                              finish_reason=r.get("finish_reason"), structured=r.get("structured"),
+                              logprobs=None if lp is None else tuple(
+                                  (str(t), float(v), tuple((str(a), float(b)) for a, b in top)) for t, v, top in lp))
         except FileNotFoundError:
             return None
         except (OSError, ValueError, KeyError, TypeError) as e:
@@ -193,7 +200,9 @@ class OpenAIChat:
         record = {"key": key, "request": fields,
                   "result": {"text": result.text, "input_tokens": result.input_tokens,
                              "output_tokens": result.output_tokens, "latency": result.latency,
-                             "finish_reason": result.finish_reason, "structured": result.structured},
+                             "finish_reason": result.finish_reason, "structured": result.structured,
+                             "logprobs": None if result.logprobs is None else [
+                                 [t, v, [list(x) for x in top]] for t, v, top in result.logprobs]},
                   "created": time.time()}
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -213,10 +222,21 @@ class OpenAIChat:
     # -- requests -------------------------------------------------------------------------
 
     def _complete(self, messages: list[dict[str, Any]], temperature: float, max_tokens: int,
-                  json_schema: dict[str, Any] | None) -> ChatResult:
+                  json_schema: dict[str, Any] | None, logprobs: bool = False) -> ChatResult:
         start = time.monotonic()
         deadline = start + self.config.timeout  # one deadline for every mode and attempt
         if json_schema is None:
+            if logprobs and self._logprobs_ok:
+                try:
+                    completion = self._send(messages, temperature, max_tokens, None, None, deadline, logprobs=True)
+                    return self._result(completion, time.monotonic() - start, None)
+                except ModelError as e:
+                    if "logprob" not in e.message.lower():
+                        raise
+                    # A server that refuses log-probabilities is asked without them, from now on.
+                    log.debug("server %s refused logprobs: %s", self.base_url, e.message)
+                    with self._lock:
+                        self._logprobs_ok = False
             completion = self._send(messages, temperature, max_tokens, None, None, deadline)
             return self._result(completion, time.monotonic() - start, None)
         with self._lock:
@@ -233,9 +253,12 @@ class OpenAIChat:
                     self._first_mode = max(self._first_mode, i)  # remembered for this client
 
     def _request(self, messages: list[dict[str, Any]], temperature: float, max_tokens: int,
-                 schema: dict[str, Any] | None, mode: str | None) -> dict[str, Any]:
+                 schema: dict[str, Any] | None, mode: str | None, logprobs: bool = False) -> dict[str, Any]:
         kw: dict[str, Any] = {"model": self.config.model, "messages": messages,
                               "temperature": temperature, "max_tokens": max_tokens}
+        if logprobs:
+            kw["logprobs"] = True
+            kw["top_logprobs"] = TOP_LOGPROBS
         if schema is None or mode is None:
             return kw
         if mode == "json_schema":
@@ -251,9 +274,9 @@ class OpenAIChat:
         return kw
 
     def _send(self, messages: list[dict[str, Any]], temperature: float, max_tokens: int,
-              schema: dict[str, Any] | None, mode: str | None, deadline: float) -> Any:
+              schema: dict[str, Any] | None, mode: str | None, deadline: float, *, logprobs: bool = False) -> Any:
         oa = self._openai
-        kw = self._request(messages, temperature, max_tokens, schema, mode)
+        kw = self._request(messages, temperature, max_tokens, schema, mode, logprobs)
         attempts = self.config.max_retries + 1
         # ``timeout`` bounds the whole request: every attempt, the waits between them and the
         # wait for a free slot share one deadline, so a server that hangs costs ``timeout``
@@ -336,7 +359,8 @@ class OpenAIChat:
         return ChatResult(text=text, cached=False,
                           input_tokens=int(getattr(usage, "prompt_tokens", 0) or 0),
                           output_tokens=int(getattr(usage, "completion_tokens", 0) or 0),
-                          latency=latency, finish_reason=finish, structured=structured)
+                          latency=latency, finish_reason=finish, structured=structured,
+                          logprobs=token_logprobs(getattr(choice, "logprobs", None)))
 
     # -- redaction ------------------------------------------------------------------------
 
@@ -360,6 +384,36 @@ class OpenAIChat:
 def _digest(fields: dict[str, Any]) -> str:
     blob = json.dumps(fields, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
     return hashlib.sha256(blob.encode()).hexdigest()
+
+
+TOP_LOGPROBS = 5  # alternatives asked per output token when log-probabilities are wanted
+
+
+def token_logprobs(lp: Any) -> tuple | None:
+    """Per output token ``(token, logprob, ((alternative, logprob), ...))`` from a choice's ``logprobs``.
+
+    Reads OpenAI's chat form (``content``: tokens with ``top_logprobs`` lists) and the completion
+    form some OpenAI-compatible servers send in chat replies (``tokens``, ``token_logprobs``,
+    ``top_logprobs`` as dicts); anything else, or nothing, is None. Never raises.
+    """
+    if lp is None:
+        return None
+    try:
+        data = lp.model_dump() if hasattr(lp, "model_dump") else dict(lp)
+        content = data.get("content")
+        if content:
+            return tuple((str(t["token"]), float(t["logprob"]),
+                          tuple((str(a["token"]), float(a["logprob"])) for a in (t.get("top_logprobs") or ())))
+                         for t in content)
+        tokens, values = data.get("tokens"), data.get("token_logprobs")
+        if tokens and values and len(tokens) == len(values):
+            tops = data.get("top_logprobs") or [None] * len(tokens)
+            return tuple((str(t), float(v if v is not None else -math.inf),
+                          tuple((str(a), float(b)) for a, b in (top or {}).items()))
+                         for t, v, top in zip(tokens, values, tops))
+    except (TypeError, ValueError, KeyError, AttributeError):
+        return None
+    return None
 
 
 def _mentions_format(detail: str) -> bool:

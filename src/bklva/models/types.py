@@ -36,6 +36,9 @@ class ChatResult:
     latency: float  # seconds; 0 for a cache hit
     finish_reason: str | None = None
     structured: str | None = None  # the response_format kind the server accepted ("json_schema", "json_object", "text")
+    # Per output token (token, logprob, ((alternative, logprob), ...)) when asked for and the
+    # server sent them; None otherwise.
+    logprobs: tuple | None = None
 
 
 @dataclass
@@ -78,10 +81,13 @@ class ChatModel(Protocol):
         max_tokens: int | None = None,
         json_schema: dict[str, Any] | None = None,
         sample: int = 0,
+        logprobs: bool = False,
     ) -> ChatResult:
         """One chat completion. ``messages`` in OpenAI form (content may hold text and
         ``image_url`` parts with base64 data URLs). ``json_schema`` asks for structured output
         (falling back to JSON mode, then plain text, where the server does not support it).
         ``sample`` distinguishes repeated samples of the same prompt in the cache.
+        ``logprobs`` asks for the output tokens' log-probabilities (``ChatResult.logprobs``);
+        a server that refuses or ignores them gives None, never an error.
         Raises ``bklva.errors.ModelError`` when the server cannot be reached or keeps failing."""
         ...

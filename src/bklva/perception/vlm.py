@@ -9,8 +9,9 @@ times), and what is still unreadable is unknown. ``samples`` replies are drawn a
 each question's answer is the majority; a tie is unknown. Each answer carries how much
 it should move the belief: the vote fraction under a Jeffreys prior (``vote_probability``),
 so one sample is not certainty and unanimous samples are stronger than split ones. Token
-log-probabilities of the Yes/No answer are not used yet: the answer's weight comes from the
-votes alone.
+log-probabilities of the Yes/No answer, where the server returns them (``logprobs`` /
+``top_logprobs`` of the OpenAI API), give the model's own probability instead; the record
+says which weighed each reply.
 """
 
 from __future__ import annotations
@@ -83,6 +84,7 @@ class VLMConfig:
     parse_retries: int = 2
     send_images: bool = True  # False for text-only models (the answers are then guesses)
     max_questions: int = 60  # per request; more are split into several requests
+    logprobs: bool = True  # ask for the answer tokens' log-probabilities (servers without them: votes)
 
 
 def image_data_url(rgb: np.ndarray) -> str:
@@ -122,6 +124,54 @@ def parse_answers(text: str, n: int) -> tuple[list[tuple[bool | None, str]], boo
 VOTE_PRIOR = 0.5
 
 
+def answer_probabilities(text: str, logprobs, n: int) -> dict[int, float]:
+    """P(Yes) per answer number from the log-probabilities of the token that says Yes or No.
+
+    ``logprobs`` is ``ChatResult.logprobs``: per output token (token, logprob, alternatives).
+    The token covering the first letter of each answer's ``[Yes]`` / ``[No]`` is found by its
+    position in the reply, and the probability mass of the Yes-like and No-like tokens among it
+    and its alternatives is normalised. An answer whose token cannot be found (the tokens do not
+    spell the reply, no Yes/No alternative) is left out; without log-probabilities the result
+    is empty. Never raises.
+    """
+    import math
+
+    if not logprobs or not text:
+        return {}
+    try:
+        spans, pos = [], 0
+        for tok, lp, top in logprobs:
+            spans.append((pos, pos + len(tok), tok, lp, top))
+            pos += len(tok)
+        if "".join(t for _, _, t, _, _ in spans) != text:
+            return {}
+        out: dict[int, float] = {}
+        offset = 0
+        for line in text.splitlines(keepends=True):
+            m = _LINE.match(line.rstrip("\r\n"))
+            if m:
+                k = int(m.group(1))
+                at = offset + m.start(3)
+                for start, end, tok, lp, top in spans:
+                    if start <= at < end:
+                        yes = no = 0.0
+                        for alt, alp in {tok: lp, **dict(top)}.items():
+                            w = alt.strip().lstrip("[").lower()
+                            if not w or not math.isfinite(alp):
+                                continue
+                            if w.startswith("yes") or "yes".startswith(w):
+                                yes += math.exp(alp)
+                            elif w.startswith("no") or "no".startswith(w):
+                                no += math.exp(alp)
+                        if yes + no > 0 and 1 <= k <= n and k not in out:
+                            out[k] = yes / (yes + no)
+                        break
+            offset += len(line)
+        return out
+    except (TypeError, ValueError):
+        return {}
+
+
 def vote_probability(yes: int, no: int) -> float | None:
     """P(atom true) from ``yes`` and ``no`` votes of the samples, with the Jeffreys prior; None without votes."""
     n = yes + no
@@ -131,19 +181,26 @@ def vote_probability(yes: int, no: int) -> float | None:
 
 
 class VLMPerceiver:
-    """Predicate answers from a VLM; detections from a pointer (or the views' masks)."""
+    """Predicate answers from a VLM; detections from a pointer.
+
+    ``detector`` defaults to a ``PointingDetector`` over the same model (Molmo's point
+    format); give another model's detector to point with a different endpoint, or
+    ``MaskDetector()`` for the simulator's masks (an ablation, ``--detector oracle``).
+    """
 
     def __init__(self, model: ChatModel, *, types: dict[str, str] | None = None, prompts: dict[str, str] | None = None,
                  config: VLMConfig | None = None, detector=None):
-        from bklva.perception.oracle import OraclePerceiver
         from bklva.tasks.predicates import PREDICATES
 
         self.model = model
         self.config = config or VLMConfig()
         self.prompts = prompts or {n: p.prompt for n, p in PREDICATES.items() if p.prompt}
         self.types = dict(types or {})
-        # Without a pointing model, objects come from the rendered segmentation masks.
-        self.detector = detector or OraclePerceiver()
+        if detector is None:
+            from bklva.perception.pointing import PointingDetector
+
+            detector = PointingDetector(model)
+        self.detector = detector
         self.log: list[dict] = []  # per request: questions, replies, parse results (for the episode record)
         # Asked about the same observation again (the agent does, before giving up), the model must
         # be sampled afresh, not answered from the cache: later rounds use later sample indices.
@@ -158,11 +215,24 @@ class VLMPerceiver:
     def accounting(self) -> Accounting:
         return self.model.accounting
 
+    @property
+    def own_names(self) -> bool:
+        return bool(getattr(self.detector, "own_names", False))
+
+    @property
+    def last_detection(self) -> dict:
+        return getattr(self.detector, "last", {})
+
     def detect(self, observation: Observation) -> tuple[Detection, ...]:
         found = self.detector.detect(observation)
         for d in found:
-            self.types[d.name] = d.type
+            if d.name:
+                self.types[d.name] = d.type
         return found
+
+    def named(self, types: dict[str, str]) -> None:
+        """The agent's names for the objects it found, with their types (for the questions' text)."""
+        self.types.update(types)
 
     def _predicate_lines(self, atoms: Sequence[Atom]) -> str:
         from bklva.tasks import robot_domain
@@ -195,6 +265,7 @@ class VLMPerceiver:
         content += [{"type": "image_url", "image_url": {"url": url}} for url in images]
         messages = [{"role": "user", "content": content if images else prompt}]
         votes: list[list[tuple[bool, str]]] = [[] for _ in batch]
+        token_p: list[list[float]] = [[] for _ in batch]  # P(Yes) from the answer tokens' log-probabilities
         failed: ModelError | None = None
         replied = False
         for sample in range(self.config.samples):
@@ -203,9 +274,11 @@ class VLMPerceiver:
                 try:
                     per_round = self.config.samples * (self.config.parse_retries + 1)
                     first = sample == 0 and self._round == 0
+                    extra = {"logprobs": True} if self.config.logprobs else {}
                     r = self.model.chat(messages, temperature=0.0 if first else self.config.temperature,
                                         max_tokens=self.config.max_tokens,
-                                        sample=self._round * per_round + sample * (self.config.parse_retries + 1) + attempt)
+                                        sample=self._round * per_round + sample * (self.config.parse_retries + 1) + attempt,
+                                        **extra)
                 except ModelError as exc:
                     self.log.append({"questions": len(batch), "sample": sample, "error": exc.message})
                     failed = exc
@@ -213,8 +286,11 @@ class VLMPerceiver:
                     break
                 replied = True
                 answers, complete = parse_answers(r.text, len(batch))
+                probs = answer_probabilities(r.text, getattr(r, "logprobs", None), len(batch))
                 self.log.append({"questions": len(batch), "sample": sample, "attempt": attempt, "complete": complete,
-                                 "cached": r.cached, "reply": r.text[:4000]})
+                                 "cached": r.cached, "reply": r.text[:4000],
+                                 "weights": "token log-probabilities" if probs else "votes (the server gave no "
+                                            "log-probabilities)" if self.config.logprobs else "votes"})
                 parsed = answers
                 if complete:
                     break
@@ -228,11 +304,15 @@ class VLMPerceiver:
             for i, (value, why) in enumerate(parsed):
                 if value is not None:
                     votes[i].append((value, why))
+                    if i + 1 in probs:
+                        token_p[i].append(probs[i + 1])
         out = []
-        for atom, vs in zip(batch, votes):
+        for atom, vs, tp in zip(batch, votes, token_p):
             yes = [w for v, w in vs if v]
             no = [w for v, w in vs if not v]
-            p = vote_probability(len(yes), len(no))
+            # The model's own probability where the server gave it (the mean over samples),
+            # else the vote fraction under the prior.
+            p = sum(tp) / len(tp) if tp else vote_probability(len(yes), len(no))
             if len(yes) > len(no):
                 out.append(Answer(atom, True, yes[0], p_true=p))
             elif len(no) > len(yes):
