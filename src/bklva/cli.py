@@ -216,6 +216,28 @@ def check_options(args) -> None:
         check_number(dest, value, kind, least)
 
 
+class _GroundingProgress:
+    """Says on stderr how grounding goes, once it has taken a couple of seconds, every few seconds."""
+
+    def __init__(self, quiet_for: float = 2.0, every: float = 5.0):
+        import time
+
+        self._clock = time.monotonic
+        self._start = self._last = self._clock()
+        self.quiet_for, self.every = quiet_for, every
+
+    def __call__(self, schema: str | None, n: int) -> None:
+        now = self._clock()
+        if schema is None:  # grounding is done
+            if now - self._start >= self.quiet_for:
+                _print_err(f"bklva: grounded {n:,} actions in {now - self._start:.0f} s; translating a task this "
+                           "large for the planner takes a while too")
+            return
+        if now - self._start >= self.quiet_for and now - self._last >= self.every:
+            self._last = now
+            _print_err(f"bklva: grounding: {n:,} ground actions so far ({now - self._start:.0f} s, action {schema!r})")
+
+
 def _run(args, domain: str, problem: str, hidden: str | None) -> int:
     from bklva.evaluation.contingent import (
         ROW_HEADER,
@@ -258,7 +280,8 @@ def _run(args, domain: str, problem: str, hidden: str | None) -> int:
         if recorder is not None:
             recorder.add(rec)
 
-    records = run_contingent(task, runs=args.runs, seed=args.seed, planner=planner, agent=agent, on_run=on_run)
+    records = run_contingent(task, runs=args.runs, seed=args.seed, planner=planner, agent=agent, on_run=on_run,
+                             progress=_GroundingProgress())
     s = summarize(records)
     print(format_row(("all", f"{s['solved']}/{s['runs']}", f"{s['mean_executed']:.1f}", f"{s['mean_sensing']:.1f}",
                       f"{s['mean_planner_calls']:.1f}", f"{s['mean_planning_seconds']:.2f}", f"{s['mean_wall_seconds']:.2f}")))
@@ -292,7 +315,7 @@ def _compile(args) -> int:
     task, warnings = load_task(args.domain, args.problem)
     for w in warnings:
         _print_err(f"bklva: warning: {w}")
-    gtask = ground(task)
+    gtask = ground(task, progress=_GroundingProgress())
     belief = Belief.initial(gtask)
     if args.translation == "k":
         ctask = k_translate(gtask, belief.known_true, belief.known_false)
@@ -597,7 +620,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "report":
             from bklva.report import build_report
 
-            print(f"wrote {build_report(args.folder, args.out, embed=args.embed)}")
+            notes: list[str] = []
+            page = build_report(args.folder, args.out, embed=args.embed, notes=notes)
+            for note in notes:
+                _print_err(f"bklva: warning: {note}")
+            print(f"wrote {page}")
             return EXIT_OK
     except BklvaError as exc:
         _print_err(f"bklva: error: {exc}")

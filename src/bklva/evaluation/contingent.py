@@ -89,9 +89,16 @@ def run_contingent(
     planner: FastDownwardConfig | None = None,
     agent: AgentConfig | None = None,
     on_run: Callable[[RunRecord], None] | None = None,
+    progress: Callable[[str, int], None] | None = None,
 ) -> list[RunRecord]:
-    """Run the agent against each hidden world; ``on_run`` sees every record as it finishes."""
-    gtask = ground(task)
+    """Run the agent against each hidden world; ``on_run`` sees every record as it finishes.
+
+    ``progress(schema, n)`` hears how grounding goes on large problems (``ground``), and
+    ``progress(None, n)`` that it is done, with ``n`` ground actions.
+    """
+    gtask = ground(task, progress=progress)
+    if progress is not None:
+        progress(None, len(gtask.actions))
     cfg = agent or AgentConfig()
     worlds = hidden_worlds(task, gtask, runs, seed, cfg.max_worlds)
     # One agent and one checking belief for all runs: enumerating the initial worlds is the

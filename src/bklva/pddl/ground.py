@@ -201,9 +201,24 @@ class GroundTask:
         return frozenset(self.facts | (hidden_atoms & frozenset(self.uncertain)))
 
 
+# Grounding stops with a clear message past this many ground atoms and actions built: a
+# problem that large (millions of objects, or quantifiers nested so deep that they expand
+# exponentially) would run for hours and exhaust memory long before a planner could use it.
+MAX_GROUND_SIZE = 5_000_000
+PROGRESS_EVERY = 20_000  # ground actions between two progress reports
+
+
+class GroundingTooLarge(UnsupportedFeatureError):
+    """The ground task would exceed MAX_GROUND_SIZE."""
+
+
 class _Grounder:
-    def __init__(self, task: ContingentTask):
+    def __init__(self, task: ContingentTask, progress=None):
         self.task = task
+        self.progress = progress  # called with (action schema, ground actions so far)
+        self.size = 0
+        self.where = "the goal"
+        self._objects_of: dict[str, tuple[str, ...]] = {}
         d = task.domain
         p = task.problem
         self.changed_preds = set()
@@ -224,9 +239,24 @@ class _Grounder:
     def is_fluent(self, atom: Atom) -> bool:
         return atom.pred in self.changed_preds or atom in self.uncertain
 
+    def grow(self, n: int = 1) -> None:
+        self.size += n
+        if self.size > MAX_GROUND_SIZE:
+            raise GroundingTooLarge(
+                f"the problem grounds to more than {MAX_GROUND_SIZE:,} atoms and actions (reached while grounding "
+                f"{self.where}); bklva stops here rather than run for hours: use fewer objects, or fewer nested "
+                "quantifiers", path=self.task.problem.path)
+
+    def objects_of(self, type_name: str) -> tuple[str, ...]:
+        found = self._objects_of.get(type_name)
+        if found is None:
+            found = self._objects_of[type_name] = self.task.objects_of(type_name)
+        return found
+
     def ground_formula(self, f: Formula, binding: dict[str, str]) -> Formula:
         """Substitute, expand quantifiers and fold rigid known atoms and equality."""
         if isinstance(f, Atom):
+            self.grow()
             g = f.substitute(binding)
             if g.pred == "=":
                 return TRUE if g.args[0] == g.args[1] else FALSE
@@ -251,7 +281,11 @@ class _Grounder:
         raise TypeError(f"unexpected formula {f!r}")
 
     def bindings(self, params) -> list[dict[str, str]]:
-        domains = [self.task.objects_of(t) for _, t in params]
+        domains = [self.objects_of(t) for _, t in params]
+        total = 1
+        for d in domains:
+            total *= len(d)
+        self.grow(total)
         names = [v for v, _ in params]
         return [dict(zip(names, combo)) for combo in itertools.product(*domains)]
 
@@ -282,6 +316,7 @@ class _Grounder:
     def ground_actions(self) -> list[GroundAction]:
         out = []
         for a in self.task.domain.actions:
+            self.where = f"action {a.name!r}"
             # Bind parameters one at a time, rejecting a partial binding as soon as a
             # rigid top-level precondition literal over bound parameters is false.
             top = a.precondition.args if isinstance(a.precondition, And) else (a.precondition,)
@@ -294,7 +329,7 @@ class _Grounder:
                 variables = [x for x in atom.args if x.startswith("?")]
                 if all(v in pos for v in variables):
                     checks[max((pos[v] for v in variables), default=0)].append(lit)
-            domains = [self.task.objects_of(t) for _, t in a.params]
+            domains = [self.objects_of(t) for _, t in a.params]
 
             def extend(i: int, binding: dict[str, str]):
                 if i == len(a.params):
@@ -320,13 +355,21 @@ class _Grounder:
                         continue  # sensing a rigid, known atom tells nothing
                 args = tuple(binding[v] for v, _ in a.params)
                 out.append(GroundAction(a.name, args, pre, tuple(dict.fromkeys(effects)), observe))
+                self.grow()
+                if self.progress is not None and len(out) % PROGRESS_EVERY == 0:
+                    self.progress(a.name, len(out))
         return out
 
 
-def ground(task: ContingentTask) -> GroundTask:
-    """Ground every action, the goal and the initial belief of ``task``."""
-    g = _Grounder(task)
+def ground(task: ContingentTask, *, progress=None) -> GroundTask:
+    """Ground every action, the goal and the initial belief of ``task``.
+
+    ``progress(schema, n)`` is called every PROGRESS_EVERY ground actions (for large
+    problems). Raises GroundingTooLarge past MAX_GROUND_SIZE atoms and actions.
+    """
+    g = _Grounder(task, progress)
     actions = g.ground_actions()
+    g.where = "the goal"
     goal = g.ground_formula(task.problem.goal, {})
     fluents: set[Atom] = set(g.uncertain)
     fluents.update(a for a in task.problem.facts if g.is_fluent(a))

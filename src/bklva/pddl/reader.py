@@ -41,6 +41,9 @@ from bklva.pddl.model import (
 )
 from bklva.pddl.sexpr import SExpr, SList, Token, parse_sexprs
 
+# A problem with more objects is refused before grounding (see also ground.MAX_GROUND_SIZE).
+MAX_OBJECTS = 100_000
+
 SUPPORTED_REQUIREMENTS = {
     ":strips", ":typing", ":negative-preconditions", ":disjunctive-preconditions",
     ":equality", ":existential-preconditions", ":universal-preconditions",
@@ -127,9 +130,23 @@ def _define_parts(reader: _Reader, text: str, kind: str) -> tuple[str, SList]:
 # --------------------------------------------------------------------------- domain
 
 
-def parse_domain(text: str, path: str | None = None) -> Domain:
-    """Parse a domain file's text."""
+def _types_after_dashes(form: SList) -> list[tuple[str, int]]:
+    """Every (type name, line) that follows a '-' anywhere in ``form`` (typed lists only use '-')."""
+    out, stack = [], [form]
+    while stack:
+        node = stack.pop()
+        items = node.items
+        for a, b in zip(items, items[1:]):
+            if isinstance(a, Token) and a.text == "-" and isinstance(b, Token):
+                out.append((b.text, b.line))
+        stack.extend(x for x in items if isinstance(x, SList))
+    return out
+
+
+def parse_domain(text: str, path: str | None = None, warnings: list[str] | None = None) -> Domain:
+    """Parse a domain file's text; ``warnings`` (when given) receives what was read leniently."""
     r = _Reader(path)
+    has_types = False
     name, form = _define_parts(r, text, "domain")
     requirements: list[str] = []
     types: dict[str, str] = {}
@@ -147,13 +164,23 @@ def parse_domain(text: str, path: str | None = None) -> Domain:
                     raise r.unsupported(f"requirement {req_name!r} is not supported", req.line)
                 requirements.append(req_name)
         elif head == ":types":
+            has_types = True
             for tname, parent, line in r.typed_list(sec.items[1:], variables=False, line=sec.line):
                 types[tname] = parent
                 type_lines[tname] = line
         elif head == ":constants":
             for cname, ctype, line in r.typed_list(sec.items[1:], variables=False, line=sec.line):
+                if cname in constants:
+                    first = type_lines[f"object {cname}"]
+                    if constants[cname] != ctype:
+                        raise r.semantic(f"constant {cname!r} is declared twice with different types, "
+                                         f"{constants[cname]!r} (line {first}) and {ctype!r}", line)
+                    if warnings is not None:
+                        warnings.append(f"{path or 'domain'}:{line}: constant {cname!r} is declared twice "
+                                        f"(also on line {first}); read once")
+                    continue
                 constants[cname] = ctype
-                type_lines.setdefault(f"object {cname}", line)
+                type_lines[f"object {cname}"] = line
         elif head == ":predicates":
             for p in sec.items[1:]:
                 pl = r.slist(p, "a predicate declaration")
@@ -171,6 +198,16 @@ def parse_domain(text: str, path: str | None = None) -> Domain:
         else:
             raise r.syntax(f"unknown domain section {head!r}", sec.line)
 
+    if not has_types:
+        # Domains found in the wild type their constants and parameters without a ':types'
+        # section; each such type is read as declared, directly under object, and said so.
+        for tname, line in sorted(_types_after_dashes(form), key=lambda x: x[1]):
+            if tname != OBJECT and tname not in types:
+                types[tname] = OBJECT
+                type_lines[tname] = line
+                if warnings is not None:
+                    warnings.append(f"{path or 'domain'}:{line}: type {tname!r} is used but the domain has no "
+                                    "':types' section; read as a type under object")
     # Types: every parent must be declared (or be object); no cycles.
     for tname, parent in types.items():
         if parent != OBJECT and parent not in types:
@@ -202,15 +239,34 @@ def _parse_action(r: _Reader, sec: SList, domain: Domain) -> Action:
     name = r.symbol(sec[1], "an action name")
     fields: dict[str, SExpr] = {}
     items = sec.items[2:]
-    if len(items) % 2:
-        raise r.syntax(f"action {name!r}: every keyword (':parameters', ':precondition', ...) needs one value", sec.line)
-    for key, value in zip(items[::2], items[1::2]):
-        k = r.symbol(key, "an action keyword")
+    i = 0
+    while i < len(items):
+        key = items[i]
+        if isinstance(key, SList):
+            raise r.syntax(f"action {name!r}: expected a keyword (':parameters', ':precondition', ':effect', "
+                           "':observe'), found a parenthesised list", key.line)
+        k = key.text
         if k not in (":parameters", ":precondition", ":effect", ":observe"):
             raise r.syntax(f"action {name!r}: unknown keyword {k!r}", key.line)
         if k in fields:
             raise r.syntax(f"action {name!r}: {k} given twice", key.line)
-        fields[k] = value
+        values = []
+        i += 1
+        while i < len(items) and isinstance(items[i], SList):
+            values.append(items[i])
+            i += 1
+        if not values and i < len(items) and not items[i].text.startswith(":"):
+            values.append(items[i])  # a bare symbol: refused below with what was expected
+            i += 1
+        if not values:
+            raise r.syntax(f"action {name!r}: {k} needs a value", key.line)
+        if len(values) > 1:
+            if k == ":observe":
+                raise r.unsupported(
+                    f"action {name!r}: ':observe' lists {len(values)} atoms; bklva senses one atom per action: "
+                    "write one sensing action per atom", key.line)
+            raise r.syntax(f"action {name!r}: {k} takes one value, found {len(values)}", key.line)
+        fields[k] = values[0]
     params: tuple[tuple[str, str], ...] = ()
     if ":parameters" in fields:
         plist = r.slist(fields[":parameters"], "the parameter list")
@@ -379,6 +435,7 @@ def parse_problem(text: str, domain: Domain, path: str | None = None) -> tuple[P
     init_node: SList | None = None
     goal_node: SExpr | None = None
     hidden_nodes: list[SList] = []
+    object_lines: dict[str, int] = {}
     declared_types = set(domain.types) | {OBJECT}
     for node in form.items[2:]:
         sec = r.slist(node, "a problem section")
@@ -394,12 +451,23 @@ def parse_problem(text: str, domain: Domain, path: str | None = None) -> tuple[P
         elif head == ":requirements":
             continue
         elif head == ":objects":
+            if len(objects) + len(sec.items) - 1 > MAX_OBJECTS:
+                raise r.unsupported(f"the problem declares more than {MAX_OBJECTS:,} objects; bklva grounds every "
+                                    f"action over them and reads at most {MAX_OBJECTS:,}", sec.line)
             for oname, otype, line in r.typed_list(sec.items[1:], variables=False, line=sec.line):
                 if otype not in declared_types:
                     raise r.semantic(f"object {oname!r} has unknown type {otype!r}" + did_you_mean(otype, declared_types), line)
                 if oname in domain.constants and domain.constants[oname] != otype:
                     raise r.semantic(f"object {oname!r} is also a domain constant of another type", line)
+                if oname in objects:
+                    if objects[oname] != otype:
+                        raise r.semantic(f"object {oname!r} is declared twice with different types, "
+                                         f"{objects[oname]!r} (line {object_lines[oname]}) and {otype!r}", line)
+                    warnings.append(f"{path or 'problem'}:{line}: object {oname!r} is declared twice "
+                                    f"(also on line {object_lines[oname]}); read once")
+                    continue
                 objects[oname] = otype
+                object_lines[oname] = line
         elif head == ":init":
             init_node = sec
         elif head == ":goal":
@@ -542,8 +610,10 @@ def load_task(
 
     Hidden worlds from ``hidden_path`` replace any ``(:hidden ...)`` inside the problem.
     """
-    domain = parse_domain(_read(domain_path), str(domain_path))
+    domain_warnings: list[str] = []
+    domain = parse_domain(_read(domain_path), str(domain_path), domain_warnings)
     problem, warnings = parse_problem(_read(problem_path), domain, str(problem_path))
+    warnings[:0] = domain_warnings
     if hidden_path is not None:
         hidden = parse_hidden(_read(hidden_path), domain, problem, str(hidden_path))
         if problem.hidden:

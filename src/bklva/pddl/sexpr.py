@@ -11,6 +11,7 @@ token's line lets each later error point at the place in the file.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 from bklva.errors import PDDLSyntaxError
@@ -50,38 +51,42 @@ class SList:
 SExpr = Token | SList
 
 
+_TOKEN = re.compile(r"(\n)|;[^\n]*|([()])|([^\s();]+)")
+
+
 def _tokens(text: str, path: str | None):
+    """(token, line) pairs: '(' and ')', and symbols lowercased; comments and spaces skipped.
+
+    One regular expression does the scanning (a loop over characters in Python reads a
+    40 MB problem in tens of seconds; this reads it in a few)."""
     line = 1
-    i = 0
-    n = len(text)
-    while i < n:
-        c = text[i]
-        if c == "\n":
+    for m in _TOKEN.finditer(text):
+        newline, paren, symbol = m.groups()
+        if newline:
             line += 1
-            i += 1
-        elif c.isspace():
-            i += 1
-        elif c == ";":
-            while i < n and text[i] != "\n":
-                i += 1
-        elif c in "()":
-            yield c, line
-            i += 1
-        else:
-            j = i
-            while j < n and not text[j].isspace() and text[j] not in "();":
-                j += 1
+        elif paren:
+            yield paren, line
+        elif symbol:
             # PDDL names are case-insensitive; Fast Downward lowercases them too.
-            yield text[i:j].lower(), line
-            i = j
+            yield symbol.lower(), line
+
+
+# Forms nested deeper than this are refused with file and line. Every later stage (the
+# reader, grounding, the translations) walks formulas recursively, one Python frame or a
+# few per level; real domains nest a dozen levels, so the limit costs nothing and keeps a
+# 10,000-deep (and ...) from ending in a RecursionError.
+MAX_DEPTH = 100
 
 
 def parse_sexprs(text: str, path: str | None = None) -> list[SList]:
-    """Parse every top-level parenthesised form of ``text``."""
+    """Parse every top-level parenthesised form of ``text`` (nested at most MAX_DEPTH deep)."""
     stack: list[tuple[list[SExpr], int]] = []
     top: list[SList] = []
     for tok, line in _tokens(text, path):
         if tok == "(":
+            if len(stack) >= MAX_DEPTH:
+                raise PDDLSyntaxError(f"parentheses nested more than {MAX_DEPTH} deep; bklva reads formulas "
+                                      f"up to {MAX_DEPTH} levels", path=path, line=line)
             stack.append(([], line))
         elif tok == ")":
             if not stack:

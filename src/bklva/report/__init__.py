@@ -26,12 +26,16 @@ EVALUATION_PAGE = "index.html"
 TEMPLATES = Path(__file__).parent / "templates"
 
 
-def build_report(run_dir: str | os.PathLike, out: str | os.PathLike | None = None, *, embed: bool = False) -> Path:
+def build_report(run_dir: str | os.PathLike, out: str | os.PathLike | None = None, *, embed: bool = False,
+                 notes: list[str] | None = None) -> Path:
     """Write the HTML report of an episode or evaluation folder; returns the page's path.
 
     ``out`` is the page to write (an existing folder gets the default name inside it);
-    by default it goes into ``run_dir``.
+    by default it goes into ``run_dir``. A record whose last line was cut short (a killed
+    run) is reported up to that line; ``notes`` (when given) receives what was skipped,
+    which the pages show too.
     """
+    notes = [] if notes is None else notes
     run = Path(run_dir)
     if run.is_file() and run.name in ("episode.jsonl", "results.jsonl"):
         run = run.parent
@@ -49,9 +53,9 @@ def build_report(run_dir: str | os.PathLike, out: str | os.PathLike | None = Non
         page = page / default
     env = _environment()
     if kind == "episode":
-        _write(page, _episode_html(env, run, page, embed), follow_symlinks=out is not None)
+        _write(page, _episode_html(env, run, page, embed, notes=notes), follow_symlinks=out is not None)
     else:
-        _evaluation(env, run, page, embed, separate=out is not None)
+        _evaluation(env, run, page, embed, separate=out is not None, notes=notes)
     return page
 
 
@@ -109,14 +113,16 @@ def _inside(path: Path, folder: Path) -> bool:
 
 
 def _episode_html(env, folder: Path, page: Path, embed: bool, *, back: str | None = None,
-                  context: dict | None = None) -> str:
-    view = build_view(folder, load_episode(folder), page.parent, embed)
+                  context: dict | None = None, notes: list[str] | None = None) -> str:
+    view = build_view(folder, load_episode(folder, notes), page.parent, embed)
     return env.get_template("episode.html.j2").render(
         v=view, back=back, ctx={"method": None, "noise_wrong": None, **(context or {})}, embed=embed, source=str(folder))
 
 
-def _evaluation(env, run: Path, page: Path, embed: bool, *, separate: bool) -> None:
-    rows = load_results(run)
+def _evaluation(env, run: Path, page: Path, embed: bool, *, separate: bool, notes: list[str]) -> None:
+    own: list[str] = []
+    rows = load_results(run, own)
+    notes.extend(own)
     pages_dir = page.parent / (page.stem + "_episodes")
     built: dict[Path, str] = {}
     used: set[str] = set()
@@ -147,7 +153,7 @@ def _evaluation(env, run: Path, page: Path, embed: bool, *, separate: bool) -> N
                 ep_page = folder / EPISODE_PAGE
             # A link named report.html is replaced, not written through, so nothing lands outside.
             _write(ep_page, _episode_html(env, folder, ep_page, embed, back=href(page, ep_page.parent),
-                                          context={k: r.get(k) for k in ("method", "noise_wrong")}),
+                                          context={k: r.get(k) for k in ("method", "noise_wrong")}, notes=notes),
                    follow_symlinks=False)
             built[folder] = href(ep_page, page.parent)
         r["link"] = built[folder]
@@ -161,5 +167,5 @@ def _evaluation(env, run: Path, page: Path, embed: bool, *, separate: bool) -> N
                                   for v in (r.get("task"), r.get("method"), r.get("noise_wrong"), r.get("seed"))))
     text = env.get_template("evaluation.html.j2").render(
         rows=rows, groups=aggregate(rows), plots=plot_views, summary_md=md, source=str(run), name=run.resolve().name,
-        embed=embed)
+        embed=embed, notes=own)
     _write(page, text, follow_symlinks=separate)

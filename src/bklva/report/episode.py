@@ -166,6 +166,7 @@ def build_view(folder: Path, record: dict, page_dir: Path, embed: bool) -> dict:
     cameras = sorted({im["camera"] for sv in step_views for im in sv["images"]})
     return {
         "header": _header(header, summary), "summary": _summary(summary), "cameras": cameras,
+        "notes": list(record.get("notes") or []),
         "initial": init_view, "steps": step_views, "objects": objects,
         "goal_pretty": pretty_formula(header.get("goal") or ""),
         "goal_formula_pretty": pretty_formula(header.get("goal_formula") or ""),

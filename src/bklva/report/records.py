@@ -9,21 +9,30 @@ from typing import Any
 from bklva.errors import BklvaError
 
 
-def read_jsonl(path: Path) -> list[tuple[int, dict]]:
-    """(line number, object) for every non-blank line; anything but a JSON object is an error."""
+def read_jsonl(path: Path, notes: list[str] | None = None) -> list[tuple[int, dict]]:
+    """(line number, object) for every non-blank line; anything but a JSON object is an error.
+
+    Except the last line when it has no newline and does not parse: a run killed while
+    writing it leaves exactly that. It is skipped, and ``notes`` (when given) says so.
+    """
     out = []
     try:
         with open(path, encoding="utf-8") as fh:
-            for i, line in enumerate(fh, 1):
-                if not line.strip():
+            lines = fh.readlines()
+        for i, line in enumerate(lines, 1):
+            if not line.strip():
+                continue
+            try:
+                doc = json.loads(line)
+            except json.JSONDecodeError as exc:
+                if i == len(lines) and not line.endswith("\n") and notes is not None:
+                    notes.append(f"{path}:{i}: the last line is incomplete (the run was probably killed while "
+                                 "writing it); the report shows everything before it")
                     continue
-                try:
-                    doc = json.loads(line)
-                except json.JSONDecodeError as exc:
-                    raise BklvaError(f"not a JSON line: {exc.msg}", path=str(path), line=i) from None
-                if not isinstance(doc, dict):
-                    raise BklvaError(f"expected a JSON object, found {type(doc).__name__}", path=str(path), line=i)
-                out.append((i, doc))
+                raise BklvaError(f"not a JSON line: {exc.msg}", path=str(path), line=i) from None
+            if not isinstance(doc, dict):
+                raise BklvaError(f"expected a JSON object, found {type(doc).__name__}", path=str(path), line=i)
+            out.append((i, doc))
     except FileNotFoundError:
         raise BklvaError("no such file", path=str(path)) from None
     except UnicodeDecodeError:
@@ -85,10 +94,13 @@ class _Fields:
         return v
 
 
-def load_episode(folder: Path) -> dict:
-    """The episode record as plain, validated data: header, initial, steps, summary."""
+def load_episode(folder: Path, notes: list[str] | None = None) -> dict:
+    """The episode record as plain, validated data: header, initial, steps, summary, notes."""
     path = folder / "episode.jsonl"
-    lines = read_jsonl(path)
+    own: list[str] = []
+    lines = read_jsonl(path, own)
+    if notes is not None:
+        notes.extend(own)
     if not lines:
         raise BklvaError("the episode record is empty", path=str(path))
     header: dict = {}
@@ -136,7 +148,7 @@ def load_episode(folder: Path) -> dict:
         # Other line types are left for newer writers; the report shows what it knows.
     if not header and summary is None and not steps:
         raise BklvaError("no episode, step or summary line: is this an episode record?", path=str(path))
-    return {"header": header, "initial": initial, "steps": steps, "summary": summary}
+    return {"header": header, "initial": initial, "steps": steps, "summary": summary, "notes": own}
 
 
 def _object(o: dict, path: Path, line: int) -> dict:
@@ -148,11 +160,11 @@ def _object(o: dict, path: Path, line: int) -> dict:
             "position": pos, "discovered_at": f.number("discovered_at") or 0}
 
 
-def load_results(folder: Path) -> list[dict]:
+def load_results(folder: Path, notes: list[str] | None = None) -> list[dict]:
     """The rows of an evaluation's ``results.jsonl``, each with its line number."""
     path = folder / "results.jsonl"
     rows = []
-    for line, doc in read_jsonl(path):
+    for line, doc in read_jsonl(path, notes):
         f = _Fields(doc, path, line)
         for key in ("spl", "executed", "optimal", "noise_wrong", "seed"):
             f.number(key)
