@@ -60,7 +60,8 @@ from statistics import mean
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = REPO / "docs" / "scaling.md"
-OPTIMAL_TIME_LIMIT = 30.0  # bklva.evaluation.metrics.optimal_length's default, which run_task uses
+OPTIMAL_TIME_LIMIT = 60.0  # bklva.evaluation.metrics.optimal_length's default, which run_task uses
+BASE_SIZES = {"drawer-cleaning": 16, "empty-cup-removal": 32}  # the sizes of the per-replan targets
 BUSY_SHARE = 0.05  # other processes' share of the CPU above which the report warns about timings
 BUSY_LOAD = 0.5  # 1-minute load average before the start above which the report warns
 
@@ -79,8 +80,8 @@ class Sweep:
 
 
 SWEEPS = (
-    Sweep("drawer-cleaning", "drawers", (1, 2, 4, 8, 16), "objects = drawers"),
-    Sweep("empty-cup-removal", "cups", (2, 4, 8, 16, 32), "tables = 2"),
+    Sweep("drawer-cleaning", "drawers", (1, 2, 4, 8, 16, 32, 64), "objects = drawers"),
+    Sweep("empty-cup-removal", "cups", (2, 4, 8, 16, 32, 64, 128), "tables = 2"),
 )
 
 
@@ -91,7 +92,8 @@ def timed_plan_calls():
     """Time every ``RobotAgent.plan`` call while the block runs.
 
     Yields a list that receives, per call, ``(seconds of the whole call, seconds the
-    planner reported)``; the difference is grounding and K-translation.
+    planner reported, seconds of those in the planner process)``; the first minus the
+    second is grounding and K-translation, the first minus the third all of bklva's own work.
     """
     from bklva.agent.robot import RobotAgent
 
@@ -103,7 +105,9 @@ def timed_plan_calls():
         out = original(self, belief)
         total = time.perf_counter() - t0
         result = out[2] if isinstance(out, tuple) and len(out) == 3 else None
-        calls.append((total, float(getattr(result, "seconds", float("nan")))))
+        process = getattr(result, "process_seconds", None)
+        calls.append((total, float(getattr(result, "seconds", float("nan"))),
+                      float("nan") if process is None else float(process)))
         return out
 
     RobotAgent.plan = plan
@@ -144,7 +148,7 @@ def check_in_world(task: str, seed: int, sizes: dict, episode) -> tuple[bool, st
 
 
 def run_one(sweep: Sweep, n: int, seed: int, *, render: bool, max_steps: int, optimal: bool,
-            known: dict | None = None) -> dict:
+            known: dict | None = None, planner=None) -> dict:
     """One episode; ``known`` maps (task, size, seed) to an optimal length found earlier
     (it depends on the world only, not on rendering), which is then not searched again."""
     from bklva.evaluation.episode import run_task
@@ -155,7 +159,7 @@ def run_one(sweep: Sweep, n: int, seed: int, *, render: bool, max_steps: int, op
     start = time.perf_counter()
     with timed_plan_calls() as calls:
         r = run_task(sweep.task, seed=seed, sizes=sweep.params(n), max_steps=max_steps, render=render,
-                     compute_optimal=optimal and not reuse)
+                     compute_optimal=optimal and not reuse, planner=planner)
     run_seconds = time.perf_counter() - start
     best = known[key] if reuse else r.optimal
     ep = r.episode
@@ -175,9 +179,11 @@ def run_one(sweep: Sweep, n: int, seed: int, *, render: bool, max_steps: int, op
         "planner_calls": r.planner_calls, "replans": len(r.replans),
         "planning_seconds": ep.planning_seconds,
         "planning_per_call_mean": ep.planning_seconds / r.planner_calls if r.planner_calls else None,
-        "planning_per_call": [round(fd, 4) for _, fd in per_call] if per_call is not None else None,
-        "planning_per_call_max": max(fd for _, fd in per_call) if per_call else None,
-        "ground_translate_seconds": sum(t - fd for t, fd in per_call) if per_call is not None else None,
+        "planning_per_call": [round(fd, 4) for _, fd, _ in per_call] if per_call is not None else None,
+        "planning_per_call_max": max(fd for _, fd, _ in per_call) if per_call else None,
+        "ground_translate_seconds": sum(t - fd for t, fd, _ in per_call) if per_call is not None else None,
+        # bklva's own Python around each planner call: the whole call less the planner process
+        "python_seconds": sum(t - pr for t, _, pr in per_call) if per_call is not None else None,
         "wall_seconds": ep.wall_seconds,
         "step_seconds_total": sum(step_seconds),
         "step_seconds_mean": mean(step_seconds) if step_seconds else None,
@@ -186,11 +192,40 @@ def run_one(sweep: Sweep, n: int, seed: int, *, render: bool, max_steps: int, op
         "optimal_reused": reuse,
         # SPL from the checked success (run_task's may trust the agent's word).
         "spl": spl(solved, best, r.executed) if optimal and best is not None else None,
+        "optimal_skipped": False,
         "run_seconds": run_seconds,  # the episode plus the optimal search and setup
     }
     if r.planner_calls != len(r.replans) + 1:
         rec["warning"] = f"planner calls ({r.planner_calls}) != replans ({len(r.replans)}) + 1"
     return rec
+
+
+def measure_fixed_cost(n: int) -> dict:
+    """Seconds of one planner call on a trivial task (two fluents, one action), per path.
+
+    ``sas`` runs the search binary directly (the default), ``sas-driver`` the same SAS+ task
+    through Fast Downward's driver (the path before). Median and mean over ``n`` calls each,
+    after one warm-up call; the same process, one path after the other.
+    """
+    from statistics import median
+
+    from bklva.compile.classical import CAction, CEffect, ClassicalTask, Origin
+    from bklva.planners.fast_downward import FastDownward, FastDownwardConfig
+
+    task = ClassicalTask("trivial", ("f0", "f1"), frozenset(), frozenset({0}), ((1, True),),
+                         (CAction("go", ((0, True),), (CEffect((), 1, True),), 1, Origin("infer")),), ())
+    out = {}
+    for via in ("sas-driver", "sas"):
+        fd = FastDownward(FastDownwardConfig(via=via))
+        fd.plan(task)
+        xs = []
+        for _ in range(n):
+            t0 = time.perf_counter()
+            r = fd.plan(task)
+            xs.append(time.perf_counter() - t0)
+            assert r.solved, r.output[-500:]
+        out[via] = {"median": median(xs), "mean": mean(xs), "min": min(xs), "calls": n}
+    return out
 
 
 # --------------------------------------------------------------------------- profiling
@@ -334,7 +369,7 @@ def git_revision() -> str | None:
 
 
 def command_line() -> str:
-    cmd = shlex.join([sys.executable, *sys.argv])
+    cmd = shlex.join(["python", *sys.argv])
     cwd = Path.cwd().resolve()
     return cmd if cwd == REPO else f"cd {shlex.quote(str(cwd))} && {cmd}"
 
@@ -351,6 +386,7 @@ def summarize(records: list[dict]) -> dict:
     steps = sum(r["executed"] for r in records)
     maxes = [r["planning_per_call_max"] for r in records]
     gt = [r["ground_translate_seconds"] for r in records]
+    py = [r.get("python_seconds") for r in records]
     computed = [r for r in records if r["optimal_computed"]]
     found = [r for r in computed if r["optimal"] is not None]
     return {
@@ -362,22 +398,29 @@ def summarize(records: list[dict]) -> dict:
         "planning_per_call": sum(r["planning_seconds"] for r in records) / calls if calls else None,
         "planning_per_call_max": max(maxes) if maxes and None not in maxes else None,
         "ground_translate_per_call": sum(gt) / calls if calls and None not in gt else None,
+        "python_per_call": sum(py) / calls if calls and None not in py else None,
+        "optimal_skipped": sum(1 for r in records if r.get("optimal_skipped")),
         "step_seconds": sum(r["step_seconds_total"] for r in records) / steps if steps else None,
         "wall_seconds": mean(r["wall_seconds"] for r in records),
         "optimal_computed": len(computed), "optimal_found": len(found),
         "optimal": mean(r["optimal"] for r in found) if found else None,
-        "spl": mean(r["spl"] for r in found) if found else None,
+        "spl": mean(r["spl"] for r in found if r["spl"] is not None) if any(r["spl"] is not None for r in found) else None,
         "size_seconds": sum(r["run_seconds"] for r in records),
     }
 
 
 def optimal_cells(s: dict) -> tuple[str, str]:
+    """Mean optimum and SPL over the runs whose optimum is known; n/a (never 0) for the others, counted."""
+    if s["optimal_skipped"] == s["runs"]:
+        return "n/a (not searched: a smaller size timed out)", "n/a"
     if not s["optimal_computed"]:
         return "-", "-"
     if not s["optimal_found"]:
-        return f"- (timeout, {OPTIMAL_TIME_LIMIT:.0f} s)", "-"
-    note = "" if s["optimal_found"] == s["runs"] else f" ({s['optimal_found']}/{s['runs']})"
-    return f"{s['optimal']:.1f}{note}", f"{s['spl']:.3f}{note}"
+        return f"n/a (timeout, {OPTIMAL_TIME_LIMIT:.0f} s)", f"n/a ({s['runs']} runs)"
+    missing = s["runs"] - s["optimal_found"]
+    note = "" if not missing else f" ({s['optimal_found']}/{s['runs']}; {missing} n/a)"
+    spl_cell = "n/a" if s["spl"] is None else f"{s['spl']:.3f}"
+    return f"{s['optimal']:.1f}{note}", f"{spl_cell}{note}"
 
 
 def task_table(sweep: Sweep, records: list[dict]) -> list[str]:
@@ -386,11 +429,14 @@ def task_table(sweep: Sweep, records: list[dict]) -> list[str]:
     summaries = [(n, summarize(rs)) for n, rs in by_size]
     show_max = all(s["planning_per_call_max"] is not None for _, s in summaries)
     show_gt = all(s["ground_translate_per_call"] is not None for _, s in summaries)
+    show_py = all(s["python_per_call"] is not None for _, s in summaries)
     head = [sweep.label, "runs", "agent done", "solved", "mean actions", "mean planner calls", "mean planning s/call"]
     if show_max:
         head.append("max planning s/call")
     if show_gt:
         head.append("mean ground+translate s/call")
+    if show_py:
+        head.append("mean bklva Python s/replan")
     head += ["mean step s", "mean episode wall s", "mean optimal", "mean SPL", "size total s"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---:|" * len(head)]
     for n, s in summaries:
@@ -400,6 +446,8 @@ def task_table(sweep: Sweep, records: list[dict]) -> list[str]:
             row.append(fmt(s["planning_per_call_max"]))
         if show_gt:
             row.append(fmt(s["ground_translate_per_call"]))
+        if show_py:
+            row.append(fmt(s["python_per_call"], 4))
         row += [fmt(s["step_seconds"], 4), fmt(s["wall_seconds"], 2), *optimal_cells(s), f"{s['size_seconds']:.1f}"]
         lines.append("| " + " | ".join(row) + " |")
     return lines
@@ -514,7 +562,57 @@ def mode_name(render: bool) -> str:
     return "with rendering" if render else "without rendering (--no-render)"
 
 
-def write_report(path: Path, args, header: dict, records: list[dict], profiles: list[dict], notes: list[str]) -> None:
+def fixed_cost_lines(fc: dict) -> list[str]:
+    if not fc:
+        return []
+    b, a = fc["sas-driver"], fc["sas"]
+    return [
+        "## Fixed cost of a planner call", "",
+        (f"One `FastDownward.plan` call on a trivial task (two fluents, one action, `lama-first`), {a['calls']} "
+         "calls per path after a warm-up call, one path after the other in this process: the whole call as the "
+         "agent pays it (writing the task, the temporary directory, starting the planner, the search, reading "
+         "the plan). Target: at most 10 ms."), "",
+        "| path | median s | mean s | min s |", "|---|---:|---:|---:|",
+        f"| before: SAS+ through Fast Downward's driver (`via=\"sas-driver\"`) | {b['median']:.4f} | {b['mean']:.4f} | {b['min']:.4f} |",
+        f"| after: the search binary directly (`via=\"sas\"`, the default) | {a['median']:.4f} | {a['mean']:.4f} | {a['min']:.4f} |",
+        "",
+        f"Median after / before: {a['median'] / b['median']:.2f}.", "",
+    ]
+
+
+def before_after_lines(before: list[dict], records: list[dict]) -> list[str]:
+    if not before:
+        return []
+    lines = [
+        "## Per-replan time before and after", "",
+        ("The same episodes (same tasks, sizes and seeds, no rendering) on the previous planning path (`--before`: "
+         "every replan K-translated afresh, the SAS+ task of every fluent handed to Fast Downward's driver) and on "
+         "the current one (the search binary directly on the relevant part of the SAS+ task, the translation "
+         "reused between replans on the same object set). *bklva Python s/replan* is each planner call's time "
+         "outside the planner process (grounding when the object set changed, K-translation, writing the SAS+ "
+         "task, the temporary directory, reading the plan), the mean over all calls; target: at most 0.030 s. "
+         "*planning s/call* adds the planner process."), "",
+        "| task | size | path | runs | solved | mean actions | mean planner calls | mean bklva Python s/replan "
+        "| mean planning s/call | mean episode wall s |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for sweep in SWEEPS:
+        n = BASE_SIZES[sweep.task]
+        b = [r for r in before if r["task"] == sweep.task and r["size"] == n]
+        a = [r for r in records if r["task"] == sweep.task and r["size"] == n and not r["render"]
+             and r["seed"] in {x["seed"] for x in b}]
+        for label, rs in (("before", b), ("after", a)):
+            if not rs:
+                continue
+            sm = summarize(rs)
+            lines.append(f"| {sweep.task} | {n} | {label} | {sm['runs']} | {sm['solved']} | {sm['actions']:.1f} "
+                         f"| {sm['planner_calls']:.1f} | {fmt(sm['python_per_call'], 4)} "
+                         f"| {fmt(sm['planning_per_call'])} | {fmt(sm['wall_seconds'], 2)} |")
+    return lines + [""]
+
+
+def write_report(path: Path, args, header: dict, records: list[dict], profiles: list[dict], notes: list[str],
+                 before: list[dict] | None = None) -> None:
     modes = header["modes"]
     lines = [
         "# Scaling: the bklva agent on growing robot tasks", "",
@@ -526,15 +624,18 @@ def write_report(path: Path, args, header: dict, records: list[dict], profiles: 
         f"- Date: {header['date']}",
         f"- Machine: {header['machine']}",
         f"- Code: bklva {header['revision'] or 'unknown revision'}",
-        (f"- Seeds: {', '.join(map(str, range(args.seeds)))} per configuration; at most {args.max_steps} actions "
+        (f"- Seeds: {', '.join(map(str, range(args.seeds)))} per configuration up to 16 drawers / 32 cups, "
+         f"{min(args.seeds, args.large_seeds)} above; at most {args.max_steps} actions "
         "per episode; agent defaults otherwise"),
         f"- Rendering: {' and then '.join(mode_name(m) for m in modes)}"
         + ("; the optimal lengths of the second sweep are those of the first (same worlds)"
            if len(modes) > 1 else ""),
         (f"- Sizes: drawer-cleaning with drawers = {', '.join(map(str, SWEEPS[0].sizes))} and objects = drawers; "
         f"empty-cup-removal with cups = {', '.join(map(str, SWEEPS[1].sizes))} and tables = 2"),
-        (f"- Optimal length and SPL: computed only for sizes up to {args.optimal_up_to} (A* with h_max on the "
-        f"world made known, {OPTIMAL_TIME_LIMIT:.0f} s limit per search), \"-\" elsewhere"),
+        (f"- Optimal length and SPL: computed for sizes up to {args.optimal_up_to} on the world made known "
+         "(`bklva.evaluation.metrics.optimal_length`: A* with h_max for 5 s, then SymK's bidirectional symbolic "
+         f"search, {OPTIMAL_TIME_LIMIT:.0f} s in all per search); once a search times out, the larger sizes of "
+         "that task are not searched; SPL is n/a (never 0) where the optimum is unknown, \"-\" where not computed"),
         "- Runs one at a time in one process (no parallel workers), so the timings do not compete with each other",
         f"- Total wall time of the benchmark: {header['total_seconds']:.1f} s",
         f"- Machine load: {header['load_text']}",
@@ -545,6 +646,8 @@ def write_report(path: Path, args, header: dict, records: list[dict], profiles: 
                   "pessimistic and noisy (the counts are not affected)."), ""]
     for note in notes:
         lines += [note, ""]
+    lines += fixed_cost_lines(header.get("fixed_cost") or {})
+    lines += before_after_lines(before or [], records)
     lines += [
         ("Columns: *agent done* counts the runs whose agent stopped with the goal known in its belief; *solved* "
         "counts those of them where replaying the executed actions in the true world (independently of the agent) "
@@ -552,7 +655,7 @@ def write_report(path: Path, args, header: dict, records: list[dict], profiles: 
         "plus the replans; *planning s/call* is the time of the agent's Fast Downward calls (writing the SAS task, "
         "running the search) over the calls, the mean over all calls of the size and the slowest single call; "
         "*ground+translate s/call* is what the agent spends before each call grounding its belief task and "
-        "K-translating it, which the planning seconds do not count; *mean step s* is the mean over executed actions "
+        "K-translating it, which the planning seconds do not count; *bklva Python s/replan* is each call's time outside the planner process (grounding, translation, writing the SAS task, reading the plan); *mean step s* is the mean over executed actions "
         "of the time outside planning (environment step with rendering, perception, belief update); *mean episode "
         "wall s* is the whole episode; *size total s* is the time of all runs of the size including the optimal "
         "searches. SPL = optimal / max(executed, optimal) for a solved run, 0 otherwise."), "",
@@ -602,11 +705,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--also-no-render", action="store_true",
                    help="after the rendered sweep, run it again without rendering and report both")
     p.add_argument("--max-steps", type=int, default=600, help="action limit per episode (default 600)")
-    p.add_argument("--optimal-up-to", type=int, default=4, metavar="K",
-                   help="compute the optimal length and SPL only for sizes up to K (default 4)")
+    p.add_argument("--optimal-up-to", type=int, default=32, metavar="K",
+                   help="compute the optimal length and SPL only for sizes up to K (default 32); once a "
+                        "search times out, larger sizes of that task are not searched")
     p.add_argument("--max-size", type=int, default=None, metavar="N", help="skip sizes above N (quick checks)")
     p.add_argument("--tasks", nargs="+", choices=[s.task for s in SWEEPS], default=None,
                    help="only these tasks (default both)")
+    p.add_argument("--large-seeds", type=int, default=1, metavar="N",
+                   help="seeds for the sizes above 16 drawers / 32 cups (default 1)")
+    p.add_argument("--before", action="store_true",
+                   help="also run 16 drawers and 32 cups (without rendering) on the previous planning path "
+                        "(Fast Downward's driver, every fluent, no incremental translation) and compare")
+    p.add_argument("--fixed-cost-calls", type=int, default=30, metavar="N",
+                   help="planner calls per path when measuring the fixed cost of a call (default 30)")
     p.add_argument("--no-profile", action="store_true",
                    help="skip the cProfile episode of the largest size of each task")
     args = p.parse_args(argv)
@@ -635,15 +746,25 @@ def main(argv: list[str] | None = None) -> int:
     records: list[dict] = []
     profiles: list[dict] = []
     known: dict = {}  # (task, size, seed) -> optimal length, shared by the sweeps
-    total_runs = len(plan) * args.seeds * len(modes)
+    def seeds_of(sweep: Sweep, n: int) -> int:
+        return args.seeds if n <= BASE_SIZES[sweep.task] else min(args.seeds, args.large_seeds)
+
+    total_runs = sum(seeds_of(s_, n) for s_, n in plan) * len(modes)
+    fixed_cost = measure_fixed_cost(args.fixed_cost_calls)
+    print(f"fixed cost of a planner call: {fixed_cost}", file=sys.stderr, flush=True)
+    timed_out: set[str] = set()  # tasks whose optimal search timed out at some size: larger ones are not searched
     for render in modes:
         for sweep, n in plan:
-            optimal = n <= args.optimal_up_to
-            for seed in range(args.seeds):
+            for seed in range(seeds_of(sweep, n)):
+                optimal = n <= args.optimal_up_to and sweep.task not in timed_out
                 rec = run_one(sweep, n, seed, render=render, max_steps=args.max_steps, optimal=optimal, known=known)
+                if n <= args.optimal_up_to and sweep.task in timed_out and (sweep.task, n, seed) not in known:
+                    rec["optimal_skipped"] = True
                 records.append(rec)
                 if optimal:
                     known[(sweep.task, n, seed)] = rec["optimal"]
+                    if rec["optimal"] is None and not rec["optimal_reused"]:
+                        timed_out.add(sweep.task)
                 print(f"[{len(records)}/{total_runs}] {progress_line(sweep, rec)}", file=sys.stderr, flush=True)
         if args.no_profile:
             continue
@@ -656,6 +777,23 @@ def main(argv: list[str] | None = None) -> int:
             plain = next(r for r in records if r["task"] == sweep.task and r["size"] == sizes[-1] and r["seed"] == 0
                          and r["render"] == render)
             profiles.append(profile_one(sweep, sizes[-1], plain, render=render, max_steps=args.max_steps))
+    before_records: list[dict] = []
+    if args.before:
+        from bklva.compile.incremental import set_incremental_default
+        from bklva.planners.fast_downward import FastDownwardConfig
+
+        old = FastDownwardConfig(via="sas-driver", relevant_only=False)
+        for sweep, n in plan:
+            if n != BASE_SIZES[sweep.task]:
+                continue
+            for seed in range(args.seeds):
+                set_incremental_default(False)
+                try:
+                    rec = run_one(sweep, n, seed, render=False, max_steps=args.max_steps, optimal=False, planner=old)
+                finally:
+                    set_incremental_default(True)
+                before_records.append(rec)
+                print(f"[before] {progress_line(sweep, rec)}", file=sys.stderr, flush=True)
     total = time.perf_counter() - start
     busy1, own1 = cpu_busy_seconds(), own_cpu_seconds()
     load_after = loadavg()
@@ -688,7 +826,8 @@ def main(argv: list[str] | None = None) -> int:
     notes = []
     if args.max_size is not None or args.tasks is not None:
         notes.append("**Partial sweep:** only the configurations selected by `--max-size` / `--tasks` were run.")
-    write_report(args.out, args, header, records, profiles, notes)
+    header["fixed_cost"] = fixed_cost
+    write_report(args.out, args, header, records, profiles, notes, before_records)
     if args.json is not None:
         doc = {**header, "seeds": args.seeds, "max_steps": args.max_steps, "optimal_up_to": args.optimal_up_to,
                "runs": records,
@@ -696,7 +835,7 @@ def main(argv: list[str] | None = None) -> int:
                            summarize([r for r in records
                                       if r["task"] == s.task and r["size"] == n and r["render"] == m])
                            for m in modes for s, n in plan},
-               "profiles": profiles}
+               "profiles": profiles, "before_runs": before_records}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(doc, indent=1, default=str) + "\n")
     solved = sum(r["success"] for r in records)

@@ -91,8 +91,12 @@ def test_bad_search_is_an_error_with_output():
 
 @pytest.mark.parametrize("via", VIAS)
 def test_memory_limit_is_passed(via):
+    # The task the planner solves within 64 MB cannot even start within 1 MB: the limit
+    # reaches the planner's processes on every path (running out during the search has
+    # its own status: see the next test).
+    assert FastDownward(FastDownwardConfig(memory_limit_mb=64, via=via)).plan(_chain(2)).status is PlanStatus.PLAN_FOUND
     r = FastDownward(FastDownwardConfig(memory_limit_mb=1, via=via)).plan(_chain(2))
-    assert r.status in (PlanStatus.OUT_OF_MEMORY, PlanStatus.ERROR)
+    assert r.status is PlanStatus.ERROR and r.plan is None
 
 
 def test_search_runs_out_of_memory_with_its_own_exit_code():
@@ -142,3 +146,25 @@ def test_sas_and_pddl_paths_agree_on_optimal_cost(fetch_paths, kind):
         assert r.status is PlanStatus.PLAN_FOUND, r.output[-2000:]
         costs.add(r.cost)
     assert len(costs) == 1
+
+
+def test_process_seconds_is_part_of_the_call():
+    r = FastDownward().plan(_chain(3))
+    assert r.solved and r.process_seconds is not None and 0 < r.process_seconds <= r.seconds
+
+
+def test_symk_finds_the_same_optimum_as_astar(fetch_paths):
+    task, _ = load_task(*fetch_paths)
+    g = ground(task)
+    b = Belief.initial(g)
+    ct = k_translate(g, b.known_true, b.known_false)
+    astar = FastDownward(FastDownwardConfig(alias=None, search="astar(blind())")).plan(ct)
+    for via in ("sas", "pddl"):
+        symk = FastDownward(FastDownwardConfig(planner="symk", alias=None, search="sym_bd()", via=via)).plan(ct)
+        assert symk.status is PlanStatus.PLAN_FOUND, symk.output[-1500:]
+        assert symk.cost == astar.cost
+
+
+def test_unknown_planner_is_refused():
+    with pytest.raises(PlannerError, match="unknown planner"):
+        FastDownward(FastDownwardConfig(planner="no-such-planner"))

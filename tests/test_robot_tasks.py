@@ -172,7 +172,8 @@ def test_spl_bounds():
     assert spl(False, 9, 9) == 0.0
     assert spl(True, 9, 12) == pytest.approx(0.75)
     assert spl(True, 9, 5) == 1.0  # never above one, even if a record claims fewer steps
-    assert spl(True, None, 5) == 0.0
+    assert spl(True, None, 5) is None  # a success whose optimum is unknown: n/a, not a failure's 0
+    assert spl(False, None, 5) == 0.0
 
 
 def test_episode_record_is_written_as_it_happens(tmp_path):

@@ -67,6 +67,9 @@ class PlanResult:
     seconds: float
     exit_code: int | None
     output: str = field(repr=False, default="")
+    # of ``seconds``: from starting the planner process to its end (the rest is bklva's own work:
+    # writing the task, the temporary directory, reading the plan)
+    process_seconds: float | None = None
 
     @property
     def solved(self) -> bool:
@@ -223,6 +226,7 @@ class FastDownward:
                     if self.config.alias in _driver_aliases(self.config.planner)[1]:
                         # portfolios divide a time budget among their searches; the driver needs it
                         cmd[2:2] = ["--search-time-limit", f"{max(1, math.floor(self.config.time_limit))}s"]
+            spawned = time.perf_counter()
             try:
                 proc = subprocess.Popen(
                     cmd, cwd=tmpdir, stdin=subprocess.PIPE if stdin_text is not None else subprocess.DEVNULL,
@@ -244,17 +248,20 @@ class FastDownward:
             finally:
                 if proc.poll() is None:  # an exception other than the timeout (KeyboardInterrupt)
                     _kill_group(proc)
-            seconds = time.perf_counter() - start
+            ended = time.perf_counter()
+            seconds = ended - start
             code = proc.returncode
             status = _EXIT_STATUS.get(code, PlanStatus.ERROR)
             if code is not None and code < 0:
                 out += f"\n[bklva] the planner was killed by signal {-code}"
             if status is not PlanStatus.PLAN_FOUND:
-                return PlanResult(status, None, None, seconds, code, out)
+                return PlanResult(status, None, None, seconds, code, out, ended - spawned)
             plan, cost = _read_plan(tmpdir)
+            seconds = time.perf_counter() - start
             if plan is None:
-                return PlanResult(PlanStatus.ERROR, None, None, seconds, code, out + "\n[bklva] exit 0 but no plan file")
-            return PlanResult(status, plan, cost, seconds, code, out)
+                return PlanResult(PlanStatus.ERROR, None, None, seconds, code,
+                                  out + "\n[bklva] exit 0 but no plan file", ended - spawned)
+            return PlanResult(status, plan, cost, seconds, code, out, ended - spawned)
 
 
 def _limits(memory_limit_mb: int, time_limit: float):
