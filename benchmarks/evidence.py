@@ -159,7 +159,14 @@ def write_page(out: Path, plot_path: Path, before: dict, after: dict, args, wall
          "Columns per cell: success rate / mean SPL, then *looks*: the mean number of actions per episode spent looking "
          "again at something already observed, and *lucky*: successes whose final belief held some atom of the goal with "
          "the wrong value (the goal held in the world by chance - a wrong \"full\" made the agent skip a cup that was "
-         "full anyway, say). The baseline does not record looks or luck (`-`).", ""]
+         "full anyway, say). The baseline does not record looks or luck (`-`).", "",
+         "A look again is the planner's choice: an atom below the threshold stays unknown, and the K-translation plans "
+         "a sensing action for it where the goal or a precondition needs it (the content observations, the scale, or "
+         "the domain's Observe* looks at a visual fact, which turn the body camera to the object). In the simulated "
+         "scenes each look is a fresh render and a fresh, independently noisy answer; the oracle answers a fact once "
+         "per camera view that shows it. In a RISE dataset, which holds one set of images per state, a second look "
+         "shows the same images again: a fresh answer of the perceiver (fresh noise for the oracle, a fresh sample "
+         "for a model), not a new viewpoint - so there the assumed error rate should allow for correlated answers.", ""]
     L += ["| task | wrong rate | before: success / SPL | after: success / SPL | after: looks | after: lucky |",
           "|---|---:|---:|---:|---:|---:|"]
     for t in TASKS:

@@ -190,6 +190,19 @@ def test_luck_is_told_apart_from_knowledge(tmp_path):
     assert lines[0]["confidence"] == 0.95
 
 
+class _BadProbability(OraclePerceiver):
+    def evaluate(self, observation, questions):
+        return tuple(Answer(a, True, "made up", p_true=float("nan")) for a in questions)
+
+
+def test_a_perceiver_giving_a_probability_that_is_not_one_is_a_clear_error():
+    from bklva.envs.robot import EnvConfig, RobotEnv
+
+    agent = RobotAgent(task_goal("cup-pick-place"), _BadProbability())
+    with pytest.raises(PerceptionError, match=r"probability nan .* must be a number in \[0, 1\]"):
+        agent.run(RobotEnv("cup-pick-place", config=EnvConfig(render=False)), seed=0)
+
+
 @pytest.mark.parametrize("args, msg", [
     (["--confidence", "1.5"], "--confidence"), (["--confidence", "0.5"], "--confidence"),
     (["--confidence", "nan"], "--confidence"), (["--assume-wrong", "0.5"], "--assume-wrong"),
