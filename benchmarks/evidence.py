@@ -9,6 +9,8 @@ sides' SPL use it. Misspecified rows: the true rate 0.1 with the agent told 0.05
 
     python benchmarks/evidence.py                       # 20 seeds, baseline bd7a930
     python benchmarks/evidence.py --seeds 3 --out /tmp/ev.md --plot /tmp/ev.png   # a quick look
+    python benchmarks/evidence.py --keep runs/evidence        # keep the episode rows, then
+    python benchmarks/evidence.py --from-results runs/evidence   # rewrite the page from them
 
 The baseline is checked out with ``git worktree`` into a temporary folder and imported from
 there, so the repository must have its history (a full clone).
@@ -88,6 +90,10 @@ def _run_side(name: str, src: Path, jobs: list, workers: int, tmp: Path) -> list
     return [json.loads(line) for line in results.read_text().splitlines() if line.strip()]
 
 
+def _read(path: Path) -> list:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
 def _cells(rows: list, optimum: dict) -> dict:
     out: dict = {}
     for r in rows:
@@ -111,12 +117,23 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default=str(ROOT / "docs" / "evidence.md"))
     ap.add_argument("--plot", default=str(ROOT / "docs" / "images" / "noise-evidence.png"))
+    ap.add_argument("--from-results", metavar="DIR",
+                    help="write the page from an earlier run's optimum/before/after .jsonl files in DIR (--keep)")
+    ap.add_argument("--keep", metavar="DIR", help="keep this run's .jsonl results in DIR")
     ap.add_argument("--worker", choices=("episode", "optimum"), help=argparse.SUPPRESS)
     ap.add_argument("--jobs", help=argparse.SUPPRESS)
     ap.add_argument("--results", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
         worker_main(args)
+        return
+    if args.from_results:
+        d = Path(args.from_results)
+        meta = json.loads((d / "meta.json").read_text())
+        optimum = {(t, s): o for t, s, o in _read(d / "optimum.jsonl")}
+        write_page(Path(args.out), Path(args.plot), _cells(_read(d / "before.jsonl"), optimum),
+                   _cells(_read(d / "after.jsonl"), optimum), argparse.Namespace(**{**vars(args), **meta["args"]}),
+                   meta["wall"], meta["head"], optimum)
         return
     t_start = time.perf_counter()
     seeds = range(args.seeds)
@@ -135,9 +152,19 @@ def main() -> None:
             after = _run_side("after", ROOT / "src", after_jobs, args.workers, tmp)
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base)], capture_output=True)
-    wall = time.perf_counter() - t_start
-    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "src"], capture_output=True, text=True).stdout.strip()
+        wall = time.perf_counter() - t_start
+        head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "src"], capture_output=True,
+                               text=True).stdout.strip()
+        if args.keep:
+            keep = Path(args.keep)
+            keep.mkdir(parents=True, exist_ok=True)
+            for name in ("optimum", "before", "after"):
+                (keep / f"{name}.jsonl").write_text((tmp / f"{name}.jsonl").read_text())
+            (keep / "meta.json").write_text(json.dumps({"wall": wall, "head": head + ("+uncommitted" if dirty else ""),
+                                                        "args": {"seeds": args.seeds, "baseline": args.baseline,
+                                                                 "workers": args.workers}}))
     write_page(Path(args.out), Path(args.plot), _cells(before, optimum), _cells(after, optimum), args, wall,
                head + ("+uncommitted" if dirty else ""), optimum)
 
