@@ -259,3 +259,15 @@ def test_relevant_part_has_the_same_optimum(fetch_paths, kind):
         assert r.solved
         costs.add(r.cost)
     assert len(costs) == 1
+
+
+def test_operator_lines_kept_on_actions_give_the_same_text(fetch_paths):
+    from dataclasses import replace
+
+    g, b = _fetch(fetch_paths)
+    ct = k_translate(g, b.known_true, b.known_false)
+    write_sas(ct)  # writes and keeps every operator's lines
+    sub = replace(ct, actions=tuple(a for a in ct.actions if a.origin.kind != "sense" or a.origin.value))
+    copies = replace(sub, actions=tuple(replace(a) for a in sub.actions))  # new action objects: nothing kept
+    assert write_sas(sub) == write_sas(copies)
+    assert write_sas(sub, relevant=False) == write_sas(copies, relevant=False)

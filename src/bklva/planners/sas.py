@@ -110,12 +110,40 @@ def relevant_fluents(task: ClassicalTask) -> frozenset[int]:
     return frozenset(relevant)
 
 
+_VAR_MAPS: dict[tuple[int, ...], dict[int, int]] = {}  # relevant fluents -> their numbering, a few recent ones
+
+
+def _var_map(keep: tuple[int, ...]) -> dict[int, int]:
+    """One numbering object per relevant set, so operator lines cached against it can be recognised."""
+    var = _VAR_MAPS.pop(keep, None)
+    if var is None:
+        var = {f: i for i, f in enumerate(keep)}
+    _VAR_MAPS[keep] = var
+    while len(_VAR_MAPS) > 8:
+        _VAR_MAPS.pop(next(iter(_VAR_MAPS)))
+    return var
+
+
+def _cached_operator_lines(task: ClassicalTask, a: CAction, var: dict[int, int] | None) -> list[str] | None:
+    """An operator's lines, kept on the (immutable) action for the numbering they were written with.
+
+    A task that keeps some of another task's actions (the robot agent drops the looks the
+    evidence argues against) then writes only the operators it has not written before.
+    """
+    cached = a.__dict__.get("_sas_lines")
+    if cached is not None and cached[0] is var:
+        return cached[1]
+    lines = _operator_lines(task, a, var)
+    object.__setattr__(a, "_sas_lines", (var, lines))
+    return lines
+
+
 class SasTemplate:
     """A task's SAS+ text with the initial-state section left open: ``text(init)`` fills it in."""
 
     def __init__(self, task: ClassicalTask, relevant: bool = True):
-        keep = sorted(relevant_fluents(task)) if relevant else range(len(task.fluents))
-        var = {f: i for i, f in enumerate(keep)} if relevant else None
+        keep = tuple(sorted(relevant_fluents(task))) if relevant else range(len(task.fluents))
+        var = _var_map(keep) if relevant else None
         num = (lambda f: f) if var is None else var.__getitem__
         out = ["begin_version", str(SAS_VERSION), "end_version", "begin_metric", "1", "end_metric"]
         out.append(str(len(keep)))
@@ -132,7 +160,7 @@ class SasTemplate:
         out = ["end_state", "begin_goal", str(len(goal))]
         out.extend(f"{num(f)} {int(v)}" for f, v in sorted(goal.items(), key=lambda fv: num(fv[0])))
         out.append("end_goal")
-        ops = [lines for a in task.actions if (lines := _operator_lines(task, a, var)) is not None]
+        ops = [lines for a in task.actions if (lines := _cached_operator_lines(task, a, var)) is not None]
         out.append(str(len(ops)))
         for lines in ops:
             out.extend(lines)
