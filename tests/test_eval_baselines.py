@@ -3,6 +3,8 @@ evaluation end to end, resuming after a kill, and the model baselines on scripte
 
 from __future__ import annotations
 
+import collections
+import itertools
 import json
 import os
 import signal
@@ -66,6 +68,37 @@ def test_metrics_on_hand_made_records():
 
 
 def test_random_is_uniform_over_type_valid_actions_and_fails_honestly():
+    from bklva.tasks import robot_domain
+    from bklva.tasks.predicates import LOOK_SCHEMAS
+
+    env = RobotEnv("cup-pick-place", config=EnvConfig(render=False))
+    obs = env.reset(seed=0)
+    policy = RandomPolicy()
+    policy.reset(obs, seed=0)
+    # Every type-valid grounding of every paper operator over the objects in view, built
+    # here from the domain (independently of the policy's own enumeration).
+    domain = robot_domain()
+    types = {"robot": "robot", **{n: t for n, (t, _) in obs.objects.items()}}
+    valid = set()
+    for a in domain.actions:
+        if a.name in LOOK_SCHEMAS:
+            continue  # bklva's own looks at visual facts are not the paper's operators
+        pools = [[n for n in types if domain.is_subtype(types[n], t)] for _, t in a.params]
+        valid |= {"(" + " ".join((a.name, *c)) + ")" for c in itertools.product(*pools)}
+    n = 200 * len(valid)
+    counts = collections.Counter(policy.act() for _ in range(n))
+    assert set(counts) == valid  # nothing type-invalid, nothing valid left out
+    # Uniform: Pearson's chi-square against equal counts stays below its 0.1% critical
+    # value (Wilson-Hilferty approximation); the seed makes the draw, and so the test, fixed.
+    k, expected = len(valid), n / len(valid)
+    chi2 = sum((c - expected) ** 2 / expected for c in counts.values())
+    df = k - 1
+    critical = df * (1 - 2 / (9 * df) + 3.09 * (2 / (9 * df)) ** 0.5) ** 3
+    assert chi2 < critical, (chi2, critical, k)
+    # A policy that prefers one action fails the same check (the check can fail).
+    biased = counts + collections.Counter({sorted(valid)[0]: n // k})
+    assert sum((biased[a] - expected) ** 2 / expected for a in valid) > critical
+    env.close()
     ep = run_policy(RandomPolicy(), RobotEnv("cup-pick-place", config=EnvConfig(render=False)), seed=0, max_steps=50)
     assert not ep.success and ep.steps
     assert ep.reason.startswith("illegal transition") or "step limit" in ep.reason
