@@ -192,3 +192,13 @@ def test_check_on_the_command_line(tmp_path):
                              "held, id, note, transitions, viewpoint, views, visible") for line in lines), lines
     assert any(line.endswith("$.states[0]: missing required key 'atoms'") for line in lines), lines
     assert lines[-1] == f"bklva: 2 problem(s) in {tmp_path / 'bad'}"
+
+
+def test_a_target_state_the_domain_would_not_produce_is_a_warning(tmp_path):
+    doc = block_in_box()
+    _state(doc, "looked")["atoms"].remove("(notblocked box1)")  # forgotten while copying the atoms
+    result = check_rise(write(tmp_path / "ds", doc))
+    assert result.problems == ()
+    assert any(w.endswith("$.states[0].transitions[0]: (movetohandviewobject robot block1) leads to 'looked', whose "
+                          "atoms are not what the robot domain's effects make of 'start' (the plan expects "
+                          "+(notblocked box1) there)") for w in result.warnings), result.warnings

@@ -177,6 +177,15 @@ def precondition_holds(types: dict[str, str], atoms: frozenset[Atom], call: tupl
     return ga is not None and applicable(ga, atoms)
 
 
+def expected_successor(types: dict[str, str], atoms: frozenset[Atom], call: tuple[str, tuple[str, ...]]) -> frozenset[Atom]:
+    """The atoms after ``call`` in a state with ``atoms`` under the robot domain (the same atoms for an
+    observation); ``call`` must be applicable (``precondition_holds``)."""
+    from bklva.pddl.ground import apply
+
+    ga = _ground_actions(tuple(sorted(types.items())), _rigid_atoms(atoms))[call]
+    return atoms if ga.observe is not None else apply(ga, atoms)
+
+
 @lru_cache(maxsize=None)
 def _changed_predicates() -> frozenset[str]:
     domain = robot_domain()
@@ -206,10 +215,21 @@ def check_graph(ds, reader) -> None:
         if not any(t.success for t in state.transitions) and not graph.holds(sid):
             reader.warn(where, f"state {sid!r} has no successful transition: an episode that reaches it can go no further")
         for j, t in enumerate(state.transitions):
-            if t.success and not precondition_holds(ds.types, state.atoms, (t.operator, t.args)):
+            if not t.success:
+                continue
+            if not precondition_holds(ds.types, state.atoms, (t.operator, t.args)):
                 reader.warn(f"{where}.transitions[{j}]", f"{t.action} succeeds here, but its precondition in the robot "
                                                          f"domain does not hold in state {sid!r}; the planner will not "
                                                          f"choose it")
+                continue
+            expected = expected_successor(ds.types, state.atoms, (t.operator, t.args))
+            there = ds.states[t.to].atoms
+            if expected != there:
+                diff = [f"+{a}" for a in sorted(expected - there)] + [f"-{a}" for a in sorted(there - expected)]
+                more = f" and {len(diff) - 4} more" if len(diff) > 4 else ""
+                reader.warn(f"{where}.transitions[{j}]", f"{t.action} leads to {t.to!r}, whose atoms are not what the "
+                                                         f"robot domain's effects make of {sid!r} (the plan expects "
+                                                         f"{' '.join(diff[:4])}{more} there)")
     seen = set().union(*(set(s.visible) | set(s.held) for s in ds.states.values()))
     for i, o in enumerate(ds.objects):
         if o.name not in seen:
