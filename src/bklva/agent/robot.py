@@ -75,6 +75,9 @@ class StepRecord:
     # P(true) after this step of every atom whose evidence the step changed (answers and effects).
     posteriors: tuple[tuple[str, float], ...] = ()
     look_again: bool = False  # a sensing action on an atom the agent had already observed
+    # What a model detector did this step: its points and masks, rejected points, failed calls,
+    # and each association decision (empty with the simulator's masks).
+    perception: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -136,6 +139,7 @@ class Perceived:
     contradictions: tuple[str, ...]
     visible: tuple[str, ...]
     changed: tuple[Atom, ...]
+    perception: dict = field(default_factory=dict)
 
 
 class RobotAgent:
@@ -193,16 +197,41 @@ class RobotAgent:
         return belief.knows(self._ground(belief).goal)
 
     def update(self, belief: RobotBelief, obs: Observation, step: int) -> Perceived:
-        """Fold an observation into the belief: detect, associate, ask, fuse, apply the place rules."""
-        assoc = associate(belief.objects, self.perceiver.detect(obs), step)
+        """Fold an observation into the belief: detect, associate, ask, fuse, apply the place rules.
+
+        With a detector that proposes no names (a model's), association is by position and the
+        agent names new objects itself; it then declares its names to the environment
+        (``Observation.refer``), which returns the robot's self-knowledge over them.
+        """
+        found = self.perceiver.detect(obs)
+        perception: dict = {}
+        if getattr(self.perceiver, "own_names", False):
+            from bklva.belief.association import note_perception, referents
+
+            assoc = associate(belief.objects, found, step, belief=belief, cameras=obs.cameras,
+                              named=getattr(self, "named_objects", None) or {})
+            declared = referents(assoc.objects, belief.facts, belief.known_true)
+            observed = obs.refer(declared) if obs.refer is not None else frozenset()
+            if assoc.dropped:
+                gone = set(assoc.dropped)
+                belief = replace(belief, facts=frozenset(a for a in belief.facts if not gone & set(a.args)),
+                                 log_odds={a: l for a, l in belief.log_odds.items() if not gone & set(a.args)})
+            tell = getattr(self.perceiver, "named", None)
+            if tell is not None:
+                tell({o.name: o.type for o in assoc.objects})
+            perception = note_perception(found, assoc, getattr(self.perceiver, "last_detection", {}))
+        else:
+            assoc = associate(belief.objects, found, step)
+            observed = obs.facts
         new_objects = [o for o in assoc.objects if o.name in assoc.new]
-        facts = take_self_state(belief.facts, obs.facts, assoc.alias,
+        facts = take_self_state(belief.facts, observed, assoc.alias,
                                 property_atoms(new_objects, self.domain) if new_objects else ())
         staged = replace(belief, objects=assoc.objects, facts=facts)
         questions = self._questions(list(assoc.visible), staged, obs)
         answers = self.perceiver.evaluate(obs, questions)
         updated, fused, notes = update_beliefs(belief, assoc, facts, answers, assumed_wrong=self.assumed_wrong)
-        return Perceived(updated, tuple(answers), assoc.new, fused.contradictions + notes, assoc.visible, fused.changed)
+        return Perceived(updated, tuple(answers), assoc.new, fused.contradictions + notes, assoc.visible, fused.changed,
+                         perception)
 
     def _questions(self, visible: list[str], belief: RobotBelief, obs: Observation) -> list[Atom]:
         types = belief.types
@@ -288,7 +317,7 @@ class RobotAgent:
                         "known_true": sorted(map(str, belief.known_true)), "known_false": sorted(map(str, belief.known_false)),
                         "answers": [(str(a.atom), a.value, a.explanation) for a in seen.answers if a.value is not None],
                         "posteriors": _posteriors(belief, seen.changed), "confidence": self.config.confidence,
-                        "assumed_wrong": self.assumed_wrong})
+                        "assumed_wrong": self.assumed_wrong, "perception": seen.perception})
         if recorder:
             recorder.start(initial, obs, belief)
         plan: list | None = None
@@ -378,7 +407,7 @@ class RobotAgent:
                 tuple(sorted(str(a) for a in belief.known_false - before.known_false)),
                 tuple(sorted(str(a) for a in (before.known_true | before.known_false) - (belief.known_true | belief.known_false))),
                 tuple(seen.contradictions), replan, in_force, time.perf_counter() - t0,
-                tuple(_posteriors(belief, changed)), look_again,
+                tuple(_posteriors(belief, changed)), look_again, seen.perception,
             )
             steps.append(rec)
             if recorder:

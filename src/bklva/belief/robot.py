@@ -66,6 +66,13 @@ class BeliefObject:
     description: str
     position: tuple[float, float, float] | None = None
     discovered_at: int = 0
+    # Association's bookkeeping for objects the agent found itself (``bklva.belief.association``):
+    # a rough radius, how often it was seen and missed where it should have been visible, and
+    # whether the position is predicted (where the agent put it) rather than measured.
+    extent: float | None = None
+    sightings: int = 0
+    misses: int = 0
+    predicted: bool = False
 
 
 @dataclass(frozen=True)
@@ -169,11 +176,26 @@ class Association:
     alias: Mapping[str, str]  # detection name -> belief object name
     new: tuple[str, ...]
     visible: tuple[str, ...]
+    decisions: tuple[dict, ...] = ()  # what association did with each detection and object (own names)
+    dropped: tuple[str, ...] = ()  # objects given up as false detections
 
 
 def associate(objects: Sequence[BeliefObject], detections: Iterable[Detection], step: int,
-              radius: float = ASSOCIATION_RADIUS) -> Association:
-    """Match detections to believed objects (by name, else type, description and a radius); the rest are new."""
+              radius: float = ASSOCIATION_RADIUS, *, belief: RobotBelief | None = None, cameras=(),
+              named: Mapping[str, str] | None = None) -> Association:
+    """Match detections to believed objects (by name, else type, description and a radius); the rest are new.
+
+    Detections without names (a model's) go through ``bklva.belief.association``: gated
+    3D matching, objects held or shut in a drawer not expected, misses counted, new objects
+    named by the agent; ``belief`` (after the action's effects), the step's ``cameras`` and the
+    goal's ``named`` objects (name -> type) inform it.
+    """
+    detections = list(detections)
+    if any(not d.name for d in detections) or (belief is not None and named is not None):
+        from bklva.belief.association import associate_unnamed
+
+        return associate_unnamed(objects, [d for d in detections if not d.name], step, belief=belief,
+                                 cameras=cameras, named=named or {})
     objects = list(objects)
     index = {o.name: i for i, o in enumerate(objects)}
     alias: dict[str, str] = {}

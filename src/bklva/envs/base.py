@@ -8,9 +8,9 @@ world stays inside the environment.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -63,6 +63,12 @@ class Observation:
     # The views show what visible containers hold (a fully observable scene): contents can be
     # asked about without an observation action. Says nothing of what they hold.
     shows_contents: bool = False
+    # For an agent that names objects itself (a pointing detector, not the simulator's masks):
+    # ``refer({name: Referent(type, position, held)})`` tells the environment which object each
+    # of the agent's names refers to, by the position the agent holds for it, and returns the
+    # robot's self-knowledge over those names. The next action's names are resolved the same
+    # way (``bklva.envs.names``). None where the environment has only its own names.
+    refer: Callable[[Mapping[str, Any]], frozenset[Atom]] | None = None
 
     def visible_objects(self, min_pixels: int = 20) -> frozenset[str]:
         out: set[str] = set()

@@ -10,10 +10,12 @@ what the views show.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from dataclasses import dataclass
 
 from bklva.envs.base import Observation, StepInfo
+from bklva.envs.names import NamedTruth, NameBinding, Place, Referent
 from bklva.envs.scene import Viewpoint
 from bklva.errors import BklvaError
 from bklva.pddl.ground import GroundAction, GroundTask, applicable, apply, ground, holds
@@ -69,6 +71,7 @@ class RobotEnv:
         self.config = config or EnvConfig()
         self._renderer = None
         self.world: World | None = None
+        self._names = NameBinding(robot_domain().is_subtype)
 
     # -- interface -------------------------------------------------------------------
 
@@ -80,17 +83,23 @@ class RobotEnv:
         self._seen: set[str] = set()
         self._sensable = frozenset(a.observe for a in self._g.actions
                                    if a.observe is not None and PREDICATES[a.observe.pred].kind == "sensed")
+        self._names.clear()
         return self._observe(None)
 
     def step(self, action: str) -> tuple[Observation, StepInfo]:
         if self.world is None:
             raise BklvaError("step() before reset()")
+        # The agent's own names become the world's bodies, by the positions it declared.
+        named, back, why = self._names.action(action)
+        if named is None:
+            return self._observe(None), StepInfo(False, why)
+        action = named
         look = _look(action, self.world.types)
         if look is not None:
             # A look at a visual fact changes nothing in the world: the body camera turns to
             # the object and the views are rendered (and asked) afresh.
             self._view = Viewpoint("body", look.args[0])
-            return self._observe(look), StepInfo(True)
+            return self._observe(look, back), StepInfo(True)
         ga = self._g.by_name.get(action)
         if ga is None:
             # Grounding drops actions whose precondition can never hold in this world
@@ -102,7 +111,7 @@ class RobotEnv:
         if ga.observe is None:
             self._state = apply(ga, self._state)
         self._view = next_view(ga, self._view)
-        return self._observe(ga.observe), StepInfo(True)
+        return self._observe(ga.observe, back), StepInfo(True)
 
     def close(self) -> None:
         if self._renderer is not None:
@@ -131,7 +140,43 @@ class RobotEnv:
             return f"{action}: wrong arguments for {schema.name}"
         return f"{action}: its precondition can never hold in this world"
 
-    def _observe(self, sensed: Atom | None) -> Observation:
+    def places(self) -> tuple[dict[str, Place], str | None]:
+        """Every body's box in the world frame now, and the body in the gripper (for name resolution)."""
+        scene = scene_state(self.world, self._state, self._view)
+        out = {}
+        for b in scene.bodies:
+            x, y, z = b.position
+            sx, sy, sz = b.size
+            if b.kind == "drawer" and b.open:
+                y -= sy  # pulled out towards the robot
+            out[b.name] = Place(b.name, self.world.types[b.name], (x, y, z + sz / 2), (sx / 2, sy / 2, sz / 2))
+        return out, scene.held
+
+    def refer(self, referents) -> frozenset[Atom]:
+        """Bind the agent's names to bodies by the positions it holds (``Observation.refer``)."""
+        places, held = self.places()
+        supports = {a.args[0]: a.args[1] for a in self._state if a.pred in ("on", "inside")}
+        self._names.declare({n: r if isinstance(r, Referent) else Referent(*r) for n, r in referents.items()},
+                            places, self.world.types, held, supports)
+        mine = frozenset(a for a in self._state if PREDICATES.get(a.pred) and PREDICATES[a.pred].kind == "robot")
+        return self._names.facts(mine)
+
+    def resolve_name(self, name: str) -> str | None:
+        """The body an agent name refers to now (evaluation only), None for a phantom."""
+        return self._names.to_world(name)
+
+    def _observe(self, sensed: Atom | None, back: dict[str, str] | None = None) -> Observation:
+        obs = self._observe_world(sensed)
+        names = self._names
+        if not names.active:
+            # Read through the binding when the oracle reads it: the agent declares its names
+            # (``refer``) after this observation is made and before its questions are answered.
+            return dataclasses.replace(obs, ground_truth=NamedTruth(obs.ground_truth, names), refer=self.refer)
+        agent_sensed = None if sensed is None else Atom(sensed.pred, tuple((back or {}).get(a, a) for a in sensed.args))
+        return dataclasses.replace(obs, ground_truth=NamedTruth(obs.ground_truth, names), facts=names.facts(obs.facts),
+                                   sensed=agent_sensed, refer=self.refer)
+
+    def _observe_world(self, sensed: Atom | None) -> Observation:
         world = self.world
         scene = scene_state(world, self._state, self._view)
         cameras: tuple = ()

@@ -64,6 +64,7 @@ def run_task(
     overwrite: bool = False,
     confidence: float = DEFAULT_CONFIDENCE,
     assume_wrong: float | None = None,
+    pointing_server=None,
 ) -> EpisodeResult:
     """Run the bklva agent on ``task``; ``out_dir`` records the episode as it runs.
 
@@ -72,6 +73,8 @@ def run_task(
     sizes and objects are the dataset's (``task`` may be left empty; naming another task
     is an error), and the optimum is a shortest path in the dataset's own graph.
     ``out_dir`` must be empty or new; ``overwrite=True`` replaces an earlier episode there.
+    ``pointing_server`` (a ``ScriptedPointingServer``) is shown every frame the environment
+    renders, so that a perceiver pointing through it finds the objects in them.
     """
     env = None
     given_goal = goal
@@ -108,8 +111,18 @@ def run_task(
         }, images=render, overwrite=overwrite)
     if env is None:
         env = RobotEnv(task, params, EnvConfig(render=render))
+    if pointing_server is not None:
+        from bklva.models.pointing_server import FeedingEnv
+
+        env = FeedingEnv(env, pointing_server)
     agent = RobotAgent(goal, perceiver, FastDownward(planner),
                        RobotAgentConfig(max_steps=max_steps, confidence=confidence, assume_wrong=assume_wrong))
+    if getattr(perceiver, "own_names", False):
+        # The objects the goal names (box1, bin1) are the user's words, not the simulator's masks:
+        # the agent gives these names to the first objects of their types it finds.
+        from bklva.belief.association import goal_constants
+
+        agent.named_objects = goal_constants(goal, dict(ds.types) if ds is not None else dict(spec.named))
     wrong: tuple[str, ...] | None = None
     try:
         episode = agent.run(env, seed=seed, recorder=Tee(writer, observer))
@@ -168,9 +181,19 @@ def _wrong_beliefs(agent: RobotAgent, episode: RobotEpisode, env) -> tuple[str, 
         return None
     if belief is None:
         return None
+    # The agent's names (its own, with a model detector) become the world's through the
+    # environment's resolution by position; a phantom's atoms are false in the world.
+    resolve = getattr(env, "resolve_name", None)
     out = []
     for atom in sorted(agent.goal_atoms(belief)):
         value = belief.value(atom)
-        if value is not None and value != (atom in world):
-            out.append(f"{atom}: believed {str(value).lower()}, {str(atom in world).lower()} in the world")
+        if value is None:
+            continue
+        seen = atom
+        if resolve is not None:
+            args = tuple(resolve(a) for a in atom.args)
+            seen = None if None in args else type(atom)(atom.pred, args)
+        true = seen is not None and seen in world
+        if value != true:
+            out.append(f"{atom}: believed {str(value).lower()}, {str(true).lower()} in the world")
     return tuple(out)

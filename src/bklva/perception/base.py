@@ -11,13 +11,33 @@ from bklva.pddl.model import Atom
 
 
 @dataclass(frozen=True)
+class Sighting:
+    """Where a detector saw an object in one image: the point it was given (pixels, column and row),
+    the mask it grew there (its bounding box and a run-length code of the box, ``bklva.perception.masks``)."""
+
+    camera: str
+    u: float
+    v: float
+    label: str
+    box: tuple[int, int, int, int] = (0, 0, 0, 0)  # column, row, width, height
+    rle: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True)
 class Detection:
-    """An object the perceiver found: a proposed name, its type, a description and a world position."""
+    """An object the perceiver found: a proposed name, its type, a description and a world position.
+
+    ``name`` is empty when the detector proposes none (a model finds objects, it does not know
+    the world's names): the agent names the object itself. ``extent`` is a rough radius in
+    metres; ``sightings`` say where in the images the object was pointed at and segmented.
+    """
 
     name: str
     type: str
     description: str
     position: tuple[float, float, float] | None = None
+    extent: float | None = None
+    sightings: tuple[Sighting, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -40,7 +60,10 @@ class Perceiver(Protocol):
     """What the agent asks of every observation.
 
     A perceiver may also offer ``default_assumed_wrong`` (the error rate the agent should
-    assume for its answers when the user does not say); the agent assumes 0.1 otherwise.
+    assume for its answers when the user does not say); the agent assumes 0.1 otherwise;
+    ``own_names`` (true: its detections carry no names, so the agent names what it finds and
+    declares the names to the environment, see ``Observation.refer``); and ``last_detection``
+    (a dict the step record shows: points, masks, failed calls).
     """
 
     def detect(self, observation: Observation) -> tuple[Detection, ...]:
@@ -49,3 +72,16 @@ class Perceiver(Protocol):
     def evaluate(self, observation: Observation, questions: Sequence[Atom]) -> tuple[Answer, ...]:
         """At least one answer per question, in question order; several answers to one question
         (one per view that shows it, say) are independent looks, and the belief adds them up."""
+
+
+class Detector(Protocol):
+    """Finds the objects in an observation's images: the first half of a perceiver.
+
+    ``own_names``: its detections carry no names (the agent chooses them, and the environment
+    resolves them by position); false only for the simulator's masks. ``last`` describes the
+    latest call for the episode record: points, masks, and why calls or points gave nothing.
+    """
+
+    own_names: bool
+
+    def detect(self, observation: Observation) -> tuple[Detection, ...]: ...

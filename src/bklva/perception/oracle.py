@@ -1,7 +1,10 @@
 """The oracle perceiver: what the rendered views truly show, optionally made unreliable.
 
 Detections are the objects visible in the segmentation masks, located by
-back-projecting their masks' depth. Answers are the true values the
+back-projecting their masks' depth (``MaskDetector``: the simulator's masks and names,
+for the oracle perceiver and for an explicit ``--detector oracle`` ablation only). With
+another detector (``PointingDetector``) the oracle answers about the objects the agent
+found and named itself: the environment reads its truth through the agent's names. Answers are the true values the
 environment attaches to what the views show, and unknown for everything else.
 A seeded noise model turns it into a stand-in for an imperfect VLM: each answer
 is withheld with probability ``abstain`` and otherwise flipped with probability
@@ -35,16 +38,14 @@ class NoiseModel:
                 raise ValueError(f"noise {name} must be a probability in [0, 1], got {p}")
 
 
-class OraclePerceiver:
-    def __init__(self, noise: NoiseModel | None = None, min_pixels: int = 12):
-        self.noise = noise or NoiseModel()
-        self.min_pixels = min_pixels
-        self._rng = np.random.default_rng(self.noise.seed)
+class MaskDetector:
+    """The simulator's segmentation masks as a detector: every object in view, by the world's own name."""
 
-    @property
-    def default_assumed_wrong(self) -> float:
-        """The error rate the agent assumes by default: the oracle's true one (its noise is known)."""
-        return self.noise.wrong
+    own_names = False
+
+    def __init__(self, min_pixels: int = 12):
+        self.min_pixels = min_pixels
+        self.last: dict = {}
 
     def detect(self, observation: Observation) -> tuple[Detection, ...]:
         out = []
@@ -66,6 +67,37 @@ class OraclePerceiver:
         p = mask_position(best[1], best[2])
         return None if p is None else tuple(round(float(x), 3) for x in p)
 
+
+class OraclePerceiver:
+    """True (optionally noisy) answers; detections from ``detector`` (default: the simulator's masks)."""
+
+    def __init__(self, noise: NoiseModel | None = None, min_pixels: int = 12, detector=None):
+        self.noise = noise or NoiseModel()
+        self.min_pixels = min_pixels
+        self._rng = np.random.default_rng(self.noise.seed)
+        self.detector = detector or MaskDetector(min_pixels)
+
+    @property
+    def own_names(self) -> bool:
+        return bool(getattr(self.detector, "own_names", False))
+
+    @property
+    def last_detection(self) -> dict:
+        return getattr(self.detector, "last", {})
+
+    @property
+    def accounting(self):
+        """The pointing model's call counts, where detections come from a model (None otherwise)."""
+        return getattr(self.detector, "accounting", None)
+
+    @property
+    def default_assumed_wrong(self) -> float:
+        """The error rate the agent assumes by default: the oracle's true one (its noise is known)."""
+        return self.noise.wrong
+
+    def detect(self, observation: Observation) -> tuple[Detection, ...]:
+        return self.detector.detect(observation)
+
     def evaluate(self, observation: Observation, questions: Sequence[Atom]) -> tuple[Answer, ...]:
         """One answer per question and per view that shows it.
 
@@ -76,7 +108,8 @@ class OraclePerceiver:
         "cannot tell".
         """
         out = []
-        shown = [cam.visible_objects(self.min_pixels) for cam in observation.cameras]
+        # The agent's own names are not the masks' labels: one look each, then.
+        shown = [] if self.own_names else [cam.visible_objects(self.min_pixels) for cam in observation.cameras]
         for atom in questions:
             truth = observation.ground_truth.get(atom)
             if truth is None:

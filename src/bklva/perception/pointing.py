@@ -1,4 +1,4 @@
-"""Object pointing in Molmo's format, masks, and localisation in the world frame.
+"""Object pointing in Molmo's format, masks, and localisation in the world frame: a detector.
 
 Molmo answers "point to ..." with ``<point x="61.5" y="40.2" alt="cup">cup</point>`` or
 ``<points x1=".." y1=".." x2=".." y2=".." alt="cups">cups</points>``, coordinates in
@@ -6,9 +6,18 @@ percent of the image width and height. ``parse_points`` reads both. A pointer as
 OpenAI-compatible endpoint that serves Molmo (vLLM does) or, with the ``molmo`` extra,
 runs it in-process through Hugging Face ``transformers``. A mask comes from SAM (the
 ``sam`` extra) or, without it, from a stated fallback: the pixels around the point whose
-depth lies within 3 cm of the point's. Depth back-projection through the camera's
-intrinsics and pose puts the object in the global frame, for the agent's data
-association.
+depth lies within 3 cm of the point's (a window about 12 cm across at the point's depth).
+Depth back-projection through the camera's intrinsics and pose puts the object in the
+global frame, for the agent's data association; points on the same object (two cameras,
+two points) are merged. ``PointingDetector`` is the detector interface's model
+implementation: it proposes no names (the agent names what it finds), and it reads only
+each view's image, depth, intrinsics and pose - never the simulator's segmentation.
+
+Nothing a model says raises: an unreadable or out-of-image point, a point on empty
+depth, a point on something larger than the type it was asked for can be, and an
+endpoint that fails or times out give no detection and a reason in ``last`` (the step
+record shows it). Only when every request of one call fails is that a ``ModelError``:
+the agent then ends the episode stuck, with the model error as its reason.
 """
 
 from __future__ import annotations
@@ -21,8 +30,9 @@ import numpy as np
 from bklva.envs.base import CameraFrame, Observation
 from bklva.errors import BklvaError, ModelError
 from bklva.models.types import ChatModel
-from bklva.perception.base import Detection
+from bklva.perception.base import Detection, Sighting
 from bklva.perception.geometry import mask_position
+from bklva.perception.masks import encode_mask
 
 _ATTR = re.compile(r'(\w+)\s*=\s*"([^"]*)"')
 _TAG = re.compile(r"<(points?)\b([^>]*)>(.*?)</\1>", re.S | re.I)
@@ -35,9 +45,16 @@ class Point:
     v: float  # pixel row
 
 
-def parse_points(text: str, width: int, height: int) -> list[Point]:
-    """Every point in a Molmo reply, in pixels; malformed tags are skipped, never raised on."""
+def parse_points(text: str, width: int, height: int, problems: list[str] | None = None) -> list[Point]:
+    """Every point in a Molmo reply, in pixels; malformed tags are skipped, never raised on.
+
+    ``problems`` (if given) collects why a tag or a coordinate pair was skipped.
+    """
     out = []
+    problems = [] if problems is None else problems
+    if not isinstance(text, str):
+        problems.append("the reply is not text")
+        return out
     for tag, attrs, inner in _TAG.findall(text or ""):
         a = {k.lower(): v for k, v in _ATTR.findall(attrs)}
         label = (inner.strip() or a.get("alt", "")).strip()
@@ -49,27 +66,81 @@ def parse_points(text: str, width: int, height: int) -> list[Point]:
             while f"x{k}" in a and f"y{k}" in a:
                 pairs.append((a[f"x{k}"], a[f"y{k}"]))
                 k += 1
+        if not pairs:
+            problems.append(f"a <{tag}> tag without coordinates")
         for x, y in pairs:
             try:
                 px, py = float(x), float(y)
             except (TypeError, ValueError):
+                problems.append(f"unreadable coordinates x={x!r} y={y!r}")
                 continue
-            if 0.0 <= px <= 100.0 and 0.0 <= py <= 100.0:
+            if not (np.isfinite(px) and np.isfinite(py)):
+                problems.append(f"coordinates not finite: x={x!r} y={y!r}")
+            elif 0.0 <= px <= 100.0 and 0.0 <= py <= 100.0:
                 out.append(Point(label, px / 100.0 * (width - 1), py / 100.0 * (height - 1)))
+            else:
+                problems.append(f"a point outside the image: x={px:g}% y={py:g}%")
     return out
 
 
-def depth_window_mask(frame: CameraFrame, u: float, v: float, radius: int = 12, tolerance: float = 0.03) -> np.ndarray:
-    """Fallback mask without SAM: pixels near the point at about the point's depth."""
+# What the pointer asks for, per type of the robot domain (a phrase a pointing model knows).
+POINTING_LABELS = {
+    "cup": "cup", "block": "block", "sealedbox": "sealed box", "drawer": "drawer",
+    "receptacle": "box or bin", "surface": "table or cabinet", "scale": "scale",
+}
+# The largest a body of a small type can be across (metres): a point whose mask is wider lies on
+# something else (the table behind a cup, the floor); larger types have no such bound.
+MAX_SPAN = {"cup": 0.16, "block": 0.14, "sealedbox": 0.2}
+WINDOW_METRES = 0.12  # half-width of the depth-window mask at the point's depth
+# Points of one type this close (metres) are one object: about half the smallest extent of a
+# body of that type, so that two points on one table merge but two stacked drawers do not.
+MERGE_RADIUS = {"cup": 0.06, "block": 0.05, "sealedbox": 0.07, "drawer": 0.3, "scale": 0.2,
+                "receptacle": 0.3, "surface": 0.6}
+# Drawers are wide and stacked: height counts this many times over in their distances.
+VERTICAL_WEIGHT = {"drawer": 3.0}
+
+
+def type_distance(a, b, typ: str) -> float:
+    """Distance between two points as it matters for objects of ``typ`` (height weighted for drawers)."""
+    w = VERTICAL_WEIGHT.get(typ, 1.0)
+    return float(np.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (w * (a[2] - b[2])) ** 2))
+EMPTY_DEPTH = (0.02, 19.0)  # depth outside this (metres) is no surface: nothing was hit there
+
+
+def pointing_prompt(label: str) -> str:
+    return f"Point to every {label} in the image."
+
+
+def depth_window_mask(frame: CameraFrame, u: float, v: float, radius: int | None = 12,
+                      tolerance: float = 0.03) -> np.ndarray:
+    """Fallback mask without SAM: pixels near the point at about the point's depth.
+
+    ``radius`` in pixels; ``None`` makes the window ``WINDOW_METRES`` wide on each side at the
+    point's depth (so that a point on a flat surface grows a mask wider than a small object).
+    """
     h, w = frame.depth.shape
     r0, c0 = int(round(v)), int(round(u))
     mask = np.zeros((h, w), dtype=bool)
     if not (0 <= r0 < h and 0 <= c0 < w):
         return mask
-    d0 = frame.depth[r0, c0]
+    d0 = float(frame.depth[r0, c0])
+    if radius is None:
+        f = float(frame.intrinsics[0, 0]) or 1.0
+        radius = int(np.clip(WINDOW_METRES * f / max(d0, 1e-3), 4, 80))
     rs, cs = slice(max(0, r0 - radius), min(h, r0 + radius + 1)), slice(max(0, c0 - radius), min(w, c0 + radius + 1))
     mask[rs, cs] = np.abs(frame.depth[rs, cs] - d0) <= tolerance
     return mask
+
+
+def mask_points(frame: CameraFrame, mask: np.ndarray) -> np.ndarray:
+    """The world points (3 x N) of a mask's pixels that hit a surface."""
+    rows, cols = np.nonzero(mask)
+    z = frame.depth[rows, cols].astype(float)
+    ok = (z > EMPTY_DEPTH[0]) & (z < EMPTY_DEPTH[1])
+    rows, cols, z = rows[ok], cols[ok], z[ok]
+    k = frame.intrinsics
+    pts = np.stack([(cols - k[0, 2]) * z / k[0, 0], (rows - k[1, 2]) * z / k[1, 1], z, np.ones_like(z)])
+    return (frame.pose @ pts)[:3]
 
 
 class SamMasker:
@@ -96,19 +167,36 @@ class SamMasker:
         return masks[0][0, best].numpy().astype(bool)
 
 
-class MolmoPointer:
-    """Detections by pointing: one question per object kind and camera, to a Molmo endpoint."""
+class PointingDetector:
+    """Detections by pointing: one question per object kind and camera, to a Molmo-format endpoint.
 
-    def __init__(self, model: ChatModel, kinds: dict[str, str], *, masker=None, camera: str | None = None):
+    ``model``: any ``ChatModel`` (``OpenAIChat`` against an OpenAI-compatible server that
+    serves Molmo, or ``TransformersMolmo`` in-process). ``kinds``: object type -> what to
+    point at (default ``POINTING_LABELS``). ``masker``: ``SamMasker`` or the depth window.
+    """
+
+    own_names = True
+
+    def __init__(self, model: ChatModel, kinds: dict[str, str] | None = None, *, masker=None,
+                 camera: str | None = None, max_tokens: int = 256):
         self.model = model
-        self.kinds = kinds  # object type -> what to point at, e.g. {"cup": "cup"}
-        self.masker = masker or depth_window_mask
+        self.kinds = dict(kinds or POINTING_LABELS)
+        self.masker = masker
         self.camera = camera  # only this camera; None: every camera
+        self.max_tokens = max_tokens
+        self.last: dict = {}
+        self.failed_calls = 0
+
+    @property
+    def accounting(self):
+        return getattr(self.model, "accounting", None)
 
     def detect(self, observation: Observation) -> tuple[Detection, ...]:
         from bklva.perception.vlm import image_data_url
 
-        out: list[Detection] = []
+        found: list[Detection] = []
+        record: dict = {"points": [], "rejected": [], "errors": [], "calls": 0}
+        failures = 0
         for frame in observation.cameras:
             if self.camera is not None and frame.name != self.camera:
                 continue
@@ -116,17 +204,80 @@ class MolmoPointer:
             h, w = frame.depth.shape
             for typ, label in sorted(self.kinds.items()):
                 messages = [{"role": "user", "content": [
-                    {"type": "text", "text": f"Point to every {label} in the image."},
+                    {"type": "text", "text": pointing_prompt(label)},
                     {"type": "image_url", "image_url": {"url": url}}]}]
+                record["calls"] += 1
                 try:
-                    reply = self.model.chat(messages, temperature=0.0, max_tokens=256).text
-                except ModelError:
+                    reply = self.model.chat(messages, temperature=0.0, max_tokens=self.max_tokens).text
+                except ModelError as exc:
+                    failures += 1
+                    record["errors"].append({"camera": frame.name, "type": typ, "error": exc.message})
                     continue
-                for k, p in enumerate(parse_points(reply, w, h), 1):
-                    pos = mask_position(frame, self.masker(frame, p.u, p.v))
-                    out.append(Detection(f"{typ}@{frame.name}{k}", typ, label,
-                                         None if pos is None else tuple(round(float(x), 3) for x in pos)))
-        return tuple(out)
+                problems: list[str] = []
+                points = parse_points(reply, w, h, problems)
+                for why in problems:
+                    record["rejected"].append({"camera": frame.name, "type": typ, "reason": why})
+                for p in points:
+                    d = self._locate(frame, typ, label, p, record)
+                    if d is not None:
+                        found.append(d)
+        self.last = record
+        if record["calls"] and failures == record["calls"]:
+            self.failed_calls += 1
+            raise ModelError(f"the pointing model answered none of {failures} requests: {record['errors'][-1]['error']}")
+        return merge_detections(found)
+
+    def _locate(self, frame: CameraFrame, typ: str, label: str, p: Point, record: dict) -> Detection | None:
+        where = {"camera": frame.name, "type": typ, "u": round(p.u, 1), "v": round(p.v, 1)}
+        d0 = float(frame.depth[int(round(p.v)), int(round(p.u))])
+        if not (EMPTY_DEPTH[0] < d0 < EMPTY_DEPTH[1]) or not np.isfinite(d0):
+            record["rejected"].append({**where, "reason": f"a point on empty depth ({d0:.2f} m)"})
+            return None
+        if self.masker is not None:
+            mask = self.masker(frame, p.u, p.v)
+        else:
+            # Small things are told from what they stand on by a tighter depth tolerance.
+            mask = depth_window_mask(frame, p.u, p.v, radius=None, tolerance=0.012 if typ in MAX_SPAN else 0.03)
+        pts = mask_points(frame, mask)
+        if pts.shape[1] == 0:
+            record["rejected"].append({**where, "reason": "an empty mask"})
+            return None
+        lo, hi = np.percentile(pts, 10, axis=1), np.percentile(pts, 90, axis=1)
+        span = float(np.max(hi - lo))
+        limit = MAX_SPAN.get(typ)
+        if limit is not None and span > limit:
+            record["rejected"].append({**where, "reason": f"the mask spans {span:.2f} m, more than a {label} can"})
+            return None
+        pos = mask_position(frame, mask)
+        if pos is None or not np.all(np.isfinite(pos)):
+            record["rejected"].append({**where, "reason": "no position from the mask"})
+            return None
+        box, rle = encode_mask(mask)
+        record["points"].append({**where, "label": label, "box": list(box)})
+        sight = Sighting(frame.name, round(p.u, 1), round(p.v, 1), label, box, rle)
+        return Detection("", typ, label, tuple(round(float(x), 3) for x in pos), round(span / 2, 3), (sight,))
+
+
+MolmoPointer = PointingDetector  # the name this class had before it became a detector
+
+
+def merge_detections(found: list[Detection]) -> tuple[Detection, ...]:
+    """Points on the same object (two cameras, two points) as one detection: same type, within the merge radius."""
+    groups: list[list[Detection]] = []
+    for d in found:
+        r = MERGE_RADIUS.get(d.type, 0.06)
+        for g in groups:
+            if g[0].type == d.type and any(type_distance(x.position, d.position, d.type) <= r for x in g):
+                g.append(d)
+                break
+        else:
+            groups.append([d])
+    out = []
+    for g in groups:
+        pos = tuple(round(float(x), 3) for x in np.median(np.array([d.position for d in g]), axis=0))
+        ext = max(d.extent or 0.0 for d in g)
+        out.append(Detection("", g[0].type, g[0].description, pos, ext, tuple(s for d in g for s in d.sightings)))
+    return tuple(out)
 
 
 class TransformersMolmo:

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 
 from bklva.envs.base import CameraFrame, Observation, StepInfo
+from bklva.envs.names import NamedTruth, NameBinding, Place, Referent
 from bklva.envs.rise.dataset import INDEX, RiseDataset, RiseState, RiseView, load_rise, parse_atom
 from bklva.envs.robot import _look, build_observation
 from bklva.tasks.predicates import LOOK_SCHEMAS
@@ -35,6 +37,10 @@ class RiseEnv:
         self._shown = _sensable(self._types) if ds.fully_observable else frozenset()
         self._state: str | None = None
         self._seen: set[str] = set()
+        # The agent's own names, resolved by position against where the views show each object
+        # (segmentation and depth back-projected); an object out of view keeps its last place.
+        self._names = NameBinding(robot_domain().is_subtype)
+        self._places: dict[str, Place] = {}
 
     # -- interface -------------------------------------------------------------------
 
@@ -42,12 +48,18 @@ class RiseEnv:
         """Back to the initial state; ``seed`` is accepted for the interface (a dataset is one world)."""
         self._state = self.dataset.initial
         self._seen = set()
+        self._names.clear()
+        self._places = {}
         return self._observe(None)
 
     def step(self, action: str) -> tuple[Observation, StepInfo]:
         if self._state is None:
             raise BklvaError("step() before reset()")
         here = self._state
+        named, back, why = self._names.action(action)
+        if named is None:
+            return self._observe(None), StepInfo(False, why)
+        action = named
         try:
             call = parse_atom(action)
         except BklvaError as e:
@@ -59,7 +71,7 @@ class RiseEnv:
                 # A dataset holds one set of images per state, so a second look is a fresh answer
                 # of the perceiver about the same images (fresh noise for the oracle, a fresh
                 # sample for a model), not a new viewpoint.
-                return self._observe(look), StepInfo(True)
+                return self._observe(look, back), StepInfo(True)
         t = self._edges[here].get((call.pred, call.args))
         if t is None:
             return self._observe(None), StepInfo(False, f"the dataset has no transition for {action} from state {here!r}")
@@ -67,7 +79,7 @@ class RiseEnv:
         if not t.success:
             why = t.reason or "the dataset marks it as failing"
             return self._observe(None), StepInfo(False, f"{action}: {why} (state {here!r})")
-        return self._observe(observed_atom(call)), StepInfo(True)
+        return self._observe(observed_atom(call), back), StepInfo(True)
 
     def close(self) -> None:
         self._frames.clear()
@@ -96,12 +108,59 @@ class RiseEnv:
 
     # -- internals ---------------------------------------------------------------------
 
-    def _observe(self, sensed: Atom | None) -> Observation:
+    def refer(self, referents) -> frozenset[Atom]:
+        """Bind the agent's names to the dataset's objects by the positions it holds (``Observation.refer``)."""
+        state = self.dataset.states[self._state]
+        held = state.held[0] if state.held else None
+        supports = {a.args[0]: a.args[1] for a in state.atoms if a.pred in ("on", "inside")}
+        self._names.declare({n: r if isinstance(r, Referent) else Referent(*r) for n, r in referents.items()},
+                            self._places, self._types, held, supports)
+        from bklva.tasks.predicates import PREDICATES
+
+        mine = frozenset(a for a in state.atoms if PREDICATES.get(a.pred) and PREDICATES[a.pred].kind == "robot")
+        return self._names.facts(mine)
+
+    def resolve_name(self, name: str) -> str | None:
+        """The dataset object an agent name refers to now (evaluation only), None for a phantom."""
+        return self._names.to_world(name)
+
+    def _locate(self, frames) -> None:
+        """Where each object the views segment stands: its mask's points in the world frame."""
+        import numpy as np
+
+        for cam in frames:
+            if len(cam.labels) < 2 or not np.any(cam.depth > 0):
+                continue
+            k = cam.intrinsics
+            for i, name in enumerate(cam.labels):
+                if not name or name not in self._types:
+                    continue
+                rows, cols = np.nonzero((cam.segmentation == i) & (cam.depth > 0))
+                if rows.size < 12:
+                    continue
+                z = cam.depth[rows, cols]
+                pts = np.stack([(cols - k[0, 2]) * z / k[0, 0], (rows - k[1, 2]) * z / k[1, 1], z, np.ones_like(z)])
+                world = (cam.pose @ pts)[:3]
+                lo, hi = np.percentile(world, 5, axis=1), np.percentile(world, 95, axis=1)
+                self._places[name] = Place(name, self._types[name], tuple(float(v) for v in (lo + hi) / 2),
+                                           tuple(float(v) for v in (hi - lo) / 2))
+
+    def _observe(self, sensed: Atom | None, back: dict[str, str] | None = None) -> Observation:
         state = self.dataset.states[self._state]
         visible = set(state.visible) | set(state.held)  # what the gripper holds is in view
         self._seen |= visible
-        return build_observation(self._types, self._descriptions, state.atoms, visible, self._seen,
-                                 self._cameras(state), sensed, self._shown)
+        frames = self._cameras(state)
+        self._locate(frames)
+        obs = build_observation(self._types, self._descriptions, state.atoms, visible, self._seen,
+                                frames, sensed, self._shown)
+        names = self._names
+        if not names.active:
+            # Read through the binding when the oracle reads it: the agent declares its names
+            # (``refer``) after this observation is made and before its questions are answered.
+            return dataclasses.replace(obs, ground_truth=NamedTruth(obs.ground_truth, names), refer=self.refer)
+        agent_sensed = None if sensed is None else Atom(sensed.pred, tuple((back or {}).get(a, a) for a in sensed.args))
+        return dataclasses.replace(obs, ground_truth=NamedTruth(obs.ground_truth, names), facts=names.facts(obs.facts),
+                                   sensed=agent_sensed, refer=self.refer)
 
     def _cameras(self, state: RiseState) -> tuple[CameraFrame, ...]:
         if state.id not in self._frames:

@@ -1,0 +1,274 @@
+"""Data association for detections a model made: which believed object each one is, or a new one.
+
+A model detector proposes no names. Each detection (type, description, 3D position,
+rough extent) is matched to the belief's objects in one pass:
+
+* **gating** - only objects of the same type (and, where both have one, the same
+  description), within ``GATE`` metres (a wider gate for immovables, whose detected point
+  may lie anywhere on a large face; wider again by the support's extent for an object whose
+  position is *predicted*: where the agent put it, not yet seen there);
+* **one to one, nearest first** - the closest gated pairs are taken first, and each object
+  and each detection is used once;
+* **not expected, not duplicated** - an object in the gripper is not matched by position; a
+  detection close to the hand camera of the held object's type is the held object. An
+  object believed inside a drawer that is not open is not expected to be seen;
+* **new objects** get the agent's own names: the goal's name for an object it names
+  (``box1`` for the goal's box, when the first receptacle is found), else the type and the
+  next free number (``cup1``, ``cup2``, ...);
+* **misses are evidence** - a positioned object not re-seen while some camera should see it
+  (it projects into the image, in front of what the depth shows there) counts a miss. An
+  object seen once and missed ``MISS_LIMIT`` times is dropped as a false detection (unless
+  the goal names it); a movable missed more often than that loses its position (the next
+  unmatched detection of its type re-acquires it rather than making a duplicate).
+
+Every decision is recorded (``Association.decisions``) for the episode record.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
+from types import MappingProxyType
+
+import numpy as np
+
+from bklva.perception.base import Detection
+from bklva.perception.pointing import type_distance
+from bklva.tasks.world import ROBOT
+
+# Metres: a movable is where it was seen, or close (others on its support shift a little when one
+# is taken away); a large body's detected point may lie anywhere on a face; a drawer moves out by
+# its depth when opened.
+GATE = {"movable": 0.2, "drawer": 0.55, "scale": 0.35, "receptacle": 0.6, "surface": 0.8}
+HAND_RADIUS = 0.35  # a detection this close to the hand camera, of the held object's type, is the held object
+MISS_LIMIT = 2
+OCCLUSION_MARGIN = 0.08  # metres: depth this much nearer than the object hides it
+
+
+def _domain():
+    from bklva.tasks import robot_domain
+
+    return robot_domain()
+
+
+def _kind(typ: str) -> str:
+    return "movable" if _domain().is_subtype(typ, "movable") else "immovable"
+
+
+def expected_in_view(frame, position, margin_px: int = 4) -> bool:
+    """Whether a camera should see a point: in front, inside the image, not behind what the depth shows."""
+    if position is None or frame.depth is None or frame.depth.size == 0:
+        return False
+    try:
+        cam = np.linalg.inv(frame.pose) @ np.array([*position, 1.0])
+    except np.linalg.LinAlgError:
+        return False
+    z = float(cam[2])
+    if z < 0.1:
+        return False
+    k = frame.intrinsics
+    u, v = k[0, 0] * cam[0] / z + k[0, 2], k[1, 1] * cam[1] / z + k[1, 2]
+    h, w = frame.depth.shape
+    if not (margin_px <= u < w - margin_px and margin_px <= v < h - margin_px):
+        return False
+    d = float(frame.depth[int(v), int(u)])
+    return d <= 0.0 or d >= z - OCCLUSION_MARGIN
+
+
+def agent_name(typ: str, taken: set[str]) -> str:
+    k = 1
+    while f"{typ}{k}" in taken:
+        k += 1
+    return f"{typ}{k}"
+
+
+def associate_unnamed(objects: Sequence, detections: Sequence[Detection], step: int, *, belief=None, cameras=(),
+                      named: Mapping[str, str]):
+    from bklva.belief.robot import Association, BeliefObject
+
+    objs = {o.name: o for o in objects}
+    order = [o.name for o in objects]
+    facts = belief.facts if belief is not None else frozenset()
+    known = belief.known_true if belief is not None else frozenset()
+    held = {a.args[1] for a in facts if a.pred == "holding"}
+    open_drawers = {a.args[0] for a in facts if a.pred == "draweropen"}
+    hidden = set()
+    support: dict[str, str] = {}
+    for a in known:
+        if a.pred in ("on", "inside") and a.args[0] in objs:
+            support[a.args[0]] = a.args[1]
+            s = objs.get(a.args[1])
+            if a.pred == "inside" and s is not None and s.type == "drawer" and a.args[1] not in open_drawers:
+                hidden.add(a.args[0])
+    decisions: list[dict] = []
+
+    # Where the agent put what it let go of: on (or in) the support it believes, until seen there.
+    for name, o in list(objs.items()):
+        if name in held:
+            if o.position is not None or o.predicted:
+                objs[name] = replace(o, position=None, predicted=False)
+            continue
+        if o.position is None and name in support and objs.get(support[name]) is not None:
+            s = objs[support[name]]
+            if s.position is not None:
+                # The support's own gate is how far from its detected point something on it may be.
+                objs[name] = replace(o, position=s.position, predicted=True, extent=GATE.get(s.type, 0.45))
+                decisions.append({"decision": "predicted", "object": name,
+                                  "note": f"placed at {support[name]}: expected near its position"})
+
+    # Gated candidate pairs, nearest first.
+    pairs = []
+    for i, d in enumerate(detections):
+        if d.position is None:
+            continue
+        for name, o in objs.items():
+            if name in held or name in hidden or o.position is None or o.type != d.type:
+                continue
+            if o.description and d.description and o.description != d.description:
+                continue
+            gate = GATE.get(o.type, GATE[_kind(o.type)] if _kind(o.type) == "movable" else 0.45) + ((o.extent or 0.0) if o.predicted else 0.0)
+            dist = type_distance(o.position, d.position, o.type)
+            if dist <= gate:
+                pairs.append((dist, i, name))
+    pairs.sort()
+    used_d: set[int] = set()
+    matched: dict[str, int] = {}
+    for dist, i, name in pairs:
+        if i in used_d or name in matched:
+            continue
+        used_d.add(i)
+        matched[name] = i
+        decisions.append({"decision": "matched", "detection": i, "object": name, "distance": round(dist, 3)})
+
+    hand = None
+    for f in cameras:
+        if f.name == "hand":
+            hand = tuple(float(x) for x in f.pose[:3, 3])
+    alias: dict[str, str] = {}
+    new: list[str] = []
+    taken = set(objs) | set(named) | {ROBOT}
+    for i, d in enumerate(detections):
+        if i in used_d:
+            continue
+        if d.position is None:
+            decisions.append({"decision": "ignored", "detection": i, "note": "no position (no depth at the point)"})
+            continue
+        h = next((n for n in sorted(held) if objs.get(n) is not None and objs[n].type == d.type), None)
+        if h is not None and hand is not None and math.dist(hand, d.position) <= HAND_RADIUS:
+            decisions.append({"decision": "held", "detection": i, "object": h,
+                              "note": "seen in the hand: the held object, not a new one"})
+            objs[h] = replace(objs[h], sightings=objs[h].sightings + 1)
+            used_d.add(i)
+            continue
+        if _kind(d.type) == "immovable":
+            # A large body seen from elsewhere is pointed at elsewhere on it: a second point near one
+            # already matched this step (it existed before) is that body, not a new one.
+            near = [(type_distance(objs[n].position, d.position, d.type), n) for n in matched
+                    if n in objs and n not in new and objs[n].type == d.type and objs[n].position is not None]
+            near = [x for x in near if x[0] <= 1.5 * GATE.get(d.type, 0.45)]
+            if near:
+                dist, n = min(near)
+                used_d.add(i)
+                decisions.append({"decision": "same body", "detection": i, "object": n, "distance": round(dist, 3),
+                                  "note": "another point on a body already matched"})
+                continue
+        lost = next((n for n in order if n in objs and objs[n].position is None and n not in held
+                     and n not in hidden and n not in matched and objs[n].type == d.type), None)
+        if lost is not None:
+            matched[lost] = i
+            used_d.add(i)
+            decisions.append({"decision": "re-acquired", "detection": i, "object": lost,
+                              "note": "its position had been given up"})
+            continue
+        goal_name = next((n for n, t in sorted(named.items()) if n not in objs and t == d.type), None)
+        name = goal_name or agent_name(d.type, taken)
+        taken.add(name)
+        objs[name] = BeliefObject(name, d.type, d.description, d.position, step, d.extent, 1, 0, False)
+        order.append(name)
+        new.append(name)
+        matched[name] = i
+        used_d.add(i)
+        decisions.append({"decision": "new", "detection": i, "object": name,
+                          "note": "the goal's name for it" if goal_name else "a name of the agent's own"})
+
+    for name, i in matched.items():
+        o, d = objs[name], detections[i]
+        if name in new:
+            continue
+        pos = d.position
+        if _kind(o.type) == "immovable" and o.type != "drawer" and o.position is not None and not o.predicted:
+            # It does not move: every point on it refines one estimate (a running mean).
+            n = max(1, o.sightings)
+            pos = tuple(round((a * n + b) / (n + 1), 3) for a, b in zip(o.position, d.position))
+        objs[name] = replace(o, position=pos, extent=d.extent if d.extent is not None else o.extent,
+                             sightings=o.sightings + 1, misses=0, predicted=False)
+
+    dropped: list[str] = []
+    for name in list(order):
+        o = objs.get(name)
+        if o is None or name in matched or name in held or name in hidden or o.position is None or o.predicted:
+            continue  # a predicted position is the agent's guess, not a sighting to miss
+        if not any(expected_in_view(f, o.position) for f in cameras):
+            continue
+        o = replace(o, misses=o.misses + 1)
+        objs[name] = o
+        decisions.append({"decision": "missed", "object": name, "misses": o.misses,
+                          "note": "not re-seen where a camera should see it"})
+        if o.sightings <= 1 and o.misses >= MISS_LIMIT and name not in named:
+            del objs[name]
+            dropped.append(name)
+            decisions.append({"decision": "dropped", "object": name,
+                              "note": f"seen once, then missed {o.misses} times: a false detection"})
+        elif _kind(o.type) == "movable" and o.misses > MISS_LIMIT:
+            objs[name] = replace(o, position=None, predicted=False)
+            decisions.append({"decision": "position given up", "object": name,
+                              "note": f"missed {o.misses} times where it should be visible"})
+
+    for name, i in matched.items():
+        if name in objs:
+            alias[f"#{i}"] = name
+    visible = tuple(sorted({n for n in matched if n in objs} | {n for n in held if n in objs}))
+    final = tuple(objs[n] for n in order if n in objs)
+    return Association(final, MappingProxyType(alias), tuple(new), visible, tuple(decisions), tuple(dropped))
+
+
+def goal_constants(goal, types: Mapping[str, str]) -> dict[str, str]:
+    """The objects a goal names (constants, not variables), with their types from ``types``."""
+    from bklva.pddl.model import Atom, subformulas
+
+    out = {}
+    for n in subformulas(goal):
+        if isinstance(n, Atom):
+            for a in n.args:
+                if not a.startswith("?") and a != ROBOT and a in types:
+                    out[a] = types[a]
+    return out
+
+
+__all__ = ["GATE", "HAND_RADIUS", "MISS_LIMIT", "associate_unnamed", "expected_in_view", "goal_constants"]
+
+
+def referents(objects, facts, known) -> dict:
+    """What the agent declares to the environment about each object (``bklva.envs.names.Referent``)."""
+    from bklva.envs.names import Referent
+
+    holding = {a.args[1] for a in facts if a.pred == "holding"}
+    support = {a.args[0]: a.args[1] for a in known if a.pred in ("on", "inside")}
+    return {o.name: Referent(o.type, o.position, o.name in holding, support.get(o.name) if o.predicted else None)
+            for o in objects}
+
+
+def note_perception(detections: Sequence[Detection], assoc, last: Mapping) -> dict:
+    """The step record's view of detection and association: points, masks, rejections, decisions."""
+    dets = []
+    for i, d in enumerate(detections):
+        if d.name:
+            continue
+        dets.append({"index": i, "type": d.type, "description": d.description, "position": d.position,
+                     "extent": d.extent, "object": dict(assoc.alias).get(f"#{i}"),
+                     "sightings": [{"camera": s.camera, "u": s.u, "v": s.v, "label": s.label, "box": list(s.box),
+                                    "rle": list(s.rle)} for s in d.sightings]})
+    return {"detections": dets, "decisions": list(assoc.decisions), "dropped": list(assoc.dropped),
+            "rejected": list(last.get("rejected", ()))[:50], "errors": list(last.get("errors", ()))[:20],
+            "calls": last.get("calls", 0)}

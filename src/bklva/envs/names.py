@@ -1,0 +1,226 @@
+"""The world resolves the agent's names: from a name and the position the agent holds for it, to a body.
+
+A perceiver that finds objects by itself (pointing, masks, depth) never learns the
+simulator's names: the agent names what it finds (``cup1``, ``cup2``, ...) and holds a
+position for each. An environment that holds a world (simulated scenes, RISE datasets)
+must then map each agent name to the body it refers to before it can judge an action:
+
+* a name the agent says it holds in the gripper is the body in the gripper;
+* a name whose position the agent only predicts (where it put the object: ``on`` or
+  ``inside`` another of its names) is the body of a compatible type on or in the body that
+  other name resolves to, the nearest to the predicted position first;
+* any other name is the body of a compatible type whose box (its extent, grown by
+  ``RESOLVE_MARGIN``) holds the agent's position, the nearest centre first;
+* no such body - or no position at all - makes the name a *phantom*: acting on it is an
+  illegal step, with the reason.
+
+The agent declares its names through ``Observation.refer`` after each association (the
+robot's self-knowledge about those names comes back); the environment keeps the latest
+declaration and resolves the names of the next action with it. The oracle channel
+(``ground_truth``) is then read through the same binding, so that the oracle perceiver
+answers about the agent's names without the agent ever seeing the world's.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
+
+from bklva.pddl.model import Atom
+from bklva.tasks.world import ROBOT
+
+RESOLVE_MARGIN = 0.12  # metres around a body's box within which the agent's position names it
+
+
+@dataclass(frozen=True)
+class Referent:
+    """What the agent holds about one object it named: its type, where it is, whether it is in the hand."""
+
+    type: str
+    position: tuple[float, float, float] | None = None
+    held: bool = False
+    on: str | None = None  # for a predicted position: the agent's name of what it put the object on or in
+
+
+@dataclass(frozen=True)
+class Place:
+    """Where a body of the world is: the centre and half-extents of its box (metres, world frame)."""
+
+    name: str
+    type: str
+    centre: tuple[float, float, float]
+    half: tuple[float, float, float]
+
+    def gap(self, p: tuple[float, float, float]) -> float:
+        """How far ``p`` lies outside the box (0 inside)."""
+        return math.sqrt(sum(max(0.0, abs(a - c) - h) ** 2 for a, c, h in zip(p, self.centre, self.half)))
+
+
+class NameBinding:
+    """The agent's names, bound to the world's bodies by the latest declaration.
+
+    ``active`` is false until the agent declares a name: an agent whose objects carry the
+    world's own names (the oracle detector) is understood name for name, as before.
+    """
+
+    def __init__(self, is_subtype: Callable[[str, str], bool]):
+        self.is_subtype = is_subtype
+        self.active = False
+        self.binding: dict[str, str | None] = {}
+        self.referents: dict[str, Referent] = {}
+        self.reasons: dict[str, str] = {}
+
+    def clear(self) -> None:
+        self.active = False
+        self.binding.clear()
+        self.referents.clear()
+        self.reasons.clear()
+
+    def declare(self, referents: Mapping[str, Referent], places: Mapping[str, Place], types: Mapping[str, str],
+                held: str | None, supports: Mapping[str, str] | None = None) -> None:
+        """Bind every declared name to a body (or to nothing: a phantom, with the reason kept).
+
+        ``supports``: body -> the body it stands on or lies in, for names placed by the agent.
+        """
+        self.active = True
+        self.binding, self.reasons = {}, {}
+        self.referents = dict(referents)
+        for name, ref in sorted(referents.items(), key=lambda kv: kv[1].on is not None):
+            if ref.on is not None and not ref.held:
+                base = self.binding.get(ref.on)
+                inside = [b for b, s in (supports or {}).items() if s == base and b != held
+                          and self.is_subtype(types.get(b, ""), ref.type)] if base is not None else []
+                if inside:
+                    p = ref.position
+                    body = min(inside, key=lambda b: (0.0 if p is None else math.dist(places[b].centre, p), b)
+                               if b in places else (math.inf, b))
+                    self.binding[name] = body
+                    continue
+            body, why = resolve(ref, places, types, held, self.is_subtype)
+            self.binding[name] = body
+            if body is None:
+                self.reasons[name] = why
+
+    def to_world(self, name: str) -> str | None:
+        if name == ROBOT:
+            return ROBOT
+        if not self.active:
+            return name
+        return self.binding.get(name)
+
+    def why_not(self, name: str) -> str:
+        if name not in self.binding:
+            return f"{name} is not an object the agent has declared"
+        return self.reasons.get(name, "")
+
+    def action(self, action: str) -> tuple[str | None, dict[str, str], str]:
+        """The action in world names, the map back (world -> agent name), and why not where a name is a phantom."""
+        parts = action.strip().strip("()").split()
+        if not self.active or not parts:
+            return action, {}, ""
+        out, back = [parts[0]], {}
+        for a in parts[1:]:
+            w = self.to_world(a)
+            if w is None:
+                return None, {}, f"{action}: {a} names nothing in the world ({self.why_not(a)})"
+            out.append(w)
+            back[w] = a
+        return "(" + " ".join(out) + ")", back, ""
+
+    def inverse(self) -> dict[str, list[str]]:
+        inv: dict[str, list[str]] = {}
+        for n, b in sorted(self.binding.items()):
+            if b is not None:
+                inv.setdefault(b, []).append(n)
+        return inv
+
+    def facts(self, world_facts: frozenset[Atom]) -> frozenset[Atom]:
+        """The robot's self-knowledge over the agent's names (facts about bodies it has not named are dropped)."""
+        if not self.active:
+            return world_facts
+        inv = self.inverse()
+        inv[ROBOT] = [ROBOT]
+        out = set()
+        for a in world_facts:
+            combos = [()]
+            for arg in a.args:
+                combos = [c + (n,) for c in combos for n in inv.get(arg, ())]
+            out.update(Atom(a.pred, c) for c in combos)
+        return frozenset(out)
+
+    def atom_to_world(self, atom: Atom) -> Atom | None:
+        args = []
+        for a in atom.args:
+            w = self.to_world(a)
+            if w is None:
+                return None
+            args.append(w)
+        return Atom(atom.pred, tuple(args))
+
+
+def resolve(ref: Referent, places: Mapping[str, Place], types: Mapping[str, str], held: str | None,
+            is_subtype: Callable[[str, str], bool]) -> tuple[str | None, str]:
+    """The body a referent names, or None and why."""
+    if ref.held:
+        if held is not None and is_subtype(types.get(held, ""), ref.type):
+            return held, ""
+        return None, "the agent believes it holds it, but the gripper holds " + (
+            "nothing" if held is None else "something else")
+    if ref.position is None:
+        return None, "the agent holds no position for it"
+    best = None
+    for name, pl in places.items():
+        if name == held or not is_subtype(types.get(name, ""), ref.type):
+            continue
+        gap = pl.gap(ref.position)
+        if gap > RESOLVE_MARGIN:
+            continue
+        d = math.dist(pl.centre, ref.position)
+        if best is None or (gap, d) < best[0]:
+            best = ((gap, d), name)
+    if best is None:
+        pos = ", ".join(f"{x:.2f}" for x in ref.position)
+        return None, f"no {ref.type} within {RESOLVE_MARGIN:g} m of ({pos})"
+    return best[1], ""
+
+
+class NamedTruth(Mapping):
+    """The oracle channel read through the agent's names: ``truth`` is keyed by the world's names."""
+
+    def __init__(self, truth: Mapping[Atom, bool], binding: NameBinding):
+        self._truth = truth
+        self._binding = binding
+
+    def __getitem__(self, atom: Atom) -> bool:
+        w = self._binding.atom_to_world(atom)
+        if w is None:
+            raise KeyError(atom)
+        return self._truth[w]
+
+    def get(self, atom, default=None):
+        w = self._binding.atom_to_world(atom)
+        return default if w is None else self._truth.get(w, default)
+
+    def __contains__(self, atom) -> bool:
+        w = self._binding.atom_to_world(atom)
+        return w is not None and w in self._truth
+
+    def _keys(self) -> list[Atom]:
+        if not self._binding.active:
+            return list(self._truth)
+        inv = self._binding.inverse()
+        inv[ROBOT] = [ROBOT]
+        out = []
+        for a in self._truth:
+            combos = [()]
+            for arg in a.args:
+                combos = [c + (n,) for c in combos for n in inv.get(arg, ())]
+            out.extend(Atom(a.pred, c) for c in combos)
+        return out
+
+    def __iter__(self) -> Iterator[Atom]:
+        return iter(self._keys())
+
+    def __len__(self) -> int:
+        return len(self._keys())

@@ -1,0 +1,238 @@
+"""A scripted pointing server: a stand-in for Molmo that answers from the simulator's segmentation.
+
+This machine has no pointing model's weights, so tests and the detection benchmark
+point through this server instead. It is a real OpenAI-compatible HTTP server on
+127.0.0.1 (``POST /v1/chat/completions``, ``GET /v1/models``): it reads the prompt
+``Point to every <label> in the image.`` and the attached image, and replies in Molmo's
+point format (``<points x1=".." y1=".." ... alt="cup">cup</points>``, percent
+coordinates). It is *not* a model: it knows where things are because the simulated
+environment registers every frame it renders (``register``, done by ``FeedingEnv`` on the
+environment's side of the loop), keyed by the image's pixels. Each object of the asked
+label gets one point - the pixel of its mask nearest the mask's centre - then
+
+* ``jitter``: the point moves by an offset drawn uniformly from a disc of that radius (px);
+* ``miss``: with this probability the object gets no point at all;
+* ``false_points``: this many points per image at random pixels, each under a random label.
+
+Draws are seeded by (``seed``, image, label), so a rerun gets the same points whatever
+the order of the requests. An image it was never shown gets "There are none."
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import http.server
+import io
+import json
+import re
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from bklva.errors import BklvaError
+from bklva.perception.pointing import POINTING_LABELS
+
+_PROMPT = re.compile(r"point to every (.+?) in the image", re.I)
+MIN_PIXELS = 20  # an object covering fewer pixels gets no point (a model would not see it either)
+
+
+@dataclass(frozen=True)
+class ScriptedPointing:
+    """How the scripted server errs: pixel jitter (radius), miss rate, false points per image, seed."""
+
+    jitter: float = 0.0
+    miss: float = 0.0
+    false_points: int = 0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.jitter) and self.jitter >= 0):
+            raise BklvaError(f"scripted pointing: jitter must be a number of pixels >= 0, got {self.jitter}")
+        if not 0.0 <= self.miss <= 1.0:
+            raise BklvaError(f"scripted pointing: miss must be a probability in [0, 1], got {self.miss}")
+        if self.false_points < 0:
+            raise BklvaError(f"scripted pointing: false points must be >= 0, got {self.false_points}")
+
+    @classmethod
+    def parse(cls, spec: str) -> ScriptedPointing:
+        """``jitter=10,miss=0.1,false=1,seed=0`` (every key optional; an empty spec is exact pointing)."""
+        keys = {"jitter": float, "miss": float, "false": int, "seed": int}
+        out: dict = {}
+        for part in filter(None, (p.strip() for p in (spec or "").split(","))):
+            k, eq, v = part.partition("=")
+            if not eq or k.strip() not in keys:
+                raise BklvaError(f"scripted pointing: {part!r} is not KEY=VALUE with KEY one of jitter, miss, false, seed")
+            try:
+                out[k.strip()] = keys[k.strip()](v)
+            except ValueError:
+                raise BklvaError(f"scripted pointing: {k.strip()}={v!r} is not a number") from None
+        return cls(out.get("jitter", 0.0), out.get("miss", 0.0), out.get("false", 0), out.get("seed", 0))
+
+
+def _key(rgb: np.ndarray) -> str:
+    a = np.ascontiguousarray(np.asarray(rgb, dtype=np.uint8))
+    return hashlib.sha256(a.tobytes() + str(a.shape).encode()).hexdigest()
+
+
+class ScriptedPointingServer:
+    """``ScriptedPointingServer(ScriptedPointing(...))``: ``.base_url``, ``.register(frame, types)``, ``.close()``."""
+
+    def __init__(self, config: ScriptedPointing | None = None, *, labels: dict[str, str] | None = None):
+        self.config = config or ScriptedPointing()
+        self.labels = dict(labels or POINTING_LABELS)  # world type -> the label a prompt asks for
+        self._frames: dict[str, tuple[np.ndarray, tuple[str, ...], dict[str, str]]] = {}
+        self._lock = threading.Lock()
+        self.requests = 0
+        server = self
+
+        class Handler(http.server.BaseHTTPRequestHandler):
+            protocol_version = "HTTP/1.1"
+
+            def _send(self, status: int, doc: dict) -> None:
+                body = json.dumps(doc).encode()
+                self.send_response(status)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(body)))
+                self.end_headers()
+                self.wfile.write(body)
+
+            def do_GET(self) -> None:
+                self._send(200, {"object": "list", "data": [{"id": "scripted-pointing", "object": "model"}]})
+
+            def do_POST(self) -> None:
+                n = int(self.headers.get("Content-Length") or 0)
+                try:
+                    req = json.loads(self.rfile.read(n) or b"{}")
+                    text = server.answer(req.get("messages") or [])
+                except (ValueError, TypeError, KeyError, AttributeError) as exc:
+                    self._send(400, {"error": {"message": f"bad request: {exc}", "type": "invalid_request_error"}})
+                    return
+                self._send(200, {
+                    "id": "chatcmpl-scripted", "object": "chat.completion", "created": 0, "model": "scripted-pointing",
+                    "choices": [{"index": 0, "message": {"role": "assistant", "content": text}, "finish_reason": "stop"}],
+                    "usage": {"prompt_tokens": 0, "completion_tokens": 0, "total_tokens": 0}})
+
+            def log_message(self, *args) -> None:
+                pass
+
+        self._httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self._httpd.daemon_threads = True
+        self._thread = threading.Thread(target=self._httpd.serve_forever, daemon=True)
+        self._thread.start()
+        self.base_url = f"http://127.0.0.1:{self._httpd.server_address[1]}/v1"
+
+    def close(self) -> None:
+        self._httpd.shutdown()
+        self._httpd.server_close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- what the environment tells it ------------------------------------------------------
+
+    def register(self, frame, types: dict[str, str]) -> None:
+        """Remember a rendered frame's segmentation, keyed by its pixels; ``types``: object name -> world type."""
+        with self._lock:
+            self._frames[_key(frame.rgb)] = (np.asarray(frame.segmentation), tuple(frame.labels), dict(types))
+            if len(self._frames) > 4096:
+                self._frames.pop(next(iter(self._frames)))
+
+    # -- answering ------------------------------------------------------------------------
+
+    def answer(self, messages: list) -> str:
+        self.requests += 1
+        text, image = "", None
+        for m in messages:
+            content = m.get("content")
+            parts = content if isinstance(content, list) else [{"type": "text", "text": content or ""}]
+            for p in parts:
+                if p.get("type") == "text":
+                    text += p.get("text", "")
+                elif p.get("type") == "image_url":
+                    image = p["image_url"]["url"]
+        m = _PROMPT.search(text)
+        if m is None or image is None:
+            return "I can only point: ask 'Point to every ... in the image.' with an image."
+        label = m.group(1).strip().lower()
+        from PIL import Image
+
+        rgb = np.asarray(Image.open(io.BytesIO(base64.b64decode(image.split(",", 1)[1]))).convert("RGB"))
+        key = _key(rgb)
+        with self._lock:
+            entry = self._frames.get(key)
+        if entry is None:
+            return "There are none."
+        seg, labels, types = entry
+        h, w = seg.shape
+        cfg = self.config
+        points = []
+        wanted = [i for i, n in enumerate(labels) if n and self.labels.get(types.get(n, "")) == label]
+        seed = int(key[:12], 16)
+        for i in wanted:
+            rng = np.random.default_rng([cfg.seed, seed, i, sum(map(ord, label))])
+            rows, cols = np.nonzero(seg == i)
+            if rows.size < MIN_PIXELS:
+                continue
+            if cfg.miss and rng.random() < cfg.miss:
+                continue
+            r0, c0 = np.median(rows), np.median(cols)
+            j = int(np.argmin((rows - r0) ** 2 + (cols - c0) ** 2))
+            u, v = float(cols[j]), float(rows[j])
+            if cfg.jitter:
+                a, r = rng.uniform(0, 2 * np.pi), cfg.jitter * np.sqrt(rng.random())
+                u, v = u + r * np.cos(a), v + r * np.sin(a)
+            points.append((min(max(u, 0.0), w - 1.0), min(max(v, 0.0), h - 1.0)))
+        if cfg.false_points:
+            rng = np.random.default_rng([cfg.seed, seed, 10**6])
+            kinds = sorted(set(self.labels.values()))
+            for _ in range(cfg.false_points):
+                lab = kinds[int(rng.integers(len(kinds)))]
+                u, v = float(rng.uniform(0, w - 1)), float(rng.uniform(0, h - 1))
+                if lab == label:
+                    points.append((u, v))
+        if not points:
+            return "There are none."
+        pct = [(100.0 * u / (w - 1), 100.0 * v / (h - 1)) for u, v in points]
+        if len(pct) == 1:
+            return f'<point x="{pct[0][0]:.1f}" y="{pct[0][1]:.1f}" alt="{label}">{label}</point>'
+        attrs = " ".join(f'x{k}="{x:.1f}" y{k}="{y:.1f}"' for k, (x, y) in enumerate(pct, 1))
+        return f'<points {attrs} alt="{label}">{label}</points>'
+
+
+class FeedingEnv:
+    """The environment side of the scripted server: registers every frame an environment renders.
+
+    Wraps ``RobotEnv`` or ``RiseEnv``; everything else passes through. The agent sees only
+    ``reset`` and ``step``'s observations, as before.
+    """
+
+    def __init__(self, env, server: ScriptedPointingServer):
+        self._env = env
+        self._server = server
+
+    def __getattr__(self, name):
+        return getattr(self._env, name)
+
+    def _types(self) -> dict[str, str]:
+        world = getattr(self._env, "world", None)
+        if world is not None:
+            return world.types
+        return dict(self._env.dataset.types)
+
+    def _feed(self, obs):
+        types = self._types()
+        for frame in obs.cameras:
+            self._server.register(frame, types)
+        return obs
+
+    def reset(self, *, seed=None):
+        return self._feed(self._env.reset(seed=seed))
+
+    def step(self, action):
+        obs, info = self._env.step(action)
+        return self._feed(obs), info
