@@ -55,6 +55,45 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cache-dir", metavar="DIR", help="model call cache (default $BKLVA_CACHE or ~/.cache/bklva/models)")
 
 
+def _detector(args, model):
+    """The detector ``run`` asks for: (detector or None for the perceiver's default, scripted server or None)."""
+    from bklva.models.client import OpenAIChat
+    from bklva.models.types import ModelConfig
+
+    kind = args.detector or ("model" if args.perceiver == "vlm" or args.scripted_pointing is not None else "oracle")
+    if kind == "oracle":
+        if args.scripted_pointing is not None or args.pointer_url or args.pointer_path:
+            raise BklvaError("--detector oracle takes objects from the simulator's masks: "
+                             "drop --scripted-pointing / --pointer-url / --pointer-path")
+        from bklva.perception.oracle import MaskDetector
+
+        return (MaskDetector() if args.perceiver == "vlm" else None), None
+    if args.no_render:
+        raise BklvaError("the model detector points at images: drop --no-render (or use --detector oracle)")
+    from bklva.perception.pointing import PointingDetector
+
+    server = None
+    if args.pointer_path:
+        from bklva.perception.pointing import TransformersMolmo
+
+        pointer = TransformersMolmo(args.pointer_path)
+    elif args.scripted_pointing is not None:
+        from bklva.models.pointing_server import ScriptedPointing, ScriptedPointingServer
+
+        server = ScriptedPointingServer(ScriptedPointing.parse(args.scripted_pointing))
+        pointer = OpenAIChat(ModelConfig(model="scripted-pointing", base_url=server.base_url, api_key="none",
+                                         timeout=args.model_timeout), use_cache=False)
+    elif args.pointer_url or args.pointer_model:
+        pointer = OpenAIChat(ModelConfig(model=args.pointer_model or args.model or "molmo",
+                                         base_url=args.pointer_url or args.base_url, timeout=args.model_timeout))
+    elif model is not None:
+        pointer = model
+    else:
+        raise BklvaError("the model detector needs a pointing model: --pointer-url URL [--pointer-model NAME], "
+                         "--pointer-path DIR, or --scripted-pointing SPEC")
+    return PointingDetector(pointer), server
+
+
 def _model(args):
     from bklva.models.client import OpenAIChat
     from bklva.models.types import ModelConfig
@@ -101,6 +140,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="print only the final summary")
     p.add_argument("--perceiver", choices=("oracle", "vlm"), default="oracle",
                    help="oracle: what the views truly show (with --noise-*); vlm: a vision-language model")
+    p.add_argument("--detector", choices=("model", "oracle"), default=None,
+                   help="where objects come from: model (pointing in Molmo's format, the agent names what it finds; "
+                        "default with --perceiver vlm) or oracle (the simulator's masks and names; default with "
+                        "--perceiver oracle, an ablation with vlm)")
+    p.add_argument("--pointer-url", metavar="URL", help="the pointing model's server (default: --base-url)")
+    p.add_argument("--pointer-model", metavar="NAME", help="the pointing model's name (default: --model)")
+    p.add_argument("--pointer-path", metavar="DIR", help="run Molmo in-process from this folder (the 'molmo' extra)")
+    p.add_argument("--scripted-pointing", metavar="SPEC", default=None,
+                   help="point through bklva's scripted pointing server (a stand-in for Molmo that answers from the "
+                        "rendered segmentation): jitter=PX,miss=P,false=N,seed=S, each optional ('' for exact)")
     p.add_argument("--goal-text", metavar="TEXT", help="translate this goal with the model instead of the task's formal goal")
     _add_belief_options(p)
     _add_model_options(p)
@@ -542,10 +591,16 @@ def _run_task(args) -> int:
     model = None
     if args.perceiver == "vlm" or args.goal_text:
         model = _model(args)
+    detector, pointing_server = _detector(args, model)
     if args.perceiver == "vlm":
         from bklva.perception.vlm import VLMConfig, VLMPerceiver
 
-        perceiver = VLMPerceiver(model, config=VLMConfig(samples=args.samples, send_images=not args.no_images))
+        perceiver = VLMPerceiver(model, config=VLMConfig(samples=args.samples, send_images=not args.no_images),
+                                 detector=detector)
+    elif detector is not None:
+        from bklva.perception.oracle import OraclePerceiver
+
+        perceiver = OraclePerceiver(NoiseModel(args.noise_wrong, args.noise_abstain, args.seed), detector=detector)
     if args.goal_text:
         from bklva.language.goal import GoalTranslationError, translate_goal
 
@@ -569,7 +624,7 @@ def _run_task(args) -> int:
                      max_steps=args.max_steps or DEFAULT_MAX_STEPS, render=not args.no_render, out_dir=args.out,
                      observer=None if args.quiet else _Console(), rise=dataset, perceiver=perceiver, goal=goal,
                      goal_text=args.goal_text, overwrite=args.overwrite, confidence=args.confidence,
-                     assume_wrong=args.assume_wrong)
+                     assume_wrong=args.assume_wrong, pointing_server=pointing_server)
     except ModelError as exc:
         if model is None:
             raise

@@ -70,12 +70,14 @@ class NameBinding:
         self.binding: dict[str, str | None] = {}
         self.referents: dict[str, Referent] = {}
         self.reasons: dict[str, str] = {}
+        self.history: dict[str, list[str | None]] = {}  # every body each name was bound to, in order (evaluation)
 
     def clear(self) -> None:
         self.active = False
         self.binding.clear()
         self.referents.clear()
         self.reasons.clear()
+        self.history.clear()
 
     def declare(self, referents: Mapping[str, Referent], places: Mapping[str, Place], types: Mapping[str, str],
                 held: str | None, supports: Mapping[str, str] | None = None) -> None:
@@ -84,6 +86,7 @@ class NameBinding:
         ``supports``: body -> the body it stands on or lies in, for names placed by the agent.
         """
         self.active = True
+        before = self.binding
         self.binding, self.reasons = {}, {}
         self.referents = dict(referents)
         for name, ref in sorted(referents.items(), key=lambda kv: kv[1].on is not None):
@@ -91,6 +94,10 @@ class NameBinding:
                 base = self.binding.get(ref.on)
                 inside = [b for b, s in (supports or {}).items() if s == base and b != held
                           and self.is_subtype(types.get(b, ""), ref.type)] if base is not None else []
+                if before.get(name) in inside:
+                    # What the robot itself put there: the body this name was acted on as.
+                    self.binding[name] = before[name]
+                    continue
                 if inside:
                     p = ref.position
                     body = min(inside, key=lambda b: (0.0 if p is None else math.dist(places[b].centre, p), b)
@@ -101,6 +108,10 @@ class NameBinding:
             self.binding[name] = body
             if body is None:
                 self.reasons[name] = why
+        for name, body in self.binding.items():
+            h = self.history.setdefault(name, [])
+            if not h or h[-1] != body:
+                h.append(body)
 
     def to_world(self, name: str) -> str | None:
         if name == ROBOT:
@@ -224,3 +235,30 @@ class NamedTruth(Mapping):
 
     def __len__(self) -> int:
         return len(self._keys())
+
+
+def identity_scores(history: Mapping[str, list], bodies: set[str]) -> dict:
+    """Association precision and recall of object identities over an episode.
+
+    A name is *right* when every binding it ever had was one and the same real body, and no
+    earlier name (in order of first declaration) already held that body. Precision: right
+    names over all names the agent made; recall: bodies some right name held, over the
+    bodies that were in view during the episode (``bodies``).
+    """
+    claimed: set[str] = set()
+    right = 0
+    for name, seq in history.items():
+        real = {b for b in seq if b is not None}
+        if len(real) == 1 and None not in seq and not (real & claimed):
+            right += 1
+        claimed |= real
+    held = set()
+    claimed = set()
+    for name, seq in history.items():
+        real = {b for b in seq if b is not None}
+        if len(real) == 1 and None not in seq and not (real & claimed):
+            held |= real
+        claimed |= real
+    n = len(history)
+    return {"names": n, "right": right, "precision": right / n if n else 1.0,
+            "recall": len(held & bodies) / len(bodies) if bodies else 1.0}

@@ -161,6 +161,12 @@ class RobotEnv:
         mine = frozenset(a for a in self._state if PREDICATES.get(a.pred) and PREDICATES[a.pred].kind == "robot")
         return self._names.facts(mine)
 
+    def identities(self) -> dict:
+        """Association precision and recall of this episode's names (evaluation only)."""
+        from bklva.envs.names import identity_scores
+
+        return identity_scores(self._names.history, {n for n in self._seen if n != ROBOT})
+
     def resolve_name(self, name: str) -> str | None:
         """The body an agent name refers to now (evaluation only), None for a phantom."""
         return self._names.to_world(name)

@@ -39,6 +39,8 @@ class EpisodeResult:
     # for (None where the world cannot be read); a success with a wrong belief is luck.
     belief_agrees: bool | None = None
     wrong_beliefs: tuple[str, ...] = ()
+    # With a model detector: association precision and recall of object identities (envs.names).
+    identities: dict | None = None
 
     @property
     def lucky(self) -> bool:
@@ -127,6 +129,7 @@ def run_task(
     try:
         episode = agent.run(env, seed=seed, recorder=Tee(writer, observer))
         wrong = _wrong_beliefs(agent, episode, env)
+        identities = env.identities() if getattr(perceiver, "own_names", False) and hasattr(env, "identities") else None
         # The agent's word is not enough: the task's own goal must hold in the hidden world
         # (a noisy perceiver, or a goal translated wrongly, can make the agent stop early).
         try:
@@ -151,7 +154,7 @@ def run_task(
         score = None  # no optimum to measure against: SPL is unknown, not 0
     result = EpisodeResult(task, seed, params, success, reason, episode.executed, optimal, score, episode.planner_calls,
                            round(episode.planning_seconds, 4), round(episode.wall_seconds, 4), episode.replans[1:], episode,
-                           None if wrong is None else not wrong, wrong or ())
+                           None if wrong is None else not wrong, wrong or (), identities)
     if writer is not None:
         doc = summary_dict(result)
         accounting = getattr(perceiver, "accounting", None)
@@ -169,7 +172,8 @@ def summary_dict(r: EpisodeResult) -> dict:
             "spl": None if r.spl is None else round(r.spl, 4), "planner_calls": r.planner_calls,
             "planning_seconds": r.planning_seconds, "wall_seconds": r.wall_seconds, "replans": list(r.replans),
             "belief_agrees": r.belief_agrees, "lucky": r.lucky, "wrong_beliefs": list(r.wrong_beliefs),
-            "looks_again": r.episode.looks_again}
+            "looks_again": r.episode.looks_again,
+            **({"identities": r.identities} if r.identities is not None else {})}
 
 
 def _wrong_beliefs(agent: RobotAgent, episode: RobotEpisode, env) -> tuple[str, ...] | None:

@@ -1,0 +1,126 @@
+"""Objects found by pointing: association and task success as the pointer errs (writes docs/detection.md).
+
+Every episode runs with rendering on and the model detector (``PointingDetector``)
+pointing through the *scripted pointing server* (``bklva.models.pointing_server``), a
+real OpenAI-compatible HTTP server on 127.0.0.1 that answers from the rendered
+segmentation with a configurable pixel jitter, miss rate and false points - a stand-in
+for Molmo, since no pointing model's weights are on this machine. Yes/No predicate
+answers come from the oracle perceiver (no answer noise): what is measured is detection,
+association and name resolution alone.
+
+    python benchmarks/detection.py [--seeds 10] [--cells all|targets] [--out docs/detection.md]
+
+Association precision and recall are over object identities in an episode
+(``bklva.envs.names.identity_scores``): a name is right when it always referred to one and
+the same body that no earlier name held; recall counts the bodies in view that a right
+name held.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+from bklva.evaluation.episode import run_task
+from bklva.models.client import OpenAIChat
+from bklva.models.pointing_server import ScriptedPointing, ScriptedPointingServer
+from bklva.models.types import ModelConfig
+from bklva.outputs import write_atomic
+from bklva.perception.oracle import NoiseModel, OraclePerceiver
+from bklva.perception.pointing import PointingDetector
+
+TASKS = ("cup-pick-place", "drawer-cleaning", "empty-cup-removal", "sort-weight")
+# (jitter px, miss rate, false points per image); the targets first.
+TARGETS = [(0, 0.0, 0), (10, 0.1, 0)]
+SWEEP = [(5, 0.0, 0), (10, 0.0, 0), (20, 0.0, 0), (0, 0.1, 0), (0, 0.2, 0), (0, 0.0, 1)]
+
+
+def episode(task, seed, cell, sizes=None):
+    jitter, miss, false = cell
+    with ScriptedPointingServer(ScriptedPointing(jitter, miss, false, seed)) as srv:
+        chat = OpenAIChat(ModelConfig(model="scripted-pointing", base_url=srv.base_url, api_key="none"), use_cache=False)
+        p = OraclePerceiver(NoiseModel(seed=seed), detector=PointingDetector(chat))
+        r = run_task(task, seed=seed, sizes=sizes, perceiver=p, pointing_server=srv)
+    ids = r.identities or {"precision": float("nan"), "recall": float("nan")}
+    return {"success": r.success, "spl": r.spl or 0.0, "precision": ids["precision"], "recall": ids["recall"],
+            "reason": r.reason, "steps": r.executed}
+
+
+def row(results):
+    n = len(results)
+    ok = sum(r["success"] for r in results)
+    return (ok / n, sum(r["spl"] for r in results) / n, sum(r["precision"] for r in results) / n,
+            sum(r["recall"] for r in results) / n)
+
+
+def page(rows, big, seeds, machine, seconds, partial):
+    lines = ["# Objects found by pointing: detection, association, name resolution", "",
+             "Written by `python benchmarks/detection.py` from real runs" + (" (partial: the run was cut short)" if partial else "")
+             + f"; {seeds} seeds (0-{seeds - 1}) per task and cell, rendering on (320x240), on {machine}, "
+             f"{seconds:.0f} s in all.", "",
+             "Objects come from the model detector (`bklva.perception.pointing.PointingDetector`) pointing through the "
+             "**scripted pointing server** (`bklva.models.pointing_server`): a real OpenAI-compatible HTTP server on "
+             "127.0.0.1 that answers Molmo-format points from the rendered segmentation, moved by a pixel jitter "
+             "(uniform in a disc of that radius), dropped at the miss rate, plus false points per image at random "
+             "pixels under random labels. It is a stand-in for Molmo, not a model. Yes/No predicate answers come from "
+             "the oracle perceiver without noise, read through the agent's own names (the environment resolves each "
+             "name by the position the agent holds for it). The agent names every object itself.", "",
+             "Association precision: names that always referred to one and the same body no earlier name held, over "
+             "all names made; recall: bodies in view held by such a name, over all bodies in view "
+             "(`bklva.envs.names.identity_scores`).", "",
+             "| jitter (px) | miss | false points / image | task | success | SPL | assoc. precision | assoc. recall |",
+             "|---|---|---|---|---|---|---|---|"]
+    for (cell, task), res in rows.items():
+        s, spl, pr, rc = row(res)
+        lines.append(f"| {cell[0]} | {cell[1]:.0%} | {cell[2]} | {task} | {s:.0%} | {spl:.2f} | {pr:.2f} | {rc:.2f} |")
+    if big:
+        s, spl, pr, rc = row(big)
+        lines += ["", f"Drawer cleaning with 8 drawers (`--size drawers=8`), no pointing noise, {len(big)} seeds: "
+                  f"success {s:.0%}, SPL {spl:.2f}, association precision {pr:.2f}, recall {rc:.2f}."]
+    lines += ["", "## Against the targets", ""]
+    notes = []
+    for (cell, task), res in rows.items():
+        s, _, pr, rc = row(res)
+        if cell == (0, 0.0, 0) and (s < 1 or pr < 1 or rc < 1):
+            notes.append(f"- no noise, {task}: success {s:.0%}, precision {pr:.2f}, recall {rc:.2f} (target 100%)")
+        if cell == (10, 0.1, 0) and s < 0.9:
+            notes.append(f"- 10 px jitter, 10% misses, {task}: success {s:.0%} (target >= 90%)")
+    if big and row(big)[0] < 1:
+        notes.append(f"- 8 drawers at no noise: success {row(big)[0]:.0%} (target: solved)")
+    lines += notes or ["Every target cell that ran meets its target."]
+    fails = sorted({r["reason"] for res in rows.values() for r in res if not r["success"]})
+    if fails:
+        lines += ["", "Failure reasons seen:", ""] + [f"- {f}" for f in fails[:20]]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--cells", choices=("all", "targets"), default="all")
+    ap.add_argument("--big-seeds", type=int, default=3, help="seeds of the 8-drawer run (default 3)")
+    ap.add_argument("--out", default="docs/detection.md")
+    a = ap.parse_args(argv)
+    machine = f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
+    cells = TARGETS + ([] if a.cells == "targets" else SWEEP)
+    rows, big = {}, []
+    start = time.perf_counter()
+    plan = [("cell", c, t) for c in cells[:2] for t in TASKS] + [("big", None, None)] + \
+           [("cell", c, t) for c in cells[2:] for t in TASKS]
+    for i, (kind, cell, task) in enumerate(plan):
+        if kind == "big":
+            big = [episode("drawer-cleaning", s, (0, 0.0, 0), {"drawers": 8}) for s in range(a.big_seeds)]
+        else:
+            rows[(cell, task)] = [episode(task, s, cell) for s in range(a.seeds)]
+            s, spl, pr, rc = row(rows[(cell, task)])
+            print(f"{cell} {task}: success {s:.0%} SPL {spl:.2f} precision {pr:.2f} recall {rc:.2f}", flush=True)
+        write_atomic(Path(a.out), page(rows, big, a.seeds, machine, time.perf_counter() - start, i < len(plan) - 1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
