@@ -12,6 +12,7 @@ WORLDS_PER_INSTANCE = 3
 
 
 @needs_clg
+@pytest.mark.slow  # one closed-loop sweep per benchmark instance: `-m "not slow"` leaves them out
 @pytest.mark.parametrize("inst", clg_instances(), ids=instance_id)
 def test_clg_instance_solved_without_illegal_steps(inst):
     task, _ = load_task(inst / "d.pddl", inst / "p.pddl", hidden_file(inst))

@@ -134,6 +134,9 @@ def check_config(cfg: EvalConfig) -> None:
             raise BklvaError(f"--{name.replace('_', '-')} must be a whole number of at least 1, got {v!r}")
     if not (isinstance(cfg.model_timeout, (int, float)) and math.isfinite(cfg.model_timeout) and cfg.model_timeout > 0):
         raise BklvaError(f"--model-timeout must be a finite number of seconds above 0, got {cfg.model_timeout!r}")
+    if "bklva-vlm" in cfg.methods and not cfg.render:
+        # Its perceiver finds objects in the rendered views; without them it would see nothing.
+        raise BklvaError("method bklva-vlm needs the rendered views: drop --no-render")
     if not cfg.noise_wrong:
         raise BklvaError("--noise-wrong needs at least one rate")
     for p in cfg.noise_wrong:

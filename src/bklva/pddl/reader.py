@@ -310,16 +310,16 @@ def _objects_table(domain: Domain, objects: dict[str, str]) -> dict[str, str]:
 
 def _check_atom(r: _Reader, node: SList, domain: Domain, scope: dict[str, str], objects: dict[str, str]) -> Atom:
     pname = r.symbol(node[0], "a predicate name")
+    if pname in ("oneof", "unknown"):
+        raise r.unsupported(f"'({pname} ...)' is only allowed in ':init'", node.line)
+    if pname in ("when", "increase", "decrease", "assign"):
+        raise r.unsupported(f"'({pname} ...)' is not allowed here", node.line)
     args = tuple(r.symbol(a, "a term") for a in node.items[1:])
     if pname == "=":
         if len(args) != 2:
             raise r.syntax(f"'=' takes two arguments, found {len(args)}", node.line)
         ptypes: tuple[str, ...] = (OBJECT, OBJECT)
     else:
-        if pname in ("oneof", "unknown"):
-            raise r.unsupported(f"'({pname} ...)' is only allowed in ':init'", node.line)
-        if pname in ("when", "increase", "decrease", "assign"):
-            raise r.unsupported(f"'({pname} ...)' is not allowed here", node.line)
         if pname not in domain.predicates:
             raise r.semantic(f"unknown predicate {pname!r}" + did_you_mean(pname, domain.predicates), node.line)
         ptypes = domain.predicates[pname]

@@ -14,7 +14,7 @@ import re
 from pathlib import Path
 
 from bklva.errors import BklvaError
-from bklva.outputs import write_atomic
+from bklva.outputs import output_file, write_atomic
 from bklva.report.episode import build_view, href, image
 from bklva.report.evaluation import aggregate, parse_markdown, plots
 from bklva.report.records import load_episode, load_results
@@ -51,6 +51,8 @@ def build_report(run_dir: str | os.PathLike, out: str | os.PathLike | None = Non
     page = run / default if out is None else Path(out)
     if page.is_dir():
         page = page / default
+    if out is not None:
+        output_file(page, "the report")  # a page the user names: its folder must exist, no device
     env = _environment()
     if kind == "episode":
         _write(page, _episode_html(env, run, page, embed, notes=notes), follow_symlinks=out is not None)

@@ -1,0 +1,124 @@
+"""`bklva eval` faults: resuming with other settings, damaged result files, and a SIGKILL
+in the middle of a parallel run (no episode lost or run twice, no worker left behind)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from fault_harness import Sandbox
+
+BASE = ("eval", "--tasks", "cup-pick-place", "--methods", "bklva", "--seeds", "1", "--no-progress", "--out", "ev")
+
+
+@pytest.fixture
+def box(tmp_path, capsys, monkeypatch):
+    return Sandbox(tmp_path, capsys, monkeypatch)
+
+
+def _rows(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+MISMATCH = [
+    ("max-steps", ("--no-render", "--max-steps", "20"), ("--no-render", "--max-steps", "30"), "max_steps 20 (now 30)"),
+    ("render", ("--no-render",), (), "render False (now True)"),
+]
+
+
+@pytest.mark.parametrize("case, first, second, match", MISMATCH, ids=[c[0] for c in MISMATCH])
+def test_resume_with_other_settings_is_refused(box, case, first, second, match):
+    assert box.run(*BASE, *first, allowed=("ev",)).code == 0
+    before = (box.root / "ev" / "results.jsonl").read_text()
+    box.expect_error(*BASE, *second, match=match)
+    assert (box.root / "ev" / "results.jsonl").read_text() == before
+
+
+def test_resume_with_the_same_settings_runs_only_what_is_missing(box):
+    assert box.run(*BASE, "--no-render", allowed=("ev",)).code == 0
+    r = box.run(*BASE[:-4], "2", "--no-progress", "--out", "ev", "--no-render", allowed=("ev",))
+    assert r.code == 0
+    rows = _rows(box.root / "ev" / "results.jsonl")
+    assert sorted(x["seed"] for x in rows) == [0, 1]
+
+
+def test_results_jsonl_that_is_a_folder(box):
+    (box.root / "ev" / "results.jsonl").mkdir(parents=True)
+    box.expect_error(*BASE, "--no-render", match="not a regular file")
+
+
+def test_damaged_rows_run_again_and_a_cut_row_is_not_glued_to_the_next(box):
+    assert box.run(*BASE, "--no-render", allowed=("ev",)).code == 0
+    path = box.root / "ev" / "results.jsonl"
+    good = path.read_text()
+    path.write_text(good + "not json at all\n" + '{"key": "cup-pick-place__bklva__s1__n0", "ta')
+    r = box.run(*BASE[:-4], "3", "--no-progress", "--out", "ev", "--no-render", allowed=("ev",))
+    assert r.code == 0 and "skipped 2 unreadable line(s)" in r.err
+    lines = path.read_text().splitlines()
+    parsed = []
+    for line in lines:
+        try:
+            parsed.append(json.loads(line))
+        except json.JSONDecodeError:
+            pass
+    assert len(lines) - len(parsed) == 2  # the two damaged lines, each still on its own line
+    assert sorted(x["seed"] for x in parsed) == [0, 1, 2]
+
+
+def _children(pid: int) -> set[int]:
+    out = set()
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as fh:
+                    fields = fh.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.add(int(entry))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_sigkill_mid_run_loses_nothing_and_leaves_no_worker(tmp_path):
+    out = tmp_path / "ev"
+    cmd = [sys.executable, "-m", "bklva.cli", "eval", "--tasks", "sort-weight", "--methods", "bklva", "--seeds", "6",
+           "--workers", "2", "--out", str(out), "--no-render", "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    results = out / "results.jsonl"
+    deadline = time.time() + 120
+    workers: set[int] = set()
+    while time.time() < deadline and (not results.exists() or len(_rows(results)) < 1):
+        workers |= _children(proc.pid)
+        time.sleep(0.05)
+    workers |= _children(proc.pid)
+    assert workers, "the evaluation started no worker processes"
+    proc.send_signal(signal.SIGKILL)  # the parent only, as a crash or the OOM killer would
+    proc.wait()
+    gone_by = time.time() + 10
+    while time.time() < gone_by and any(_alive(w) for w in workers):
+        time.sleep(0.1)
+    assert not [w for w in workers if _alive(w)], "workers outlived their evaluation"
+    before = _rows(results)
+    assert 1 <= len(before) < 6
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    after = _rows(results)
+    keys = [x["key"] for x in after]
+    assert len(keys) == len(set(keys)) == 6  # nothing lost, nothing run twice
+    assert keys[:len(before)] == [x["key"] for x in before]
