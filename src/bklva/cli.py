@@ -406,12 +406,25 @@ def _parse_sizes(items: list[str]) -> dict[str, int]:
 
 
 class _Console:
-    """Prints each step of an episode as it happens."""
+    """Prints each step of an episode as it happens (with ``quiet``, nothing of the steps).
+
+    When the episode ends, the shortest plan is searched for SPL; a search that takes more
+    than a couple of seconds is announced on stderr rather than left to look like a hang.
+    """
+
+    def __init__(self, quiet: bool = False, notice_after: float = 2.0):
+        self.quiet = quiet
+        self.notice_after = notice_after
+        self._timer = None
 
     def start(self, initial, obs, belief) -> None:
+        if self.quiet:
+            return
         print(f"step 0: sees {', '.join(initial['visible']) or 'nothing'}", flush=True)
 
     def step(self, rec, obs, belief) -> None:
+        if self.quiet:
+            return
         line = f"step {rec.step}: {rec.action}"
         if not rec.legal:
             print(line + "  ILLEGAL", flush=True)
@@ -437,7 +450,19 @@ class _Console:
             print(f"    replan: {rec.replan}", flush=True)
 
     def end(self, episode) -> None:
-        pass
+        import threading
+
+        from bklva.evaluation.metrics import OPTIMAL_TIME_LIMIT
+
+        self._timer = threading.Timer(self.notice_after, _print_err, args=(
+            f"bklva: computing the shortest plan for SPL (at most {OPTIMAL_TIME_LIMIT:g} s; "
+            "without it SPL is n/a) ...",))
+        self._timer.daemon = True
+        self._timer.start()
+
+    def done(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
 
 
 def _eval(args) -> int:
@@ -618,11 +643,12 @@ def _run_task(args) -> int:
             print(f"goal from text: {t.pddl}", flush=True)
     if not args.quiet:
         print(f"{title}: {args.goal_text or goal_shown}", flush=True)
+    console = _Console(quiet=args.quiet)
     try:
         r = run_task(args.task, seed=args.seed, sizes=sizes,
                      noise=NoiseModel(args.noise_wrong, args.noise_abstain, args.seed),
                      max_steps=args.max_steps or DEFAULT_MAX_STEPS, render=not args.no_render, out_dir=args.out,
-                     observer=None if args.quiet else _Console(), rise=dataset, perceiver=perceiver, goal=goal,
+                     observer=console, rise=dataset, perceiver=perceiver, goal=goal,
                      goal_text=args.goal_text, overwrite=args.overwrite, confidence=args.confidence,
                      assume_wrong=args.assume_wrong, pointing_server=pointing_server)
     except ModelError as exc:
@@ -632,6 +658,8 @@ def _run_task(args) -> int:
         print(f"FAILURE: stuck: model error: {exc.message}")
         _print_accounting(model)
         return EXIT_UNSOLVED
+    finally:
+        console.done()
     opt = "?" if r.optimal is None else str(r.optimal)
     score = "n/a" if r.spl is None else f"{r.spl:.2f}"
     print(f"{'success' if r.success else 'FAILURE'}: {r.reason}; steps {r.executed}, optimal {opt}, SPL {score}, "
