@@ -53,6 +53,52 @@ def image(folder: Path, rel: str, page_dir: Path, embed: bool) -> dict:
     return view
 
 
+def draw_detections(folder: Path, rel: str, perception: dict | None) -> str:
+    """The image with a model detector's masks (tinted) and points (circles, rejected ones as crosses)
+    drawn on it, written beside it as ``<name>_points.png``; ``rel`` itself where there is nothing to draw."""
+    if not perception:
+        return rel
+    m = _CAMERA.search(rel)
+    camera = m.group(1) if m else Path(rel).stem
+    sights = [(d, s) for d in perception.get("detections", []) for s in d.get("sightings", []) if s.get("camera") == camera]
+    rejected = [r for r in perception.get("rejected", []) if r.get("camera") == camera and "u" in r]
+    if not sights and not rejected:
+        return rel
+    path = folder / rel
+    if not os.path.realpath(path).startswith(os.path.realpath(folder) + os.sep) or not path.is_file():
+        return rel
+    try:
+        import numpy as np
+        from PIL import Image, ImageDraw
+
+        from bklva.perception.masks import decode_mask
+
+        with Image.open(path) as im:
+            rgb = np.asarray(im.convert("RGB")).copy()
+        h, w = rgb.shape[:2]
+        for _, sg in sights:
+            mask = decode_mask(sg.get("box", (0, 0, 0, 0)), sg.get("rle", ()), (h, w))
+            rgb[mask] = (0.5 * rgb[mask] + 0.5 * np.array([40, 220, 255])).astype(np.uint8)
+        out = Image.fromarray(rgb)
+        pen = ImageDraw.Draw(out)
+        for d, sg in sights:
+            u, v = float(sg["u"]), float(sg["v"])
+            pen.ellipse((u - 4, v - 4, u + 4, v + 4), outline=(255, 255, 0), width=2)
+            pen.text((u + 5, v - 6), str(d.get("object") or d.get("type", "")), fill=(255, 255, 0))
+        for r in rejected:
+            u, v = float(r["u"]), float(r["v"])
+            pen.line((u - 4, v - 4, u + 4, v + 4), fill=(255, 40, 40), width=2)
+            pen.line((u - 4, v + 4, u + 4, v - 4), fill=(255, 40, 40), width=2)
+        new = str(Path(rel).with_name(Path(rel).stem + "_points.png"))
+        target = folder / new
+        if not os.path.realpath(target.parent).startswith(os.path.realpath(folder)):
+            return rel
+        out.save(target)
+        return new
+    except (OSError, ValueError, KeyError, TypeError):
+        return rel  # an image or a record it cannot read is shown as it is
+
+
 def _plan_item(text: str) -> tuple[str, str | None]:
     """'(act ...) [expect true]' -> ('(act ...)', 'true')."""
     m = re.match(r"^(.*?)\s*\[expect (\w+)\]$", text)
@@ -137,7 +183,8 @@ def build_view(folder: Path, record: dict, page_dir: Path, embed: bool) -> dict:
             plan_start, start_at, offset = s["plan"], s["n"], 0
         step_views.append({
             **s,
-            "images": [image(folder, r, page_dir, embed) for r in s["images"]],
+            "images": [image(folder, draw_detections(folder, r, s.get("perception")), page_dir, embed)
+                       for r in s["images"]],
             "sense": None if not s["sensed"] else {
                 "atom": s["sensed"], "value": s["sensed_value"], "expected": s["expected"],
                 "match": s["sensed_value"] is not None and s["sensed_value"] == s["expected"]},
@@ -158,7 +205,8 @@ def build_view(folder: Path, record: dict, page_dir: Path, embed: bool) -> dict:
     if initial:
         it, ifa = set(initial["known_true"]), set(initial["known_false"])
         init_view = {
-            "images": [image(folder, r, page_dir, embed) for r in initial["images"]],
+            "images": [image(folder, draw_detections(folder, r, initial.get("perception")), page_dir, embed)
+                       for r in initial["images"]],
             "visible": initial["visible"],
             "answers": _answers(initial["answers"], it, ifa),
             "belief": _belief(it, ifa, {a for a, _, _ in initial["answers"]} - it - ifa, set(), set(), set(), set()),

@@ -120,7 +120,8 @@ def load_episode(folder: Path, notes: list[str] | None = None) -> dict:
                 raise f._bad("objects", "a list of objects")
             initial = {"visible": f.strings("visible"), "known_true": f.strings("known_true"),
                        "known_false": f.strings("known_false"), "answers": f.answers(), "images": f.strings("images"),
-                       "objects": [_object(o, path, line) for o in objects]}
+                       "objects": [_object(o, path, line) for o in objects],
+                       "perception": doc.get("perception") if isinstance(doc.get("perception"), dict) else None}
         elif kind == "step":
             n = doc.get("step")
             if not isinstance(n, int) or isinstance(n, bool):
@@ -133,6 +134,8 @@ def load_episode(folder: Path, notes: list[str] | None = None) -> dict:
                 "gained_true": f.strings("gained_true"), "gained_false": f.strings("gained_false"), "lost": f.strings("lost"),
                 "contradictions": f.strings("contradictions"), "replan": f.text("replan"), "plan": f.strings("plan"),
                 "seconds": f.number("seconds"), "images": f.strings("images"),
+                # A model detector's points, masks and association decisions (drawn on the images).
+                "perception": doc.get("perception") if isinstance(doc.get("perception"), dict) else None,
                 "new_object_details": [_object(o, path, line) for o in (doc.get("new_object_details") or [])
                                        if isinstance(o, dict)],
                 "belief": None if "belief" not in doc else {

@@ -1,0 +1,220 @@
+"""Objects found by a model: pointing, masks, positions, association, the world resolving the agent's names.
+
+Pointing goes through the scripted pointing server (bklva.models.pointing_server), a
+real OpenAI-compatible HTTP server on 127.0.0.1 started here, which answers from the
+rendered segmentation: a stand-in for Molmo, whose weights are not on this machine.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+
+import numpy as np
+import pytest
+
+import bklva.envs.robot as robot_env
+from bklva.cli import main
+from bklva.envs.base import CameraFrame, Observation
+from bklva.envs.names import Referent
+from bklva.envs.robot import EnvConfig, RobotEnv
+from bklva.errors import ModelError
+from bklva.evaluation.episode import run_task
+from bklva.models.client import OpenAIChat
+from bklva.models.pointing_server import FeedingEnv, ScriptedPointing, ScriptedPointingServer
+from bklva.models.types import ModelConfig
+from bklva.perception.masks import decode_mask, encode_mask
+from bklva.perception.oracle import NoiseModel, OraclePerceiver
+from bklva.perception.pointing import PointingDetector, parse_points
+from bklva.tasks import task_spec
+from bklva.tasks.world import World, WorldObject
+
+
+def _chat(url):
+    return OpenAIChat(ModelConfig(model="scripted-pointing", base_url=url, api_key="none", timeout=5, max_retries=0),
+                      use_cache=False)
+
+
+@pytest.fixture
+def server():
+    with ScriptedPointingServer(ScriptedPointing()) as s:
+        yield s
+
+
+def _first_obs(task="cup-pick-place", seed=0, server=None):
+    env = RobotEnv(task)
+    obs = env.reset(seed=seed)
+    if server is not None:
+        for f in obs.cameras:
+            server.register(f, env.world.types)
+    return env, obs
+
+
+# -- parsing and masks ------------------------------------------------------------------
+
+
+def test_points_parsed_strictly_with_reasons():
+    problems = []
+    pts = parse_points('<point x="50" y="50">cup</point><point x="abc" y="1">cup</point>'
+                       '<point x="120" y="5">cup</point><points alt="x">x</points><point x="nan" y="3">c</point>',
+                       101, 101, problems)
+    assert [(p.u, p.v) for p in pts] == [(50.0, 50.0)]
+    assert len(problems) == 4 and any("outside the image" in p for p in problems)
+    assert parse_points(None, 10, 10) == [] and parse_points("no tags at all", 10, 10) == []
+
+
+def test_mask_codes_round_trip():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        m = rng.random((30, 40)) < 0.3
+        box, rle = encode_mask(m)
+        assert np.array_equal(decode_mask(box, rle, m.shape), m)
+    assert encode_mask(np.zeros((4, 4), bool)) == ((0, 0, 0, 0), ())
+
+
+# -- the detector --------------------------------------------------------------------
+
+
+def test_detector_finds_the_objects_without_reading_the_segmentation(server):
+    env, obs = _first_obs(server=server)
+    blind = dataclasses.replace(obs, cameras=tuple(
+        dataclasses.replace(f, segmentation=np.zeros_like(f.segmentation), labels=("",)) for f in obs.cameras))
+    found = PointingDetector(_chat(server.base_url)).detect(blind)
+    assert all(d.name == "" for d in found)  # a model proposes no names
+    kinds = sorted(d.type for d in found)
+    assert kinds == ["cup", "cup", "receptacle", "surface"]
+    places, _ = env.places()
+    for d in found:
+        if d.type == "cup":  # each cup is located within a few centimetres of a real cup
+            assert min(np.linalg.norm(np.subtract(places[c].centre, d.position)) for c in ("cup1", "cup2")) < 0.08
+        assert d.sightings and d.sightings[0].rle
+
+
+def test_points_on_empty_depth_and_failing_endpoints_give_no_detection():
+    class Reply:
+        accounting = None
+
+        def __init__(self, text):
+            self.text = text
+
+        def chat(self, messages, **kw):
+            return type("R", (), {"text": self.text})()
+
+    depth = np.full((20, 20), 30.0, np.float32)  # nothing hit anywhere (beyond the far plane)
+    frame = CameraFrame("body", np.zeros((20, 20, 3), np.uint8), depth, np.zeros((20, 20), np.int32), ("",),
+                        np.array([[20.0, 0, 10], [0, 20.0, 10], [0, 0, 1]]), np.eye(4))
+    obs = Observation((frame,), frozenset())
+    det = PointingDetector(Reply('<point x="50" y="50">cup</point>'), {"cup": "cup"})
+    assert det.detect(obs) == ()
+    assert "empty depth" in det.last["rejected"][0]["reason"]
+
+    with ScriptedPointingServer() as s:
+        url = s.base_url
+    det = PointingDetector(_chat(url), {"cup": "cup"})  # the server is gone: every request fails
+    with pytest.raises(ModelError, match="answered none"):
+        det.detect(obs)
+    assert det.last["errors"]
+
+
+def test_scripted_server_misses_jitters_and_invents_points():
+    env, obs = _first_obs()
+    frame = obs.cameras[0]
+    from bklva.perception.vlm import image_data_url
+
+    msg = [{"role": "user", "content": [{"type": "text", "text": "Point to every cup in the image."},
+                                        {"type": "image_url", "image_url": {"url": image_data_url(frame.rgb)}}]}]
+    answers = {}
+    for cfg in (ScriptedPointing(), ScriptedPointing(miss=1.0), ScriptedPointing(jitter=20, seed=1),
+                ScriptedPointing(miss=1.0, false_points=40, seed=2)):
+        with ScriptedPointingServer(cfg) as s:
+            s.register(frame, env.world.types)
+            answers[cfg] = _chat(s.base_url).chat(msg).text
+    exact, none, jittered, invented = answers.values()
+    assert len(parse_points(exact, 320, 240)) == 2
+    assert none == "There are none."
+    assert parse_points(jittered, 320, 240) != parse_points(exact, 320, 240)
+    assert len(parse_points(invented, 320, 240)) >= 1  # some of the 40 false points fall under "cup"
+
+
+# -- the world resolves the agent's names ---------------------------------------------
+
+
+def test_acting_on_a_phantom_is_illegal_with_a_reason():
+    env, obs = _first_obs()
+    places, _ = env.places()
+    facts = obs.refer({"mycup": Referent("cup", places["cup2"].centre), "ghost": Referent("cup", (5.0, 5.0, 0.1)),
+                       "tbl": Referent("surface", places["table1"].centre)})
+    assert any(a.pred == "inhandview" and a.args == ("robot", "mycup") for a in facts)
+    assert not any("cup2" in a.args for a in facts)  # only the agent's names come back
+    _, info = env.step("(pickobjectfromtop robot ghost tbl)")
+    assert not info.legal and "ghost names nothing in the world" in info.reason
+    obs, info = env.step("(pickobjectfromtop robot mycup tbl)")
+    assert info.legal and "cup2" in env.hidden_state.__str__()
+    assert any(a.pred == "holding" and a.args[1] == "cup2" for a in env.hidden_state)
+
+
+def _renamed(world: World, keep) -> World:
+    """The same world with every object's name changed (but the goal's own), to catch names that leak."""
+    ren = {o.name: (o.name if o.name in keep else f"w_{o.name}") for o in world.objects}
+    r = lambda n: ren.get(n, n)  # noqa: E731
+    atoms = frozenset(type(a)(a.pred, tuple(map(r, a.args))) for a in world.atoms)
+    objects = tuple(WorldObject(r(o.name), o.type, o.description, o.kind, o.size, o.color) for o in world.objects)
+    view = dataclasses.replace(world.start_view, target=r(world.start_view.target) if world.start_view.target else None)
+    return dataclasses.replace(world, objects=objects, atoms=atoms, anchors={r(k): v for k, v in world.anchors.items()},
+                               start_view=view)
+
+
+@pytest.mark.parametrize("task", ["cup-pick-place", "drawer-cleaning"])
+def test_the_agents_object_names_are_its_own(task, monkeypatch, tmp_path):
+    made = robot_env.make_world
+    keep = set(task_spec(task).named)
+    monkeypatch.setattr(robot_env, "make_world", lambda *a, **k: _renamed(made(*a, **k), keep))
+    with ScriptedPointingServer() as srv:
+        p = OraclePerceiver(NoiseModel(), detector=PointingDetector(_chat(srv.base_url)))
+        r = run_task(task, seed=0, perceiver=p, pointing_server=srv, out_dir=tmp_path / "run")
+    assert r.success, r.reason
+    names = {o.name for o in r.episode.belief.objects}
+    assert names and not any(n.startswith("w_") for n in names)
+    record = (tmp_path / "run" / "episode.jsonl").read_text()
+    assert not re.search(r"\bw_", record)  # no world name in anything the agent recorded
+    lines = [json.loads(x) for x in record.splitlines()]
+    steps = [x for x in lines if x["type"] == "step"]
+    assert any(s["perception"]["detections"] for s in steps)
+    assert all(d["sightings"] for s in steps for d in s["perception"]["detections"])
+    assert r.identities["precision"] > 0 and r.identities["recall"] > 0
+
+
+def test_oracle_detector_path_is_unchanged():
+    # The simulator's masks keep the world's names; nothing is declared to the environment.
+    r = run_task("cup-pick-place", seed=0, render=False)
+    assert r.success and r.executed == 4 and r.identities is None
+
+
+def test_cli_runs_with_the_scripted_pointer(tmp_path, capsys):
+    rc = main(["run", "cup-pick-place", "--scripted-pointing", "jitter=0", "--quiet", "--json", str(tmp_path / "s.json")])
+    assert rc == 0
+    doc = json.loads((tmp_path / "s.json").read_text())
+    assert doc["success"] and doc["identities"]["precision"] == 1.0
+
+
+def test_cli_refuses_bad_pointing_options(capsys):
+    assert main(["run", "cup-pick-place", "--scripted-pointing", "miss=2"]) == 2
+    assert "miss must be a probability" in capsys.readouterr().err
+    assert main(["run", "cup-pick-place", "--detector", "model"]) == 2
+    assert main(["run", "cup-pick-place", "--scripted-pointing", "", "--no-render"]) == 2
+
+
+def test_a_pointer_that_never_answers_ends_the_episode_stuck():
+    with ScriptedPointingServer() as s:
+        url = s.base_url
+    p = OraclePerceiver(NoiseModel(), detector=PointingDetector(_chat(url)))
+    r = run_task("cup-pick-place", seed=0, perceiver=p, compute_optimal=False)
+    assert not r.success and r.reason.startswith("stuck: model error")
+
+
+def test_feeding_env_passes_through():
+    with ScriptedPointingServer() as s:
+        env = FeedingEnv(RobotEnv("cup-pick-place", config=EnvConfig()), s)
+        env.reset(seed=0)
+        assert env.world.task == "cup-pick-place" and len(s._frames) == 2
