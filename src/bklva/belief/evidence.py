@@ -81,26 +81,24 @@ def check_probability(p: float, what: str = "probability") -> float:
     return p
 
 
+def _number(x, flag: str, ok, span: str) -> float:
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        raise BklvaError(f"{flag} must be a number in {span}, got {x!r}") from None
+    if math.isnan(x) or not ok(x):
+        raise BklvaError(f"{flag} must be a number in {span}, got {x}")
+    return x
+
+
 def check_confidence(c: float) -> float:
     """The confidence threshold: strictly between 0.5 and 1."""
-    try:
-        c = float(c)
-    except (TypeError, ValueError):
-        raise BklvaError(f"--confidence must be a number in (0.5, 1), got {c!r}") from None
-    if math.isnan(c) or not 0.5 < c < 1.0:
-        raise BklvaError(f"--confidence must be a number in (0.5, 1), got {c}")
-    return c
+    return _number(c, "--confidence", lambda x: 0.5 < x < 1.0, "(0.5, 1)")
 
 
 def check_assumed_wrong(q: float) -> float:
     """An assumed error rate: in [0, 0.5) (0.5 would make every answer worthless)."""
-    try:
-        q = float(q)
-    except (TypeError, ValueError):
-        raise BklvaError(f"--assume-wrong must be a number in [0, 0.5), got {q!r}") from None
-    if math.isnan(q) or not 0.0 <= q < 0.5:
-        raise BklvaError(f"--assume-wrong must be a number in [0, 0.5), got {q}")
-    return q
+    return _number(q, "--assume-wrong", lambda x: 0.0 <= x < 0.5, "[0, 0.5)")
 
 
 def answer_probability(value: bool, wrong: float) -> float:
