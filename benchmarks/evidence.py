@@ -210,6 +210,13 @@ def write_page(out: Path, plot_path: Path, before: dict, after: dict, args, wall
                 L.append(f"| {t} | {q if q is not None else 0.1:g} | {_sr(a)} | {a['looks']:.2f} | {a['lucky']} |")
     L += ["", "## Targets", ""]
     L += _targets(after)
+    L += ["", "What the SPL column costs, and why: at a wrong-answer rate q = 0.1 and confidence 0.95 one answer "
+          "(P = 0.9) is not knowledge, so every fact only an observation reveals (what a cup holds, what the scale "
+          "says) needs two agreeing looks, and a third where the two disagree (18% of the time); the optimum counts "
+          "one. The looks column is that cost. A fact the cameras show outright is asked at every step, once per "
+          "camera that sees it, so it usually becomes known without a look. At q = 0.05 one answer reaches exactly "
+          "P = 0.95 and counts as knowledge, as it did before: that column behaves like the old belief, luck "
+          "included; a higher `--confidence` asks for a second look there too."]
     fails = {}
     for (t, w, q), a in after.items():
         for f in a["fail"]:
