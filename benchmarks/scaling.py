@@ -3,9 +3,12 @@
 Runs whole episodes (``bklva.evaluation.episode.run_task``: simulated world, rendering,
 oracle perception, belief update, Fast Downward replanning) on two tasks at growing sizes:
 
-* ``drawer-cleaning`` with drawers = 1, 2, 4, 8, 16 and as many objects as drawers
+* ``drawer-cleaning`` with drawers = 1, 2, 4, 8, 16, 32 and as many objects as drawers
   (objects = drawers, so that both dimensions of the task grow together);
 * ``empty-cup-removal`` with cups = 2, 4, 8, 16, 32 on 2 tables.
+
+(The generated scenes stop there: at 64 drawers or 64 cups the start view no longer shows
+the objects - none is ever seen - so the task generators refuse those sizes.)
 
 Each configuration is run once per seed (0 .. N-1). Per run the script records whether
 the agent stopped with the goal known in its belief and whether the run is *solved*: that,
@@ -17,8 +20,11 @@ Fast Downward calls: writing the SAS task and the search, as
 grounding + K-translation seconds the agent spends before each call, which those do not
 count; the episode's wall-clock seconds; the mean seconds per executed step outside
 planning (``StepRecord.seconds``: environment step with rendering, perception and belief
-update); and, for sizes up to ``--optimal-up-to``, the optimal plan length (A* with h_max
-on the world made known, 30 s limit) and SPL. The per-call figures come from timing
+update); bklva's own Python per planner call (the call less the planner process); and, for
+sizes up to ``--optimal-up-to``, the optimal plan length on the world made known
+(``bklva.evaluation.metrics.optimal_length``, 60 s limit) and SPL, n/a where it is unknown.
+``--before`` also runs 16 drawers and 32 cups on the previous planning path, and every run
+starts with the fixed cost of a planner call on a trivial task, before and after. The per-call figures come from timing
 ``RobotAgent.plan`` around each call, which this script wraps while a run lasts.
 
 Rendering is on by default, since it is part of an episode's cost (and of what the agent
@@ -80,8 +86,8 @@ class Sweep:
 
 
 SWEEPS = (
-    Sweep("drawer-cleaning", "drawers", (1, 2, 4, 8, 16, 32, 64), "objects = drawers"),
-    Sweep("empty-cup-removal", "cups", (2, 4, 8, 16, 32, 64, 128), "tables = 2"),
+    Sweep("drawer-cleaning", "drawers", (1, 2, 4, 8, 16, 32), "objects = drawers"),
+    Sweep("empty-cup-removal", "cups", (2, 4, 8, 16, 32), "tables = 2"),
 )
 
 
@@ -427,9 +433,10 @@ def task_table(sweep: Sweep, records: list[dict]) -> list[str]:
     by_size = [(n, [r for r in records if r["task"] == sweep.task and r["size"] == n]) for n in sweep.sizes]
     by_size = [(n, rs) for n, rs in by_size if rs]
     summaries = [(n, summarize(rs)) for n, rs in by_size]
-    show_max = all(s["planning_per_call_max"] is not None for _, s in summaries)
-    show_gt = all(s["ground_translate_per_call"] is not None for _, s in summaries)
-    show_py = all(s["python_per_call"] is not None for _, s in summaries)
+    # a column is shown when some size has it (a run with no planner call has none: "-")
+    show_max = any(s["planning_per_call_max"] is not None for _, s in summaries)
+    show_gt = any(s["ground_translate_per_call"] is not None for _, s in summaries)
+    show_py = any(s["python_per_call"] is not None for _, s in summaries)
     head = [sweep.label, "runs", "agent done", "solved", "mean actions", "mean planner calls", "mean planning s/call"]
     if show_max:
         head.append("max planning s/call")
@@ -576,7 +583,8 @@ def fixed_cost_lines(fc: dict) -> list[str]:
         f"| before: SAS+ through Fast Downward's driver (`via=\"sas-driver\"`) | {b['median']:.4f} | {b['mean']:.4f} | {b['min']:.4f} |",
         f"| after: the search binary directly (`via=\"sas\"`, the default) | {a['median']:.4f} | {a['mean']:.4f} | {a['min']:.4f} |",
         "",
-        f"Median after / before: {a['median'] / b['median']:.2f}.", "",
+        (f"Median after / before: {a['median'] / b['median']:.2f}; the target of 10 ms is "
+         f"{'met' if a['median'] <= 0.010 else 'missed'} (median {1000 * a['median']:.1f} ms)."), "",
     ]
 
 
@@ -596,6 +604,7 @@ def before_after_lines(before: list[dict], records: list[dict]) -> list[str]:
         "| mean planning s/call | mean episode wall s |",
         "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
+    verdicts = []
     for sweep in SWEEPS:
         n = BASE_SIZES[sweep.task]
         b = [r for r in before if r["task"] == sweep.task and r["size"] == n]
@@ -608,6 +617,11 @@ def before_after_lines(before: list[dict], records: list[dict]) -> list[str]:
             lines.append(f"| {sweep.task} | {n} | {label} | {sm['runs']} | {sm['solved']} | {sm['actions']:.1f} "
                          f"| {sm['planner_calls']:.1f} | {fmt(sm['python_per_call'], 4)} "
                          f"| {fmt(sm['planning_per_call'])} | {fmt(sm['wall_seconds'], 2)} |")
+            if label == "after" and sm["python_per_call"] is not None:
+                verdicts.append(f"{sweep.task} {n}: {1000 * sm['python_per_call']:.1f} ms "
+                                f"({'met' if sm['python_per_call'] <= 0.030 else 'missed'})")
+    if verdicts:
+        lines += ["", "Target of at most 30 ms of bklva's own Python per replan: " + "; ".join(verdicts) + "."]
     return lines + [""]
 
 

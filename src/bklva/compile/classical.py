@@ -10,6 +10,7 @@ as a SAS+ file.
 from __future__ import annotations
 
 import re
+from functools import lru_cache
 from dataclasses import dataclass, replace
 
 from bklva.pddl.ground import GroundAction
@@ -105,6 +106,15 @@ class ClassicalTask:
 _BAD = re.compile(r"[^a-z0-9_-]+")
 
 
+@lru_cache(maxsize=1 << 18)
+def _base_name(prefix: str, parts: tuple[str, ...]) -> str:
+    """The sanitised name before de-duplication; cached, since every replan names the same atoms again."""
+    base = _BAD.sub("_", "_".join((prefix, *parts)).lower()).strip("_") or prefix
+    if not base[0].isalpha():
+        base = prefix + "_" + base
+    return base
+
+
 class Namer:
     """Deterministic, unique, PDDL-safe lowercase names."""
 
@@ -112,9 +122,7 @@ class Namer:
         self.used: set[str] = set()
 
     def __call__(self, prefix: str, *parts: str) -> str:
-        base = _BAD.sub("_", "_".join((prefix, *parts)).lower()).strip("_") or prefix
-        if not base[0].isalpha():
-            base = prefix + "_" + base
+        base = _base_name(prefix, parts)
         name = base
         k = 1
         while name in self.used:

@@ -98,7 +98,8 @@ def k_translate_indexed(
         for e in act.effects:
             if any(fixed.get(c.atom, c.positive) != c.positive for c in e.condition):
                 continue  # a condition known false: the effect never happens
-            e = replace(e, condition=tuple(c for c in e.condition if c.atom not in fixed))
+            if e.condition and any(c.atom in fixed for c in e.condition):
+                e = replace(e, condition=tuple(c for c in e.condition if c.atom not in fixed))
             lit = e.literal
             known = kf(lit.atom, lit.positive)
             opposite = kf(lit.atom, not lit.positive)

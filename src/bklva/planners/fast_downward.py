@@ -20,7 +20,6 @@ driver sets it). The direct path reads the same exit codes the driver passes on.
 from __future__ import annotations
 
 import enum
-import errno
 import importlib
 import importlib.util
 import math
@@ -203,11 +202,9 @@ class FastDownward:
         with tempfile.TemporaryDirectory(prefix="bklva-fd-") as tmp:
             tmpdir = Path(tmp)
             stdin_text = None
-            preexec = None
             if self.direct:
                 stdin_text = write_sas(task, relevant=self.config.relevant_only)
                 cmd = [str(self.binary), *self._options, "--internal-plan-file", "plan"]
-                preexec = _limits(self.config.memory_limit_mb, self.config.time_limit)
             else:
                 if self.config.via in ("sas", "sas-driver"):
                     (tmpdir / "task.sas").write_text(write_sas(task, relevant=self.config.relevant_only))
@@ -231,14 +228,12 @@ class FastDownward:
                 proc = subprocess.Popen(
                     cmd, cwd=tmpdir, stdin=subprocess.PIPE if stdin_text is not None else subprocess.DEVNULL,
                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                    start_new_session=True, preexec_fn=preexec,
+                    start_new_session=True,
                 )
             except OSError as exc:
-                if preexec is not None and exc.errno == errno.ENOMEM:
-                    # the memory limit is below what the binary needs to start at all
-                    return PlanResult(PlanStatus.OUT_OF_MEMORY, None, None, time.perf_counter() - start, None,
-                                      f"[bklva] the search binary cannot start within {self.config.memory_limit_mb} MB: {exc}")
                 raise PlannerError(f"cannot start Fast Downward: {exc}") from None
+            if self.direct:
+                _set_limits(proc.pid, self.config.memory_limit_mb, self.config.time_limit)
             try:
                 out, _ = proc.communicate(stdin_text, timeout=self.config.time_limit)
             except subprocess.TimeoutExpired:
@@ -264,21 +259,23 @@ class FastDownward:
             return PlanResult(status, plan, cost, seconds, code, out, ended - spawned)
 
 
-def _limits(memory_limit_mb: int, time_limit: float):
-    """A pre-exec function setting the search process's address-space and CPU-time limits.
+def _set_limits(pid: int, memory_limit_mb: int, time_limit: float) -> None:
+    """Set the search process's address-space and CPU-time limits, right after it started.
 
     Memory is limited as the driver limits it (``RLIMIT_AS``); the search reports running out
-    as exit code 22. The wall-clock limit is enforced by the caller; the CPU-time limit is
-    only a backstop (a few seconds beyond it) so that a search whose caller died still ends.
+    as exit code 22. The limits are set from outside (``prlimit``) rather than in a pre-exec
+    function, which is unsafe in a program with threads: the search reads its whole task from
+    standard input before it allocates anything of size, and the task is written only after
+    this. The wall-clock limit is enforced by the caller; the CPU-time limit is a backstop (a
+    few seconds beyond it) so that a search whose caller died still ends.
     """
     memory = memory_limit_mb * 1024 * 1024
     cpu = math.ceil(time_limit) + 5
-
-    def set_limits() -> None:
-        resource.setrlimit(resource.RLIMIT_AS, (memory, memory))
-        resource.setrlimit(resource.RLIMIT_CPU, (cpu, cpu + 1))
-
-    return set_limits
+    try:
+        resource.prlimit(pid, resource.RLIMIT_AS, (memory, memory))
+        resource.prlimit(pid, resource.RLIMIT_CPU, (cpu, cpu + 1))
+    except ProcessLookupError:
+        pass  # already ended; its exit status says how
 
 
 def _kill_group(proc: subprocess.Popen) -> None:
