@@ -1,0 +1,303 @@
+"""The robot tasks as Gymnasium environments (``gymnasium.make("bklva/DrawerCleaning-v0")``).
+
+``BklvaGymEnv`` wraps ``bklva.envs.robot.RobotEnv`` in a real ``gymnasium.Env``:
+
+- ``observation_space`` is a ``Dict``: one entry per camera (``"body"``, ``"hand"``), each a
+  ``Dict`` of ``rgb`` (H, W, 3) uint8, ``depth`` (H, W) float32 metres, ``intrinsics`` (3, 3)
+  and ``pose`` (4, 4, camera to world, OpenCV axes) and - only where the perceiver is the
+  oracle (``perceiver="oracle"``, the default) - ``segmentation`` (H, W) int32, indices into
+  the per-camera labels that ``info["oracle"]["labels"]`` carries; plus ``"robot"``, a
+  ``MultiBinary`` over ``env.robot_atoms`` (what the robot knows of itself: gripper, hand,
+  reach, view, drawers it opened). With ``render=False`` there are no camera entries.
+- ``action_space`` is ``Discrete(len(env.action_names))``: index ``i`` is the ground PDDL
+  action ``env.action_names[i]`` (every type-valid grounding of every robot-domain schema
+  over the task's objects at the chosen sizes, sorted); ``env.action_index(text)`` maps back.
+  ``step`` also takes the PDDL text itself (``"(opendrawer robot drawer1)"``), the agent's
+  own object names included.
+- ``reward`` is 1.0 on the step that reaches the goal; ``terminated`` is True when the goal
+  holds in the world (Gymnasium's terminal state); ``truncated`` comes from the ``TimeLimit``
+  wrapper that registration adds (``max_episode_steps``, default 200, the CLI's step limit).
+  An illegal action changes nothing: ``info["legal"]`` is False and ``info["reason"]`` says why.
+- ``info["oracle"]`` is the oracle channel (the true value of what the views show, the
+  sensed atom, the segmentation labels, the name-binding callback): only the oracle
+  perceiver reads it; the observation never carries it. ``info["objects"]`` names the visible
+  objects (type, description), as a detector would.
+
+Sizes and noise are ``make`` keyword arguments: ``gymnasium.make("bklva/SortWeight-v0",
+boxes=3, noise_wrong=0.1)``. The noise is the oracle perceiver's (``env.perceiver()``), not
+the world's. ``GymEnvironment`` adapts any such env (wrappers included) back to bklva's
+``Environment`` protocol, so ``RobotAgent`` runs on ``gymnasium.make``'s env
+(``run_agent``).
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Mapping
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from bklva.envs._ids import MAX_EPISODE_STEPS, TASK_IDS
+from bklva.envs.base import CameraFrame, Observation, StepInfo
+from bklva.envs.render import FAR
+from bklva.envs.robot import EnvConfig, RobotEnv
+from bklva.errors import BklvaError, did_you_mean
+from bklva.pddl.model import Atom
+from bklva.tasks import make_world, robot_domain, task_spec
+from bklva.tasks.predicates import PREDICATES
+
+CAMERAS = ("body", "hand")
+PERCEIVERS = ("oracle", "model")
+# Segmentation indices: labels[0] is the background; a scene never shows this many bodies.
+_MAX_LABELS = 4096
+_FAR = float(FAR) + 1.0  # the renderer's far plane (with room for float32 rounding)
+_BOUND = 1e6  # intrinsics (pixels) and poses (metres) stay far inside it
+
+
+def register_envs() -> None:
+    """Register the four tasks with Gymnasium (idempotent; importing ``bklva.envs`` already did)."""
+    from bklva.envs import _register
+
+    _register()
+
+
+def ground_action_names(types: Mapping[str, str]) -> tuple[str, ...]:
+    """Every type-valid grounding of every robot-domain schema over ``types`` (name -> type), sorted."""
+    domain = robot_domain()
+    out = []
+    for schema in domain.actions:
+        pools = [sorted(n for n, t in types.items() if domain.is_subtype(t, pt)) for _, pt in schema.params]
+        for combo in itertools.product(*pools):
+            out.append("(" + " ".join((schema.name, *combo)) + ")")
+    return tuple(sorted(out))
+
+
+def robot_atom_table(types: Mapping[str, str]) -> tuple[Atom, ...]:
+    """The robot's self-knowledge atoms (predicates of kind ``robot``) over ``types``, sorted."""
+    domain = robot_domain()
+    out = []
+    for name, info in PREDICATES.items():
+        if info.kind != "robot":
+            continue
+        pools = [sorted(n for n, t in types.items() if domain.is_subtype(t, pt)) for pt in domain.predicates[name]]
+        out.extend(Atom(name, combo) for combo in itertools.product(*pools))
+    return tuple(sorted(out))
+
+
+class BklvaGymEnv(gymnasium.Env):
+    """One bklva robot task as a ``gymnasium.Env`` (see the module docstring for the spaces)."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
+
+    def __init__(self, task: str, render_mode: str | None = None, *, width: int = 320, height: int = 240,
+                 render: bool = True, perceiver: str = "oracle", noise_wrong: float = 0.0,
+                 noise_abstain: float = 0.0, **sizes: int):
+        spec = task_spec(task)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise BklvaError(f"render_mode {render_mode!r} is not supported; use 'rgb_array' or None")
+        if perceiver not in PERCEIVERS:
+            raise BklvaError(f"perceiver {perceiver!r} is not one of {', '.join(PERCEIVERS)}")
+        unknown = [k for k in sizes if k not in spec.params]
+        if unknown:
+            raise BklvaError(f"bklva/{task}: unknown keyword {unknown[0]!r}{did_you_mean(unknown[0], spec.params)}; "
+                             f"sizes: {', '.join(spec.params)}; options: width, height, render, perceiver, "
+                             f"noise_wrong, noise_abstain, render_mode")
+        for name, p in (("noise_wrong", noise_wrong), ("noise_abstain", noise_abstain)):
+            if not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0:
+                raise BklvaError(f"{name} must be a probability in [0, 1], got {p!r}")
+        for name, v in (("width", width), ("height", height)):
+            if not isinstance(v, int) or not 16 <= v <= 4096:
+                raise BklvaError(f"{name} must be an integer from 16 to 4096, got {v!r}")
+        if render_mode == "rgb_array" and not render:
+            raise BklvaError("render_mode='rgb_array' needs render=True (there are no images to return)")
+        self.task = task
+        self.render_mode = render_mode
+        self.perceiver_kind = perceiver
+        self.noise = (float(noise_wrong), float(noise_abstain))
+        self._render = bool(render)
+        self.robot_env = RobotEnv(task, dict(sizes), EnvConfig(width=width, height=height, render=render))
+        # The object set depends on the sizes only (never on the seed), so the spaces are fixed.
+        types = make_world(task, 0, dict(sizes)).types
+        self.action_names = ground_action_names(types)
+        self._index = {a: i for i, a in enumerate(self.action_names)}
+        self.robot_atoms = robot_atom_table(types)
+        self._robot_index = {a: i for i, a in enumerate(self.robot_atoms)}
+        self.action_space = spaces.Discrete(len(self.action_names))
+        entries: dict[str, spaces.Space] = {}
+        if render:
+            for cam in CAMERAS:
+                view = {
+                    "rgb": spaces.Box(0, 255, (height, width, 3), np.uint8),
+                    "depth": spaces.Box(0.0, _FAR, (height, width), np.float32),
+                    "intrinsics": spaces.Box(-_BOUND, _BOUND, (3, 3), np.float64),
+                    "pose": spaces.Box(-_BOUND, _BOUND, (4, 4), np.float64),
+                }
+                if perceiver == "oracle":
+                    view["segmentation"] = spaces.Box(0, _MAX_LABELS, (height, width), np.int32)
+                entries[cam] = spaces.Dict(view)
+        entries["robot"] = spaces.MultiBinary(len(self.robot_atoms))
+        self.observation_space = spaces.Dict(entries)
+        self._last: Observation | None = None
+
+    # -- the mapping between indices and PDDL ---------------------------------------------
+
+    def action_index(self, action: str) -> int:
+        """The index of a ground PDDL action (``"(opendrawer robot drawer1)"``)."""
+        key = "(" + " ".join(action.strip().strip("()").lower().split()) + ")"
+        if key not in self._index:
+            raise BklvaError(f"{action!r} is not a ground action of {self.task} at these sizes")
+        return self._index[key]
+
+    def action_name(self, index: int) -> str:
+        return self.action_names[int(index)]
+
+    # -- Gymnasium API ---------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        world_seed = seed if seed is not None else int(self.np_random.integers(2**31 - 1))
+        obs = self.robot_env.reset(seed=world_seed)
+        self._last = obs
+        return self._encode(obs), self._info(obs, None, StepInfo(True), world_seed)
+
+    def step(self, action):
+        if self._last is None:
+            raise BklvaError("step() before reset()")
+        if isinstance(action, str):
+            text = action
+        else:
+            idx = int(action)
+            if not 0 <= idx < len(self.action_names):
+                raise BklvaError(f"action index {idx} outside 0..{len(self.action_names) - 1}")
+            text = self.action_names[idx]
+        obs, step = self.robot_env.step(text)
+        self._last = obs
+        terminated = bool(self.robot_env.goal_reached())
+        reward = 1.0 if terminated and step.legal else 0.0
+        return self._encode(obs), reward, terminated, False, self._info(obs, text, step, None)
+
+    def render(self):
+        if self.render_mode != "rgb_array" or self._last is None or not self._last.cameras:
+            return None
+        return self._last.cameras[0].rgb.copy()
+
+    def close(self):
+        self.robot_env.close()
+
+    # -- the noise of the oracle perceiver -----------------------------------------------
+
+    def perceiver(self, seed: int = 0):
+        """The oracle perceiver with this env's noise (``noise_wrong``, ``noise_abstain``)."""
+        from bklva.perception.oracle import NoiseModel, OraclePerceiver
+
+        return OraclePerceiver(NoiseModel(self.noise[0], self.noise[1], seed))
+
+    # -- internals -----------------------------------------------------------------------
+
+    def _encode(self, obs: Observation) -> dict:
+        out: dict[str, Any] = {}
+        if self._render:
+            for cam in obs.cameras:
+                view = {"rgb": np.ascontiguousarray(cam.rgb, dtype=np.uint8),
+                        "depth": np.ascontiguousarray(cam.depth, dtype=np.float32),
+                        "intrinsics": np.asarray(cam.intrinsics, dtype=np.float64),
+                        "pose": np.asarray(cam.pose, dtype=np.float64)}
+                if self.perceiver_kind == "oracle":
+                    view["segmentation"] = np.ascontiguousarray(cam.segmentation, dtype=np.int32)
+                out[cam.name] = view
+        robot = np.zeros(len(self.robot_atoms), dtype=np.int8)
+        for atom in obs.facts:
+            i = self._robot_index.get(atom)
+            if i is not None:
+                robot[i] = 1
+        out["robot"] = robot
+        return out
+
+    def _info(self, obs: Observation, action: str | None, step: StepInfo, seed: int | None) -> dict:
+        info: dict[str, Any] = {
+            "action": action,
+            "legal": step.legal,
+            "reason": step.reason,
+            "objects": dict(obs.objects),
+            "facts": obs.facts,  # the robot's self-knowledge, also over the agent's own names
+            "oracle": {
+                "ground_truth": obs.ground_truth,  # Mapping[Atom, bool]; str(atom) is its PDDL text
+                "sensed": obs.sensed,
+                "labels": {cam.name: cam.labels for cam in obs.cameras},
+                "shows_contents": obs.shows_contents,
+                "refer": obs.refer,
+            },
+        }
+        if seed is not None:
+            info["seed"] = seed
+        return info
+
+
+class GymEnvironment:
+    """bklva's ``Environment`` protocol over a Gymnasium env made from ``BklvaGymEnv`` (wrappers allowed).
+
+    The observation the agent gets is rebuilt from the Gymnasium observation (images, depth,
+    segmentation, the robot vector) and from ``info``: the visible objects and the oracle
+    channel, which only the oracle perceiver reads.
+    """
+
+    def __init__(self, env: gymnasium.Env):
+        if not isinstance(env.unwrapped, BklvaGymEnv):
+            raise BklvaError(f"GymEnvironment needs a bklva environment, got {type(env.unwrapped).__name__}")
+        self.env = env
+        self.truncated = False
+        self.terminated = False
+
+    def reset(self, *, seed: int | None = None) -> Observation:
+        obs, info = self.env.reset(seed=seed)
+        self.truncated = self.terminated = False
+        return self._decode(obs, info)
+
+    def step(self, action: str) -> tuple[Observation, StepInfo]:
+        obs, _reward, terminated, truncated, info = self.env.step(action)
+        self.terminated, self.truncated = bool(terminated), bool(truncated)
+        return self._decode(obs, info), StepInfo(bool(info["legal"]), info["reason"])
+
+    def goal_reached(self) -> bool:
+        return self.env.unwrapped.robot_env.goal_reached()
+
+    def close(self) -> None:
+        self.env.close()
+
+    def _decode(self, obs: dict, info: dict) -> Observation:
+        oracle = info["oracle"]
+        cameras = []
+        for cam in CAMERAS:
+            view = obs.get(cam)
+            if view is None:
+                continue
+            labels = oracle["labels"].get(cam, ("",))
+            seg = view.get("segmentation")
+            if seg is None:
+                seg = np.zeros(view["depth"].shape, dtype=np.int32)
+            cameras.append(CameraFrame(cam, view["rgb"], view["depth"], seg, labels, view["intrinsics"], view["pose"]))
+        return Observation(tuple(cameras), frozenset(info["facts"]), oracle["ground_truth"], info["objects"],
+                           oracle["sensed"], shows_contents=oracle["shows_contents"], refer=oracle["refer"])
+
+
+def make(env_id: str, **kwargs) -> gymnasium.Env:
+    """``gymnasium.make`` for a bklva id, with the registration done and bad ids named."""
+    register_envs()
+    if env_id not in TASK_IDS:
+        raise BklvaError(f"unknown environment {env_id!r}{did_you_mean(env_id, TASK_IDS)}; known: {', '.join(TASK_IDS)}")
+    return gymnasium.make(env_id, **kwargs)
+
+
+def run_agent(env: gymnasium.Env, *, seed: int = 0, recorder=None):
+    """Run bklva's ``RobotAgent`` (oracle perceiver with the env's noise) on a Gymnasium env."""
+    from bklva.agent.robot import RobotAgent
+    from bklva.tasks import task_goal
+
+    base = env.unwrapped
+    if not isinstance(base, BklvaGymEnv):
+        raise BklvaError(f"run_agent needs a bklva environment, got {type(base).__name__}")
+    agent = RobotAgent(task_goal(base.task), base.perceiver(seed))
+    return agent.run(GymEnvironment(env), seed=seed, recorder=recorder)

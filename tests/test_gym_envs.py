@@ -1,0 +1,174 @@
+"""The robot tasks as registered Gymnasium environments (bklva.envs.gym)."""
+
+from __future__ import annotations
+
+import importlib.util
+import warnings
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import bklva.envs  # noqa: F401  (registers the ids)
+from bklva.envs._ids import TASK_IDS
+from bklva.envs.gym import BklvaGymEnv, GymEnvironment, make, run_agent
+from bklva.errors import BklvaError
+from bklva.pddl.model import Atom
+from bklva.tasks import robot_domain
+
+
+@pytest.mark.parametrize("env_id", sorted(TASK_IDS))
+def test_check_env_passes_without_warnings(env_id):
+    env = gymnasium.make(env_id, render_mode="rgb_array")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)
+    assert [str(w.message) for w in caught] == []
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", sorted(TASK_IDS))
+def test_spaces_and_the_action_mapping(env_id):
+    env = gymnasium.make(env_id)
+    base = env.unwrapped
+    obs, info = env.reset(seed=2)
+    assert obs in env.observation_space
+    assert set(obs) == {"body", "hand", "robot"}
+    assert set(obs["body"]) == {"rgb", "depth", "segmentation", "intrinsics", "pose"}
+    assert env.action_space.n == len(base.action_names) == len(set(base.action_names))
+    for i, name in enumerate(base.action_names):
+        assert base.action_index(name) == i and base.action_name(i) == name
+        assert name.startswith("(") and name.split()[0][1:] in {a.name for a in robot_domain().actions}
+    # The robot vector says what info["facts"] says, over the fixed atom table.
+    assert {base.robot_atoms[i] for i in np.flatnonzero(obs["robot"])} == {
+        a for a in info["facts"] if a in set(base.robot_atoms)}
+    # The oracle channel is in info, and nowhere in the observation.
+    assert isinstance(info["oracle"]["ground_truth"], dict) or hasattr(info["oracle"]["ground_truth"], "get")
+    assert all(isinstance(v, np.ndarray) for cam in ("body", "hand") for v in obs[cam].values())
+    env.close()
+
+
+def test_model_perceiver_has_no_segmentation_and_no_render_has_no_cameras():
+    env = gymnasium.make("bklva/CupPickPlace-v0", perceiver="model")
+    obs, _ = env.reset(seed=0)
+    assert "segmentation" not in obs["body"] and obs in env.observation_space
+    env = gymnasium.make("bklva/CupPickPlace-v0", render=False)
+    obs, _ = env.reset(seed=0)
+    assert set(obs) == {"robot"} and obs in env.observation_space
+
+
+def test_sizes_and_noise_are_make_kwargs():
+    env = gymnasium.make("bklva/DrawerCleaning-v0", drawers=2, objects=3, noise_wrong=0.2, render=False)
+    base = env.unwrapped
+    env.reset(seed=0)
+    names = {o.name for o in base.robot_env.world.objects}
+    assert {"drawer1", "drawer2", "block1", "block2", "block3"} <= names
+    assert base.perceiver().noise.wrong == 0.2
+    assert base.action_index("(opendrawer robot drawer2)") >= 0
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"cupz": 3}, "unknown keyword 'cupz'.*did you mean 'cups'"),
+    ({"cups": 99}, "must be an integer from 1 to 8"),
+    ({"noise_wrong": 1.5}, "noise_wrong must be a probability"),
+    ({"render_mode": "ansi"}, "render_mode 'ansi' is not supported"),
+    ({"perceiver": "vlm"}, "perceiver 'vlm' is not one of"),
+])
+def test_bad_make_kwargs_are_one_clear_error(kwargs, match):
+    with pytest.raises(BklvaError, match=match):
+        gymnasium.make("bklva/CupPickPlace-v0", **kwargs)
+
+
+def test_unknown_id_is_named():
+    with pytest.raises(BklvaError, match="did you mean 'bklva/SortWeight-v0'"):
+        make("bklva/SortWieght-v0")
+
+
+def test_step_by_index_and_by_text_terminated_and_reward():
+    env = gymnasium.make("bklva/CupPickPlace-v0", cups=1, render=False)
+    base = env.unwrapped
+    env.reset(seed=0)
+    # An illegal action changes nothing and says why.
+    obs, reward, terminated, truncated, info = env.step(base.action_index("(placeobjectinside robot cup1 box1)"))
+    assert not info["legal"] and info["reason"] and reward == 0.0 and not terminated
+    # By index, then by PDDL text (the plan bklva's agent finds for this world).
+    results = [env.step(base.action_index("(pickobjectfromtop robot cup1 table1)")),
+               env.step("(placeobjectinside robot cup1 box1)")]
+    legal = [r[4]["legal"] for r in results]
+    assert all(legal), [r[4]["reason"] for r in results]
+    *_, (obs, reward, terminated, truncated, info) = results
+    assert terminated and reward == 1.0 and not truncated
+    assert base.robot_env.goal_reached()
+
+
+def test_time_limit_truncates():
+    env = gymnasium.make("bklva/EmptyCupRemoval-v0", render=False, max_episode_steps=3)
+    assert isinstance(env, gymnasium.wrappers.TimeLimit) or "TimeLimit" in repr(env)
+    env.reset(seed=0)
+    flags = [env.step(0)[3] for _ in range(3)]
+    assert flags == [False, False, True]
+
+
+def test_registered_default_step_limit_is_the_cli_limit():
+    env = gymnasium.make("bklva/SortWeight-v0", render=False)
+    assert env.spec.max_episode_steps == 200
+
+
+def test_render_returns_the_body_camera():
+    env = gymnasium.make("bklva/CupPickPlace-v0", render_mode="rgb_array", width=64, height=48)
+    obs, _ = env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (48, 64, 3) and frame.dtype == np.uint8
+    assert np.array_equal(frame, obs["body"]["rgb"])
+
+
+def test_record_video_writes_an_mp4(tmp_path):
+    if importlib.util.find_spec("moviepy") is None:
+        pytest.skip("RecordVideo needs moviepy, which is not installed")
+    from gymnasium.wrappers import RecordVideo
+
+    env = RecordVideo(gymnasium.make("bklva/CupPickPlace-v0", render_mode="rgb_array", width=64, height=48),
+                      str(tmp_path), episode_trigger=lambda i: True, disable_logger=True)
+    env.reset(seed=0)
+    for a in range(4):
+        env.step(a)
+    env.close()
+    videos = list(tmp_path.glob("*.mp4"))
+    assert videos and videos[0].stat().st_size > 0
+
+
+@pytest.mark.parametrize("env_id, task", sorted(TASK_IDS.items()))
+def test_bklva_agent_runs_on_gymnasium_make(env_id, task):
+    from bklva.agent.robot import RobotAgent
+    from bklva.envs.robot import EnvConfig, RobotEnv
+    from bklva.perception.oracle import OraclePerceiver
+    from bklva.tasks import task_goal
+
+    env = gymnasium.make(env_id, render=False)
+    ep = run_agent(env, seed=3)
+    direct = RobotAgent(task_goal(task), OraclePerceiver()).run(RobotEnv(task, config=EnvConfig(render=False)), seed=3)
+    assert ep.success, ep.reason
+    assert env.unwrapped.robot_env.goal_reached()
+    # The adapter changes nothing the agent sees: the same actions as on RobotEnv itself.
+    assert [s.action for s in ep.steps] == [s.action for s in direct.steps]
+
+
+def test_adapter_refuses_other_envs():
+    with pytest.raises(BklvaError, match="needs a bklva environment"):
+        GymEnvironment(gymnasium.make("CartPole-v1"))
+
+
+def test_oracle_channel_only_in_info():
+    env = gymnasium.make("bklva/DrawerCleaning-v0", render=False)
+    obs, info = env.reset(seed=0)
+    truth = info["oracle"]["ground_truth"]
+    assert any(isinstance(a, Atom) for a in truth)
+    flat = repr(obs)
+    assert "drawer1" not in flat and "inside" not in flat  # arrays only, no names or atoms
+
+
+def test_direct_construction_matches_registered():
+    a = BklvaGymEnv("sort-weight", render=False)
+    b = gymnasium.make("bklva/SortWeight-v0", render=False).unwrapped
+    assert a.action_names == b.action_names and a.robot_atoms == b.robot_atoms
