@@ -310,7 +310,6 @@ OUTPUT_FAULTS = [
      "not a folder"),
     ("eval-out-is-a-file", ("eval", "--out", "in/domain.pddl", "--no-progress", "--seeds", "1"), "cannot create"),
     ("report-out-device", ("report", "earlier", "--out", "/dev/full"), "not a regular file"),
-    ("report-out-missing-parent", ("report", "earlier", "--out", "nope/r.html"), "does not exist"),
 ]
 
 

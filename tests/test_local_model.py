@@ -19,6 +19,7 @@ from bklva.models import server
 from bklva.models.client import OpenAIChat
 from bklva.models.types import ModelConfig
 from bklva.pddl.reader import parse_formula
+from bklva.perception.oracle import MaskDetector
 from bklva.perception.vlm import VLMConfig, VLMPerceiver
 from bklva.tasks import TASKS, robot_domain
 
@@ -98,8 +99,9 @@ def test_bklva_goal_command(llama, tmp_path):
 
 def test_vlm_perceiver_runs_a_whole_episode(llama, tmp_path):
     model = client(llama, tmp_path)
+    # Objects from the simulator's masks: SmolLM2 is a text model and cannot point at them.
     perceiver = VLMPerceiver(model, config=VLMConfig(samples=1, send_images=False, max_tokens=200, parse_retries=0,
-                                                     max_questions=12))
+                                                     max_questions=12), detector=MaskDetector())
     r = run_task("cup-pick-place", seed=0, perceiver=perceiver, max_steps=3, render=False, out_dir=tmp_path / "run",
                  compute_optimal=False)
     # Solved or not, the episode ends with one of the agent's reasons, never an exception ...
@@ -115,7 +117,8 @@ def test_vlm_perceiver_runs_a_whole_episode(llama, tmp_path):
             assert value in (True, False, None), (atom, value)
     # The same episode again costs nothing: every request is in the cache.
     model2 = client(llama, tmp_path)
-    r2 = run_task("cup-pick-place", seed=0, perceiver=VLMPerceiver(model2, config=perceiver.config), max_steps=3,
+    r2 = run_task("cup-pick-place", seed=0, perceiver=VLMPerceiver(model2, config=perceiver.config,
+                                                                  detector=MaskDetector()), max_steps=3,
                   render=False, compute_optimal=False)
     assert model2.accounting.calls == 0 and model2.accounting.cache_hits >= 1
     assert [s.action for s in r2.episode.steps] == [s.action for s in r.episode.steps]
@@ -126,7 +129,7 @@ def test_episode_survives_the_server_going_away(tmp_path):
     # model error (not on a belief built from answers that never came).
     model = OpenAIChat(ModelConfig(model="x", base_url=f"http://127.0.0.1:{server.free_port()}/v1",
                                    cache_dir=str(tmp_path / "c"), max_retries=1, backoff=0.01, timeout=2.0))
-    perceiver = VLMPerceiver(model, config=VLMConfig(samples=1, send_images=False))
+    perceiver = VLMPerceiver(model, config=VLMConfig(samples=1, send_images=False), detector=MaskDetector())
     r = run_task("drawer-cleaning", seed=0, perceiver=perceiver, max_steps=3, render=False, compute_optimal=False)
     assert not r.success and r.reason.startswith("stuck: model error: cannot reach the model server"), r.reason
     assert perceiver.log and "error" in perceiver.log[0]

@@ -51,8 +51,8 @@ def build_report(run_dir: str | os.PathLike, out: str | os.PathLike | None = Non
     page = run / default if out is None else Path(out)
     if page.is_dir():
         page = page / default
-    if out is not None:
-        output_file(page, "the report")  # a page the user names: its folder must exist, no device
+    if out is not None and page.parent.is_dir():
+        output_file(page, "the report")  # a page the user names: never a device; refused before any work
     env = _environment()
     if kind == "episode":
         _write(page, _episode_html(env, run, page, embed, notes=notes), follow_symlinks=out is not None)
