@@ -66,8 +66,10 @@ def episode_key(task: str, method: str, seed: int, noise: float) -> str:
 # Fields of EvalConfig that do not change what an episode does: which episodes to run
 # (they are in the key), where, how fast, and where the model cache lies.
 _NOT_SETTINGS = frozenset({"tasks", "methods", "seeds", "noise_wrong", "workers", "out", "cache_dir", "model_timeout"})
+# Settings that shape only some methods' episodes (a random episode knows no model).
 _MODEL_SETTINGS = {"model": MODEL_METHODS, "base_url": MODEL_METHODS, "send_images": MODEL_METHODS,
-                   "samples": ("bklva-vlm",), "llm_model": ("caption-llm", "label-llm")}
+                   "samples": ("bklva-vlm",), "llm_model": ("caption-llm", "label-llm"),
+                   "confidence": ("bklva", "bklva-vlm"), "assume_wrong": ("bklva", "bklva-vlm")}
 
 
 def episode_settings(cfg: EvalConfig, task: str, method: str) -> dict:
