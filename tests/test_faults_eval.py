@@ -122,3 +122,28 @@ def test_sigkill_mid_run_loses_nothing_and_leaves_no_worker(tmp_path):
     keys = [x["key"] for x in after]
     assert len(keys) == len(set(keys)) == 6  # nothing lost, nothing run twice
     assert keys[:len(before)] == [x["key"] for x in before]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_workers_die_at_once_with_their_evaluation_mid_episode(tmp_path):
+    # Episodes of several seconds each (four drawers; the optimum search is most of it): a
+    # worker that outlived its parent would still be running one when we look.
+    script = ("import sys; from bklva.evaluation.runner import EvalConfig, run_eval; "
+              "run_eval(EvalConfig(tasks=('drawer-cleaning',), methods=('bklva',), seeds=4, workers=2, "
+              f"out={str(tmp_path / 'ev')!r}, render=False, sizes={{'drawer-cleaning': {{'drawers': 4}}}}), "
+              "progress=False)")
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    workers: set[int] = set()
+    while time.time() < deadline and len(workers) < 2:
+        workers |= _children(proc.pid)
+        time.sleep(0.05)
+    assert len(workers) == 2, "the evaluation started no worker processes"
+    time.sleep(1.0)  # both are now inside an episode
+    assert all(_alive(w) for w in workers)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    gone_by = time.time() + 1.5
+    while time.time() < gone_by and any(_alive(w) for w in workers):
+        time.sleep(0.05)
+    assert not [w for w in workers if _alive(w)], "workers went on with their episodes after the evaluation died"
