@@ -24,7 +24,6 @@ import importlib
 import importlib.util
 import math
 import os
-import resource
 import signal
 import subprocess
 import sys
@@ -204,7 +203,8 @@ class FastDownward:
             stdin_text = None
             if self.direct:
                 stdin_text = write_sas(task, relevant=self.config.relevant_only)
-                cmd = [str(self.binary), *self._options, "--internal-plan-file", "plan"]
+                cmd = [*_limited(self.config.memory_limit_mb, self.config.time_limit),
+                       str(self.binary), *self._options, "--internal-plan-file", "plan"]
             else:
                 if self.config.via in ("sas", "sas-driver"):
                     (tmpdir / "task.sas").write_text(write_sas(task, relevant=self.config.relevant_only))
@@ -232,8 +232,6 @@ class FastDownward:
                 )
             except OSError as exc:
                 raise PlannerError(f"cannot start Fast Downward: {exc}") from None
-            if self.direct:
-                _set_limits(proc.pid, self.config.memory_limit_mb, self.config.time_limit)
             try:
                 out, _ = proc.communicate(stdin_text, timeout=self.config.time_limit)
             except subprocess.TimeoutExpired:
@@ -259,23 +257,19 @@ class FastDownward:
             return PlanResult(status, plan, cost, seconds, code, out, ended - spawned)
 
 
-def _set_limits(pid: int, memory_limit_mb: int, time_limit: float) -> None:
-    """Set the search process's address-space and CPU-time limits, right after it started.
+def _limited(memory_limit_mb: int, time_limit: float) -> list[str]:
+    """A command prefix that starts the search with its address-space and CPU-time limits.
 
-    Memory is limited as the driver limits it (``RLIMIT_AS``); the search reports running out
-    as exit code 22. The limits are set from outside (``prlimit``) rather than in a pre-exec
-    function, which is unsafe in a program with threads: the search reads its whole task from
-    standard input before it allocates anything of size, and the task is written only after
-    this. The wall-clock limit is enforced by the caller; the CPU-time limit is a backstop (a
-    few seconds beyond it) so that a search whose caller died still ends.
+    Memory is limited as the driver limits it (``RLIMIT_AS``, from the start of the process);
+    the search reports running out as exit code 22. The limits are set by a POSIX shell that
+    then ``exec``s the search in its place (same process, same group), not by a pre-exec
+    function, which is unsafe in a program with threads. The wall-clock limit is enforced by
+    the caller; the CPU-time limit (soft, a few seconds beyond it) is a backstop so that a
+    search whose caller died still ends.
     """
-    memory = memory_limit_mb * 1024 * 1024
+    kb = memory_limit_mb * 1024
     cpu = math.ceil(time_limit) + 5
-    try:
-        resource.prlimit(pid, resource.RLIMIT_AS, (memory, memory))
-        resource.prlimit(pid, resource.RLIMIT_CPU, (cpu, cpu + 1))
-    except ProcessLookupError:
-        pass  # already ended; its exit status says how
+    return ["/bin/sh", "-c", f'ulimit -v {kb} && ulimit -S -t {cpu} && exec "$0" "$@"']
 
 
 def _kill_group(proc: subprocess.Popen) -> None:
