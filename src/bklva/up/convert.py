@@ -189,8 +189,10 @@ class _FromUP:
             types[t.name] = t.father.name if t.father is not None else OBJECT
         predicates = {}
         for f in p.fluents:
+            if f.type.is_int_type() or f.type.is_real_type():
+                self.fail(f"the numeric fluent {f.name} ({f.type}; numeric fluents)", "fluents")
             if not f.type.is_bool_type():
-                self.fail(f"the non-boolean fluent {f.name}", "fluents")
+                self.fail(f"the object-valued fluent {f.name} ({f.type}; object-valued fluents)", "fluents")
             predicates[f.name] = tuple(self.type_name(s.type, f"fluent {f.name}") for s in f.signature)
         actions = tuple(self.action(a) for a in p.actions)
         objects = {o.name: self.type_name(o.type, f"object {o.name}") for o in p.all_objects}

@@ -4,8 +4,9 @@ For a ``ContingentProblem`` the engine returns a complete ``ContingentPlan``: bk
 closed-loop policy expanded over every sensing outcome still possible in the belief
 (``bklva.up.policy.expand_policy``). Each node is an action instance; a sensing action's
 children are keyed by the observed value of its fluent (``{fluent: TRUE}`` / ``{fluent:
-FALSE}``, only the values still possible), any other action's single child by ``{}``; a
-node without children is a leaf where the goal is known. For a classical ``Problem`` it
+FALSE}``, only the values still possible), any other action's single child by ``{}``.
+Execution ends where no child's observation holds: at a node without children, or after a
+sensing action for an outcome that has no child (the goal is known there). For a classical ``Problem`` it
 returns a ``SequentialPlan``.
 
 Statuses: ``SOLVED_SATISFICING`` with the plan; ``UNSOLVABLE_INCOMPLETELY`` when some
