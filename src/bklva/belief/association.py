@@ -16,7 +16,8 @@ rough extent) is matched to the belief's objects in one pass:
   (``box1`` for the goal's box, when the first receptacle is found), else the type and the
   next free number (``cup1``, ``cup2``, ...);
 * **misses are evidence** - a positioned object not re-seen while some camera should see it
-  (it projects into the image, in front of what the depth shows there) counts a miss. An
+  (it projects into the image, in front of what the depth shows there) counts a miss, once
+  per view (the same images again are not a second, independent miss). An
   object seen once and missed ``MISS_LIMIT`` times is dropped as a false detection (unless
   the goal names it); a movable missed more often than that loses its position (the next
   unmatched detection of its type re-acquires it rather than making a duplicate).
@@ -209,9 +210,13 @@ def associate_unnamed(objects: Sequence, detections: Sequence[Detection], step: 
         o = objs.get(name)
         if o is None or name in matched or name in held or name in hidden or o.position is None or o.predicted:
             continue  # a predicted position is the agent's guess, not a sighting to miss
-        if not any(expected_in_view(f, o.position) for f in cameras):
+        looking = [f for f in cameras if expected_in_view(f, o.position)]
+        if not looking:
             continue
-        o = replace(o, misses=o.misses + 1)
+        view = ";".join(f"{f.name}:" + ",".join(f"{x:.2f}" for x in np.asarray(f.pose)[:3].ravel()) for f in looking)
+        if view == o.missed_view:
+            continue  # the same view again: its images cannot miss the object a second time independently
+        o = replace(o, misses=o.misses + 1, missed_view=view)
         objs[name] = o
         decisions.append({"decision": "missed", "object": name, "misses": o.misses,
                           "note": "not re-seen where a camera should see it"})

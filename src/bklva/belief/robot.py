@@ -73,6 +73,7 @@ class BeliefObject:
     sightings: int = 0
     misses: int = 0
     predicted: bool = False
+    missed_view: str = ""  # the view of the last miss: the same images again are no new evidence
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,8 @@ point format (``<points x1=".." y1=".." ... alt="cup">cup</points>``, percent
 coordinates). It is *not* a model: it knows where things are because the simulated
 environment registers every frame it renders (``register``, done by ``FeedingEnv`` on the
 environment's side of the loop), keyed by the image's pixels. Each object of the asked
-label gets one point - the pixel of its mask nearest the mask's centre - then
+label gets one point - a pixel deep inside its mask (the most eroded part, nearest the
+mask's centre) - then
 
 * ``jitter``: the point moves by an offset drawn uniformly from a disc of that radius (px);
 * ``miss``: with this probability the object gets no point at all;
@@ -180,9 +181,7 @@ class ScriptedPointingServer:
                 continue
             if cfg.miss and rng.random() < cfg.miss:
                 continue
-            r0, c0 = np.median(rows), np.median(cols)
-            j = int(np.argmin((rows - r0) ** 2 + (cols - c0) ** 2))
-            u, v = float(cols[j]), float(rows[j])
+            v, u = _interior(seg == i, rows, cols)
             if cfg.jitter:
                 a, r = rng.uniform(0, 2 * np.pi), cfg.jitter * np.sqrt(rng.random())
                 u, v = u + r * np.cos(a), v + r * np.sin(a)
@@ -202,6 +201,27 @@ class ScriptedPointingServer:
             return f'<point x="{pct[0][0]:.1f}" y="{pct[0][1]:.1f}" alt="{label}">{label}</point>'
         attrs = " ".join(f'x{k}="{x:.1f}" y{k}="{y:.1f}"' for k, (x, y) in enumerate(pct, 1))
         return f'<points {attrs} alt="{label}">{label}</points>'
+
+
+def _interior(mask: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> tuple[float, float]:
+    """A pixel deep inside the mask (as a pointing model points at an object, not at its edge): the
+    pixel nearest the centre among those that survive the most 4-neighbour erosions."""
+    core = mask
+    while True:
+        shrunk = core.copy()
+        shrunk[1:, :] &= core[:-1, :]
+        shrunk[:-1, :] &= core[1:, :]
+        shrunk[:, 1:] &= core[:, :-1]
+        shrunk[:, :-1] &= core[:, 1:]
+        shrunk[0, :] = shrunk[-1, :] = False
+        shrunk[:, 0] = shrunk[:, -1] = False
+        if not shrunk.any():
+            break
+        core = shrunk
+    r, c = np.nonzero(core)
+    r0, c0 = np.median(rows), np.median(cols)
+    j = int(np.argmin((r - r0) ** 2 + (c - c0) ** 2))
+    return float(r[j]), float(c[j])
 
 
 class FeedingEnv:

@@ -104,6 +104,8 @@ def type_distance(a, b, typ: str) -> float:
     """Distance between two points as it matters for objects of ``typ`` (height weighted for drawers)."""
     w = VERTICAL_WEIGHT.get(typ, 1.0)
     return float(np.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (w * (a[2] - b[2])) ** 2))
+SNAP_PX = 12  # how far from a model's point a small object is looked for, when the point misses it
+FLOOR_HEIGHT = 0.015  # metres above the floor plane below which a whole mask is the floor
 EMPTY_DEPTH = (0.02, 19.0)  # depth outside this (metres) is no surface: nothing was hit there
 
 
@@ -130,6 +132,20 @@ def depth_window_mask(frame: CameraFrame, u: float, v: float, radius: int | None
     rs, cs = slice(max(0, r0 - radius), min(h, r0 + radius + 1)), slice(max(0, c0 - radius), min(w, c0 + radius + 1))
     mask[rs, cs] = np.abs(frame.depth[rs, cs] - d0) <= tolerance
     return mask
+
+
+def _touches_window(frame: CameraFrame, mask: np.ndarray, u: float, v: float) -> bool:
+    """Whether a depth-window mask reaches the window's edge inside the image (so it continues beyond)."""
+    h, w = frame.depth.shape
+    r0, c0 = int(round(v)), int(round(u))
+    if not (0 <= r0 < h and 0 <= c0 < w):
+        return False
+    f = float(frame.intrinsics[0, 0]) or 1.0
+    radius = int(np.clip(WINDOW_METRES * f / max(float(frame.depth[r0, c0]), 1e-3), 4, 80))
+    top, bottom, left, right = r0 - radius, r0 + radius, c0 - radius, c0 + radius
+    cs, rs = slice(max(0, left), min(w, right + 1)), slice(max(0, top), min(h, bottom + 1))
+    return bool((top >= 0 and mask[top, cs].any()) or (bottom < h and mask[bottom, cs].any())
+                or (left >= 0 and mask[rs, left].any()) or (right < w and mask[rs, right].any()))
 
 
 def mask_points(frame: CameraFrame, mask: np.ndarray) -> np.ndarray:
@@ -230,32 +246,74 @@ class PointingDetector:
     def _locate(self, frame: CameraFrame, typ: str, label: str, p: Point, record: dict) -> Detection | None:
         where = {"camera": frame.name, "type": typ, "u": round(p.u, 1), "v": round(p.v, 1)}
         d0 = float(frame.depth[int(round(p.v)), int(round(p.u))])
+        limit = MAX_SPAN.get(typ)
         if not (EMPTY_DEPTH[0] < d0 < EMPTY_DEPTH[1]) or not np.isfinite(d0):
-            record["rejected"].append({**where, "reason": f"a point on empty depth ({d0:.2f} m)"})
-            return None
-        if self.masker is not None:
-            mask = self.masker(frame, p.u, p.v)
-        else:
-            # Small things are told from what they stand on by a tighter depth tolerance.
-            mask = depth_window_mask(frame, p.u, p.v, radius=None, tolerance=0.012 if typ in MAX_SPAN else 0.03)
-        pts = mask_points(frame, mask)
+            snapped = self._snap(frame, typ, p, limit if limit is not None else np.inf)
+            if snapped is None:
+                record["rejected"].append({**where, "reason": f"a point on empty depth ({d0:.2f} m)"})
+                return None
+            p = snapped[0]
+            where = {**where, "snapped_to": [round(p.u, 1), round(p.v, 1)]}
+        mask, pts, span = self._mask(frame, typ, p.u, p.v)
         if pts.shape[1] == 0:
             record["rejected"].append({**where, "reason": "an empty mask"})
             return None
-        lo, hi = np.percentile(pts, 10, axis=1), np.percentile(pts, 90, axis=1)
-        span = float(np.max(hi - lo))
-        limit = MAX_SPAN.get(typ)
         if limit is not None and span > limit:
-            record["rejected"].append({**where, "reason": f"the mask spans {span:.2f} m, more than a {label} can"})
-            return None
+            # A pointing model's point may fall just off a small object: look for one close by
+            # (the nearest pixel within SNAP_PX whose mask is as small as the type can be).
+            snapped = self._snap(frame, typ, p, limit)
+            if snapped is None:
+                what = "runs past the depth window" if span == float("inf") else f"spans {span:.2f} m"
+                record["rejected"].append({**where, "reason": f"the mask {what}, more than a {label} can, "
+                                                              f"and nothing that small is within {SNAP_PX} px"})
+                return None
+            p, mask, pts, span = snapped
+            where = {**where, "snapped_to": [round(p.u, 1), round(p.v, 1)]}
         pos = mask_position(frame, mask)
         if pos is None or not np.all(np.isfinite(pos)):
             record["rejected"].append({**where, "reason": "no position from the mask"})
+            return None
+        if float(np.percentile(pts[2], 90)) < FLOOR_HEIGHT:
+            # The robot knows its floor plane (z = 0): a mask lying flat on it is the floor, no object.
+            record["rejected"].append({**where, "reason": "a point on the floor"})
             return None
         box, rle = encode_mask(mask)
         record["points"].append({**where, "label": label, "box": list(box)})
         sight = Sighting(frame.name, round(p.u, 1), round(p.v, 1), label, box, rle)
         return Detection("", typ, label, tuple(round(float(x), 3) for x in pos), round(span / 2, 3), (sight,))
+
+
+    def _mask(self, frame: CameraFrame, typ: str, u: float, v: float):
+        """The mask at a point, its world points, and its span (infinite for a small type whose
+        depth-window mask runs into the window's edge: it is part of something larger)."""
+        if self.masker is not None:
+            mask = self.masker(frame, u, v)
+            bounded = True
+        else:
+            # Small things are told from what they stand on by a tighter depth tolerance.
+            mask = depth_window_mask(frame, u, v, radius=None, tolerance=0.012 if typ in MAX_SPAN else 0.03)
+            bounded = typ not in MAX_SPAN or not _touches_window(frame, mask, u, v)
+        pts = mask_points(frame, mask)
+        if pts.shape[1] == 0:
+            return mask, pts, 0.0
+        lo, hi = np.percentile(pts, 10, axis=1), np.percentile(pts, 90, axis=1)
+        return mask, pts, float(np.max(hi - lo)) if bounded else float("inf")
+
+    def _snap(self, frame: CameraFrame, typ: str, p: Point, limit: float):
+        h, w = frame.depth.shape
+        offsets = sorted(((du, dv) for du in range(-SNAP_PX, SNAP_PX + 1, 3) for dv in range(-SNAP_PX, SNAP_PX + 1, 3)
+                          if 0 < du * du + dv * dv <= SNAP_PX * SNAP_PX), key=lambda o: o[0] ** 2 + o[1] ** 2)
+        for du, dv in offsets:
+            u, v = p.u + du, p.v + dv
+            if not (0 <= u < w and 0 <= v < h):
+                continue
+            d0 = float(frame.depth[int(round(v)), int(round(u))])
+            if not (EMPTY_DEPTH[0] < d0 < EMPTY_DEPTH[1]):
+                continue
+            mask, pts, span = self._mask(frame, typ, u, v)
+            if pts.shape[1] >= 4 and span <= limit and float(np.percentile(pts[2], 90)) >= FLOOR_HEIGHT:
+                return Point(p.label, u, v), mask, pts, span
+        return None
 
 
 MolmoPointer = PointingDetector  # the name this class had before it became a detector
