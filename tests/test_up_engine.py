@@ -368,3 +368,37 @@ def test_clg_instance_solved_through_up_and_checked_by_ups_simulator(inst):
     assert res.status == PlanGenerationResultStatus.SOLVED_SATISFICING, res.log_messages
     leaves = check_plan(p, res.plan, initial_worlds(p, limit=100_000))
     assert sum(leaves.values()) == len(initial_worlds(p, limit=100_000))
+
+
+@needs_clg
+@pytest.mark.slow
+@pytest.mark.parametrize("inst", clg_instances(), ids=instance_id)
+def test_every_clg_instance_gets_a_plan_whose_every_world_reaches_the_goal(inst):
+    """Through UP on every instance; each initial world (bklva's enumeration of the belief) walked
+    down the returned UP plan with the ground model's own step function."""
+    from bklva.belief.worlds import enumerate_worlds
+    from bklva.pddl.ground import applicable, apply, holds
+    from bklva.pddl.model import Atom
+
+    task, _ = load_task(inst / "d.pddl", inst / "p.pddl")
+    p = to_up(without_hidden_worlds(task))
+    with OneshotPlanner(name="bklva") as planner:
+        res = planner.solve(p)
+    assert res.status == PlanGenerationResultStatus.SOLVED_SATISFICING, res.log_messages
+    g = ground(from_up(p))
+    worlds = enumerate_worlds(g.uncertain, g.clauses, 100_000)
+    for hidden in worlds:
+        state = g.initial_state(hidden)
+        node = res.plan.root_node
+        while node is not None:
+            ai = node.action_instance
+            ga = g.by_name["(" + " ".join([ai.action.name, *(str(x) for x in ai.actual_parameters)]) + ")"]
+            assert applicable(ga, state)
+            if ga.observe is None:
+                state = apply(ga, state)
+            nxt = [c for obs, c in node.children
+                   if all((Atom(f.fluent().name, tuple(str(a) for a in f.args)) in state) == v.is_true()
+                          for f, v in obs.items())]
+            assert len(nxt) <= 1
+            node = nxt[0] if nxt else None
+        assert holds(g.goal, state)
