@@ -10,7 +10,10 @@ trajectory constraints, increase/decrease effects, effects that assign a fluent'
 sensing actions that observe more than one fluent or also change the world, and hidden
 fluents constrained by anything but fluents and their negations.
 
-Names: UP parameters and variables ``x`` are bklva's ``?x``; type ``object`` is the root
+Names: PDDL lets a predicate, a type, an action and an object share a name (fetch's
+predicate and room ``lab``); UP does not, so ``to_up`` keeps predicate names and gives a
+clashing type, action or object a suffix (``lab_object``), which ``from_up`` keeps.
+UP parameters and variables ``x`` are bklva's ``?x``; type ``object`` is the root
 type on both sides (``to_up`` creates a UP type ``object`` above every root type, and
 ``from_up`` maps a UP type ``object`` without a father to bklva's root).
 """
@@ -243,15 +246,27 @@ class _ToUP:
         self.types: dict[str, upm.Type] = {}
         self.fluents: dict[str, upm.Fluent] = {}
         self.objects: dict[str, upm.Object] = {}
+        self.used: set[str] = set(task.domain.predicates)
+
+    def unique(self, name: str, kind: str) -> str:
+        """``name``, or ``name_kind`` where a fluent or an earlier element has the name (UP needs unique names)."""
+        out = name
+        n = 1
+        while out in self.used:
+            out = f"{name}_{kind}" if n == 1 else f"{name}_{kind}{n}"
+            n += 1
+        self.used.add(out)
+        return out
 
     def type(self, name: str):
         if name in self.types:
             return self.types[name]
         if name == OBJECT:
-            t = self.env.type_manager.UserType(OBJECT)
+            t = self.env.type_manager.UserType(self.unique(OBJECT, "type"))
         else:
             parent = self.task.domain.types.get(name, OBJECT)
-            t = self.env.type_manager.UserType(name, self.type(parent))
+            father = self.type(parent)
+            t = self.env.type_manager.UserType(self.unique(name, "type"), father)
         self.types[name] = t
         return t
 
@@ -309,13 +324,13 @@ class _ToUP:
             self.fluents[name] = f
             problem.add_fluent(f, default_initial_value=False)
         for name, t in sorted(task.objects.items()):
-            o = upm.Object(name, self.type(t), self.env)
+            o = upm.Object(self.unique(name, "object"), self.type(t), self.env)
             self.objects[name] = o
             problem.add_object(o)
         for a in d.actions:
             params = OrderedDict((v[1:], self.type(t)) for v, t in a.params)
             cls = upm.SensingAction if a.is_sensing else upm.InstantaneousAction
-            ua = cls(a.name, params, self.env)
+            ua = cls(self.unique(a.name, "action"), params, self.env)
             scope = {v: ua.parameter(v[1:]) for v, _ in a.params}
             if a.precondition != TRUE:
                 ua.add_precondition(self.formula(a.precondition, scope))
