@@ -76,10 +76,16 @@ def optimal_length(world: World, *, time_limit: float = OPTIMAL_TIME_LIMIT,
     return sum(1 for n in result.plan if ct.action_named(n).origin.executes)
 
 
-def spl(success: bool, optimal: int | None, executed: int) -> float:
-    """Success weighted by path length: optimal / max(executed, optimal) for a success, else 0."""
-    if not success or optimal is None:
+def spl(success: bool, optimal: int | None, executed: int) -> float | None:
+    """Success weighted by path length: optimal / max(executed, optimal) for a success, else 0.
+
+    None for a success whose optimum is unknown (its search timed out, or a dataset has
+    none): SPL is then not available, which is not the 0 of a failure.
+    """
+    if not success:
         return 0.0
+    if optimal is None:
+        return None
     if optimal == 0:
         return 1.0 if executed == 0 else 0.0  # the goal held at the start: only doing nothing is optimal
     return optimal / max(executed, optimal)
