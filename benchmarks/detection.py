@@ -8,7 +8,8 @@ for Molmo, since no pointing model's weights are on this machine. Yes/No predica
 answers come from the oracle perceiver (no answer noise): what is measured is detection,
 association and name resolution alone.
 
-    python benchmarks/detection.py [--seeds 10] [--cells all|targets] [--out docs/detection.md]
+    python benchmarks/detection.py [--seeds 10] [--sweep-seeds N] [--big-seeds 3] [--cells all|targets]
+                                   [--out docs/detection.md]
 
 Association precision and recall are over object identities in an episode
 (``bklva.envs.names.identity_scores``): a name is right when it always referred to one and
@@ -60,8 +61,8 @@ def row(results):
 def page(rows, big, seeds, machine, seconds, partial):
     lines = ["# Objects found by pointing: detection, association, name resolution", "",
              "Written by `python benchmarks/detection.py` from real runs" + (" (partial: the run was cut short)" if partial else "")
-             + f"; {seeds} seeds (0-{seeds - 1}) per task and cell, rendering on (320x240), on {machine}, "
-             f"{seconds:.0f} s in all.", "",
+             + f"; seeds from 0 ({seeds} for the target cells, the count is in each row), rendering on (320x240), "
+             f"on {machine}, {seconds:.0f} s in all.", "",
              "Objects come from the model detector (`bklva.perception.pointing.PointingDetector`) pointing through the "
              "**scripted pointing server** (`bklva.models.pointing_server`): a real OpenAI-compatible HTTP server on "
              "127.0.0.1 that answers Molmo-format points from the rendered segmentation, moved by a pixel jitter "
@@ -72,11 +73,11 @@ def page(rows, big, seeds, machine, seconds, partial):
              "Association precision: names that always referred to one and the same body no earlier name held, over "
              "all names made; recall: bodies in view held by such a name, over all bodies in view "
              "(`bklva.envs.names.identity_scores`).", "",
-             "| jitter (px) | miss | false points / image | task | success | SPL | assoc. precision | assoc. recall |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| jitter (px) | miss | false points / image | task | seeds | success | SPL | assoc. precision | assoc. recall |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for (cell, task), res in rows.items():
         s, spl, pr, rc = row(res)
-        lines.append(f"| {cell[0]} | {cell[1]:.0%} | {cell[2]} | {task} | {s:.0%} | {spl:.2f} | {pr:.2f} | {rc:.2f} |")
+        lines.append(f"| {cell[0]} | {cell[1]:.0%} | {cell[2]} | {task} | {len(res)} | {s:.0%} | {spl:.2f} | {pr:.2f} | {rc:.2f} |")
     if big:
         s, spl, pr, rc = row(big)
         lines += ["", f"Drawer cleaning with 8 drawers (`--size drawers=8`), no pointing noise, {len(big)} seeds: "
@@ -103,6 +104,7 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--cells", choices=("all", "targets"), default="all")
     ap.add_argument("--big-seeds", type=int, default=3, help="seeds of the 8-drawer run (default 3)")
+    ap.add_argument("--sweep-seeds", type=int, default=None, help="seeds of the cells beyond the targets (default --seeds)")
     ap.add_argument("--out", default="docs/detection.md")
     a = ap.parse_args(argv)
     machine = f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
@@ -115,7 +117,8 @@ def main(argv=None):
         if kind == "big":
             big = [episode("drawer-cleaning", s, (0, 0.0, 0), {"drawers": 8}) for s in range(a.big_seeds)]
         else:
-            rows[(cell, task)] = [episode(task, s, cell) for s in range(a.seeds)]
+            n = a.seeds if cell in TARGETS or a.sweep_seeds is None else a.sweep_seeds
+            rows[(cell, task)] = [episode(task, s, cell) for s in range(n)]
             s, spl, pr, rc = row(rows[(cell, task)])
             print(f"{cell} {task}: success {s:.0%} SPL {spl:.2f} precision {pr:.2f} recall {rc:.2f}", flush=True)
         write_atomic(Path(a.out), page(rows, big, a.seeds, machine, time.perf_counter() - start, i < len(plan) - 1))

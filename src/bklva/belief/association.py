@@ -7,8 +7,8 @@ rough extent) is matched to the belief's objects in one pass:
   description), within ``GATE`` metres (a wider gate for immovables, whose detected point
   may lie anywhere on a large face; wider again by the support's extent for an object whose
   position is *predicted*: where the agent put it, not yet seen there);
-* **one to one, nearest first** - the closest gated pairs are taken first, and each object
-  and each detection is used once;
+* **one to one, least total distance** - an optimal assignment over the gated pairs
+  (``scipy.optimize.linear_sum_assignment``), each object and each detection used once;
 * **not expected, not duplicated** - an object in the gripper is not matched by position; a
   detection close to the hand camera of the held object's type is the held object. An
   object believed inside a drawer that is not open is not expected to be seen;
@@ -118,10 +118,27 @@ def associate_unnamed(objects: Sequence, detections: Sequence[Detection], step: 
                 decisions.append({"decision": "predicted", "object": name,
                                   "note": f"placed at {support[name]}: expected near its position"})
 
+    hand = None
+    for f in cameras:
+        if f.name == "hand":
+            hand = tuple(float(x) for x in f.pose[:3, 3])
+    # What the gripper holds is seen close to the hand camera: every such point of the held type is
+    # the held object (two cameras may point at it), never a new object nor another one.
+    in_hand: set[int] = set()
+    for i, d in enumerate(detections):
+        if d.position is None or hand is None or math.dist(hand, d.position) > HAND_RADIUS:
+            continue
+        h = next((n for n in sorted(held) if objs.get(n) is not None and objs[n].type == d.type), None)
+        if h is not None:
+            in_hand.add(i)
+            decisions.append({"decision": "held", "detection": i, "object": h,
+                              "note": "seen in the hand: the held object, not a new one"})
+            objs[h] = replace(objs[h], sightings=objs[h].sightings + 1)
+
     # Gated candidate pairs, nearest first.
     pairs = []
     for i, d in enumerate(detections):
-        if d.position is None:
+        if d.position is None or i in in_hand:
             continue
         for name, o in objs.items():
             if name in held or name in hidden or o.position is None or o.type != d.type:
@@ -132,20 +149,28 @@ def associate_unnamed(objects: Sequence, detections: Sequence[Detection], step: 
             dist = type_distance(o.position, d.position, o.type)
             if dist <= gate:
                 pairs.append((dist, i, name))
-    pairs.sort()
-    used_d: set[int] = set()
+    used_d: set[int] = set(in_hand)
     matched: dict[str, int] = {}
-    for dist, i, name in pairs:
-        if i in used_d or name in matched:
-            continue
-        used_d.add(i)
-        matched[name] = i
-        decisions.append({"decision": "matched", "detection": i, "object": name, "distance": round(dist, 3)})
+    if pairs:
+        # One to one, least total distance over the gated pairs (SciPy's assignment solver): when
+        # the objects on a support shift, nearest-first alone can swap two of a kind.
+        from scipy.optimize import linear_sum_assignment
 
-    hand = None
-    for f in cameras:
-        if f.name == "hand":
-            hand = tuple(float(x) for x in f.pose[:3, 3])
+        dets = sorted({i for _, i, _ in pairs})
+        names = sorted({n for _, _, n in pairs})
+        big = 1e6
+        cost = np.full((len(names), len(dets)), big)
+        for dist, i, name in pairs:
+            cost[names.index(name), dets.index(i)] = dist
+        for r, c in zip(*linear_sum_assignment(cost)):
+            if cost[r, c] >= big:
+                continue
+            name, i = names[r], dets[c]
+            used_d.add(i)
+            matched[name] = i
+            decisions.append({"decision": "matched", "detection": i, "object": name,
+                              "distance": round(float(cost[r, c]), 3)})
+
     alias: dict[str, str] = {}
     new: list[str] = []
     taken = set(objs) | set(named) | {ROBOT}
@@ -154,13 +179,6 @@ def associate_unnamed(objects: Sequence, detections: Sequence[Detection], step: 
             continue
         if d.position is None:
             decisions.append({"decision": "ignored", "detection": i, "note": "no position (no depth at the point)"})
-            continue
-        h = next((n for n in sorted(held) if objs.get(n) is not None and objs[n].type == d.type), None)
-        if h is not None and hand is not None and math.dist(hand, d.position) <= HAND_RADIUS:
-            decisions.append({"decision": "held", "detection": i, "object": h,
-                              "note": "seen in the hand: the held object, not a new one"})
-            objs[h] = replace(objs[h], sightings=objs[h].sightings + 1)
-            used_d.add(i)
             continue
         if _kind(d.type) == "immovable":
             # A large body seen from elsewhere is pointed at elsewhere on it: a second point near one
