@@ -309,6 +309,8 @@ OUTPUT_FAULTS = [
                                 ("folder", "in", "it is a folder"),
                                 ("missing-parent", "nope/out.json", "folder 'nope' does not exist"),
                                 ("trailing-slash", "out/", "names a folder"))],
+    ("run-json-over-its-record", ("run", "cup-pick-place", "--no-render", "--quiet", "--out", "new",
+                                  "--json", "new/episode.jsonl"), "would replace the episode record"),
     ("run-out-nonempty", ("run", "cup-pick-place", "--no-render", "--quiet", "--out", "earlier"), "not empty"),
     ("run-out-nonempty-foreign", ("run", "cup-pick-place", "--no-render", "--quiet", "--out", "in", "--overwrite"),
      "does not look like an earlier record"),
@@ -316,6 +318,11 @@ OUTPUT_FAULTS = [
      "not a folder"),
     ("eval-out-is-a-file", ("eval", "--out", "in/domain.pddl", "--no-progress", "--seeds", "1"), "cannot create"),
     ("report-out-device", ("report", "earlier", "--out", "/dev/full"), "not a regular file"),
+    ("report-out-over-the-record", ("report", "earlier", "--out", "earlier/episode.jsonl"), "replace the record's own"),
+    ("contingent-json-over-the-domain", (*FETCH_ARGS, "--runs", "1", "--json", "in/domain.pddl"),
+     "would replace the input file"),
+    ("contingent-json-over-the-problem", (*FETCH_ARGS, "--runs", "1", "--json", "in/../in/problem.pddl"),
+     "would replace the input file"),
 ]
 
 

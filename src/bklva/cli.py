@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from importlib import resources
 from pathlib import Path
@@ -302,6 +303,9 @@ def _run(args, domain: str, problem: str, hidden: str | None) -> int:
 
     if args.json:
         output_file(args.json, "the runs (--json)")  # refused before any work, not after it
+        for given in (domain, problem, hidden):
+            if given is not None and same_file(args.json, given):
+                raise BklvaError(f"--json would replace the input file {given}", path=args.json)
     search_options(FastDownwardConfig(alias=args.alias))  # an unknown alias is bad input, not an unsolved world
     task, warnings = load_task(domain, problem, hidden)
     for w in warnings:
@@ -606,6 +610,9 @@ def _run_task(args) -> int:
         title, goal_shown = f"{spec.name} (seed {args.seed})", spec.goal_text
     # Where the episode goes is checked before any work (and before any model call).
     if args.json:
+        if args.out and os.path.realpath(args.json) == os.path.realpath(os.path.join(args.out, "episode.jsonl")):
+            raise BklvaError("--json would replace the episode record that --out writes; name another file",
+                             path=args.json)
         output_file(args.json, "the episode summary (--json)")
     if args.out:
         from bklva.evaluation.records import check_episode_dir

@@ -14,7 +14,7 @@ import re
 from pathlib import Path
 
 from bklva.errors import BklvaError
-from bklva.outputs import output_file, write_atomic
+from bklva.outputs import output_file, same_file, write_atomic
 from bklva.report.episode import build_view, href, image
 from bklva.report.evaluation import aggregate, parse_markdown, plots
 from bklva.report.records import load_episode, load_results
@@ -53,6 +53,9 @@ def build_report(run_dir: str | os.PathLike, out: str | os.PathLike | None = Non
         page = page / default
     if out is not None and page.parent.is_dir():
         output_file(page, "the report")  # a page the user names: never a device; refused before any work
+        for record in ("episode.jsonl", "results.jsonl", "summary.md", "results.json", "results.csv"):
+            if same_file(page, run / record):
+                raise BklvaError(f"--out would replace the record's own {record}; name another page", path=str(page))
     env = _environment()
     if kind == "episode":
         _write(page, _episode_html(env, run, page, embed, notes=notes), follow_symlinks=out is not None)
