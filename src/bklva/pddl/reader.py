@@ -9,6 +9,7 @@ Every name is checked against the domain; every error carries file and line.
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -425,9 +426,28 @@ def _effects(r: _Reader, node: SExpr, domain: Domain, scope: dict[str, str]) -> 
 # --------------------------------------------------------------------------- problem
 
 
+_OBJECTS_SECTION = re.compile(r"\(\s*:objects\b", re.IGNORECASE)
+_WORD_OR_COMMENT = re.compile(r";[^\n]*|[^\s();]+")
+
+
+def _too_many_objects(r: _Reader, text: str) -> None:
+    """Refuse a problem of more than MAX_OBJECTS objects before reading the whole file into forms
+    (a 5-million-object file takes a regular expression a second, the full reader a minute)."""
+    for m in _OBJECTS_SECTION.finditer(text):
+        end = text.find(")", m.end())  # an object list holds no parentheses
+        end = len(text) if end < 0 else end
+        words = [w for w in _WORD_OR_COMMENT.findall(text, m.end(), end) if not w.startswith(";")]
+        names = len(words) - 2 * words.count("-")  # 'a b - t': the dash and the type are no objects
+        if names > MAX_OBJECTS:
+            line = text.count("\n", 0, m.start()) + 1
+            raise r.unsupported(f"the problem declares more than {MAX_OBJECTS:,} objects; bklva grounds every "
+                                f"action over them and reads at most {MAX_OBJECTS:,}", line)
+
+
 def parse_problem(text: str, domain: Domain, path: str | None = None) -> tuple[Problem, list[str]]:
     """Parse a problem file's text against ``domain``; returns the problem and warnings."""
     r = _Reader(path)
+    _too_many_objects(r, text)
     warnings: list[str] = []
     name, form = _define_parts(r, text, "problem")
     domain_name = None
