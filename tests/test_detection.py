@@ -218,3 +218,27 @@ def test_feeding_env_passes_through():
         env = FeedingEnv(RobotEnv("cup-pick-place", config=EnvConfig()), s)
         env.reset(seed=0)
         assert env.world.task == "cup-pick-place" and len(s._frames) == 2
+
+
+def test_rise_dataset_resolves_the_agents_names_by_position(tmp_path):
+    from bklva.envs.rise import RiseEnv, export_rise, load_rise
+
+    plan = [s.action for s in run_task("cup-pick-place", seed=0, render=False).episode.steps]
+    export_rise("cup-pick-place", tmp_path / "ds", seed=0, depth=True, max_states=40, trajectories=[plan])
+    ds = load_rise(tmp_path / "ds")
+    env = RiseEnv(ds)
+    obs = env.reset()
+    places = env._places
+    assert {"cup1", "cup2", "table1"} <= set(places)  # located from the views' masks and depth
+    facts = obs.refer({"c": Referent("cup", places["cup1"].centre), "t": Referent("surface", places["table1"].centre),
+                       "nothing": Referent("cup", (9.0, 9.0, 9.0))})
+    assert env.resolve_name("c") == "cup1" and env.resolve_name("nothing") is None
+    assert all("cup1" not in a.args for a in facts)
+    _, info = env.step("(pickobjectfromtop robot nothing t)")
+    assert not info.legal and "names nothing" in info.reason
+    # A whole episode with the model detector: the dataset's images, the agent's own names.
+    with ScriptedPointingServer() as srv:
+        p = OraclePerceiver(NoiseModel(), detector=PointingDetector(_chat(srv.base_url)))
+        r = run_task(None, rise=ds, perceiver=p, pointing_server=srv)
+    assert r.success, r.reason
+    assert r.identities is None or r.identities["precision"] == 1.0
