@@ -242,3 +242,65 @@ def test_rise_dataset_resolves_the_agents_names_by_position(tmp_path):
         r = run_task(None, rise=ds, perceiver=p, pointing_server=srv)
     assert r.success, r.reason
     assert r.identities is None or r.identities["precision"] == 1.0
+
+
+class _YesVLM:
+    """An OpenAI-compatible server on 127.0.0.1 that answers every numbered predicate question Yes
+    and keeps every prompt it was sent (to check which names reached the model)."""
+
+    def __init__(self):
+        import http.server
+        import threading
+
+        self.prompts: list[str] = []
+        outer = self
+
+        class H(http.server.BaseHTTPRequestHandler):
+            protocol_version = "HTTP/1.1"
+
+            def do_POST(self):
+                req = json.loads(self.rfile.read(int(self.headers.get("Content-Length") or 0)))
+                content = req["messages"][-1]["content"]
+                text = content if isinstance(content, str) else "".join(p.get("text", "") for p in content)
+                outer.prompts.append(text)
+                asked = text.split("Actual questions", 1)[-1]
+                n = len(re.findall(r"^\d+\. ", asked, re.M))
+                reply = "\n".join(f"{k}. It looks so. [Yes]" for k in range(1, n + 1))
+                body = json.dumps({"id": "x", "object": "chat.completion", "created": 0, "model": "yes",
+                                   "choices": [{"index": 0, "message": {"role": "assistant", "content": reply},
+                                                "finish_reason": "stop"}],
+                                   "usage": {"prompt_tokens": 1, "completion_tokens": 1, "total_tokens": 2}}).encode()
+                self.send_response(200)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(body)))
+                self.end_headers()
+                self.wfile.write(body)
+
+            def log_message(self, *a):
+                pass
+
+        self.httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), H)
+        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
+        self.base_url = f"http://127.0.0.1:{self.httpd.server_port}/v1"
+
+    def close(self):
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+def test_vlm_run_from_the_command_line_sends_only_the_agents_names(tmp_path, monkeypatch):
+    made = robot_env.make_world
+    keep = set(task_spec("cup-pick-place").named)
+    monkeypatch.setattr(robot_env, "make_world", lambda *a, **k: _renamed(made(*a, **k), keep))
+    monkeypatch.setenv("BKLVA_CACHE", str(tmp_path / "cache"))
+    vlm = _YesVLM()
+    try:
+        rc = main(["run", "cup-pick-place", "--perceiver", "vlm", "--model", "yes", "--base-url", vlm.base_url,
+                   "--scripted-pointing", "", "--samples", "1", "--max-steps", "6", "--quiet", "--out",
+                   str(tmp_path / "run")])
+    finally:
+        vlm.close()
+    assert rc in (0, 1)  # a whole episode, ended with an outcome either way
+    assert vlm.prompts and not any(re.search(r"\bw_", p) for p in vlm.prompts)
+    assert any("cup1:cup" in p for p in vlm.prompts)  # questions name the agent's own objects, typed
+    assert not re.search(r"\bw_", (tmp_path / "run" / "episode.jsonl").read_text())
