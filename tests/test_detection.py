@@ -304,3 +304,14 @@ def test_vlm_run_from_the_command_line_sends_only_the_agents_names(tmp_path, mon
     assert vlm.prompts and not any(re.search(r"\bw_", p) for p in vlm.prompts)
     assert any("cup1:cup" in p for p in vlm.prompts)  # questions name the agent's own objects, typed
     assert not re.search(r"\bw_", (tmp_path / "run" / "episode.jsonl").read_text())
+
+
+def test_in_process_models_without_their_extras_are_one_clear_error(tmp_path, capsys):
+    import importlib.util
+
+    if importlib.util.find_spec("transformers") is not None:
+        pytest.skip("transformers is installed here: the extras are present")
+    assert main(["run", "cup-pick-place", "--pointer-path", str(tmp_path)]) == 2
+    assert "'molmo' extra" in capsys.readouterr().err
+    assert main(["run", "cup-pick-place", "--scripted-pointing", "", "--sam-path", str(tmp_path)]) == 2
+    assert "'sam' extra" in capsys.readouterr().err

@@ -61,11 +61,12 @@ def _detector(args, model):
     from bklva.models.client import OpenAIChat
     from bklva.models.types import ModelConfig
 
-    kind = args.detector or ("model" if args.perceiver == "vlm" or args.scripted_pointing is not None else "oracle")
+    pointing = args.scripted_pointing is not None or args.pointer_url or args.pointer_path or args.pointer_model
+    kind = args.detector or ("model" if args.perceiver == "vlm" or pointing else "oracle")
     if kind == "oracle":
-        if args.scripted_pointing is not None or args.pointer_url or args.pointer_path:
+        if args.scripted_pointing is not None or args.pointer_url or args.pointer_path or args.sam_path:
             raise BklvaError("--detector oracle takes objects from the simulator's masks: "
-                             "drop --scripted-pointing / --pointer-url / --pointer-path")
+                             "drop --scripted-pointing / --pointer-url / --pointer-path / --sam-path")
         from bklva.perception.oracle import MaskDetector
 
         return (MaskDetector() if args.perceiver == "vlm" else None), None
@@ -92,7 +93,12 @@ def _detector(args, model):
     else:
         raise BklvaError("the model detector needs a pointing model: --pointer-url URL [--pointer-model NAME], "
                          "--pointer-path DIR, or --scripted-pointing SPEC")
-    return PointingDetector(pointer), server
+    masker = None
+    if args.sam_path:
+        from bklva.perception.pointing import SamMasker
+
+        masker = SamMasker(args.sam_path)
+    return PointingDetector(pointer, masker=masker), server
 
 
 def _model(args):
@@ -148,6 +154,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pointer-url", metavar="URL", help="the pointing model's server (default: --base-url)")
     p.add_argument("--pointer-model", metavar="NAME", help="the pointing model's name (default: --model)")
     p.add_argument("--pointer-path", metavar="DIR", help="run Molmo in-process from this folder (the 'molmo' extra)")
+    p.add_argument("--sam-path", metavar="DIR", help="mask each point with SAM from this folder (the 'sam' extra; "
+                   "default: a depth window around the point)")
     p.add_argument("--scripted-pointing", metavar="SPEC", default=None,
                    help="point through bklva's scripted pointing server (a stand-in for Molmo that answers from the "
                         "rendered segmentation): jitter=PX,miss=P,false=N,seed=S, each optional ('' for exact)")
@@ -231,18 +239,19 @@ def _print_err(msg: str) -> None:
 
 
 # Every numeric option of every command, checked here before any command starts (argparse
-# takes "nan", "inf" and negative numbers as numbers): option dest -> (kind, least value).
-# An option a command does not have is skipped. Add new numeric options here.
-NUMERIC_OPTIONS: dict[str, tuple[str, float]] = {
-    "seed": ("int", 0), "runs": ("int", 1), "max_steps": ("int", 1), "max_worlds": ("int", 1),
-    "planner_memory": ("int", 1), "samples": ("int", 1), "seeds": ("int", 1), "workers": ("int", 1),
-    "attempts": ("int", 1), "max_states": ("int", 1),
+# takes "nan", "inf" and negative numbers as numbers): option dest -> (kind, least value,
+# most value for counts that size lists held in memory). An option a command does not have
+# is skipped. Add new numeric options here.
+NUMERIC_OPTIONS: dict[str, tuple] = {
+    "seed": ("int", 0), "runs": ("int", 1, 1_000_000), "max_steps": ("int", 1), "max_worlds": ("int", 1),
+    "planner_memory": ("int", 1), "samples": ("int", 1, 1000), "seeds": ("int", 1, 1_000_000),
+    "workers": ("int", 1, 1024), "attempts": ("int", 1, 1000), "max_states": ("int", 1),
     "planner_timeout": ("seconds", 0), "model_timeout": ("seconds", 0),
     "noise_wrong": ("probability", 0), "noise_abstain": ("probability", 0),
 }
 
 
-def check_number(option: str, value, kind: str, least: float = 0) -> None:
+def check_number(option: str, value, kind: str, least: float = 0, most: float | None = None) -> None:
     """Raise a BklvaError unless ``value`` is a valid value of ``--option`` (see NUMERIC_OPTIONS)."""
     import math
 
@@ -250,6 +259,8 @@ def check_number(option: str, value, kind: str, least: float = 0) -> None:
     if kind == "int":
         if value < least:
             raise BklvaError(f"{name} must be at least {int(least)}, got {value}")
+        if most is not None and value > most:
+            raise BklvaError(f"{name} must be at most {int(most):,}, got {value:,}")
     elif kind == "seconds":
         if not (math.isfinite(value) and value > least):
             raise BklvaError(f"{name} must be a finite number of seconds above {least:g}, got {value}")
@@ -259,11 +270,11 @@ def check_number(option: str, value, kind: str, least: float = 0) -> None:
 
 
 def check_options(args) -> None:
-    for dest, (kind, least) in NUMERIC_OPTIONS.items():
+    for dest, (kind, least, *most) in NUMERIC_OPTIONS.items():
         value = getattr(args, dest, None)
         if value is None or isinstance(value, str):
             continue  # not this command's option, left at None, or a list parsed by its command
-        check_number(dest, value, kind, least)
+        check_number(dest, value, kind, least, *most)
 
 
 class _GroundingProgress:
