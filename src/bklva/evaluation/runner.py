@@ -59,6 +59,9 @@ class EvalConfig:
     assume_wrong: float | None = None  # the error rate bklva assumes; None: the oracle's true rate, 0.1 for models
 
 
+MAX_EPISODES = 1_000_000  # per evaluation: the job list is held in memory
+
+
 def episode_key(task: str, method: str, seed: int, noise: float) -> str:
     return f"{task}__{method}__s{seed}__n{noise:g}"
 
@@ -136,6 +139,9 @@ def check_config(cfg: EvalConfig) -> None:
             raise BklvaError(f"--{name.replace('_', '-')} must be a whole number of at least 1, got {v!r}")
     if not (isinstance(cfg.model_timeout, (int, float)) and math.isfinite(cfg.model_timeout) and cfg.model_timeout > 0):
         raise BklvaError(f"--model-timeout must be a finite number of seconds above 0, got {cfg.model_timeout!r}")
+    total = len(cfg.tasks) * len(cfg.methods) * len(cfg.noise_wrong) * cfg.seeds
+    if total > MAX_EPISODES:
+        raise BklvaError(f"that is {total:,} episodes; one evaluation runs at most {MAX_EPISODES:,}")
     if "bklva-vlm" in cfg.methods and not cfg.render:
         # Its perceiver finds objects in the rendered views; without them it would see nothing.
         raise BklvaError("method bklva-vlm needs the rendered views: drop --no-render")
