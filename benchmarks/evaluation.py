@@ -111,7 +111,7 @@ def write_page(out: Path, images: Path, rows: list[dict], args, wall: float, hea
           "Mean actions per episode spent looking again at something already observed, by rate: "
           + "; ".join(f"{t} " + ", ".join(f"{x:.1f}" for x in v) for t, v in looks.items()) + ".", "",
           "What the curve shows: bklva keeps a log-odds value per atom and plans only on what passes the confidence "
-          "threshold, so a single wrong answer never becomes knowledge; the planner itself plans another look where the "
+          "threshold, so above a 5% error rate a single wrong answer never becomes knowledge (at 0.05 one answer reaches P = 0.95 exactly and counts, as before); the planner itself plans another look where the "
           "goal or a precondition needs a fact it is not yet sure of. Success therefore holds up as the error rate "
           "grows, and what the noise costs shows in SPL: the looks again. The before/after comparison with the "
           "belief this replaced (which took the majority of the answers as knowledge), with misspecified error "
