@@ -286,13 +286,36 @@ class _GroundingProgress:
         self._clock = time.monotonic
         self._start = self._last = self._clock()
         self.quiet_for, self.every = quiet_for, every
+        self.actions = 0
+        self._timer = None
 
-    def __call__(self, schema: str | None, n: int) -> None:
+    def _translation(self, stage: str, kind: str) -> None:
+        """A translation that takes more than ``quiet_for`` seconds is announced, and its end too."""
+        import threading
+
+        if stage == "translate":
+            what = "K-translation" if kind == "k" else "world-tagged translation"
+            self._began = self._clock()
+            self._timer = threading.Timer(self.quiet_for, _print_err, args=(
+                f"bklva: translating: the {what} of {self.actions:,} ground actions for the planner ...",))
+            self._timer.daemon = True
+            self._timer.start()
+        elif self._timer is not None:
+            self._timer.cancel()
+            took = self._clock() - self._began
+            if took >= self.quiet_for:
+                _print_err(f"bklva: translated in {took:.0f} s; planning")
+            self._timer = None
+
+    def __call__(self, schema: str | None, n) -> None:
         now = self._clock()
+        if schema in ("translate", "translated"):
+            self._translation(schema, n)
+            return
         if schema is None:  # grounding is done
+            self.actions = n
             if now - self._start >= self.quiet_for:
-                _print_err(f"bklva: grounded {n:,} actions in {now - self._start:.0f} s; translating a task this "
-                           "large for the planner takes a while too")
+                _print_err(f"bklva: grounded {n:,} actions in {now - self._start:.0f} s")
             return
         if now - self._start >= self.quiet_for and now - self._last >= self.every:
             self._last = now

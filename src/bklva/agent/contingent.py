@@ -12,6 +12,7 @@ plan assumed.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -88,10 +89,14 @@ class _Plan:
 class ContingentAgent:
     """Runs one episode against an environment, never reading its hidden state."""
 
-    def __init__(self, task: GroundTask, planner: FastDownward, config: AgentConfig | None = None):
+    def __init__(self, task: GroundTask, planner: FastDownward, config: AgentConfig | None = None,
+                 progress: Callable[[str, str], None] | None = None):
+        """``progress(stage, kind)`` hears each translation start ("translate") and end
+        ("translated"), for a caller that shows progress on large tasks."""
         self.task = task
         self.planner = planner
         self.config = config or AgentConfig()
+        self.progress = progress
         if self.config.translation not in TRANSLATIONS:
             raise ValueError(f"unknown translation {self.config.translation!r}")
         self._initial_belief = initial_belief(task, self.config.max_worlds)
@@ -113,7 +118,11 @@ class ContingentAgent:
             kinds = tuple(k for k in kinds if k == "k") or ("k",)  # no worlds to tag
         result = None
         for kind in kinds:
+            if self.progress is not None:
+                self.progress("translate", kind)
             ctask = self._translate(kind, belief, rng)
+            if self.progress is not None:
+                self.progress("translated", kind)
             result = self.planner.plan(ctask)
             calls.append(PlannerCall(kind, result.status.value, result.seconds,
                                      len(result.plan) if result.plan is not None else None, len(belief), reason))

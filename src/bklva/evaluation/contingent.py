@@ -94,7 +94,8 @@ def run_contingent(
     """Run the agent against each hidden world; ``on_run`` sees every record as it finishes.
 
     ``progress(schema, n)`` hears how grounding goes on large problems (``ground``), and
-    ``progress(None, n)`` that it is done, with ``n`` ground actions.
+    ``progress(None, n)`` that it is done, with ``n`` ground actions; then
+    ``progress("translate" | "translated", kind)`` around every translation of the agent.
     """
     gtask = ground(task, progress=progress)
     if progress is not None:
@@ -103,7 +104,7 @@ def run_contingent(
     worlds = hidden_worlds(task, gtask, runs, seed, cfg.max_worlds)
     # One agent and one checking belief for all runs: enumerating the initial worlds is the
     # costly part of setting up a run (6,048 worlds for wumpus07).
-    bot = ContingentAgent(gtask, FastDownward(planner), cfg)
+    bot = ContingentAgent(gtask, FastDownward(planner), cfg, progress=progress)
     reference = initial_belief(gtask)
     records = []
     for i, world in enumerate(worlds):
