@@ -211,6 +211,17 @@ def test_node_limit_is_a_clear_status():
     assert any("node limit (2) reached" in m.message for m in res.log_messages)
 
 
+def test_unknown_engine_parameter_is_named():
+    with pytest.raises(BklvaError, match="no parameter 'max_nodez' \\(did you mean 'max_nodes'\\?\\)"):
+        OneshotPlanner(name="bklva", params={"max_nodez": 3})
+
+
+def test_timeout_is_a_status():
+    with OneshotPlanner(name="bklva") as planner:
+        res = planner.solve(key_problem(4), timeout=0.0)
+    assert res.status == PlanGenerationResultStatus.TIMEOUT and res.metrics["bklva_status"] == "timeout"
+
+
 def test_classical_problem_gets_a_sequential_plan():
     p = key_problem(2)  # one room besides the start: the key's place is known
     q = world_problem(p, initial_worlds(p)[0])

@@ -13,7 +13,8 @@ Statuses: ``SOLVED_SATISFICING`` with the plan; ``UNSOLVABLE_INCOMPLETELY`` when
 branch has no plan (bklva's translations are incomplete, so this proves nothing);
 ``MEMOUT`` when the tree outgrows ``max_nodes`` or the planner-call limit (no plan, and
 ``log_messages`` and ``metrics["bklva_status"]`` say which limit); ``TIMEOUT`` past
-``timeout``. A problem with a feature bklva does not support raises
+``timeout`` (seconds, checked before each planner call; each Fast Downward call keeps its
+own limit). A problem with a feature bklva does not support raises
 ``UnsupportedUPFeature`` naming it, before any planning.
 
 Engine parameters (``OneshotPlanner(name="bklva", params={...})``): ``max_nodes``
@@ -33,7 +34,7 @@ from unified_planning.model import ProblemKind
 from unified_planning.model.problem_kind_versioning import LATEST_PROBLEM_KIND_VERSION
 from unified_planning.plans import ActionInstance, ContingentPlan, ContingentPlanNode, SequentialPlan
 
-from bklva.errors import BklvaError
+from bklva.errors import BklvaError, did_you_mean
 from bklva.pddl.ground import GroundAction, ground
 from bklva.planners.fast_downward import FastDownwardConfig
 from bklva.up.convert import SUPPORTED_FEATURES, check_supported, from_up
@@ -95,7 +96,12 @@ class BklvaEngine(Engine, OneshotPlannerMixin):
     """The ``bklva`` engine of unified-planning (registered by ``import bklva.up``)."""
 
     def __init__(self, max_nodes: int = 20_000, max_planner_calls: int = 5_000, translation: str = "auto",
-                 planner_alias: str = "lama-first"):
+                 planner_alias: str = "lama-first", **unknown):
+        if unknown:
+            name = sorted(unknown)[0]
+            known = ("max_nodes", "max_planner_calls", "translation", "planner_alias")
+            raise BklvaError(f"the bklva engine has no parameter {name!r}{did_you_mean(name, known)}; "
+                             f"its parameters: {', '.join(known)}")
         Engine.__init__(self)
         OneshotPlannerMixin.__init__(self)
         self.config = PolicyConfig(max_nodes=max_nodes, max_planner_calls=max_planner_calls, translation=translation)
