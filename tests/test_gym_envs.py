@@ -28,6 +28,15 @@ def test_check_env_passes_without_warnings(env_id):
     env.close()
 
 
+@pytest.mark.parametrize("kwargs", [{"render": False}, {"perceiver": "model", "width": 64, "height": 48}])
+def test_check_env_passes_on_the_variants(kwargs):
+    env = gymnasium.make("bklva/SortWeight-v0", **kwargs)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped, skip_render_check=True)
+    assert [str(w.message) for w in caught] == []
+
+
 @pytest.mark.parametrize("env_id", sorted(TASK_IDS))
 def test_spaces_and_the_action_mapping(env_id):
     env = gymnasium.make(env_id)

@@ -153,6 +153,8 @@ def test_engine_is_found_by_name_and_by_kind():
         assert planner.name == "bklva"
     with OneshotPlanner(problem_kind=p.kind) as planner:
         assert planner.name == "bklva"
+    with OneshotPlanner(name="bklva", problem_kind=p.kind) as planner:
+        assert planner.name == "bklva" and planner.supports(p.kind)
 
 
 @pytest.mark.parametrize("rooms", [2, 3, 5])
