@@ -415,3 +415,16 @@ def test_every_clg_instance_gets_a_plan_whose_every_world_reaches_the_goal(inst)
             assert len(nxt) <= 1
             node = nxt[0] if nxt else None
         assert holds(g.goal, state)
+
+
+def test_bundled_fetch_problem_through_up_with_renamed_names(fetch_paths):
+    """fetch's predicate and room share the name 'lab': UP gets 'lab_object'; the plan still checks out."""
+    task, _ = load_task(*fetch_paths)
+    p = to_up(without_hidden_worlds(task))
+    assert p.object("lab_object") is not None and p.fluent("lab") is not None
+    with OneshotPlanner(name="bklva") as planner:
+        res = planner.solve(p)
+    assert res.status == PlanGenerationResultStatus.SOLVED_SATISFICING
+    worlds = initial_worlds(p)
+    leaves = check_plan(p, res.plan, worlds)
+    assert sum(leaves.values()) == len(worlds)
