@@ -45,10 +45,14 @@ def test_spaces_and_the_action_mapping(env_id):
     assert obs in env.observation_space
     assert set(obs) == {"body", "hand", "robot"}
     assert set(obs["body"]) == {"rgb", "depth", "segmentation", "intrinsics", "pose"}
-    assert env.action_space.n == len(base.action_names) == len(set(base.action_names))
+    assert len(base.action_names) == len(set(base.action_names)) <= env.action_space.n
+    assert list(info["action_mask"]) == [1] * len(base.action_names) + [0] * (env.action_space.n - len(base.action_names))
     for i, name in enumerate(base.action_names):
         assert base.action_index(name) == i and base.action_name(i) == name
         assert name.startswith("(") and name.split()[0][1:] in {a.name for a in robot_domain().actions}
+    # The current object set is what the robot has seen: no action names anything else.
+    seen = set(info["objects"]) | {"robot"} | {x for a in info["facts"] for x in a.args}
+    assert all(set(name.strip("()").split()[1:]) <= seen for name in base.action_names)
     # The robot vector says what info["facts"] says, over the fixed atom table.
     assert {base.robot_atoms[i] for i in np.flatnonzero(obs["robot"])} == {
         a for a in info["facts"] if a in set(base.robot_atoms)}
@@ -56,6 +60,24 @@ def test_spaces_and_the_action_mapping(env_id):
     assert isinstance(info["oracle"]["ground_truth"], dict) or hasattr(info["oracle"]["ground_truth"], "get")
     assert all(isinstance(v, np.ndarray) for cam in ("body", "hand") for v in obs[cam].values())
     env.close()
+
+
+def test_action_list_grows_with_discovered_objects_and_keeps_its_indices():
+    env = gymnasium.make("bklva/DrawerCleaning-v0", render=False)
+    base = env.unwrapped
+    _, info = env.reset(seed=0)
+    before = base.action_names
+    assert not any("block1" in a for a in before)  # inside the closed drawer: not seen yet
+    # An index past the current list is an illegal no-op that says why.
+    _, reward, _, _, info = env.step(len(before))
+    assert not info["legal"] and "names no action yet" in info["reason"] and reward == 0.0
+    _, _, _, _, info = env.step(base.action_index("(opendrawer robot drawer1)"))
+    assert info["legal"]
+    after = base.action_names
+    assert after[:len(before)] == before and any("block1" in a for a in after[len(before):])
+    assert sum(info["action_mask"]) == len(after) <= env.action_space.n
+    with pytest.raises(BklvaError, match="outside 0"):
+        env.step(env.action_space.n)
 
 
 def test_model_perceiver_has_no_segmentation_and_no_render_has_no_cameras():
@@ -74,7 +96,7 @@ def test_sizes_and_noise_are_make_kwargs():
     names = {o.name for o in base.robot_env.world.objects}
     assert {"drawer1", "drawer2", "block1", "block2", "block3"} <= names
     assert base.perceiver().noise.wrong == 0.2
-    assert base.action_index("(opendrawer robot drawer2)") >= 0
+    assert env.action_space.n > len(base.action_names) > 0
 
 
 @pytest.mark.parametrize("kwargs, match", [

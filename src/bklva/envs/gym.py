@@ -9,11 +9,16 @@
   the per-camera labels that ``info["oracle"]["labels"]`` carries; plus ``"robot"``, a
   ``MultiBinary`` over ``env.robot_atoms`` (what the robot knows of itself: gripper, hand,
   reach, view, drawers it opened). With ``render=False`` there are no camera entries.
-- ``action_space`` is ``Discrete(len(env.action_names))``: index ``i`` is the ground PDDL
-  action ``env.action_names[i]`` (every type-valid grounding of every robot-domain schema
-  over the task's objects at the chosen sizes, sorted); ``env.action_index(text)`` maps back.
-  ``step`` also takes the PDDL text itself (``"(opendrawer robot drawer1)"``), the agent's
-  own object names included.
+- ``action_space`` is ``Discrete(N)``, N the number of type-valid groundings of the robot
+  domain's schemas over every object the task has at the chosen sizes. Index ``i`` is the
+  ground PDDL action ``env.action_names[i]``, where ``action_names`` holds the ground actions
+  of the *current object set* - the objects the robot has seen so far (and itself) - so
+  that no index names an object before the robot has seen it. The list grows as objects are
+  discovered, new actions appended (sorted among themselves), so an index keeps its action
+  for the whole episode; ``info["action_names"]`` is the list and ``info["action_mask"]``
+  marks its indices (1) among the N; an index past the list is an illegal no-op.
+  ``env.action_index(text)`` maps back. ``step`` also takes the PDDL text itself
+  (``"(opendrawer robot drawer1)"``), the agent's own object names included.
 - ``reward`` is 1.0 on the step that reaches the goal; ``terminated`` is True when the goal
   holds in the world (Gymnasium's terminal state); ``truncated`` comes from the ``TimeLimit``
   wrapper that registration adds (``max_episode_steps``, default 200, the CLI's step limit).
@@ -121,11 +126,14 @@ class BklvaGymEnv(gymnasium.Env):
         self.robot_env = RobotEnv(task, dict(sizes), EnvConfig(width=width, height=height, render=render))
         # The object set depends on the sizes only (never on the seed), so the spaces are fixed.
         types = make_world(task, 0, dict(sizes)).types
-        self.action_names = ground_action_names(types)
-        self._index = {a: i for i, a in enumerate(self.action_names)}
+        self._types = dict(types)
+        self._max_actions = len(ground_action_names(types))
+        self.action_names: tuple[str, ...] = ()  # the current object set's, filled by reset()
+        self._index: dict[str, int] = {}
+        self._known: set[str] = set()
         self.robot_atoms = robot_atom_table(types)
         self._robot_index = {a: i for i, a in enumerate(self.robot_atoms)}
-        self.action_space = spaces.Discrete(len(self.action_names))
+        self.action_space = spaces.Discrete(self._max_actions)
         entries: dict[str, spaces.Space] = {}
         if render:
             for cam in CAMERAS:
@@ -148,7 +156,7 @@ class BklvaGymEnv(gymnasium.Env):
         """The index of a ground PDDL action (``"(opendrawer robot drawer1)"``)."""
         key = "(" + " ".join(action.strip().strip("()").lower().split()) + ")"
         if key not in self._index:
-            raise BklvaError(f"{action!r} is not a ground action of {self.task} at these sizes")
+            raise BklvaError(f"{action!r} is not a ground action over the objects seen so far in {self.task}")
         return self._index[key]
 
     def action_name(self, index: int) -> str:
@@ -161,6 +169,8 @@ class BklvaGymEnv(gymnasium.Env):
         world_seed = seed if seed is not None else int(self.np_random.integers(2**31 - 1))
         obs = self.robot_env.reset(seed=world_seed)
         self._last = obs
+        self.action_names, self._index, self._known = (), {}, set()
+        self._discover(obs)
         return self._encode(obs), self._info(obs, None, StepInfo(True), world_seed)
 
     def step(self, action):
@@ -170,11 +180,18 @@ class BklvaGymEnv(gymnasium.Env):
             text = action
         else:
             idx = int(action)
-            if not 0 <= idx < len(self.action_names):
-                raise BklvaError(f"action index {idx} outside 0..{len(self.action_names) - 1}")
+            if not 0 <= idx < self._max_actions:
+                raise BklvaError(f"action index {idx} outside 0..{self._max_actions - 1}")
+            if idx >= len(self.action_names):
+                obs = self._last
+                why = (f"index {idx} names no action yet: the {len(self.action_names)} actions over the objects "
+                       f"seen so far are indices 0..{len(self.action_names) - 1}")
+                return self._encode(obs), 0.0, bool(self.robot_env.goal_reached()), False, self._info(
+                    obs, None, StepInfo(False, why), None)
             text = self.action_names[idx]
         obs, step = self.robot_env.step(text)
         self._last = obs
+        self._discover(obs)
         terminated = bool(self.robot_env.goal_reached())
         reward = 1.0 if terminated and step.legal else 0.0
         return self._encode(obs), reward, terminated, False, self._info(obs, text, step, None)
@@ -197,16 +214,29 @@ class BklvaGymEnv(gymnasium.Env):
 
     # -- internals -----------------------------------------------------------------------
 
+    def _discover(self, obs: Observation) -> None:
+        """Append the ground actions over newly seen objects (world names only) to ``action_names``."""
+        from bklva.tasks.world import ROBOT
+
+        seen = {ROBOT, *obs.objects, *(a for atom in obs.facts for a in atom.args)}
+        new = {n for n in seen if n in self._types} - self._known
+        if not new:
+            return
+        self._known |= new
+        fresh = [a for a in ground_action_names({n: self._types[n] for n in self._known}) if a not in self._index]
+        self.action_names = self.action_names + tuple(fresh)
+        self._index.update({a: i for i, a in enumerate(self.action_names)})
+
     def _encode(self, obs: Observation) -> dict:
         out: dict[str, Any] = {}
         if self._render:
             for cam in obs.cameras:
-                view = {"rgb": np.ascontiguousarray(cam.rgb, dtype=np.uint8),
-                        "depth": np.ascontiguousarray(cam.depth, dtype=np.float32),
-                        "intrinsics": np.asarray(cam.intrinsics, dtype=np.float64),
-                        "pose": np.asarray(cam.pose, dtype=np.float64)}
+                # Fresh arrays on every call (Gymnasium: users keep what they are given).
+                view = {"rgb": np.array(cam.rgb, dtype=np.uint8), "depth": np.array(cam.depth, dtype=np.float32),
+                        "intrinsics": np.array(cam.intrinsics, dtype=np.float64),
+                        "pose": np.array(cam.pose, dtype=np.float64)}
                 if self.perceiver_kind == "oracle":
-                    view["segmentation"] = np.ascontiguousarray(cam.segmentation, dtype=np.int32)
+                    view["segmentation"] = np.array(cam.segmentation, dtype=np.int32)
                 out[cam.name] = view
         robot = np.zeros(len(self.robot_atoms), dtype=np.int8)
         for atom in obs.facts:
@@ -216,12 +246,19 @@ class BklvaGymEnv(gymnasium.Env):
         out["robot"] = robot
         return out
 
+    def _mask(self) -> np.ndarray:
+        mask = np.zeros(self._max_actions, dtype=np.int8)
+        mask[:len(self.action_names)] = 1
+        return mask
+
     def _info(self, obs: Observation, action: str | None, step: StepInfo, seed: int | None) -> dict:
         info: dict[str, Any] = {
             "action": action,
             "legal": step.legal,
             "reason": step.reason,
             "objects": dict(obs.objects),
+            "action_names": self.action_names,
+            "action_mask": self._mask(),
             "facts": obs.facts,  # the robot's self-knowledge, also over the agent's own names
             "oracle": {
                 "ground_truth": obs.ground_truth,  # Mapping[Atom, bool]; str(atom) is its PDDL text
