@@ -9,7 +9,10 @@ given the observations so far) and ``expand_policy`` (the plan tree of a bklva t
 
 from __future__ import annotations
 
-from unified_planning.environment import get_environment
+try:
+    from unified_planning.environment import get_environment
+except ImportError as exc:  # the optional extra is missing: say how to get it
+    raise ImportError("bklva.up needs unified-planning 1.3: pip install 'bklva[up]'") from exc
 
 from bklva.up.closed_loop import UPClosedLoop
 from bklva.up.convert import UnsupportedUPFeature, from_up, to_up
