@@ -160,6 +160,20 @@ class NameBinding:
             out.update(Atom(a.pred, c) for c in combos)
         return frozenset(out)
 
+    def observation(self, obs, back: Mapping[str, str] | None, refer):
+        """An observation of the world as the agent gets it: the oracle channel read through the binding
+        (when the oracle reads it: the agent declares its names after the observation is made and
+        before its questions are answered), self-knowledge and the sensed atom in the agent's names,
+        and ``refer`` to declare them."""
+        import dataclasses
+
+        truth = NamedTruth(obs.ground_truth, self)
+        if not self.active:
+            return dataclasses.replace(obs, ground_truth=truth, refer=refer)
+        s = obs.sensed
+        sensed = None if s is None else Atom(s.pred, tuple((back or {}).get(a, a) for a in s.args))
+        return dataclasses.replace(obs, ground_truth=truth, facts=self.facts(obs.facts), sensed=sensed, refer=refer)
+
     def atom_to_world(self, atom: Atom) -> Atom | None:
         args = []
         for a in atom.args:

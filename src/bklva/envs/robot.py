@@ -10,12 +10,11 @@ what the views show.
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 from dataclasses import dataclass
 
 from bklva.envs.base import Observation, StepInfo
-from bklva.envs.names import NamedTruth, NameBinding, Place, Referent
+from bklva.envs.names import NameBinding, Place, Referent
 from bklva.envs.scene import Viewpoint
 from bklva.errors import BklvaError
 from bklva.pddl.ground import GroundAction, GroundTask, applicable, apply, ground, holds
@@ -173,14 +172,7 @@ class RobotEnv:
 
     def _observe(self, sensed: Atom | None, back: dict[str, str] | None = None) -> Observation:
         obs = self._observe_world(sensed)
-        names = self._names
-        if not names.active:
-            # Read through the binding when the oracle reads it: the agent declares its names
-            # (``refer``) after this observation is made and before its questions are answered.
-            return dataclasses.replace(obs, ground_truth=NamedTruth(obs.ground_truth, names), refer=self.refer)
-        agent_sensed = None if sensed is None else Atom(sensed.pred, tuple((back or {}).get(a, a) for a in sensed.args))
-        return dataclasses.replace(obs, ground_truth=NamedTruth(obs.ground_truth, names), facts=names.facts(obs.facts),
-                                   sensed=agent_sensed, refer=self.refer)
+        return self._names.observation(obs, back, self.refer)
 
     def _observe_world(self, sensed: Atom | None) -> Observation:
         world = self.world

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
 
 from bklva.envs.base import CameraFrame, Observation, StepInfo
-from bklva.envs.names import NamedTruth, NameBinding, Place, Referent
+from bklva.envs.names import NameBinding, Place, Referent
 from bklva.envs.rise.dataset import INDEX, RiseDataset, RiseState, RiseView, load_rise, parse_atom
 from bklva.envs.robot import _look, build_observation
 from bklva.tasks.predicates import LOOK_SCHEMAS
@@ -153,14 +152,7 @@ class RiseEnv:
         self._locate(frames)
         obs = build_observation(self._types, self._descriptions, state.atoms, visible, self._seen,
                                 frames, sensed, self._shown)
-        names = self._names
-        if not names.active:
-            # Read through the binding when the oracle reads it: the agent declares its names
-            # (``refer``) after this observation is made and before its questions are answered.
-            return dataclasses.replace(obs, ground_truth=NamedTruth(obs.ground_truth, names), refer=self.refer)
-        agent_sensed = None if sensed is None else Atom(sensed.pred, tuple((back or {}).get(a, a) for a in sensed.args))
-        return dataclasses.replace(obs, ground_truth=NamedTruth(obs.ground_truth, names), facts=names.facts(obs.facts),
-                                   sensed=agent_sensed, refer=self.refer)
+        return self._names.observation(obs, back, self.refer)
 
     def _cameras(self, state: RiseState) -> tuple[CameraFrame, ...]:
         if state.id not in self._frames:
