@@ -315,3 +315,60 @@ def test_in_process_models_without_their_extras_are_one_clear_error(tmp_path, ca
     assert "'molmo' extra" in capsys.readouterr().err
     assert main(["run", "cup-pick-place", "--scripted-pointing", "", "--sam-path", str(tmp_path)]) == 2
     assert "'sam' extra" in capsys.readouterr().err
+
+
+# -- association, one decision at a time ----------------------------------------------
+
+
+def _belief(objects, facts=(), log_odds=None):
+    from bklva.belief.robot import RobotBelief
+
+    return RobotBelief(tuple(objects), frozenset(facts), log_odds or {})
+
+
+def _det(typ, pos, desc=None):
+    from bklva.perception.base import Detection
+
+    return Detection("", typ, desc or typ, pos, 0.03)
+
+
+def _camera(pose_z: float = 0.0):
+    """A camera at (0, 0, pose_z) looking along +z at a wall 5 m away."""
+    pose = np.eye(4)
+    pose[2, 3] = pose_z
+    return CameraFrame("body", np.zeros((100, 100, 3), np.uint8), np.full((100, 100), 5.0, np.float32),
+                       np.zeros((100, 100), np.int32), ("",), np.array([[50.0, 0, 50], [0, 50.0, 50], [0, 0, 1]]), pose)
+
+
+def test_association_names_gates_and_keeps_held_and_hidden_objects():
+    from bklva.belief.robot import BeliefObject, associate
+    from bklva.pddl.model import Atom
+
+    a = associate([], [_det("receptacle", (1, 0, 2)), _det("cup", (0, 0, 2)), _det("cup", (0.3, 0, 2))], 0,
+                  belief=_belief([]), named={"box1": "receptacle"})
+    assert sorted(a.new) == ["box1", "cup1", "cup2"]  # the goal's name, then the agent's own
+    objs = list(a.objects)
+    # Within the gate: the same cup; beyond it: a new one.
+    b = associate(objs, [_det("cup", (0.05, 0, 2)), _det("cup", (0.9, 0, 2))], 1, belief=_belief(objs), named={})
+    assert b.alias["#0"] == "cup1" and b.new == ("cup3",)
+    # A held cup is not matched by where it was; a block shut in a closed drawer is not expected.
+    held = [BeliefObject("cup1", "cup", "cup", (0, 0, 2), 0, 0.03, 1), BeliefObject("drawer1", "drawer", "drawer", (2, 0, 2)),
+            BeliefObject("block1", "block", "block", (2, 0, 2), 0, 0.03, 1)]
+    bel = _belief(held, {Atom("holding", ("robot", "cup1"))}, {Atom("inside", ("block1", "drawer1")): 10.0})
+    c = associate(held, [_det("cup", (0.02, 0, 2)), _det("block", (2.0, 0, 2))], 2, belief=bel, cameras=(_camera(),),
+                  named={})
+    assert "cup1" not in dict(c.alias).values() and c.new == ("cup2", "block2")
+    assert not [d for d in c.decisions if d["decision"] == "missed" and d["object"] == "block1"]
+
+
+def test_a_false_detection_is_dropped_after_misses_in_two_views():
+    from bklva.belief.robot import associate
+
+    a = associate([], [_det("cup", (0.0, 0.0, 2.0))], 0, belief=_belief([]), named={})
+    objs = a.objects
+    b = associate(objs, [], 1, belief=_belief(objs), cameras=(_camera(),), named={})
+    assert [d["decision"] for d in b.decisions] == ["missed"] and b.objects
+    same = associate(b.objects, [], 2, belief=_belief(b.objects), cameras=(_camera(),), named={})
+    assert not same.dropped  # the same view again is not a second miss
+    other = associate(same.objects, [], 3, belief=_belief(same.objects), cameras=(_camera(0.5),), named={})
+    assert other.dropped == ("cup1",) and not other.objects
