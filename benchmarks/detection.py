@@ -20,6 +20,7 @@ name held.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import sys
@@ -33,6 +34,52 @@ from bklva.models.types import ModelConfig
 from bklva.outputs import write_atomic
 from bklva.perception.oracle import NoiseModel, OraclePerceiver
 from bklva.perception.pointing import PointingDetector
+
+HOW = """## How objects are found, named and resolved
+
+1. **Pointing** (`PointingDetector`): per camera image and per object type of the domain, one
+   request `Point to every <label> in the image.` to an OpenAI-compatible endpoint serving a
+   Molmo-format pointer (`--pointer-url`, `--pointer-model`), or Molmo in-process
+   (`--pointer-path`, extra `molmo`). Points are read strictly (`parse_points`): an
+   unreadable or out-of-image point, a point on empty depth, a failing or timed-out request
+   gives no detection and a reason in the step record; only a call in which every request
+   failed is a model error (the episode ends stuck, with it as the reason).
+2. **Masks and positions**: SAM (extra `sam`) or the depth window around the point (12 cm at
+   the point's depth; 1.2 cm depth tolerance for small types). A small type's mask must stay
+   inside the window and span at most the type's size, or the point is moved to the nearest
+   such blob within 12 px (a point just off a cup), else rejected; a mask lying on the floor
+   plane is rejected. Position: the median of the mask's back-projected points; extent: half
+   its 10-90 % span. Points of one type close together (two cameras) are merged.
+3. **Association** (`bklva.belief.association`): gated by type, description and distance
+   (wider for large bodies and for an object placed by the robot, not yet seen there), one to
+   one by least total distance; what the gripper holds is matched near the hand, what lies in
+   a closed drawer is not expected; misses where a camera should see an object are counted
+   once per view, a once-seen object missed twice is dropped as a false detection; new
+   objects get the goal's name (`box1`) or the agent's own (`cup1`, `cup2`, ...).
+4. **Name resolution** (`bklva.envs.names`): the agent declares each name with its type and
+   position (`Observation.refer`); the environment binds it to the body whose box holds that
+   position (an object the robot placed: the body on that support it acted on) and judges
+   the next action against those bodies. A name bound to nothing is a phantom: acting on it
+   is an illegal step, with the reason.
+
+Command line (one episode through the scripted server, oracle answers):
+
+```
+bklva run drawer-cleaning --scripted-pointing jitter=10,miss=0.1 --out run/ && bklva report run/
+bklva run cup-pick-place --perceiver vlm --model M --base-url URL             # the VLM points too
+bklva run cup-pick-place --perceiver vlm --model M --base-url URL --pointer-url MOLMO_URL --pointer-model molmo
+bklva run cup-pick-place --perceiver vlm --model M --base-url URL --detector oracle   # the simulator's masks
+```
+
+The report draws each step's masks (tinted), points (labelled with the agent's name) and
+rejected points (red crosses) on the images.
+
+Known limits: the simulator lays out the objects on a support evenly, so when one is added or
+taken away the others shift by up to 8-13 cm; two objects of a kind in one container (the
+drawer task's two blocks in the box) can then swap names, which costs association precision
+but not success. The first view is the only one before the first plan: an object every
+camera missed there is unknown to the agent until a later view shows it.
+"""
 
 TASKS = ("cup-pick-place", "drawer-cleaning", "empty-cup-removal", "sort-weight")
 # (jitter px, miss rate, false points per image); the targets first.
@@ -83,6 +130,7 @@ def page(rows, big, seeds, machine, seconds, partial):
         lines += ["", f"Drawer cleaning with 8 drawers (`--size drawers=8`), no pointing noise, {len(big)} seeds: "
                   f"success {s:.0%}, SPL {spl:.2f}, association precision {pr:.2f}, recall {rc:.2f}."]
     lines += ["", "## Against the targets", ""]
+    lines_after = HOW.splitlines()
     notes = []
     for (cell, task), res in rows.items():
         s, _, pr, rc = row(res)
@@ -96,7 +144,7 @@ def page(rows, big, seeds, machine, seconds, partial):
     fails = sorted({r["reason"] for res in rows.values() for r in res if not r["success"]})
     if fails:
         lines += ["", "Failure reasons seen:", ""] + [f"- {f}" for f in fails[:20]]
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + [""] + lines_after) + "\n"
 
 
 def main(argv=None):
@@ -106,6 +154,7 @@ def main(argv=None):
     ap.add_argument("--big-seeds", type=int, default=3, help="seeds of the 8-drawer run (default 3)")
     ap.add_argument("--sweep-seeds", type=int, default=None, help="seeds of the cells beyond the targets (default --seeds)")
     ap.add_argument("--out", default="docs/detection.md")
+    ap.add_argument("--results", default=None, metavar="FILE", help="also write every episode's result as JSON")
     a = ap.parse_args(argv)
     machine = f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
     cells = TARGETS + ([] if a.cells == "targets" else SWEEP)
@@ -122,6 +171,9 @@ def main(argv=None):
             s, spl, pr, rc = row(rows[(cell, task)])
             print(f"{cell} {task}: success {s:.0%} SPL {spl:.2f} precision {pr:.2f} recall {rc:.2f}", flush=True)
         write_atomic(Path(a.out), page(rows, big, a.seeds, machine, time.perf_counter() - start, i < len(plan) - 1))
+        if a.results:
+            write_atomic(Path(a.results), json.dumps({"rows": [[list(c), t, r] for (c, t), r in rows.items()],
+                                                      "big": big}, indent=1))
     return 0
 
 
