@@ -147,3 +147,26 @@ def test_workers_die_at_once_with_their_evaluation_mid_episode(tmp_path):
     while time.time() < gone_by and any(_alive(w) for w in workers):
         time.sleep(0.05)
     assert not [w for w in workers if _alive(w)], "workers went on with their episodes after the evaluation died"
+
+
+OUTPUT_IN_THE_WAY = [
+    ("plots-is-a-file", "ev/plots", "file", "cannot create the plots folder"),
+    ("plot-is-a-folder", "ev/plots/tasks.png", "dir", "cannot write plot tasks.png: it is a folder"),
+    ("results-json-is-a-folder", "ev/results.json", "dir", "cannot write results.json: it is a folder"),
+    ("summary-is-a-device", "ev/summary.md", "devnull", "not a regular file"),
+]
+
+
+@pytest.mark.parametrize("case, where, kind, match", OUTPUT_IN_THE_WAY, ids=[c[0] for c in OUTPUT_IN_THE_WAY])
+def test_an_output_in_the_way_is_one_line_and_the_episodes_stay(box, case, where, kind, match):
+    p = box.root / where
+    p.parent.mkdir(parents=True, exist_ok=True)
+    if kind == "file":
+        p.write_text("in the way")
+    elif kind == "dir":
+        p.mkdir()
+    else:
+        os.symlink("/dev/null", p)
+    box.expect_error(*BASE, "--no-render", match=match, allowed=("ev/results.jsonl", "ev/episodes", "ev/results.json",
+                                                                  "ev/results.csv", "ev/summary.md", "ev/summary.json"))
+    assert len(_rows(box.root / "ev" / "results.jsonl")) == 1  # the episode itself is recorded

@@ -501,13 +501,23 @@ def write_outputs(cfg: EvalConfig, rows: list[dict]) -> None:
     plot(cfg, agg, out / "plots")
 
 
+def _save(fig, path: Path) -> None:
+    """A figure as PNG, written in one step like every other output (never onto a folder)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=110, format="png")
+    write_atomic(path, buf.getvalue(), f"plot {path.name}")
+
+
 def plot(cfg: EvalConfig, agg: dict, folder: Path) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BklvaError(f"cannot create the plots folder: {exc.strerror}", path=str(folder)) from None
     written = []
     noise0 = cfg.noise_wrong[0]
     fig, axes = plt.subplots(1, 2, figsize=(max(6, 2.2 * len(cfg.tasks) * 2), 3.6))
@@ -525,7 +535,7 @@ def plot(cfg: EvalConfig, agg: dict, folder: Path) -> list[Path]:
     axes[0].legend(fontsize=7)
     fig.tight_layout()
     p = folder / "tasks.png"
-    fig.savefig(p, dpi=110)
+    _save(fig, p)
     plt.close(fig)
     written.append(p)
     if len(cfg.noise_wrong) > 1:
@@ -544,7 +554,7 @@ def plot(cfg: EvalConfig, agg: dict, folder: Path) -> list[Path]:
         axes[0][0].legend(fontsize=7)
         fig.tight_layout()
         p = folder / "noise.png"
-        fig.savefig(p, dpi=110)
+        _save(fig, p)
         plt.close(fig)
         written.append(p)
     return written
