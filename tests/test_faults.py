@@ -154,6 +154,9 @@ FILE_FAULTS = [
     ("binary-problem", "in/domain.pddl", "bin.pddl", "not a UTF-8 text file"),
     ("problem-as-domain", "in/problem.pddl", "in/problem.pddl", "expected '(domain NAME)'"),
     ("domain-as-problem", "in/domain.pddl", "in/domain.pddl", "expected '(problem NAME)'"),
+    ("domain-is-a-device", "/dev/zero", "in/problem.pddl", "is a device"),
+    ("problem-is-a-device", "in/domain.pddl", "/dev/zero", "is a device"),
+    ("domain-is-empty-device", "/dev/null", "in/problem.pddl", "is a device"),
 ]
 
 

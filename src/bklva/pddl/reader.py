@@ -609,9 +609,15 @@ def parse_hidden(text: str, domain: Domain, problem: Problem, path: str | None =
 
 
 def _read(path: str | Path) -> str:
+    import stat
+
     from bklva.errors import BklvaError
 
     try:
+        mode = Path(path).stat().st_mode
+        if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) or stat.S_ISSOCK(mode):
+            # /dev/zero would be read for ever; a pipe ends when its writer does, so it is read.
+            raise BklvaError("is a device, expected a PDDL file", path=str(path))
         return Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
         raise BklvaError("no such file", path=str(path)) from None
