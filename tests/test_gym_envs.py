@@ -203,3 +203,16 @@ def test_direct_construction_matches_registered():
     a = BklvaGymEnv("sort-weight", render=False)
     b = gymnasium.make("bklva/SortWeight-v0", render=False).unwrapped
     assert a.action_names == b.action_names and a.robot_atoms == b.robot_atoms
+
+
+def test_bklva_agent_runs_through_wrappers(tmp_path):
+    if importlib.util.find_spec("moviepy") is None:
+        pytest.skip("RecordVideo needs moviepy, which is not installed")
+    from gymnasium.wrappers import RecordVideo
+
+    env = RecordVideo(gymnasium.make("bklva/CupPickPlace-v0", render_mode="rgb_array", width=64, height=48),
+                      str(tmp_path), episode_trigger=lambda i: True, disable_logger=True)
+    ep = run_agent(env, seed=0)
+    env.close()
+    assert ep.success, ep.reason
+    assert list(tmp_path.glob("*.mp4"))

@@ -428,3 +428,14 @@ def test_bundled_fetch_problem_through_up_with_renamed_names(fetch_paths):
     worlds = initial_worlds(p)
     leaves = check_plan(p, res.plan, worlds)
     assert sum(leaves.values()) == len(worlds)
+
+
+def test_a_goal_no_branch_can_reach_is_unsolvable_incompletely():
+    p = key_problem(3)
+    p.add_goal(p.fluent("at")(p.object("r0")))
+    p.add_goal(up.shortcuts.Not(p.fluent("at")(p.object("r0"))))
+    with OneshotPlanner(name="bklva") as planner:
+        res = planner.solve(p)
+    assert res.status == PlanGenerationResultStatus.UNSOLVABLE_INCOMPLETELY and res.plan is None
+    assert res.metrics["bklva_status"] == "no-plan"
+    assert any("no plan from a belief" in m.message for m in res.log_messages)
