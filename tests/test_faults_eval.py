@@ -170,3 +170,24 @@ def test_an_output_in_the_way_is_one_line_and_the_episodes_stay(box, case, where
     box.expect_error(*BASE, "--no-render", match=match, allowed=("ev/results.jsonl", "ev/episodes", "ev/results.json",
                                                                   "ev/results.csv", "ev/summary.md", "ev/summary.json"))
     assert len(_rows(box.root / "ev" / "results.jsonl")) == 1  # the episode itself is recorded
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_ctrl_c_stops_the_evaluation_and_its_workers(tmp_path):
+    out = tmp_path / "ev"
+    cmd = [sys.executable, "-m", "bklva.cli", "eval", "--tasks", "sort-weight", "--methods", "bklva", "--seeds", "200",
+           "--workers", "2", "--out", str(out), "--no-render", "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    results = out / "results.jsonl"
+    deadline = time.time() + 120
+    workers: set[int] = set()
+    while time.time() < deadline and (not results.exists() or len(_rows(results)) < 2):
+        workers |= _children(proc.pid)
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and err.strip() == "bklva: interrupted", err
+    time.sleep(0.5)
+    assert workers and not [w for w in workers if _alive(w)]
+    rows = _rows(results)
+    assert 2 <= len(rows) < 200 and len({r["key"] for r in rows}) == len(rows)
