@@ -45,7 +45,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from bklva.envs._ids import MAX_EPISODE_STEPS, TASK_IDS
+from bklva.envs._ids import MAX_EPISODE_STEPS, TASK_IDS  # noqa: F401  (MAX_EPISODE_STEPS re-exported)
 from bklva.envs.base import CameraFrame, Observation, StepInfo
 from bklva.envs.render import FAR
 from bklva.envs.robot import EnvConfig, RobotEnv
