@@ -403,9 +403,7 @@ class RobotAgent:
                 len(steps) + 1, action.name, True, origin.value, str(action.observe) if action.observe else None,
                 sensed_value, tuple(seen.visible),
                 tuple((str(a.atom), a.value, a.explanation) for a in seen.answers if a.value is not None),
-                tuple(seen.new), tuple(sorted(str(a) for a in belief.known_true - before.known_true)),
-                tuple(sorted(str(a) for a in belief.known_false - before.known_false)),
-                tuple(sorted(str(a) for a in (before.known_true | before.known_false) - (belief.known_true | belief.known_false))),
+                tuple(seen.new), *_belief_change(before, belief),
                 tuple(seen.contradictions), replan, in_force, time.perf_counter() - t0,
                 tuple(_posteriors(belief, changed)), look_again, seen.perception,
             )
@@ -464,6 +462,17 @@ def _doubt_levels(belief: RobotBelief, n: int) -> list[float]:
         if c < 1.0:
             out.append(c)
     return out
+
+
+def _belief_change(before: RobotBelief, after: RobotBelief) -> tuple[tuple[str, ...], ...]:
+    """Atoms newly known true, newly known false, and no longer known, read by ``value`` (so the
+    robot's own state, false when absent, reads as known false, not as lost)."""
+    atoms = before.known_true | before.known_false | after.known_true | after.known_false
+    was = {a: before.value(a) for a in atoms}
+    now = {a: after.value(a) for a in atoms}
+    return (tuple(sorted(str(a) for a in atoms if now[a] is True and was[a] is not True)),
+            tuple(sorted(str(a) for a in atoms if now[a] is False and was[a] is not False)),
+            tuple(sorted(str(a) for a in atoms if now[a] is None and was[a] is not None)))
 
 
 def _has_lean(belief: RobotBelief) -> bool:
