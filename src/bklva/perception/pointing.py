@@ -92,8 +92,9 @@ POINTING_LABELS = {
 # something else (the table behind a cup, the floor); larger types have no such bound.
 MAX_SPAN = {"cup": 0.16, "block": 0.14, "sealedbox": 0.2}
 WINDOW_METRES = 0.12  # half-width of the depth-window mask at the point's depth
-# Points of one type this close (metres) are one object: about half the smallest extent of a
-# body of that type, so that two points on one table merge but two stacked drawers do not.
+# Points of one type this close (metres) in two cameras are one object: about half the smallest
+# extent of a body of that type, so that two views of one table merge but two stacked drawers do
+# not. In one image only points whose masks overlap merge.
 MERGE_RADIUS = {"cup": 0.06, "block": 0.05, "sealedbox": 0.07, "drawer": 0.3, "scale": 0.2,
                 "receptacle": 0.3, "surface": 0.6}
 # Drawers are wide and stacked: height counts this many times over in their distances.
@@ -319,13 +320,33 @@ class PointingDetector:
 MolmoPointer = PointingDetector  # the name this class had before it became a detector
 
 
+def _same_object(a: Detection, b: Detection, radius: float) -> bool:
+    """Two points of one type are one object when seen from different cameras close together, or, in
+    one image, when their masks overlap (a pointer gives each object in an image its own point)."""
+    if type_distance(a.position, b.position, a.type) > radius:
+        return False
+    cams_a = {s.camera for s in a.sightings}
+    shared = cams_a & {s.camera for s in b.sightings}
+    if not shared:
+        return True
+    for sa in a.sightings:
+        for sb in b.sightings:
+            if sa.camera == sb.camera and _boxes_overlap(sa.box, sb.box):
+                return True
+    return False
+
+
+def _boxes_overlap(p, q) -> bool:
+    return p[0] < q[0] + q[2] and q[0] < p[0] + p[2] and p[1] < q[1] + q[3] and q[1] < p[1] + p[3]
+
+
 def merge_detections(found: list[Detection]) -> tuple[Detection, ...]:
     """Points on the same object (two cameras, two points) as one detection: same type, within the merge radius."""
     groups: list[list[Detection]] = []
     for d in found:
         r = MERGE_RADIUS.get(d.type, 0.06)
         for g in groups:
-            if g[0].type == d.type and any(type_distance(x.position, d.position, d.type) <= r for x in g):
+            if g[0].type == d.type and any(_same_object(x, d, r) for x in g):
                 g.append(d)
                 break
         else:
