@@ -95,7 +95,7 @@ WINDOW_METRES = 0.12  # half-width of the depth-window mask at the point's depth
 # Points of one type this close (metres) in two cameras are one object: about half the smallest
 # extent of a body of that type, so that two views of one table merge but two stacked drawers do
 # not. In one image only points whose masks overlap merge.
-MERGE_RADIUS = {"cup": 0.06, "block": 0.05, "sealedbox": 0.07, "drawer": 0.3, "scale": 0.2,
+MERGE_RADIUS = {"cup": 0.06, "block": 0.05, "sealedbox": 0.07, "drawer": 0.5, "scale": 0.2,
                 "receptacle": 0.3, "surface": 0.6}
 # Drawers are wide and stacked: height counts this many times over in their distances.
 VERTICAL_WEIGHT = {"drawer": 3.0}
