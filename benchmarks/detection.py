@@ -74,7 +74,10 @@ bklva run cup-pick-place --perceiver vlm --model M --base-url URL --detector ora
 The report draws each step's masks (tinted), points (labelled with the agent's name) and
 rejected points (red crosses) on the images.
 
-Known limits: the simulator lays out the objects on a support evenly, so when one is added or
+Known limits: a block the pointer missed in an open drawer (both cameras, the same view each
+time) stays unknown; taking the other block out does not make the drawer's content uncertain
+in the robot domain, so the agent closes the drawer on it and believes the goal holds. The
+simulator lays out the objects on a support evenly, so when one is added or
 taken away the others shift by up to 8-13 cm; two objects of a kind in one container (the
 drawer task's two blocks in the box) can then swap names, which costs association precision
 but not success. The first view is the only one before the first plan: an object every
@@ -109,7 +112,7 @@ def page(rows, big, seeds, machine, seconds, partial):
     lines = ["# Objects found by pointing: detection, association, name resolution", "",
              "Written by `python benchmarks/detection.py` from real runs" + (" (partial: the run was cut short)" if partial else "")
              + f"; seeds from 0 ({seeds} for the target cells, the count is in each row), rendering on (320x240), "
-             f"on {machine}, {seconds:.0f} s in all.", "",
+             f"on {machine}" + ("" if seconds is None else f", {seconds:.0f} s in all") + ".", "",
              "Objects come from the model detector (`bklva.perception.pointing.PointingDetector`) pointing through the "
              "**scripted pointing server** (`bklva.models.pointing_server`): a real OpenAI-compatible HTTP server on "
              "127.0.0.1 that answers Molmo-format points from the rendered segmentation, moved by a pixel jitter "
@@ -155,8 +158,16 @@ def main(argv=None):
     ap.add_argument("--sweep-seeds", type=int, default=None, help="seeds of the cells beyond the targets (default --seeds)")
     ap.add_argument("--out", default="docs/detection.md")
     ap.add_argument("--results", default=None, metavar="FILE", help="also write every episode's result as JSON")
+    ap.add_argument("--page-from", default=None, metavar="FILE",
+                    help="write the page again from a --results file of an earlier run (no episodes run)")
     a = ap.parse_args(argv)
     machine = f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
+    if a.page_from:
+        doc = json.loads(Path(a.page_from).read_text())
+        rows = {(tuple(c), t): r for c, t, r in doc["rows"]}
+        write_atomic(Path(a.out), page(rows, doc["big"], doc.get("seeds", a.seeds), doc.get("machine", machine),
+                                       doc.get("seconds"), doc.get("partial", True)))
+        return 0
     cells = TARGETS + ([] if a.cells == "targets" else SWEEP)
     rows, big = {}, []
     start = time.perf_counter()
@@ -173,7 +184,9 @@ def main(argv=None):
         write_atomic(Path(a.out), page(rows, big, a.seeds, machine, time.perf_counter() - start, i < len(plan) - 1))
         if a.results:
             write_atomic(Path(a.results), json.dumps({"rows": [[list(c), t, r] for (c, t), r in rows.items()],
-                                                      "big": big}, indent=1))
+                                                      "big": big, "seeds": a.seeds, "machine": machine,
+                                                      "seconds": time.perf_counter() - start,
+                                                      "partial": i < len(plan) - 1}, indent=1))
     return 0
 
 
