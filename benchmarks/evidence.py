@@ -256,11 +256,13 @@ def _plot(path: Path, before: dict, after: dict) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-    for t in TASKS:
+    for i, t in enumerate(TASKS):
+        color = f"C{i}"  # one colour per task: dashed before, solid after
         for side, cells, style in (("before", before, "--"), ("after", after, "-")):
             xs = [w for w in RATES if (t, w, None) in cells]
-            axes[0].plot(xs, [cells[(t, w, None)]["success"] for w in xs], style, marker="o", label=f"{t} ({side})")
-            axes[1].plot(xs, [cells[(t, w, None)]["spl"] for w in xs], style, marker="o", label=f"{t} ({side})")
+            for ax, key in zip(axes, ("success", "spl")):
+                ax.plot(xs, [cells[(t, w, None)][key] for w in xs], style, color=color, marker="o",
+                        label=f"{t} ({side})")
     for ax, name in zip(axes, ("success rate", "mean SPL")):
         ax.set_xlabel("oracle wrong-answer rate")
         ax.set_ylabel(name)
