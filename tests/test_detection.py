@@ -372,3 +372,15 @@ def test_a_false_detection_is_dropped_after_misses_in_two_views():
     assert not same.dropped  # the same view again is not a second miss
     other = associate(same.objects, [], 3, belief=_belief(same.objects), cameras=(_camera(0.5),), named={})
     assert other.dropped == ("cup1",) and not other.objects
+
+
+def test_snapping_near_the_image_edge_stays_inside_it():
+    depth = np.full((20, 20), 30.0, np.float32)
+    depth[5:8, 5:8] = 1.0
+    frame = CameraFrame("body", np.zeros((20, 20, 3), np.uint8), depth, np.zeros((20, 20), np.int32), ("",),
+                        np.array([[20.0, 0, 10], [0, 20.0, 10], [0, 0, 1]]), np.eye(4))
+    det = PointingDetector(None, {"cup": "cup"})
+    from bklva.perception.pointing import Point
+
+    for u, v in ((19.6, 19.6), (0.0, 19.4), (19.5, 0.2)):  # every offset that rounds past the edge is skipped
+        det._snap(frame, "cup", Point("cup", u, v), 0.16)

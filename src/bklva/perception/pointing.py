@@ -306,8 +306,8 @@ class PointingDetector:
                           if 0 < du * du + dv * dv <= SNAP_PX * SNAP_PX), key=lambda o: o[0] ** 2 + o[1] ** 2)
         for du, dv in offsets:
             u, v = p.u + du, p.v + dv
-            if not (0 <= u < w and 0 <= v < h):
-                continue
+            if not (0 <= int(round(u)) < w and 0 <= int(round(v)) < h):
+                continue  # a pixel index, rounded, must lie in the image (319.6 is column 320)
             d0 = float(frame.depth[int(round(v)), int(round(u))])
             if not (EMPTY_DEPTH[0] < d0 < EMPTY_DEPTH[1]):
                 continue
