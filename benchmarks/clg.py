@@ -28,13 +28,14 @@ import json
 import multiprocessing
 import os
 import resource
-import shlex
 import subprocess
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from datetime import datetime
 from pathlib import Path
+
+from _page import command_line, shown_path, shown_text
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_CLG = REPO.parent / "shared" / "benchmarks" / "clg"
@@ -72,7 +73,7 @@ def run_instance(name: str, folder: str, runs: int | None, planner_input: str, b
     result = {"instance": name, "folder": folder, "warnings": [], "error": None}
     try:
         task, warnings = load_task(d / "d.pddl", d / "p.pddl", hidden_file if hidden_file.exists() else None)
-        result["warnings"] = list(warnings)
+        result["warnings"] = [shown_text(w) for w in warnings]
         available = len(task.problem.hidden)
         if available:
             result["hidden_source"] = "hidden.pddl" if hidden_file.exists() else "p.pddl"
@@ -127,20 +128,8 @@ def own_cpu_seconds() -> float:
     return total
 
 
-def shown_path(p: Path) -> str:
-    """A path as the report shows it: relative to the repository root when possible."""
-    p = p.resolve()
-    try:
-        return str(p.relative_to(REPO))
-    except ValueError:
-        return os.path.relpath(p, REPO) if p.is_relative_to(REPO.parent) else str(p)
 
 
-def command_line() -> str:
-    """The command as it was typed, preceded by a ``cd`` when not run from the repository root."""
-    cmd = shlex.join(["python", *sys.argv])
-    cwd = Path.cwd().resolve()
-    return cmd if cwd == REPO else f"cd {shlex.quote(str(cwd))} && {cmd}"
 
 
 def git_revision() -> str | None:

@@ -55,13 +55,14 @@ import json
 import os
 import pstats
 import resource
-import shlex
 import subprocess
 import sys
 import time
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
+
+from _page import command_line
 from statistics import mean
 
 REPO = Path(__file__).resolve().parent.parent
@@ -374,10 +375,6 @@ def git_revision() -> str | None:
     return head + (" (with uncommitted changes under src/)" if dirty else "")
 
 
-def command_line() -> str:
-    cmd = shlex.join(["python", *sys.argv])
-    cwd = Path.cwd().resolve()
-    return cmd if cwd == REPO else f"cd {shlex.quote(str(cwd))} && {cmd}"
 
 
 # --------------------------------------------------------------------------- report
