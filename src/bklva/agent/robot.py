@@ -24,7 +24,14 @@ import time
 from dataclasses import asdict, dataclass, field, replace
 from typing import Protocol
 
-from bklva.belief.evidence import DEFAULT_ASSUMED_WRONG_MODEL, DEFAULT_CONFIDENCE, check_assumed_wrong, check_confidence
+from bklva.belief.evidence import (
+    DEFAULT_ASSUMED_WRONG_MODEL,
+    DEFAULT_CONFIDENCE,
+    check_assumed_wrong,
+    check_confidence,
+    probability,
+    threshold,
+)
 from bklva.belief.robot import (
     ASSOCIATION_RADIUS,
     LOCATION,
@@ -39,13 +46,13 @@ from bklva.compile.classical import ClassicalTask
 from bklva.compile.incremental import Translator
 from bklva.envs.base import Environment, Observation
 from bklva.errors import ModelError
-from bklva.pddl.ground import GroundAction, GroundTask, ground
+from bklva.pddl.ground import GroundAction, GroundTask, atoms_of, ground
 from bklva.pddl.model import Atom, ContingentTask, Formula, Problem
 from bklva.perception.base import Perceiver
 from bklva.planners.fast_downward import FastDownward
 from bklva.tasks import robot_domain
 from bklva.tasks.library import property_atoms
-from bklva.tasks.predicates import PREDICATES
+from bklva.tasks.predicates import PREDICATES, kind_of
 from bklva.tasks.world import ROBOT
 
 __all__ = ["ASSOCIATION_RADIUS", "LOCATION", "BeliefObject", "RobotAgent", "RobotAgentConfig", "RobotBelief",
@@ -173,7 +180,7 @@ class RobotAgent:
         """
         types = belief.types
         facts = frozenset(a for a in belief.facts
-                          if PREDICATES.get(a.pred) is not None and PREDICATES[a.pred].kind == "property")
+                          if kind_of(a.pred) == "property")
         unknown = set()
         for pred, info in PREDICATES.items():
             if info.kind in ("visual", "sensed"):
@@ -189,8 +196,6 @@ class RobotAgent:
 
     def goal_atoms(self, belief: RobotBelief) -> frozenset[Atom]:
         """The ground atoms the goal reads over the belief's objects."""
-        from bklva.pddl.ground import atoms_of
-
         return frozenset(atoms_of(self._ground(belief).goal))
 
     def goal_known(self, belief: RobotBelief) -> bool:
@@ -250,7 +255,7 @@ class RobotAgent:
             # observation action: ask about every content the domain could observe.
             shown = set(visible)
             out.extend(sorted({a.observe for a in self._ground(belief).actions
-                               if a.observe is not None and _kind(a.observe) == "sensed" and set(a.observe.args) <= shown}))
+                               if a.observe is not None and kind_of(a.observe.pred) == "sensed" and set(a.observe.args) <= shown}))
         return out
 
     # -- planning --------------------------------------------------------------------
@@ -434,7 +439,7 @@ def restrict_looks(ct: ClassicalTask, belief: RobotBelief, *, hopes: frozenset[A
             atom = o.action.observe
             evidence = atom in belief.log_odds and atom not in belief.withheld
             lean = belief.lean(atom) if evidence else None
-            if _kind(atom) == "visual" and not evidence:
+            if kind_of(atom.pred) == "visual" and not evidence:
                 continue
             if lean is not None and lean != o.value and (hopes is None or atom not in hopes):
                 continue
@@ -445,15 +450,11 @@ def restrict_looks(ct: ClassicalTask, belief: RobotBelief, *, hopes: frozenset[A
 
 
 def _precondition_atoms(g: GroundTask) -> frozenset[Atom]:
-    from bklva.pddl.ground import atoms_of
-
     return frozenset(a for act in g.actions if act.observe is None for a in atoms_of(act.precondition))
 
 
 def _doubt_levels(belief: RobotBelief, n: int) -> list[float]:
     """Confidence thresholds just above the posteriors of the least certain known atoms (finite evidence)."""
-    from bklva.belief.evidence import probability, threshold
-
     t = threshold(belief.confidence)
     strengths = sorted({abs(l) for l in belief.log_odds.values() if t <= abs(l) < float("inf")})
     out = []
@@ -479,11 +480,6 @@ def _has_lean(belief: RobotBelief) -> bool:
     """Whether some atom has evidence that is not yet knowledge (so outcomes were dropped)."""
     kt, kf = belief.known_true, belief.known_false
     return any(l != 0 and a not in kt and a not in kf for a, l in belief.log_odds.items())
-
-
-def _kind(atom: Atom) -> str | None:
-    info = PREDICATES.get(atom.pred)
-    return None if info is None else info.kind
 
 
 def _posteriors(belief: RobotBelief, atoms) -> list[tuple[str, float]]:

@@ -47,16 +47,11 @@ from bklva.errors import PerceptionError
 from bklva.pddl.ground import GroundAction, atoms_of, simplify
 from bklva.pddl.model import Atom, Formula
 from bklva.perception.base import Answer, Detection
-from bklva.tasks.predicates import PREDICATES
+from bklva.tasks.predicates import kind_of
 from bklva.tasks.world import ROBOT
 
 ASSOCIATION_RADIUS = 0.15  # metres: a detection this close to a known object of the same kind is that object
 LOCATION = ("on", "inside")  # a movable stands on, or lies inside, one thing at a time
-
-
-def _kind(atom: Atom) -> str | None:
-    info = PREDICATES.get(atom.pred)
-    return None if info is None else info.kind
 
 
 @dataclass(frozen=True)
@@ -142,7 +137,7 @@ class RobotBelief:
             return True
         if atom in kf:
             return False
-        if _kind(atom) in ("robot", "property"):
+        if kind_of(atom.pred) in ("robot", "property"):
             return False  # the robot knows its own state and the properties types give
         return None
 
@@ -150,7 +145,7 @@ class RobotBelief:
         """P(atom) from the evidence, 1/0 for facts, None when nothing is known of it."""
         if atom in self.facts:
             return 1.0
-        if _kind(atom) in ("robot", "property"):
+        if kind_of(atom.pred) in ("robot", "property"):
             return 0.0
         l = self.log_odds.get(atom)
         return None if l is None else probability(l)
@@ -239,7 +234,7 @@ def rename(atom: Atom, alias: Mapping[str, str]) -> Atom:
 def take_self_state(facts: frozenset[Atom], observed: Iterable[Atom], alias: Mapping[str, str],
                     properties: Iterable[Atom] = ()) -> frozenset[Atom]:
     """The robot's own state comes whole from the observation; properties of new objects are added."""
-    kept = {a for a in facts if _kind(a) != "robot"}
+    kept = {a for a in facts if kind_of(a.pred) != "robot"}
     return frozenset(kept | {rename(a, alias) for a in observed} | set(properties))
 
 
@@ -345,13 +340,13 @@ def progress(belief: RobotBelief, action: GroundAction) -> RobotBelief:
     log_odds = dict(belief.log_odds)
     for a in changed:
         value = True if a in after.known_true else False if a in after.known_false else None
-        if a in belief.facts or (value is True and _kind(a) in ("robot", "property")):
+        if a in belief.facts or (value is True and kind_of(a.pred) in ("robot", "property")):
             # Plain facts follow the effect directly (the next observation confirms the robot's state).
             facts.discard(a)
             if value:
                 facts.add(a)
             continue
-        if _kind(a) in ("robot", "property"):
+        if kind_of(a.pred) in ("robot", "property"):
             continue  # made false: absent from the facts is false
         log_odds[a] = 0.0 if value is None else (EFFECT_LOG_ODDS if value else -EFFECT_LOG_ODDS)
     return RobotBelief(belief.objects, frozenset(facts), log_odds, belief.confidence, belief.holders,

@@ -85,3 +85,17 @@ class Detector(Protocol):
     own_names: bool
 
     def detect(self, observation: Observation) -> tuple[Detection, ...]: ...
+
+
+class DetectsWith:
+    """For perceivers that find objects with a ``detector`` (a ``Detector``): what the agent reads of it."""
+
+    detector: Detector
+
+    @property
+    def own_names(self) -> bool:
+        return bool(getattr(self.detector, "own_names", False))
+
+    @property
+    def last_detection(self) -> dict:
+        return getattr(self.detector, "last", {})

@@ -20,7 +20,7 @@ import numpy as np
 
 from bklva.envs.base import Observation
 from bklva.pddl.model import Atom
-from bklva.perception.base import Answer, Detection
+from bklva.perception.base import Answer, Detection, DetectsWith
 from bklva.perception.geometry import mask_position
 from bklva.tasks.world import ROBOT
 
@@ -68,7 +68,7 @@ class MaskDetector:
         return None if p is None else tuple(round(float(x), 3) for x in p)
 
 
-class OraclePerceiver:
+class OraclePerceiver(DetectsWith):
     """True (optionally noisy) answers; detections from ``detector`` (default: the simulator's masks)."""
 
     def __init__(self, noise: NoiseModel | None = None, min_pixels: int = 12, detector=None):
@@ -76,14 +76,6 @@ class OraclePerceiver:
         self.min_pixels = min_pixels
         self._rng = np.random.default_rng(self.noise.seed)
         self.detector = detector or MaskDetector(min_pixels)
-
-    @property
-    def own_names(self) -> bool:
-        return bool(getattr(self.detector, "own_names", False))
-
-    @property
-    def last_detection(self) -> dict:
-        return getattr(self.detector, "last", {})
 
     @property
     def accounting(self):

@@ -28,7 +28,7 @@ from bklva.envs.base import Observation
 from bklva.errors import ModelError
 from bklva.models.types import Accounting, ChatModel
 from bklva.pddl.model import Atom
-from bklva.perception.base import Answer, Detection
+from bklva.perception.base import Answer, Detection, DetectsWith
 
 PROMPT_HEAD = """Your goal is to answer questions related to object relationships in the
 given image(s) from the cameras of a robot. Each question is independent
@@ -180,7 +180,7 @@ def vote_probability(yes: int, no: int) -> float | None:
     return (yes + VOTE_PRIOR) / (n + 2 * VOTE_PRIOR)
 
 
-class VLMPerceiver:
+class VLMPerceiver(DetectsWith):
     """Predicate answers from a VLM; detections from a pointer.
 
     ``detector`` defaults to a ``PointingDetector`` over the same model (Molmo's point
@@ -214,14 +214,6 @@ class VLMPerceiver:
     @property
     def accounting(self) -> Accounting:
         return self.model.accounting
-
-    @property
-    def own_names(self) -> bool:
-        return bool(getattr(self.detector, "own_names", False))
-
-    @property
-    def last_detection(self) -> dict:
-        return getattr(self.detector, "last", {})
 
     def detect(self, observation: Observation) -> tuple[Detection, ...]:
         found = self.detector.detect(observation)

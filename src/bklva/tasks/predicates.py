@@ -74,5 +74,11 @@ def domain_path() -> Path:
     return Path(str(resources.files("bklva") / "data" / "robot" / "domain.pddl"))
 
 
+def kind_of(pred: str) -> str | None:
+    """The kind of a predicate ("visual", "sensed", "robot", "property"), None for one the domain lacks."""
+    info = PREDICATES.get(pred)
+    return None if info is None else info.kind
+
+
 def of_kind(kind: str) -> tuple[str, ...]:
     return tuple(n for n, p in PREDICATES.items() if p.kind == kind)
