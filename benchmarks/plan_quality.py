@@ -1,0 +1,388 @@
+"""Where the bklva agent's executed actions go on the CLG benchmarks, family by family.
+
+For each instance the agent runs closed-loop against its first hidden worlds (10 by
+default), and every run is taken apart by replaying it through the exact belief:
+
+* **physical** actions (everything but sensing) and **sensing** actions;
+* **hindsight optimum**: the fewest physical actions that reach the goal with the hidden
+  world known (Fast Downward's A* with h_max, optimal, on the K-translation of the true
+  world; no sensing is needed there) - the floor no agent that must discover the world
+  can go under;
+* **detour**: physical actions beyond that optimum, spent because the agent did not know
+  the world (a wrong optimistic assumption sent it the wrong way, or it had to go and look);
+* **wrong assumptions**: sensing results that contradicted the outcome the plan assumed
+  (each one is a replan);
+* **re-sensing / inferable sensing**: sensing of an atom whose value the exact belief
+  already held when the action ran (through an observation's consequences under the
+  problem's clauses, which the K-translation's literal knowledge had lost): an action a
+  better inference would have saved.
+
+The page (``docs/plan-quality.md``) puts the per-instance means side by side; with
+``--baseline FILE`` (the ``--json`` of an earlier run) it shows that run as *before*. With
+``--clg-before`` / ``--clg-after`` (``benchmarks/clg.py --json`` files, all hidden worlds)
+it also writes the comparison with LW1's published numbers.
+
+    python benchmarks/plan_quality.py                    # first 10 worlds per instance
+    python benchmarks/plan_quality.py --only doors --runs 3 --out /tmp/doors.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from datetime import datetime
+from pathlib import Path
+
+from _page import command_line, shown_path
+
+REPO = Path(__file__).resolve().parent.parent
+DEFAULT_CLG = REPO.parent / "shared" / "benchmarks" / "clg"
+DEFAULT_OUT = REPO / "docs" / "plan-quality.md"
+DEFAULT_RUNS = 10
+HINDSIGHT_SECONDS = 20.0
+EXIT_OK, EXIT_UNSOLVED, EXIT_USAGE = 0, 1, 2
+
+# LW1 (Bonet & Geffner, AAAI 2014) as issue 17 quotes it. ``published``: mean executed actions per
+# run over every hidden world, its own encodings (sensing attached to moves), from the results
+# file of its public repository. ``first10``: LW1 run on its own encodings with bklva's Fast
+# Downward configuration, first 10 hidden worlds, physical actions (its encodings' counts are
+# close to physical actions).
+LW1_PUBLISHED = {"doors/doors5": 11.4, "doors/doors7": 20.4, "wumpus/wumpus05": 16.25, "wumpus/wumpus07": 23.8,
+                 "clog/clog5": 19.5, "clog/clog7": 17.75, "unix/unix1": 11.75, "unix/unix2": 23.25}
+LW1_FIRST10 = {"colorballs/colorballs-02-2": 9.5, "colorballs/colorballs-03-1": 10.2,
+               "colorballs/colorballs-03-2": 10.2, "colorballs/colorballs-04-1": 8.2, "ebtcs/ebtcs-10": 1.0,
+               "wumpus/wumpus05": 15.0, "doors/doors5": 9.0, "clog/clog7": 20.3}
+
+
+# What the diagnosis table shows per family, read from the runs' action logs (the numbers are in
+# the tables, which the runs write).
+FAMILY_NOTES = {
+    "clog": "trucks and planes carry packages whose starting office is unknown; the agent senses where a "
+            "package is only once it stands there, so a wrong optimistic guess costs a small detour (a "
+            "vehicle sent to the wrong office).",
+    "colorballs": "balls lie in unknown cells of a grid and their colours are unknown. The agent walks to "
+                  "the cell it assumes holds a ball and looks; a wrong guess means walking on to the next "
+                  "candidate. The detour column is where the physical gap to LW1 lies: the optimistic "
+                  "planner picks the nearest candidate whatever its odds.",
+    "doors": "each column of the grid has one open door at an unknown row; the agent senses doors as it "
+             "walks. Physical actions are close to the hindsight optimum; the extra actions are the "
+             "sensing itself, about one per closed door tried.",
+    "ebtcs": "one of n packages holds the bomb. Physical actions equal the hindsight optimum (this CLG file "
+             "starts with the toilet clogged: flush, then dunk; LW1's own encoding needs only the dunk). "
+             "Sensing packages one by one until the bomb is found, the last one inferred, is the least a "
+             "sequential search can expect; each wrong guess is also a replan.",
+    "localize": "the agent does not know where it is and senses walls; physical actions are close to the "
+                "hindsight optimum.",
+    "unix": "the file is in one unknown directory; the hindsight optimum goes straight to it, any agent has "
+            "to look. The detour is that search (bklva is below LW1's published means here).",
+    "wumpus": "the largest detours. The optimistic planner heads along the shortest path to the gold and "
+              "assumes the next observation (no stench, no breeze) clears it - an outcome that holds in few "
+              "of the possible worlds; when it fails the agent walks back to try another route.",
+}
+
+
+# --------------------------------------------------------------------------- worker side
+
+def hindsight_optimum(gtask, world) -> int | None:
+    """Fewest physical actions to the goal with ``world`` (hidden atoms) known; None past the limit."""
+    from bklva.compile.ktranslate import k_translate
+    from bklva.planners.fast_downward import FastDownward, FastDownwardConfig
+
+    state = gtask.initial_state(world)
+    ct = k_translate(gtask, state, frozenset(gtask.fluents) - state)
+    result = FastDownward(FastDownwardConfig(alias=None, search="astar(hmax())",
+                                             time_limit=HINDSIGHT_SECONDS)).plan(ct)
+    if not result.solved:
+        return None
+    return sum(1 for n in result.plan if ct.action_named(n).origin.kind == "act")
+
+
+def analyse(gtask, reference, world, record, optimum: int | None) -> dict:
+    """Take one run apart by replaying its actions through the exact belief."""
+    belief = reference
+    resensed = wrong = 0
+    for a in record.actions:
+        action = gtask.by_name[a["action"]]
+        if action.observe is None:
+            belief = belief.progress(action)
+            continue
+        if belief.worlds is not None and belief.value(action.observe) is not None:
+            resensed += 1
+        if a["expected"] is not None and a["value"] != a["expected"]:
+            wrong += 1
+        belief = belief.observe(action.observe, a["value"])
+    physical = record.executed - record.sensing
+    return {
+        "world": record.world, "solved": record.solved, "actions": record.executed, "physical": physical,
+        "sensing": record.sensing, "resensed": resensed, "wrong": wrong, "calls": record.planner_calls,
+        "optimum": optimum, "detour": None if optimum is None else physical - optimum,
+        "planning_seconds": record.planning_seconds,
+    }
+
+
+def run_instance(name: str, folder: str, runs: int) -> dict:
+    from bklva.belief.state import initial_belief
+    from bklva.evaluation.contingent import hidden_worlds, run_contingent
+    from bklva.pddl.ground import ground
+    from bklva.pddl.reader import load_task
+
+    start = time.perf_counter()
+    d = Path(folder)
+    hidden = d / "hidden.pddl"
+    out = {"instance": name, "error": None}
+    try:
+        task, _ = load_task(d / "d.pddl", d / "p.pddl", hidden if hidden.exists() else None)
+        records = run_contingent(task, runs=runs, seed=0)
+        gtask = ground(task)
+        worlds = hidden_worlds(task, gtask, runs, 0)
+        reference = initial_belief(gtask)
+        out["runs"] = [analyse(gtask, reference, w, r, hindsight_optimum(gtask, w))
+                       for w, r in zip(worlds, records)]
+        out["sampled"] = not task.problem.hidden
+    except Exception as exc:  # one broken instance is reported, not a crash of the whole script
+        out["error"] = f"{type(exc).__name__}: {exc}"
+    out["seconds"] = round(time.perf_counter() - start, 1)
+    return out
+
+
+# --------------------------------------------------------------------------- page
+
+KEYS = ("actions", "physical", "sensing", "resensed", "wrong", "calls", "optimum", "detour")
+
+
+def means(r: dict) -> dict:
+    runs = r["runs"]
+    m = {}
+    for k in KEYS:
+        vals = [x[k] for x in runs if x[k] is not None]
+        m[k] = sum(vals) / len(vals) if vals else None
+    m["solved"] = sum(x["solved"] for x in runs)
+    m["n"] = len(runs)
+    m["planning_seconds"] = sum(x["planning_seconds"] for x in runs) / len(runs) if runs else 0.0
+    return m
+
+
+def fmt(v, digits: int = 1) -> str:
+    return "–" if v is None else f"{v:.{digits}f}"
+
+
+def diagnosis_table(results: list[dict]) -> list[str]:
+    lines = ["| instance | runs | solved | actions | physical | hindsight optimum | detour | sensing "
+             "| wrong assumptions | inferable sensing | planner calls |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in results:
+        if r.get("error"):
+            lines.append(f"| {r['instance']} | – | **error** | – | – | – | – | – | – | – | – |")
+            continue
+        m = means(r)
+        mark = "" if m["solved"] == m["n"] else "**"
+        lines.append(f"| {r['instance']} | {m['n']}{' sampled' if r.get('sampled') else ''} | {mark}{m['solved']}{mark} "
+                     f"| {fmt(m['actions'])} | {fmt(m['physical'])} | {fmt(m['optimum'])} | {fmt(m['detour'])} "
+                     f"| {fmt(m['sensing'])} | {fmt(m['wrong'])} | {fmt(m['resensed'])} | {fmt(m['calls'])} |")
+    return lines
+
+
+def before_after_table(before: list[dict], after: list[dict]) -> list[str]:
+    lines = ["| instance | actions before | after | physical before | after | LW1 physical (first 10) "
+             "| inferable sensing before | after | planner calls before | after | planning s/run before | after |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    by = {r["instance"]: r for r in before if not r.get("error")}
+    for r in after:
+        b = by.get(r["instance"])
+        if r.get("error") or b is None:
+            continue
+        mb, ma = means(b), means(r)
+        lines.append(f"| {r['instance']} | {fmt(mb['actions'])} | {fmt(ma['actions'])} | {fmt(mb['physical'])} "
+                     f"| {fmt(ma['physical'])} | {fmt(LW1_FIRST10.get(r['instance']))} | {fmt(mb['resensed'])} "
+                     f"| {fmt(ma['resensed'])} | {fmt(mb['calls'])} | {fmt(ma['calls'])} "
+                     f"| {mb['planning_seconds']:.3f} | {ma['planning_seconds']:.3f} |")
+    return lines
+
+
+def lw1_table(clg_before: dict | None, clg_after: dict | None) -> list[str]:
+    """All hidden worlds (benchmarks/clg.py), bklva before/after beside LW1's published means."""
+    def by(doc):
+        return {r["instance"]: r["summary"] for r in doc["instances"] if not r.get("error")} if doc else {}
+
+    b, a = by(clg_before), by(clg_after)
+    names = list(a or b)
+    lines = ["| instance | worlds | solved before | after | actions before | after | LW1 (published) "
+             "| after / LW1 | physical before | after | planner calls before | after "
+             "| planning s/run before | after |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for n in names:
+        sb, sa = b.get(n), a.get(n)
+        lw = LW1_PUBLISHED.get(n)
+
+        def cell(s, key, digits=1):
+            return "–" if s is None else f"{s[key]:.{digits}f}"
+
+        def phys(s):
+            return "–" if s is None else f"{s['mean_executed'] - s['mean_sensing']:.1f}"
+
+        ratio = f"{sa['mean_executed'] / lw:.2f}" if sa and lw else "–"
+        runs = (sa or sb)["runs"]
+        lines.append(f"| {n} | {runs} | {'–' if sb is None else sb['solved']} | {'–' if sa is None else sa['solved']} "
+                     f"| {cell(sb, 'mean_executed')} | {cell(sa, 'mean_executed')} | {fmt(lw, 2)} | {ratio} "
+                     f"| {phys(sb)} | {phys(sa)} | {cell(sb, 'mean_planner_calls')} | {cell(sa, 'mean_planner_calls')} "
+                     f"| {cell(sb, 'mean_planning_seconds', 3)} | {cell(sa, 'mean_planning_seconds', 3)} |")
+    return lines
+
+
+def markdown(results: list[dict], meta: dict, before: list[dict] | None, clg_before, clg_after) -> str:
+    lines = [
+        "# Plan quality: where the executed actions go",
+        "",
+        "Written by `benchmarks/plan_quality.py` from real closed-loop runs of the bklva agent (its default "
+        "configuration) on the CLG benchmarks. Each run is replayed through the exact belief and set against "
+        "the *hindsight optimum*: the fewest physical actions that reach the goal when the hidden world is "
+        "known (optimal search, A* with h_max). Columns are means per run:",
+        "",
+        "- *physical*: executed actions that are not sensing; *detour*: physical minus the hindsight optimum "
+        "(the price of not knowing the world: going to look, or going the wrong way on an optimistic guess);",
+        "- *wrong assumptions*: observations that contradicted the outcome the plan assumed (each one a replan);",
+        "- *inferable sensing*: sensing of an atom whose value the exact belief already held at that moment "
+        "(an action a better inference would have saved).",
+        "",
+        f"- Command (from the repository root): `{meta['command']}`",
+        f"- Date: {meta['date']}; code: bklva {meta.get('revision') or '(revision unknown)'}",
+        f"- Worlds: the first {meta['runs']} hidden worlds of each instance (sampled from the initial belief, "
+        "seed 0, where an instance has none)",
+        f"- Machine: {meta['machine']}, shared with other work (2 shared cores, loaded): seconds are noisy",
+        "",
+    ]
+    if clg_after is not None or clg_before is not None:
+        lines += [
+            "## bklva beside LW1, all hidden worlds",
+            "",
+            "From `benchmarks/clg.py --json` runs (every hidden world of every instance, each run verified by the "
+            "independent replay): *before* is the code before the plan-quality work, *after* the current one. "
+            "*LW1 (published)* is the mean executed actions per run from the results file of LW1's public "
+            "repository (`bonetblai/cp2fsc-and-replanner`, branch `pure-lw1`, `results.hpc-as/results.txt`, FF "
+            "as its classical planner, its own encodings, where sensing is attached to moves: its counts are "
+            "close to bklva's *physical* column). bklva's *actions* count every action, sensing included.",
+            "",
+            *lw1_table(clg_before, clg_after),
+            "",
+        ]
+        for label, doc in (("before", clg_before), ("after", clg_after)):
+            if doc:
+                m = doc["meta"]
+                lines.append(f"- *{label}*: `{m['command']}` at bklva {m.get('revision') or '?'}, {m['date']}, "
+                             f"{m['workers']} worker(s), {m['total_seconds']:.0f} s in all")
+        lines.append("")
+    if before is not None:
+        lines += [
+            f"## Before and after, first {meta['runs']} worlds",
+            "",
+            "*LW1 physical (first 10)* is LW1 on its own encodings with bklva's Fast Downward configuration, "
+            "first 10 hidden worlds, as issue 17 reports it (where it was measured).",
+            "",
+            *before_after_table(before, results),
+            "",
+            f"- *before*: {meta['before_label']}",
+            "",
+        ]
+    lines += ["## Diagnosis" + (" (after)" if before is not None else ""), "", *diagnosis_table(results), ""]
+    if before is not None:
+        lines += ["## Diagnosis before", "", *diagnosis_table(before), ""]
+    lines += ["## Where the actions go, family by family", ""]
+    for family in dict.fromkeys(r["instance"].split("/")[0] for r in results):
+        if family in FAMILY_NOTES:
+            lines += [f"- **{family}**: {FAMILY_NOTES[family]}", ""]
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- driver
+
+def find_instances(clg: Path, only: str | None) -> list[tuple[str, Path]]:
+    found = []
+    for problem in sorted(clg.glob("*/*/p.pddl")):
+        folder = problem.parent
+        name = f"{folder.parent.name}/{folder.name}"
+        if (folder / "d.pddl").is_file() and (only is None or only in name):
+            found.append((name, folder))
+    return found
+
+
+def load_json(path: Path | None, what: str):
+    if path is None:
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise SystemExit(f"plan_quality.py: error: cannot read {what} {path}: {exc}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="plan_quality.py", description=__doc__.split("\n\n")[0])
+    p.add_argument("--clg", metavar="DIR", type=Path, default=DEFAULT_CLG)
+    p.add_argument("--out", metavar="FILE", type=Path, default=DEFAULT_OUT)
+    p.add_argument("--json", metavar="FILE", type=Path, help="also write every run's numbers as JSON")
+    p.add_argument("--runs", metavar="N", type=int, default=DEFAULT_RUNS, help="worlds per instance (default 10)")
+    p.add_argument("--only", metavar="SUBSTRING")
+    p.add_argument("--workers", metavar="N", type=int, default=1, choices=(1, 2))
+    p.add_argument("--baseline", metavar="FILE", type=Path, help="an earlier --json of this script, shown as before")
+    p.add_argument("--clg-before", metavar="FILE", type=Path, help="benchmarks/clg.py --json from before")
+    p.add_argument("--clg-after", metavar="FILE", type=Path, help="benchmarks/clg.py --json from now")
+    p.add_argument("--page-from", metavar="FILE", type=Path,
+                   help="write the page from an earlier --json instead of running")
+    args = p.parse_args(argv)
+    if args.runs < 1:
+        p.error("--runs must be at least 1")
+    baseline = load_json(args.baseline, "--baseline")
+    clg_before, clg_after = load_json(args.clg_before, "--clg-before"), load_json(args.clg_after, "--clg-after")
+    if args.page_from:
+        doc = load_json(args.page_from, "--page-from")
+        results, meta = doc["results"], doc["meta"]
+    else:
+        if not args.clg.is_dir():
+            print(f"plan_quality.py: error: CLG benchmark folder not found: {args.clg}", file=sys.stderr)
+            return EXIT_USAGE
+        instances = find_instances(args.clg, args.only)
+        if not instances:
+            print("plan_quality.py: error: no instances found", file=sys.stderr)
+            return EXIT_USAGE
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from clg import git_revision  # the same revision line as the benchmark page
+
+        from bklva.evaluation.contingent import machine
+
+        meta = {"command": command_line(), "date": datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
+                "machine": machine(), "revision": git_revision(), "runs": args.runs}
+        found: dict[str, dict] = {}
+        pool = ProcessPoolExecutor(max_workers=args.workers, mp_context=multiprocessing.get_context("spawn"))
+        start = time.perf_counter()
+        futures = {pool.submit(run_instance, n, str(f), args.runs): n for n, f in instances}
+        for fut in as_completed(futures):
+            r = fut.result()
+            found[r["instance"]] = r
+            status = r["error"] or f"{means(r)['solved']}/{len(r['runs'])} solved"
+            print(f"[{len(found)}/{len(instances)}] {r['instance']}: {status} ({r['seconds']:.0f} s, "
+                  f"{time.perf_counter() - start:.0f} s elapsed)", file=sys.stderr, flush=True)
+        pool.shutdown()
+        results = [found[n] for n, _ in instances]
+        meta["seconds"] = round(time.perf_counter() - start, 1)
+    if baseline is not None:
+        bm = baseline["meta"]
+        meta["before_label"] = f"`{bm['command']}` at bklva {bm.get('revision') or '?'}, {bm['date']}"
+    if args.json and not args.page_from:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"meta": meta, "results": results}, indent=1) + "\n")
+    text = markdown(results, meta, baseline["results"] if baseline else None, clg_before, clg_after)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_name(f".{args.out.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, args.out)
+    print(f"plan_quality.py: page {shown_path(args.out)}", file=sys.stderr)
+    ok = all(not r.get("error") and all(x["solved"] for x in r["runs"]) for r in results)
+    return EXIT_OK if ok else EXIT_UNSOLVED
+
+
+if __name__ == "__main__":
+    sys.exit(main())
