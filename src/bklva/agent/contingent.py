@@ -11,21 +11,24 @@ plan assumed.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from bklva.belief.state import Belief, LiteralBelief, initial_belief
 from bklva.compile.classical import ClassicalTask, Origin
 from bklva.compile.incremental import Translator
+from bklva.compile.ktranslate import changing_clauses
 from bklva.envs.contingent import ContingentSimulator
 from bklva.errors import BeliefError
 from bklva.pddl.ground import GroundTask
 from bklva.planners.fast_downward import FastDownward, PlanResult, PlanStatus
 
 TRANSLATIONS = ("auto", "k", "tagged")
+COST_SCALE = 10  # planner costs are integers: one real action costs this much
 
 
 @dataclass(frozen=True)
@@ -36,6 +39,18 @@ class AgentConfig:
     tagged translation (a seeded sample is used beyond it). Beliefs of more than
     ``max_worlds`` worlds are tracked as known literals only, and then only the
     K-translation plans.
+
+    ``track_clauses``: initial clauses over atoms that actions change are handed to the
+    K-translation while the exact belief says they still hold (see ``k_translate``'s
+    ``holding``), so the plan can draw what an observation implies through them.
+
+    Costs the planner sees (they matter only to a cost-aware search, see
+    ``COST_AWARE_SEARCH``): every real action costs 1, a sensing action ``sensing_cost``;
+    assuming a sensing outcome ``v`` that holds in a fraction ``P`` of the belief's
+    possible worlds adds ``assumption_weight * log2(1 / P)`` - the actions a wrong guess
+    is expected to cost per bit of surprise - so the planner prefers plans whose
+    assumptions are likely (under an even split every outcome costs the same). Where the
+    worlds are not enumerated every outcome counts as even.
     """
 
     translation: str = "auto"
@@ -44,6 +59,9 @@ class AgentConfig:
     tagged_max_worlds: int = 96
     max_worlds: int = 100_000
     seed: int = 0
+    sensing_cost: float = 1.0
+    assumption_weight: float = 0.0
+    track_clauses: bool = True
 
 
 @dataclass(frozen=True)
@@ -102,15 +120,43 @@ class ContingentAgent:
         self._initial_belief = initial_belief(task, self.config.max_worlds)
         # Reuses a translation where a fresh one would be the same task, so plans stay as they were.
         self.translator = Translator(exact=True)
+        self._changing = changing_clauses(task)
 
     def _translate(self, kind: str, belief: Belief | LiteralBelief, rng: np.random.Generator) -> ClassicalTask:
         if kind == "k":
-            return self.translator.k(self.task, belief.known_true, belief.known_false)
+            if belief.worlds is None or not self.config.track_clauses:
+                return self.translator.k(self.task, belief.known_true, belief.known_false)
+            return self.translator.k(self.task, belief.known_true, belief.known_false,
+                                     belief.holding(self._changing))
         worlds = belief.worlds
         if len(worlds) > self.config.tagged_max_worlds:
             idx = sorted(rng.choice(len(worlds), self.config.tagged_max_worlds, replace=False))
             worlds = tuple(worlds[i] for i in idx)
         return self.translator.tagged(self.task, worlds)
+
+    def _costed(self, ctask: ClassicalTask, belief: Belief | LiteralBelief) -> ClassicalTask:
+        """``ctask`` with the costs of ``AgentConfig`` (unchanged when they are the translation's own)."""
+        cfg = self.config
+        if cfg.sensing_cost == 1.0 and cfg.assumption_weight == 0.0:
+            return ctask
+        worlds = belief.worlds
+        share: dict = {}
+
+        def cost(a) -> int:
+            o = a.origin
+            if o.kind == "infer":
+                return a.cost
+            if o.kind == "act":
+                return COST_SCALE
+            p = o.action.observe
+            if p not in share:
+                share[p] = (sum(1 for w in worlds if p in w) / len(worlds)) if worlds is not None else 0.5
+            prob = share[p] if o.value else 1.0 - share[p]
+            surprise = math.log2(1.0 / prob) if prob > 0 else 16.0
+            return max(0, round(COST_SCALE * (cfg.sensing_cost + cfg.assumption_weight * surprise)))
+
+        actions = tuple(a if (c := cost(a)) == a.cost else replace(a, cost=c) for a in ctask.actions)
+        return replace(ctask, actions=actions)
 
     def _plan(self, belief: Belief | LiteralBelief, rng, calls: list[PlannerCall], reason: str) -> tuple[list[Origin] | None, PlanResult | None]:
         kinds = {"auto": ("k", "tagged"), "k": ("k",), "tagged": ("tagged",)}[self.config.translation]
@@ -120,7 +166,7 @@ class ContingentAgent:
         for kind in kinds:
             if self.progress is not None:
                 self.progress("translate", kind)
-            ctask = self._translate(kind, belief, rng)
+            ctask = self._costed(self._translate(kind, belief, rng), belief)
             if self.progress is not None:
                 self.progress("translated", kind)
             result = self.planner.plan(ctask)

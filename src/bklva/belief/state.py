@@ -87,6 +87,14 @@ class Belief(_Knowledge):
         possible = frozenset.union(*self.worlds)
         return frozenset(p for p in self.fluents if p not in possible)
 
+    def holding(self, clauses) -> tuple[Clause, ...]:
+        """The ``clauses`` that hold in every possible world (``oneof``: exactly one literal true)."""
+        def holds(c: Clause, w: frozenset[Atom]) -> bool:
+            n = sum(1 for l in c.literals if (l.atom in w) == l.positive)
+            return n == 1 if c.kind == "oneof" else n >= 1
+
+        return tuple(c for c in clauses if all(holds(c, w) for w in self.worlds))
+
     def progress(self, action: GroundAction) -> "Belief":
         """The belief after executing ``action`` (assumed applicable in every world)."""
         return Belief(self.fluents, tuple(dict.fromkeys(apply(action, w) for w in self.worlds)))

@@ -49,7 +49,7 @@ from bklva.compile.classical import ClassicalTask
 from bklva.compile.ktranslate import k_translate_indexed
 from bklva.compile.tagged import TagIndex, tagged_translate_indexed
 from bklva.pddl.ground import GroundTask
-from bklva.pddl.model import Atom
+from bklva.pddl.model import Atom, Clause
 
 _DEFAULT = {"incremental": True}
 
@@ -73,6 +73,7 @@ class _KEntry:
     index: dict[tuple[Atom, bool], int]
     fold_true: frozenset[Atom]
     fold_false: frozenset[Atom]
+    tracks: bool = False  # translated with ``holding`` (fluents for the changing clauses)
 
 
 @dataclass
@@ -120,12 +121,21 @@ class Translator:
 
     # -- K-translation -------------------------------------------------------------
 
-    def k(self, task: GroundTask, known_true: Iterable[Atom], known_false: Iterable[Atom]) -> ClassicalTask:
-        """The K-translation of ``task`` from this knowledge state (see the module docstring)."""
+    def k(self, task: GroundTask, known_true: Iterable[Atom], known_false: Iterable[Atom],
+          holding: Iterable[Clause] | None = None) -> ClassicalTask:
+        """The K-translation of ``task`` from this knowledge state (see the module docstring).
+
+        ``holding`` as for ``k_translate``: it changes only the initial state of a task
+        translated with it, so a translation is reused across different ``holding`` sets but
+        not between a call with it and one without.
+        """
         known_true, known_false = frozenset(known_true), frozenset(known_false)
+        holding = None if holding is None else tuple(holding)
         with self._lock:
             self.stats.k_calls += 1
             entry = self._get(self._k, task) if self.incremental else None
+            if entry is not None and entry.tracks != (holding is not None):
+                entry = None
             if entry is not None and self.exact:
                 changed = task.changed
                 if (sum(1 for a in known_true if a not in changed) != len(entry.fold_true)
@@ -133,16 +143,18 @@ class Translator:
                     entry = None  # more (or fewer) atoms to fold: a fresh translation would differ
             if entry is None or not (entry.fold_true <= known_true and entry.fold_false <= known_false):
                 self.stats.k_translations += 1
-                ct, index, fixed = k_translate_indexed(task, known_true, known_false)
+                ct, index, fixed = k_translate_indexed(task, known_true, known_false, holding=holding)
                 if not self.incremental:
                     return ct
                 entry = _KEntry(ct, index, frozenset(a for a, v in fixed.items() if v),
-                                frozenset(a for a, v in fixed.items() if not v))
+                                frozenset(a for a, v in fixed.items() if not v), holding is not None)
                 self._put(self._k, task, entry)
                 return ct
             index = entry.index
             init = {index[(a, True)] for a in known_true if (a, True) in index}
             init.update(index[(a, False)] for a in known_false if (a, False) in index)
+            if holding is not None:
+                init.update(index[(c, "holds")] for c in holding if (c, "holds") in index)
             return entry.task.with_init(init)
 
     # -- world-tagged translation --------------------------------------------------

@@ -10,8 +10,12 @@ Each fluent ``p`` becomes ``K+p`` (known true) and ``K-p`` (known false):
   unknown; one yields ``K+p``, the other ``K-p`` - the planner chooses, reality may disagree;
 * each invariant initial clause gives inference actions: all literals but one known false
   makes the last known true; under ``oneof``, one known true makes the others known false.
-  Only clauses over atoms no action changes are used: a clause about the initial state
-  says nothing about later states once its atoms can change.
+  Clauses over atoms no action changes hold at every step. A clause over atoms that actions
+  do change is used only when the caller says it still holds now (``holding``: the exact
+  belief checks it in every possible world): it then gets a fluent "the clause holds",
+  true initially, that its inference actions need and that every action changing one of
+  its atoms deletes - so an inference is drawn only while nothing can have broken the
+  clause since the knowledge state the task starts from.
 
 The initial state is the agent's current knowledge, so the same function serves every
 replanning step. Atoms that no action changes and that are already known are constants
@@ -28,12 +32,12 @@ from dataclasses import replace
 from bklva.compile.classical import CEffect, ClassicalTask, Lit, Origin, TaskBuilder
 from bklva.compile.formulas import compile_formula
 from bklva.pddl.ground import GroundTask, simplify
-from bklva.pddl.model import FALSE, TRUE, And, Atom, Not, Or
+from bklva.pddl.model import FALSE, TRUE, And, Atom, Clause, Not, Or
 
 
 def k_translate(
     task: GroundTask, known_true: Iterable[Atom], known_false: Iterable[Atom], *, name: str = "k",
-    fold: Mapping[Atom, bool] | None = None,
+    fold: Mapping[Atom, bool] | None = None, holding: Iterable[Clause] | None = None,
 ) -> ClassicalTask:
     """Compile ``task`` from the knowledge state (known-true, known-false atoms) to a classical task.
 
@@ -41,15 +45,29 @@ def k_translate(
     atom gets K-fluents and enters the initial state instead, which is the same knowledge
     (an unchanging atom's K-fluents never change). ``bklva.compile.incremental`` uses this to
     keep one translation while more unchanging atoms become known.
+
+    ``holding``: the initial clauses over changed atoms that hold in the current knowledge
+    state (``None``, the default: none are used, and the task has no fluents for them). With
+    it, every such clause of ``task`` gets a "holds" fluent, true initially for the clauses
+    named; the task's shape does not depend on which ones are named, only its initial state.
     """
-    return k_translate_indexed(task, known_true, known_false, name=name, fold=fold)[0]
+    return k_translate_indexed(task, known_true, known_false, name=name, fold=fold, holding=holding)[0]
+
+
+def changing_clauses(task: GroundTask) -> tuple[Clause, ...]:
+    """The initial clauses over atoms some action changes (the ones ``holding`` can name)."""
+    invariant = set(task.invariant_clauses)
+    return tuple(c for c in task.clauses if c not in invariant)
 
 
 def k_translate_indexed(
     task: GroundTask, known_true: Iterable[Atom], known_false: Iterable[Atom], *, name: str = "k",
-    fold: Mapping[Atom, bool] | None = None,
+    fold: Mapping[Atom, bool] | None = None, holding: Iterable[Clause] | None = None,
 ) -> tuple[ClassicalTask, dict[tuple[Atom, bool], int], dict[Atom, bool]]:
-    """``k_translate``, also returning the K-fluent of each (atom, value) and the folded atoms."""
+    """``k_translate``, also returning the K-fluent of each (atom, value) and the folded atoms.
+
+    With ``holding``, the index also maps ``(clause, "holds")`` to each changing clause's fluent.
+    """
     b = TaskBuilder(name)
     known_true, known_false = frozenset(known_true), frozenset(known_false)
     changed = task.changed
@@ -76,6 +94,14 @@ def k_translate_indexed(
 
     def kf(atom: Atom, value: bool) -> int:
         return b.fluent_index[(atom, value)]
+
+    # Changing clauses that may be used, each with its "holds" fluent; the atoms each one is over.
+    tracked = changing_clauses(task) if holding is not None else ()
+    holds = {c: b.fluent((c, "holds"), "holds", str(i)) for i, c in enumerate(tracked)}
+    breaks: dict[Atom, list[int]] = {}
+    for c, f in holds.items():
+        for l in c.literals:
+            breaks.setdefault(l.atom, []).append(f)
 
     for act in task.actions:
         folded = fold_formula(act.precondition)
@@ -112,9 +138,14 @@ def k_translate_indexed(
             effects.append(CEffect(support, opposite, False))
             cancel = tuple((kf(c.atom, not c.positive), False) for c in e.condition)
             effects.append(CEffect(cancel, opposite, False))
+        if breaks:
+            broken = dict.fromkeys(f for e in act.effects for f in breaks.get(e.literal.atom, ()))
+            effects.extend(CEffect((), f, False) for f in broken)
         b.add_action("a", parts, pre, effects, 1, Origin("act", act))
 
-    for ci, clause in enumerate(task.invariant_clauses):
+    usable = [(clause, ()) for clause in task.invariant_clauses]
+    usable += [(clause, ((f, True),)) for clause, f in holds.items()]
+    for ci, (clause, guard) in enumerate(usable):
         if any(fixed.get(l.atom) == l.positive for l in clause.literals):
             continue  # satisfied by what is known: nothing to infer from it
         lits = tuple(l for l in clause.literals if l.atom not in fixed)
@@ -122,23 +153,26 @@ def k_translate_indexed(
             continue
         for i, li in enumerate(lits):
             others = [lj for j, lj in enumerate(lits) if j != i]
-            pre = tuple(k(lj.atom, not lj.positive) for lj in others) + ((kf(li.atom, li.positive), False),)
+            pre = guard + tuple(k(lj.atom, not lj.positive) for lj in others) + ((kf(li.atom, li.positive), False),)
             b.add_action(
                 "infer", (str(ci), str(i), "last"), pre, (CEffect((), kf(li.atom, li.positive), True),), 0,
                 Origin("infer", clause=clause),
             )
             if clause.kind == "oneof" and others:
                 b.add_action(
-                    "infer", (str(ci), str(i), "excl"), (k(li.atom, li.positive),),
+                    "infer", (str(ci), str(i), "excl"), guard + (k(li.atom, li.positive),),
                     tuple(CEffect((), kf(lj.atom, not lj.positive), True) for lj in others), 0,
                     Origin("infer", clause=clause),
                 )
 
     init = {b.fluent_index[(a, True)] for a in known_true if (a, True) in b.fluent_index}
     init |= {b.fluent_index[(a, False)] for a in known_false if (a, False) in b.fluent_index}
+    if holding is not None:
+        init |= {holds[c] for c in holding if c in holds}
     goal = compile_formula(b, fold_formula(task.goal), k, "goal")
     index = {key: i for key, i in b.fluent_index.items() if isinstance(key, tuple) and len(key) == 2
              and isinstance(key[0], Atom) and isinstance(key[1], bool)}
+    index.update({(c, "holds"): f for c, f in holds.items()})
     return b.build(init, goal), index, fixed
 
 
