@@ -191,7 +191,9 @@ class RobotAgent:
     def _ground(self, belief: RobotBelief) -> GroundTask:
         key = tuple(sorted(belief.types.items()))
         if self._grounded is None or self._grounded[0] != key:
-            self._grounded = (key, ground(self._task(belief)))
+            # a discovery extends the object set: the old objects' ground actions are reused
+            previous = self._grounded[1] if self._grounded is not None else None
+            self._grounded = (key, ground(self._task(belief), previous=previous))
         return self._grounded[1]
 
     def goal_atoms(self, belief: RobotBelief) -> frozenset[Atom]:

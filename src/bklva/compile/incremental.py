@@ -19,6 +19,12 @@ grows, but the translated task need not change:
   worlds as tags is translated afresh, so a shrinking belief does not keep planning
   over a task many times its size (at most a logarithmic number of translations).
 
+* **Discovered objects.** A ground task over more objects than the last one (an agent
+  that has just discovered an object grounds one, reusing the old ground actions) gets the
+  last K-translation extended to it (``bklva.compile.extend``): the old compiled actions are
+  kept, only the new ground actions and the goal are translated, with the same folded atoms.
+  Not in ``exact`` mode, since the extended task is numbered differently from a fresh one.
+
 The reused task comes with its SAS+ text (``ClassicalTask.with_init`` keeps the SAS
 template), so the planner writes only the initial-state section. Results depend only
 on the ground task and the knowledge handed in (the known-true / known-false sets, or
@@ -46,6 +52,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 from bklva.compile.classical import ClassicalTask
+from bklva.compile.extend import extend_k_translation
 from bklva.compile.ktranslate import k_translate_indexed
 from bklva.compile.tagged import TagIndex, tagged_translate_indexed
 from bklva.pddl.ground import GroundTask
@@ -63,6 +70,7 @@ def set_incremental_default(enabled: bool) -> None:
 class TranslationStats:
     k_calls: int = 0
     k_translations: int = 0
+    k_extensions: int = 0  # translations extended to a task over more objects (not counted as translations)
     tagged_calls: int = 0
     tagged_translations: int = 0
 
@@ -105,13 +113,28 @@ class Translator:
             self._k.clear()
             self._tagged.clear()
 
-    @staticmethod
-    def _get(table: dict, task: GroundTask):
+    def _get(self, table: dict, task: GroundTask):
         hit = table.get(id(task))
         if hit is None or hit[0] is not task:  # keyed by identity; the task is held, so ids stay unique
-            return None
+            return self._extended(task) if table is self._k and not self.exact and table else None
         table[id(task)] = table.pop(id(task))  # most recently used last
         return hit[1]
+
+    def _extended(self, task: GroundTask) -> _KEntry | None:
+        """The last K-translation extended to ``task``, a ground task over more objects
+        (``bklva.compile.extend``; same folded atoms, which the caller checks against its knowledge)."""
+        old_task, old = next(reversed(self._k.values()))
+        if old.tracks:
+            return None
+        fold = dict.fromkeys(old.fold_true, True)
+        fold.update(dict.fromkeys(old.fold_false, False))
+        ext = extend_k_translation(old_task, old.task, old.index, fold, task)
+        if ext is None:
+            return None
+        self.stats.k_extensions += 1
+        entry = _KEntry(ext[0], ext[1], old.fold_true, old.fold_false)
+        self._put(self._k, task, entry)
+        return entry
 
     def _put(self, table: dict, task: GroundTask, entry) -> None:
         table.pop(id(task), None)

@@ -212,10 +212,56 @@ class GroundingTooLarge(UnsupportedFeatureError):
     """The ground task would exceed MAX_GROUND_SIZE."""
 
 
+def _quantified(f) -> bool:
+    """Whether a formula or effect list quantifies over a type (its grounding then depends on every object of it)."""
+    if isinstance(f, (Forall, Exists, ForallEffect)):
+        return True
+    if isinstance(f, Not):
+        return _quantified(f.arg)
+    if isinstance(f, (And, Or)):
+        return any(_quantified(a) for a in f.args)
+    if isinstance(f, Imply):
+        return _quantified(f.lhs) or _quantified(f.rhs)
+    if isinstance(f, When):
+        return _quantified(f.condition) or any(_quantified(e) for e in f.effects)
+    if isinstance(f, tuple):
+        return any(_quantified(e) for e in f)
+    return False
+
+
+def _reusable(previous: GroundTask, task: ContingentTask) -> dict[tuple[str, tuple[str, ...]], GroundAction] | None:
+    """The ground actions of ``previous`` that grounding ``task`` would build again, by (schema, args).
+
+    ``task`` must have the same domain and extend the previous object set (same names and
+    types, more objects), with the same initial facts and uncertain atoms over the old
+    objects: then an action schema without quantifiers grounds, over old objects only, to
+    exactly the same action as before. None when ``task`` does not extend ``previous``.
+    """
+    old = previous.source
+    if old.domain != task.domain:
+        return None
+    old_objects, new_objects = old.objects, task.objects
+    if any(new_objects.get(o) != t for o, t in old_objects.items()):
+        return None
+    old_names = frozenset(old_objects)
+
+    def over_old(atoms):
+        return frozenset(a for a in atoms if all(x in old_names for x in a.args))
+
+    if (over_old(task.problem.facts) != over_old(old.problem.facts)
+            or over_old(task.problem.uncertain_atoms()) != over_old(old.problem.uncertain_atoms())):
+        return None
+    return {(a.schema, a.args): a for a in previous.actions}
+
+
 class _Grounder:
-    def __init__(self, task: ContingentTask, progress=None):
+    def __init__(self, task: ContingentTask, progress=None, reuse=None, old_names: frozenset[str] = frozenset()):
         self.task = task
         self.progress = progress  # called with (action schema, ground actions so far)
+        # (schema, args) -> ground action known from an earlier grounding of fewer objects
+        # (``_reusable``); a binding of old objects only that is not in it was rejected then.
+        self.reuse = reuse
+        self.old_names = old_names
         self.size = 0
         self.where = "the goal"
         self._objects_of: dict[str, tuple[str, ...]] = {}
@@ -330,19 +376,31 @@ class _Grounder:
                 if all(v in pos for v in variables):
                     checks[max((pos[v] for v in variables), default=0)].append(lit)
             domains = [self.objects_of(t) for _, t in a.params]
+            # only schemas without quantifiers ground over old objects as they did before
+            reuse = self.reuse if self.reuse is not None and not _quantified((a.precondition, a.effects)) else None
+            old_names = self.old_names
 
-            def extend(i: int, binding: dict[str, str]):
+            def extend(i: int, binding: dict[str, str], old: bool):
                 if i == len(a.params):
-                    yield dict(binding)
+                    yield dict(binding), old
                     return
                 var = a.params[i][0]
                 for obj in domains[i]:
                     binding[var] = obj
-                    if all(self.ground_formula(c, binding) != FALSE for c in checks[i]):
-                        yield from extend(i + 1, binding)
+                    still_old = old and obj in old_names
+                    # a prefix of old objects is decided by the earlier grounding once complete
+                    # (the checks are conjuncts of the precondition, which the full binding reads)
+                    if still_old or all(self.ground_formula(c, binding) != FALSE for c in checks[i]):
+                        yield from extend(i + 1, binding, still_old)
                     del binding[var]
 
-            for binding in extend(0, {}):
+            for binding, old in extend(0, {}, reuse is not None):
+                if old:
+                    known = reuse.get((a.name, tuple(binding[v] for v, _ in a.params)))
+                    if known is not None:
+                        out.append(known)
+                        self.grow()
+                    continue
                 pre = self.ground_formula(a.precondition, binding)
                 if pre == FALSE:
                     continue
@@ -361,25 +419,37 @@ class _Grounder:
         return out
 
 
-def ground(task: ContingentTask, *, progress=None) -> GroundTask:
+def add_action_atoms(atoms: set[Atom], actions) -> set[Atom]:
+    """Adds to ``atoms`` every atom the ground ``actions`` read, change or observe; returns ``atoms``."""
+    for act in actions:
+        atoms |= atoms_of(act.precondition)
+        for e in act.effects:
+            atoms.add(e.literal.atom)
+            atoms.update(l.atom for l in e.condition)
+        if act.observe is not None:
+            atoms.add(act.observe)
+    return atoms
+
+
+def ground(task: ContingentTask, *, progress=None, previous: GroundTask | None = None) -> GroundTask:
     """Ground every action, the goal and the initial belief of ``task``.
 
     ``progress(schema, n)`` is called every PROGRESS_EVERY ground actions (for large
     problems). Raises GroundingTooLarge past MAX_GROUND_SIZE atoms and actions.
+
+    ``previous``: a grounding of the same domain over fewer objects (an agent that has just
+    discovered objects). Where ``task`` extends it (``_reusable``), the ground actions of
+    quantifier-free schemas over old objects are taken from it instead of being ground again;
+    the result is the same task as without ``previous``, in the same order.
     """
-    g = _Grounder(task, progress)
+    reuse = _reusable(previous, task) if previous is not None else None
+    g = _Grounder(task, progress, reuse, frozenset(previous.source.objects) if reuse is not None else frozenset())
     actions = g.ground_actions()
     g.where = "the goal"
     goal = g.ground_formula(task.problem.goal, {})
     fluents: set[Atom] = set(g.uncertain)
     fluents.update(a for a in task.problem.facts if g.is_fluent(a))
-    for act in actions:
-        fluents |= atoms_of(act.precondition)
-        for e in act.effects:
-            fluents.add(e.literal.atom)
-            fluents.update(l.atom for l in e.condition)
-        if act.observe is not None:
-            fluents.add(act.observe)
+    add_action_atoms(fluents, actions)
     fluents |= atoms_of(goal)
     return GroundTask(
         # The ground task is what the agent plans with: it carries the problem without its
