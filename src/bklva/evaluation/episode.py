@@ -67,6 +67,7 @@ def run_task(
     confidence: float = DEFAULT_CONFIDENCE,
     assume_wrong: float | None = None,
     pointing_server=None,
+    environment=None,
 ) -> EpisodeResult:
     """Run the bklva agent on ``task``; ``out_dir`` records the episode as it runs.
 
@@ -77,8 +78,11 @@ def run_task(
     ``out_dir`` must be empty or new; ``overwrite=True`` replaces an earlier episode there.
     ``pointing_server`` (a ``ScriptedPointingServer``) is shown every frame the environment
     renders, so that a perceiver pointing through it finds the objects in them.
+    ``environment``: an environment to run on instead of a generated scene (a robot:
+    ``bklva.envs.spot``); the task gives the goal and the objects it names, the record names
+    the environment by its ``describe``, and there is no optimum (SPL is unknown).
     """
-    env = None
+    env = environment
     given_goal = goal
     ds = None
     if rise is not None:
@@ -106,7 +110,8 @@ def run_task(
             "task": task, "seed": seed, "sizes": params, "goal_text": shown_text, "goal": shown_pddl,
             "perceiver": type(perceiver).__name__, "noise": {"wrong": noise.wrong, "abstain": noise.abstain},
             "confidence": confidence, "assume_wrong": assume_wrong,
-            "max_steps": max_steps, "environment": f"rise:{ds.folder}" if ds is not None else "generated",
+            "max_steps": max_steps, "environment": f"rise:{ds.folder}" if ds is not None else
+            getattr(environment, "describe", "generated") if environment is not None else "generated",
             "goal_translated_from": goal_text, "goal_formula": None if given_goal is None else str(given_goal),
             **({"objects": [{"name": o.name, "type": o.type, "description": o.description} for o in ds.objects]}
                if ds is not None else {}),
@@ -141,7 +146,7 @@ def run_task(
     success, reason = episode.success, episode.reason
     if success and not in_world:
         success, reason = False, "the agent believes the goal holds, but the task's goal does not hold in the world"
-    if not compute_optimal:
+    if not compute_optimal or environment is not None:
         optimal = None
     elif ds is not None:
         from bklva.envs.rise import rise_optimum
@@ -150,7 +155,7 @@ def run_task(
     else:
         optimal = optimal_length(make_world(task, seed, params))
     score = spl(success, optimal, episode.executed)
-    if ds is not None and success and optimal is None:
+    if (ds is not None or environment is not None) and success and optimal is None:
         score = None  # no optimum to measure against: SPL is unknown, not 0
     result = EpisodeResult(task, seed, params, success, reason, episode.executed, optimal, score, episode.planner_calls,
                            round(episode.planning_seconds, 4), round(episode.wall_seconds, 4), episode.replans[1:], episode,
