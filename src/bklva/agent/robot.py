@@ -265,12 +265,22 @@ class RobotAgent:
     def translate(self, belief: RobotBelief, *, likely_only: bool = True) -> tuple[ClassicalTask, GroundTask]:
         """The K-translation of the belief, with the looks the evidence allows (see ``restrict_looks``)."""
         g = self._ground(belief)
-        fl = set(g.fluents)
-        kt = {a for a in belief.known_true if a in fl}
-        kf = {a for a in fl if belief.value(a) is False}
+        fl, own = self._fluent_sets(g)
+        known_true = belief.known_true
+        kt = known_true & fl
+        kf = ((belief.known_false & fl) | own) - known_true  # as belief.value(a) is False, set-wise
         ct = self.translator.k(g, kt, kf)
         hopes = None if likely_only else _precondition_atoms(g)
         return restrict_looks(ct, belief, hopes=hopes), g
+
+    def _fluent_sets(self, g: GroundTask) -> tuple[frozenset[Atom], frozenset[Atom]]:
+        """The task's fluents, and those of them the robot knows false unless known true (its own state, properties)."""
+        cached = getattr(self, "_fluents_of", None)
+        if cached is None or cached[0] is not g:
+            fl = frozenset(g.fluents)
+            cached = (g, fl, frozenset(a for a in fl if kind_of(a.pred) in ("robot", "property")))
+            self._fluents_of = cached
+        return cached[1], cached[2]
 
     def plan(self, belief: RobotBelief) -> tuple[list | None, GroundTask, object]:
         """Plan for the outcomes the evidence leans to; where that has no plan, hope against the

@@ -419,6 +419,10 @@ class _Grounder:
         return out
 
 
+def _atom_key(a: Atom) -> tuple:
+    return (a.pred, a.args)  # the order of Atom's own comparison, without its Python-level __lt__
+
+
 def add_action_atoms(atoms: set[Atom], actions) -> set[Atom]:
     """Adds to ``atoms`` every atom the ground ``actions`` read, change or observe; returns ``atoms``."""
     for act in actions:
@@ -456,9 +460,9 @@ def ground(task: ContingentTask, *, progress=None, previous: GroundTask | None =
         # (:hidden ...) true worlds, so no agent can read them from its own inputs.
         source=without_hidden_worlds(task),
         actions=tuple(actions),
-        fluents=tuple(sorted(fluents)),
+        fluents=tuple(sorted(fluents, key=_atom_key)),
         facts=frozenset(a for a in task.problem.facts if a in fluents),
-        uncertain=tuple(sorted(g.uncertain)),
+        uncertain=tuple(sorted(g.uncertain, key=_atom_key)),
         clauses=task.problem.clauses,
         goal=goal,
     )
