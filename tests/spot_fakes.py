@@ -153,6 +153,7 @@ class FakeSpot:
         self.lock = threading.RLock()
         self.calls: list[str] = []  # "Service.Method" of every request, in order
         self.commands: list[str] = []  # every robot / manipulation command, by kind
+        self.sent: list[tuple[str, dict]] = []  # the same, with what each asked for (a goal, a point)
         self.estop_endpoint = estop_endpoint
         self.stop_level = estop_pb2.ESTOP_LEVEL_NONE
         self.powered = False
@@ -535,6 +536,7 @@ class FakeSpot:
             def RobotCommand(self, request, context):
                 kind, args = fake.command_kind(request.command)
                 fake.commands.append(kind)
+                fake.sent.append((kind, args))
                 fault = fake._fault(kind, context)
                 r = robot_command_pb2.RobotCommandResponse()
                 r.lease_use_result.status = (lease_pb2.LeaseUseResult.STATUS_OK if fake._lease_ok(request.lease)
@@ -576,13 +578,14 @@ class FakeSpot:
             @guard
             def ManipulationApi(self, request, context):
                 fake.commands.append("grasp")
+                p = request.pick_object_in_image
+                fake.sent.append(("grasp", {"pixel": (p.pixel_xy.x, p.pixel_xy.y)}))
                 fake._fault("grasp", context)
                 r = manipulation_api_pb2.ManipulationApiResponse()
                 r.lease_use_result.status = (lease_pb2.LeaseUseResult.STATUS_OK if fake._lease_ok(request.lease)
                                              else lease_pb2.LeaseUseResult.STATUS_OLDER)
                 cid = fake._next_id
                 fake._next_id += 1
-                p = request.pick_object_in_image
                 fake._cmds[cid] = {"kind": "grasp", "polls": 0, "done": False, "hang": "grasp" in fake.hang,
                                    "pixel": (p.pixel_xy.x, p.pixel_xy.y), "sensor": p.frame_name_image_sensor}
                 r.manipulation_cmd_id = cid

@@ -74,6 +74,7 @@ class SpotConnection:
         self._keepalive = None
         self._opened = False
         self._moved = False  # something was commanded: the end must stow and sit
+        self._lease_gone = False  # another client took the lease: no command of ours is accepted
         self.has_arm = True
 
     # -- logging ---------------------------------------------------------------------------
@@ -124,6 +125,13 @@ class SpotConnection:
         self.robot = robot
         self.note(f"connecting to {self.hostname} as {self._creds.username}")
         try:
+            # The SDK logs every request and response at DEBUG, the login's password and token too:
+            # the auth client's loggers (one per method, children of its own) stop at INFO.
+            from bosdyn.client.auth import AuthClient
+
+            auth = robot.ensure_client(AuthClient.default_service_name, robot.ensure_secure_channel(
+                robot._bootstrap_service_authorities[AuthClient.default_service_name]))
+            auth.logger.setLevel(logging.INFO)
             robot.authenticate(self._creds.username, self._creds.password, timeout=self.rpc_timeout)
         except InvalidLoginError:
             raise SpotError(f"the robot at {self.hostname} refused the login of user {self._creds.username!r} "
@@ -161,7 +169,8 @@ class SpotConnection:
         except client.Error as exc:
             raise SpotError(f"cannot acquire the lease: {_rpc_reason(exc)}") from None
         self.note("lease acquired")
-        self._keepalive = LeaseKeepAlive(self.lease_client, must_acquire=False, return_at_exit=True, rpc_interval_seconds=0.5)
+        self._keepalive = LeaseKeepAlive(self.lease_client, must_acquire=False, return_at_exit=False,
+                                         rpc_interval_seconds=0.5)
         self._opened = True
         self._record("power on the motors")
         try:
@@ -223,8 +232,9 @@ class SpotConnection:
         try:
             cmd_id = self.command_client.robot_command(
                 cmd, end_time_secs=time.time() + limit if end_time else None, timeout=self.rpc_timeout)
-        except (LeaseUseError, NoSuchLease) as exc:
-            raise SkillFailure(f"{what}: the lease was taken by another client ({type(exc).__name__})", fatal=True) from None
+        except (LeaseUseError, NoSuchLease):
+            self._lease_gone = True
+            raise SkillFailure(f"{what}: the lease was taken by another client", fatal=True) from None
         except client.Error as exc:
             raise self._failure(what, exc) from None
         deadline = time.monotonic() + limit
@@ -249,27 +259,43 @@ class SpotConnection:
             time.sleep(POLL_SECONDS)
 
     def _failure(self, what: str, exc: Exception) -> SkillFailure:
-        from bosdyn.client.exceptions import LeaseUseError
+        """What an SDK error during a command means: a lost lease, an E-Stop, a refusal, or no connection."""
+        from bosdyn.client.exceptions import LeaseUseError, ResponseError
 
-        if isinstance(exc, LeaseUseError):
+        if isinstance(exc, LeaseUseError) or self._lease_lost():
+            self._lease_gone = True
             return SkillFailure(f"{what}: the lease was taken by another client", fatal=True)
-        if self._lease_lost():
-            return SkillFailure(f"{what}: the lease was taken by another client", fatal=True)
+        try:
+            why = self.estopped()
+        except Exception:  # noqa: BLE001 - no answer at all: the connection is the matter
+            why = None
+        if why is not None:
+            self.stop(f"{what}: {why}")
+            return SkillFailure(f"{what}: {why}", fatal=True)
+        if isinstance(exc, ResponseError):
+            self.stop(f"{what} refused")
+            return SkillFailure(f"{what}: the robot refused it ({_rpc_reason(exc)})")
         return SkillFailure(f"{what}: connection to the robot lost ({_rpc_reason(exc)})", fatal=True)
 
     def _lease_lost(self) -> bool:
+        """Whether another client holds the body lease now (asked of the lease service)."""
         if self._keepalive is None:
             return False
         from bosdyn.api import lease_pb2
+        from bosdyn.client.exceptions import LeaseUseError
 
         try:
             result = self.lease_client.retain_lease(self._keepalive.lease_wallet.get_lease(), timeout=self.rpc_timeout)
+        except LeaseUseError:
+            return True
         except Exception:  # noqa: BLE001 - the connection itself is gone: not a lease matter
             return False
-        return result.status in (lease_pb2.LeaseUseResult.STATUS_OLDER, lease_pb2.LeaseUseResult.STATUS_REVOKED)
+        status = getattr(result, "lease_use_result", result).status
+        return status in (lease_pb2.LeaseUseResult.STATUS_OLDER, lease_pb2.LeaseUseResult.STATUS_REVOKED)
 
     def stop(self, why: str) -> bool:
         """Tell the robot to stop (it keeps standing); False when it could not be told."""
+        from bosdyn.client.exceptions import LeaseUseError
         from bosdyn.client.robot_command import RobotCommandBuilder
 
         self._record(f"stop ({why})")
@@ -278,6 +304,10 @@ class SpotConnection:
         try:
             self.command_client.robot_command(RobotCommandBuilder.stop_command(), timeout=self.rpc_timeout)
             return True
+        except LeaseUseError:
+            self._lease_gone = True
+            self.note("the stop command was refused: another client holds the lease (and commands the robot)")
+            return False
         except Exception as exc:  # noqa: BLE001 - reported, and the end of the episode retries
             self.note(f"the stop command was not accepted: {_rpc_reason(exc)}")
             return False
@@ -336,11 +366,9 @@ class SpotConnection:
                 return True
             except SkillFailure as exc:
                 self.note(f"{what}: {exc.reason}")
-                if "lease was taken" in exc.reason:
-                    return False
             except Exception as exc:  # noqa: BLE001 - every step of the end is tried, whatever the last did
                 self.note(f"{what} failed: {_rpc_reason(exc)}")
-            if time.monotonic() > deadline:
+            if self._lease_gone or time.monotonic() > deadline:
                 return False
             time.sleep(0.1)
 
@@ -355,15 +383,25 @@ class SpotConnection:
             if self._opened and (self._moved or self.dry_run):
                 limits = self.limits
                 self._retry("stop", lambda: self._must(self.stop("end of the run")))
-                if self.has_arm:
-                    self._retry("stow", lambda: self.command("stow the arm", RobotCommandBuilder.arm_stow_command(),
-                                                             _stow_done, limits["arm"]))
-                self._retry("sit", lambda: self.command("sit", RobotCommandBuilder.synchro_sit_command(), _sit_done,
-                                                        limits["sit"]))
+                cut = None if self.dry_run else self._retry_value(self.estopped)
+                if cut:
+                    self.note(f"{cut}: the motors are cut, the robot cannot stow or sit")
+                elif self._lease_gone:
+                    self.note("another client holds the lease: it, not bklva, commands the robot now")
+                else:
+                    if self.has_arm:
+                        self._retry("stow", lambda: self.command("stow the arm", RobotCommandBuilder.arm_stow_command(),
+                                                                 _stow_done, limits["arm"]))
+                    self._retry("sit", lambda: self.command("sit", RobotCommandBuilder.synchro_sit_command(),
+                                                            _sit_done, limits["sit"]))
             if self._keepalive is not None:
-                self._record("return the lease")
                 keep, self._keepalive = self._keepalive, None
-                self._retry("return the lease", keep.shutdown)
+                keep.shutdown()  # the check-ins stop; the lease is returned here, where a failure is seen
+                if not self._lease_gone:
+                    self._record("return the lease")
+                    lease = keep.lease_wallet.get_lease()
+                    self._retry("return the lease", lambda: self.lease_client.return_lease(lease,
+                                                                                          timeout=self.rpc_timeout))
         finally:
             try:
                 robot.stop_time_sync()
@@ -374,6 +412,11 @@ class SpotConnection:
             except Exception:  # noqa: BLE001
                 pass
             self.note("disconnected")
+
+    def _retry_value(self, fn: Callable[[], object]):
+        out: list = []
+        self._retry("read the E-Stop", lambda: out.append(fn()))
+        return out[0] if out else None
 
     @staticmethod
     def _must(ok: bool) -> None:

@@ -1,0 +1,287 @@
+"""bklva on a Spot, against the SDK's own servicers running in-process (tests/spot_fakes.py).
+
+The client side is Boston Dynamics' SDK unchanged (Robot, AuthClient, LeaseClient and
+LeaseKeepAlive, TimeSyncThread, EstopClient, PowerClient, ImageClient, RobotStateClient,
+RobotCommandClient, ManipulationApiClient) over TLS to 127.0.0.1; the agent, the VLM
+perceiver with the pointing detector, and the episode records are the ones the simulated
+scenes use. Pointing goes through bklva's scripted pointing server (fed the fake robot's
+frames), predicate questions through ``WorldVLM`` (answers from the fake world's truth).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+import bklva.envs.spot.env as spot_env
+from bklva.envs.spot import Credentials, FixedObject, Site, SpotConnection, SpotEnv, SpotError, credentials, load_site, run_spot
+from bklva.models.client import OpenAIChat
+from bklva.models.pointing_server import ScriptedPointingServer
+from bklva.models.types import ModelConfig
+from bklva.perception.pointing import POINTING_LABELS, PointingDetector
+from bklva.perception.vlm import VLMConfig, VLMPerceiver
+from spot_fakes import FakeSpot, WorldVLM
+
+PASSWORD = "pw-7f3c9a-do-not-print"
+# What the detector points at: the kinds of cup-pick-place (fewer requests per frame than all seven).
+KINDS = {t: POINTING_LABELS[t] for t in ("cup", "receptacle", "surface")}
+MOTION = {"walk", "stand", "sit", "stow", "carry", "arm_pose", "gaze", "gripper", "grasp", "stop"}
+
+
+class Rig:
+    def __init__(self, tmp_path, monkeypatch, **fake):
+        self.pointing = ScriptedPointingServer()
+        self.fake = FakeSpot(tmp_path, pointing=self.pointing, password=PASSWORD, polls=1, **fake)
+        self.env = None
+        real_refer = SpotEnv.refer
+        rig = self
+
+        def refer(env, referents):
+            rig.env = env
+            return real_refer(env, referents)
+
+        monkeypatch.setattr(spot_env.SpotEnv, "refer", refer)
+        self.vlm = WorldVLM(self.fake, lambda: rig.env.referents if rig.env is not None else {})
+        monkeypatch.setenv("BKLVA_SPOT_USERNAME", "operator")
+        monkeypatch.setenv("BKLVA_SPOT_PASSWORD", PASSWORD)
+        monkeypatch.setenv("BKLVA_SPOT_CERT", self.fake.cert_path)
+        monkeypatch.setenv("BKLVA_CACHE", str(tmp_path / "cache"))
+
+    def perceiver(self):
+        def chat(url, model):
+            return OpenAIChat(ModelConfig(model=model, base_url=url, api_key="none", timeout=5, max_retries=0),
+                              use_cache=False)
+
+        return VLMPerceiver(chat(self.vlm.base_url, "world"), config=VLMConfig(samples=1),
+                            detector=PointingDetector(chat(self.pointing.base_url, "scripted-pointing"), KINDS))
+
+    def run(self, out=None, **kw):
+        kw.setdefault("cleanup_seconds", 2.0)
+        return run_spot("cup-pick-place", self.fake.hostname, perceiver=self.perceiver(), out_dir=out, **kw)
+
+    def close(self):
+        self.fake.close()
+        self.pointing.close()
+        self.vlm.close()
+
+
+@pytest.fixture
+def rig(tmp_path, monkeypatch):
+    r = Rig(tmp_path, monkeypatch)
+    yield r
+    r.close()
+
+
+def _record(out: Path) -> list[dict]:
+    return [json.loads(x) for x in (out / "episode.jsonl").read_text().splitlines()]
+
+
+def _ended_safely(fake, after: int = 0, *, stow_and_sit: bool = True) -> None:
+    """After index ``after`` of the commands the robot was told to stop, then (if it can) to stow and sit."""
+    tail = fake.commands[after:]
+    assert "stop" in tail, fake.commands
+    if stow_and_sit:
+        assert tail[-2:] == ["stow", "sit"], fake.commands
+        assert fake.lease_returned and fake.sitting
+
+
+# -- a whole episode --------------------------------------------------------------------------
+
+def test_cup_pick_place_end_to_end(rig, tmp_path):
+    out = tmp_path / "run"
+    # The site's surveyed box (its top at 0.3 m) is where the hand goes to drop the cups into it,
+    # not the centre of the points the detector saw of it.
+    site = Site(objects={"box1": FixedObject("box1", "receptacle", (1.0, 1.0, 0.0), (0.5, 0.4, 0.3))})
+    r = rig.run(out, site=site)
+    assert r.success, r.reason
+    drops = [a["point"] for k, a in rig.fake.sent if k == "arm_pose" and abs(a["point"][0] - 1.0) < 1e-6]
+    assert len(drops) == 2 and all(abs(p[1] - 1.0) < 1e-6 and abs(p[2] - 0.5) < 1e-6 for p in drops)
+    # The fake world agrees: both cups are in the box (the agent never read the world).
+    assert {str(a) for a in rig.fake.state if a.pred == "inside"} == {"(inside cup1 box1)", "(inside cup2 box1)"}
+    assert r.optimal is None and r.spl is None  # a robot has no known optimum
+    assert "grasp" in rig.fake.commands and "walk" in rig.fake.commands
+    _ended_safely(rig.fake)
+    lines = _record(out)
+    assert lines[0]["environment"] == f"spot:{rig.fake.hostname}"
+    steps = [x for x in lines if x.get("type") == "step"]
+    assert steps and all(s["legal"] for s in steps)
+    assert any(s["perception"]["detections"] for s in steps)
+    # The agent's names are its own; every action was one the robot domain has.
+    assert any("placeobjectinside" in s["action"] for s in steps)
+
+
+# -- failures: each ends the episode, with the robot told to stop and the reason in the record ---
+
+def _failed(rig, tmp_path, pattern: str, **kw):
+    out = tmp_path / "run"
+    r = rig.run(out, **kw)
+    assert not r.success
+    assert re.search(pattern, r.reason), r.reason
+    steps = [x for x in _record(out) if x.get("type") == "step"]
+    assert steps[-1]["legal"] is False
+    text = (out / "episode.jsonl").read_text()
+    assert re.search(pattern, text)  # the reason is in the record
+    return r
+
+
+def test_grasp_failed(rig, tmp_path):
+    rig.fake.grasp_fails = True
+    _failed(rig, tmp_path, r"grasp cup\d at pixel \(\d+, \d+\) of hand_color_image: grasp failed \(MANIP_STATE_GRASP_FAILED\)")
+    first = rig.fake.commands.index("grasp")
+    _ended_safely(rig.fake, first)
+
+
+def test_lease_taken_by_another_client(rig, tmp_path):
+    rig.fake.trigger("gaze", "lease", 1)
+    _failed(rig, tmp_path, r"the lease was taken by another client")
+    first = rig.fake.commands.index("gaze")
+    # We tried to stop it; the robot belongs to the other client now: no stow, no sit of ours.
+    _ended_safely(rig.fake, first, stow_and_sit=False)
+    assert not rig.fake.lease_returned and rig.fake.lease_owner == "another-client"
+
+
+def test_estop_triggered_mid_skill(rig, tmp_path):
+    rig.fake.trigger("walk", "estop", 2)
+    _failed(rig, tmp_path, r"E-Stop triggered \(ESTOP_LEVEL_CUT\)")
+    second = [i for i, c in enumerate(rig.fake.commands) if c == "walk"][1]
+    _ended_safely(rig.fake, second, stow_and_sit=False)  # the motors are cut: it cannot stow or sit
+    assert rig.fake.lease_returned
+
+
+def test_a_command_that_times_out(rig, tmp_path):
+    rig.fake.hang = {"gaze"}
+    site = Site(limits={**Site().limits, "arm": 0.4})
+    _failed(rig, tmp_path, r"timed out after 0.4 s \(the robot was told to stop\)", site=site)
+    first = rig.fake.commands.index("gaze")
+    assert rig.fake.commands[first + 1] == "stop"
+    _ended_safely(rig.fake, first)
+
+
+def test_the_connection_dropped(rig, tmp_path):
+    rig.fake.trigger("gaze", "drop", 1)
+    rig.fake.drop_seconds = 1.0
+    _failed(rig, tmp_path, r"connection to the robot lost", cleanup_seconds=4.0)
+    first = rig.fake.commands.index("gaze")
+    # Once the connection came back, the end still stopped, stowed, sat and returned the lease.
+    _ended_safely(rig.fake, first)
+
+
+def test_ctrl_c_mid_episode_still_ends_safely(rig, tmp_path):
+    class Interrupt:
+        def start(self, *a):
+            pass
+
+        def step(self, rec, obs, belief):
+            if rec.step == 2:
+                raise KeyboardInterrupt
+
+        def end(self, ep):
+            pass
+
+    with pytest.raises(KeyboardInterrupt):
+        rig.run(observer=Interrupt())
+    _ended_safely(rig.fake)
+
+
+# -- safety and secrets --------------------------------------------------------------------------
+
+def test_no_estop_endpoint_refuses_to_move(tmp_path, monkeypatch):
+    r = Rig(tmp_path, monkeypatch, estop_endpoint=False)
+    try:
+        with pytest.raises(SpotError, match="no E-Stop endpoint is registered"):
+            r.run()
+        assert not set(r.fake.commands) & MOTION and "Lease.AcquireLease" not in r.fake.calls
+        assert "Power.PowerCommand" not in r.fake.calls
+        # With the explicit flag it connects, stands and looks.
+        conn = SpotConnection(r.fake.hostname, credentials(), allow_no_estop=True, cleanup_seconds=1)
+        with SpotEnv("cup-pick-place", conn) as env:
+            obs = env.reset()
+            assert {c.name for c in obs.cameras} == {"hand", "frontleft"}
+        assert r.fake.commands[0] == "stand" and r.fake.lease_returned
+    finally:
+        r.close()
+
+
+def test_dry_run_sends_no_motion(rig):
+    log: list[str] = []
+    r = rig.run(dry_run=True, max_steps=3, log=log.append)
+    assert r.executed == 3
+    assert rig.fake.commands == []  # no robot command at all, not even stand
+    assert "Lease.AcquireLease" not in rig.fake.calls and "Power.PowerCommand" not in rig.fake.calls
+    assert rig.fake.calls.count("Image.GetImage") >= 4  # it did look
+    would = [x for x in log if x.startswith("dry run, not sent: ")]
+    assert any("stand" in x for x in would) and any(x.endswith("sit") for x in would)
+    assert any("walk to" in x or "gaze" in x for x in would)
+
+
+def test_observations_are_the_simulated_scenes_kind(rig):
+    import numpy as np
+
+    conn = SpotConnection(rig.fake.hostname, credentials(), cleanup_seconds=1)
+    with SpotEnv("cup-pick-place", conn) as env:
+        obs = env.reset()
+        frames = {c.name: c for c in obs.cameras}
+        truth = rig.fake.frames()
+        for mine, theirs in (("hand", "hand"), ("frontleft", "body")):
+            f, t = frames[mine], truth[theirs]
+            assert f.rgb.dtype == np.uint8 and f.rgb.shape == t.rgb.shape and np.array_equal(f.rgb, t.rgb)
+            assert np.allclose(f.depth, t.depth, atol=6e-4)  # millimetres on the wire
+            assert np.allclose(f.intrinsics, t.intrinsics) and np.allclose(f.pose, t.pose, atol=1e-9)
+        assert obs.refer is not None and obs.shows_contents
+        assert obs.refer({}) == frozenset({spot_env.Atom("handempty", ("robot",))})
+
+
+def test_the_password_is_never_written(rig, tmp_path, caplog, capsys):
+    import logging
+
+    caplog.set_level(logging.DEBUG)
+    out = tmp_path / "run"
+    rig.run(out, max_steps=3)
+    wrong = "wrong-" + PASSWORD
+    with pytest.raises(SpotError) as err:
+        SpotConnection(rig.fake.hostname, Credentials("operator", wrong), cleanup_seconds=1).__enter__()
+    assert "refused the login" in err.value.message
+    written = [p.read_bytes() for p in out.rglob("*") if p.is_file()]
+    assert written
+    seen = capsys.readouterr()
+    for blob in [*written, caplog.text.encode(), seen.out.encode(), seen.err.encode(), str(err.value).encode(),
+                 repr(credentials()).encode(), str(credentials()).encode()]:
+        assert PASSWORD.encode() not in blob
+
+
+def test_credentials_from_a_file_outside_the_repository(tmp_path, monkeypatch):
+    for var in ("BKLVA_SPOT_USERNAME", "BKLVA_SPOT_PASSWORD"):
+        monkeypatch.delenv(var, raising=False)
+    f = tmp_path / "spot.cred"
+    f.write_text("operator\nfrom-file\n")
+    monkeypatch.setenv("BKLVA_SPOT_CREDENTIALS", str(f))
+    assert credentials() == Credentials("operator", "from-file")
+    inside = Path(__file__).resolve().parent / "spot.cred"
+    monkeypatch.setenv("BKLVA_SPOT_CREDENTIALS", str(inside))
+    with pytest.raises(SpotError, match="inside the git checkout"):
+        credentials()
+    monkeypatch.delenv("BKLVA_SPOT_CREDENTIALS")
+    with pytest.raises(SpotError, match="no robot credentials"):
+        credentials()
+
+
+# -- the site file -------------------------------------------------------------------------------
+
+def test_site_file(tmp_path):
+    f = tmp_path / "site.yaml"
+    f.write_text("places:\n  start: [0.5, -1.0, 1.57]\n  door: {x: 2, y: 0}\nobjects:\n"
+                 "  box1: {type: receptacle, position: [1.0, 1.0, 0.0], size: [0.5, 0.4, 0.3]}\n"
+                 "limits: {walk: 12}\nstart: start\n")
+    site = load_site(f)
+    assert site.places["door"].x == 2.0 and site.start == "start" and site.limits["walk"] == 12.0
+    assert site.objects["box1"].centre == (1.0, 1.0, 0.15)
+    for text, why in [("objects:\n  cup9: {type: cup, position: [0,0,0], size: [1,1,1]}\n", "not a fixed type"),
+                      ("place: {}\n", "unknown key"), ("limits: {walk: -1}\n", "above 0"),
+                      ("places:\n  a: [1, 2]\n", "list of 3 numbers"), ("start: nowhere\n", "not one of the places"),
+                      ("places: [\n", "not valid YAML")]:
+        f.write_text(text)
+        with pytest.raises(SpotError, match=why):
+            load_site(f)
