@@ -285,3 +285,65 @@ def test_site_file(tmp_path):
         f.write_text(text)
         with pytest.raises(SpotError, match=why):
             load_site(f)
+
+
+# -- the command line ----------------------------------------------------------------------------
+
+def test_cli_runs_cup_pick_place_on_the_fake_robot(rig, tmp_path, capsys):
+    from bklva.cli import main
+
+    out, summary = tmp_path / "run", tmp_path / "summary.json"
+    rc = main(["run", "cup-pick-place", "--robot", "spot", "--hostname", rig.fake.hostname,
+               "--perceiver", "vlm", "--model", "world", "--base-url", rig.vlm.base_url,
+               "--pointer-url", rig.pointing.base_url, "--pointer-model", "scripted-pointing", "--samples", "1",
+               "--out", str(out), "--json", str(summary)])
+    shown = capsys.readouterr()
+    assert rc == 0, shown.out + shown.err
+    assert f"cup-pick-place on spot {rig.fake.hostname}" in shown.out
+    assert "success: goal known to hold" in shown.out and "optimal ?, SPL n/a" in shown.out
+    doc = json.loads(summary.read_text())
+    assert doc["success"] and doc["spl"] is None
+    assert {str(a) for a in rig.fake.state if a.pred == "inside"} == {"(inside cup1 box1)", "(inside cup2 box1)"}
+    _ended_safely(rig.fake)
+    assert PASSWORD not in shown.out + shown.err
+
+
+@pytest.mark.parametrize("extra, message", [
+    ([], "needs the robot's address"),
+    (["--hostname", "h", "--perceiver", "oracle"], "no ground truth"),
+    (["--hostname", "h", "--scripted-pointing", ""], "simulator's segmentation"),
+    (["--hostname", "h:notaport"], "HOST or HOST:PORT"),
+    (["--hostname", "h", "--site", "/nonexistent/site.yaml"], "cannot read the site file"),
+])
+def test_cli_robot_options_are_checked_first(extra, message, capsys, monkeypatch, tmp_path):
+    from bklva.cli import main
+
+    monkeypatch.setenv("BKLVA_SPOT_USERNAME", "operator")
+    monkeypatch.setenv("BKLVA_SPOT_PASSWORD", PASSWORD)
+    args = ["run", "cup-pick-place", "--robot", "spot", *extra]
+    if "--perceiver" not in extra:
+        args += ["--perceiver", "vlm", "--model", "m", "--base-url", "http://127.0.0.1:9/v1",
+                 "--pointer-url", "http://127.0.0.1:9/v1"]
+    rc = main(args)
+    err = capsys.readouterr().err
+    assert rc == 2 and message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_cli_robot_flags_need_a_robot(capsys):
+    from bklva.cli import main
+
+    assert main(["run", "cup-pick-place", "--dry-run"]) == 2
+    assert "--dry-run go(es) with --robot spot" in capsys.readouterr().err
+
+
+def test_cli_unreachable_robot_is_one_line(monkeypatch, capsys, tmp_path):
+    from bklva.cli import main
+
+    monkeypatch.setenv("BKLVA_SPOT_USERNAME", "operator")
+    monkeypatch.setenv("BKLVA_SPOT_PASSWORD", PASSWORD)
+    monkeypatch.setenv("BKLVA_CACHE", str(tmp_path / "cache"))
+    rc = main(["run", "cup-pick-place", "--robot", "spot", "--hostname", "127.0.0.1:9", "--perceiver", "vlm",
+               "--model", "m", "--base-url", "http://127.0.0.1:9/v1", "--pointer-url", "http://127.0.0.1:9/v1",
+               "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "cannot reach the robot at 127.0.0.1:9" in err and PASSWORD not in err, err

@@ -160,6 +160,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="point through bklva's scripted pointing server (a stand-in for Molmo that answers from the "
                         "rendered segmentation): jitter=PX,miss=P,false=N,seed=S, each optional ('' for exact)")
     p.add_argument("--goal-text", metavar="TEXT", help="translate this goal with the model instead of the task's formal goal")
+    p.add_argument("--robot", choices=("spot",), default=None,
+                   help="run on a real robot instead of a simulated scene: spot (the 'spot' extra; see docs/spot.md); "
+                        "credentials from $BKLVA_SPOT_USERNAME / $BKLVA_SPOT_PASSWORD or $BKLVA_SPOT_CREDENTIALS")
+    p.add_argument("--hostname", metavar="HOST[:PORT]", help="the robot's address (with --robot)")
+    p.add_argument("--site", metavar="FILE", help="the site's YAML file: named places, fixed objects, cameras, "
+                   "time limits (with --robot)")
+    p.add_argument("--dry-run", action="store_true",
+                   help="with --robot: connect and look, log every command it would send, send no motion")
+    p.add_argument("--allow-no-estop", action="store_true",
+                   help="with --robot: move even though no E-Stop endpoint is registered with the robot")
     _add_belief_options(p)
     _add_model_options(p)
 
@@ -609,6 +619,33 @@ def _print_accounting(model) -> None:
           f"tokens in {a.input_tokens} out {a.output_tokens}, latency {a.latency:.1f} s")
 
 
+def _robot_options(args):
+    """The robot options checked before any work: the site (or None), or one clear error."""
+    if args.robot is None:
+        given = [o for o, v in (("--hostname", args.hostname), ("--site", args.site), ("--dry-run", args.dry_run),
+                                ("--allow-no-estop", args.allow_no_estop)) if v]
+        if given:
+            raise BklvaError(f"{', '.join(given)} go(es) with --robot spot")
+        return None
+    if not args.hostname:
+        raise BklvaError("--robot spot needs the robot's address: --hostname HOST[:PORT]")
+    if args.rise is not None or args.task is None:
+        raise BklvaError("--robot runs a task on the robot: name the task (see 'bklva tasks'), without --rise")
+    if args.size:
+        raise BklvaError("--size does not apply with --robot: the robot's site has the objects it has")
+    if args.perceiver != "vlm" or args.detector == "oracle":
+        raise BklvaError("a robot has no ground truth and no simulator's masks: use --perceiver vlm with a pointing "
+                         "model (--pointer-url / --pointer-path), not the oracle")
+    if args.scripted_pointing is not None:
+        raise BklvaError("--scripted-pointing answers from a simulator's segmentation, which a robot has not: "
+                         "point with a model (--pointer-url URL or --pointer-path DIR)")
+    if args.no_render or args.noise_wrong or args.noise_abstain:
+        raise BklvaError("--no-render and --noise-* are for simulated scenes, not for --robot")
+    from bklva.envs.spot import load_site
+
+    return load_site(args.site)
+
+
 def _run_task(args) -> int:
     import json
 
@@ -624,6 +661,7 @@ def _run_task(args) -> int:
 
     if args.task is None and args.rise is None:
         raise BklvaError("name a task (see 'bklva tasks') or give --rise DIR")
+    site = _robot_options(args)
     sizes = _parse_sizes(args.size)
     dataset = None
     if args.rise is not None:
@@ -642,6 +680,8 @@ def _run_task(args) -> int:
         spec = task_spec(args.task)
         resolve_sizes(spec, sizes)  # a bad --size is an error before anything is printed
         title, goal_shown = f"{spec.name} (seed {args.seed})", spec.goal_text
+        if args.robot is not None:
+            title = f"{spec.name} on {args.robot} {args.hostname}" + (" (dry run)" if args.dry_run else "")
     # Where the episode goes is checked before any work (and before any model call).
     if args.json:
         if args.out and os.path.realpath(args.json) == os.path.realpath(os.path.join(args.out, "episode.jsonl")):
@@ -686,12 +726,20 @@ def _run_task(args) -> int:
         print(f"{title}: {args.goal_text or goal_shown}", flush=True)
     console = _Console(quiet=args.quiet)
     try:
-        r = run_task(args.task, seed=args.seed, sizes=sizes,
-                     noise=NoiseModel(args.noise_wrong, args.noise_abstain, args.seed),
-                     max_steps=args.max_steps or DEFAULT_MAX_STEPS, render=not args.no_render, out_dir=args.out,
-                     observer=console, rise=dataset, perceiver=perceiver, goal=goal,
-                     goal_text=args.goal_text, overwrite=args.overwrite, confidence=args.confidence,
-                     assume_wrong=args.assume_wrong, pointing_server=pointing_server)
+        if args.robot is not None:
+            from bklva.envs.spot import run_spot
+
+            r = run_spot(args.task, args.hostname, perceiver=perceiver, site=site, dry_run=args.dry_run,
+                         allow_no_estop=args.allow_no_estop, max_steps=args.max_steps or DEFAULT_MAX_STEPS,
+                         out_dir=args.out, observer=console, goal=goal, goal_text=args.goal_text,
+                         overwrite=args.overwrite, confidence=args.confidence, assume_wrong=args.assume_wrong)
+        else:
+            r = run_task(args.task, seed=args.seed, sizes=sizes,
+                         noise=NoiseModel(args.noise_wrong, args.noise_abstain, args.seed),
+                         max_steps=args.max_steps or DEFAULT_MAX_STEPS, render=not args.no_render, out_dir=args.out,
+                         observer=console, rise=dataset, perceiver=perceiver, goal=goal,
+                         goal_text=args.goal_text, overwrite=args.overwrite, confidence=args.confidence,
+                         assume_wrong=args.assume_wrong, pointing_server=pointing_server)
     except ModelError as exc:
         if model is None:
             raise
