@@ -180,7 +180,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated: bklva, random, bklva-vlm, vlm-e2e, caption-llm, label-llm (default bklva,random)")
     p.add_argument("--seeds", type=int, default=10, metavar="N", help="seeds 0..N-1 (default 10)")
     p.add_argument("--noise-wrong", default="0", metavar="P,...", help="oracle wrong-answer rates (default 0)")
-    p.add_argument("--workers", type=int, default=2, metavar="W", help="parallel processes (default 2)")
+    p.add_argument("--workers", type=int, default=None, metavar="W",
+                   help="episodes at once: local processes, or the CPUs of the Ray started here (default 2); "
+                        "with --ray-address, at most W at a time (default: every CPU of the cluster)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local: a process pool here (default); ray: Ray tasks (the 'ray' extra), see docs/distributed.md")
+    p.add_argument("--ray-address", metavar="ADDR",
+                   help="a running Ray cluster (auto, HOST:6379, ray://HOST:10001); default: start a local Ray and stop it after")
+    p.add_argument("--ray-shared-out", action="store_true",
+                   help="--out is on a filesystem every Ray node mounts at the same path: workers write episode "
+                        "records there instead of sending them back")
+    p.add_argument("--attempts", type=int, default=3, metavar="N",
+                   help="runs of an episode whose Ray worker raised, was lost or timed out, before it is recorded as an error (default 3)")
+    p.add_argument("--episode-timeout", type=float, default=3600.0, metavar="SEC",
+                   help="seconds one episode may run on Ray before its worker is stopped and it runs again (default 3600)")
+    p.add_argument("--model-rate", type=float, default=None, metavar="N",
+                   help="at most N model requests a minute, all workers together (default: no limit)")
     p.add_argument("--out", default="eval", metavar="DIR", help="output folder (default ./eval); a rerun resumes it")
     p.add_argument("--max-steps", type=int, default=200, metavar="N")
     p.add_argument("--no-render", action="store_true", help="skip images (faster; the VLM methods need images)")
@@ -256,7 +271,7 @@ NUMERIC_OPTIONS: dict[str, tuple] = {
     "seed": ("int", 0), "runs": ("int", 1, 1_000_000), "max_steps": ("int", 1), "max_worlds": ("int", 1),
     "planner_memory": ("int", 1), "samples": ("int", 1, 1000), "seeds": ("int", 1, 1_000_000),
     "workers": ("int", 1, 1024), "attempts": ("int", 1, 1000), "max_states": ("int", 1),
-    "planner_timeout": ("seconds", 0), "model_timeout": ("seconds", 0),
+    "planner_timeout": ("seconds", 0), "model_timeout": ("seconds", 0), "episode_timeout": ("seconds", 0),
     "noise_wrong": ("probability", 0), "noise_abstain": ("probability", 0),
 }
 
@@ -514,6 +529,7 @@ class _Console:
 
 
 def _eval(args) -> int:
+    from bklva.evaluation.backends import make_backend
     from bklva.evaluation.runner import EvalConfig, run_eval
 
     def split(text: str) -> tuple[str, ...]:
@@ -525,12 +541,17 @@ def _eval(args) -> int:
         raise BklvaError(f"--noise-wrong expects numbers separated by commas, got {args.noise_wrong!r}") from None
     for p in noise:
         check_number("noise_wrong", p, "probability")
+    if args.backend == "local" and (args.ray_shared_out or args.ray_address is not None):
+        raise BklvaError(f"{'--ray-address' if args.ray_address is not None else '--ray-shared-out'} needs --backend ray")
     cfg = EvalConfig(tasks=split(args.tasks), methods=split(args.methods), seeds=args.seeds, noise_wrong=noise or (0.0,),
-                     workers=args.workers, out=args.out, max_steps=args.max_steps, render=not args.no_render,
+                     workers=2 if args.workers is None else args.workers, out=args.out, max_steps=args.max_steps, render=not args.no_render,
                      model=args.model, llm_model=args.llm_model, base_url=args.base_url, samples=args.samples,
                      cache_dir=args.cache_dir, model_timeout=args.model_timeout, send_images=not args.no_images,
-                     confidence=args.confidence, assume_wrong=args.assume_wrong)
-    rows = run_eval(cfg, progress=not args.no_progress)
+                     confidence=args.confidence, assume_wrong=args.assume_wrong, model_rate=args.model_rate)
+    backend = make_backend(args.backend, workers=args.workers if args.backend == "ray" else cfg.workers,
+                           address=args.ray_address, attempts=args.attempts, timeout=args.episode_timeout,
+                           shared_out=args.ray_shared_out)
+    rows = run_eval(cfg, progress=not args.no_progress, backend=backend)
     print(open(f"{args.out}/summary.md").read())
     print(f"{len(rows)} episodes in {args.out}: results.jsonl, results.csv, results.json, summary.md, plots/")
     return EXIT_OK

@@ -15,13 +15,13 @@ import io
 import json
 import math
 import os
-import signal
+import shutil
 import statistics
 import sys
-import threading
+import tarfile
+import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from bklva.belief.evidence import check_assumed_wrong, check_confidence
@@ -57,6 +57,7 @@ class EvalConfig:
     sizes: dict = field(default_factory=dict)
     confidence: float = 0.95  # P an atom needs to count as known (the evidence belief)
     assume_wrong: float | None = None  # the error rate bklva assumes; None: the oracle's true rate, 0.1 for models
+    model_rate: float | None = None  # model requests per minute, all workers together; None: no limit
 
 
 MAX_EPISODES = 1_000_000  # per evaluation: the job list is held in memory
@@ -68,7 +69,8 @@ def episode_key(task: str, method: str, seed: int, noise: float) -> str:
 
 # Fields of EvalConfig that do not change what an episode does: which episodes to run
 # (they are in the key), where, how fast, and where the model cache lies.
-_NOT_SETTINGS = frozenset({"tasks", "methods", "seeds", "noise_wrong", "workers", "out", "cache_dir", "model_timeout"})
+_NOT_SETTINGS = frozenset({"tasks", "methods", "seeds", "noise_wrong", "workers", "out", "cache_dir", "model_timeout",
+                           "model_rate"})
 # Settings that shape only some methods' episodes (a random episode knows no model).
 _MODEL_SETTINGS = {"model": MODEL_METHODS, "base_url": MODEL_METHODS, "send_images": MODEL_METHODS,
                    "samples": ("bklva-vlm",), "llm_model": ("caption-llm", "label-llm"),
@@ -153,6 +155,10 @@ def check_config(cfg: EvalConfig) -> None:
     check_confidence(cfg.confidence)
     if cfg.assume_wrong is not None:
         check_assumed_wrong(cfg.assume_wrong)
+    if cfg.model_rate is not None:
+        from bklva.models.ratelimit import check_rate
+
+        check_rate(cfg.model_rate)
 
 
 def _models(cfg: EvalConfig):
@@ -286,7 +292,27 @@ def _error_row(cfg, task, method, seed, noise, reason: str, accounting: dict | N
             "settings": episode_settings(cfg, task, method)}
 
 
+FAULT_EXIT_ENV = "BKLVA_FAULT_EXIT_ONCE"
+
+
+def _fault_exit_once(key: str) -> None:
+    """Fault injection for tests of lost workers: where ``$BKLVA_FAULT_EXIT_ONCE`` names a folder
+    holding a file ``KEY.exit``, the process that starts episode KEY removes the file and exits
+    at once (``os._exit``), as a worker lost to a crash or a dead node would; the episode's next
+    run finds no file and runs. Without the variable this does nothing."""
+    folder = os.environ.get(FAULT_EXIT_ENV)
+    if not folder:
+        return
+    try:
+        (Path(folder) / f"{key}.exit").unlink()
+    except OSError:
+        return
+    os._exit(70)
+
+
 def _run_one_safe(cfg, task, method, seed, noise) -> dict:
+    """The episode function of every backend: ``run_one``, with an error recorded as the episode's reason."""
+    _fault_exit_once(episode_key(task, method, seed, noise))
     try:
         return run_one(cfg, task, method, seed, noise)
     except BklvaError as exc:
@@ -296,31 +322,40 @@ def _run_one_safe(cfg, task, method, seed, noise) -> dict:
         return _error_row(cfg, task, method, seed, noise, f"error: internal error: {type(exc).__name__}: {exc}")
 
 
-def _watch_parent(parent: int) -> None:
-    while True:
-        if os.getppid() != parent:
-            os._exit(1)
-        time.sleep(0.5)
+def run_shipped(cfg, task, method, seed, noise) -> tuple[dict, bytes | None]:
+    """``_run_one_safe`` on a worker that does not share the driver's disk: the episode is recorded
+    in a temporary folder and comes back, packed, with its row (see :func:`unpack_episode`)."""
+    with tempfile.TemporaryDirectory(prefix="bklva-episode-") as tmp:
+        row = _run_one_safe(replace(cfg, out=tmp), task, method, seed, noise)
+        folder = Path(tmp) / "episodes" / episode_key(task, method, seed, noise)
+        if not folder.is_dir():
+            return row, None
+        buf = io.BytesIO()
+        with tarfile.open(fileobj=buf, mode="w:gz", compresslevel=1) as tf:
+            tf.add(folder, arcname=".")
+        return row, buf.getvalue()
 
 
-def _worker_init(parent: int) -> None:
-    """Make a worker die with the evaluation that started it, even when that is SIGKILLed.
-
-    Linux delivers SIGKILL to the worker the moment its parent dies (PR_SET_PDEATHSIG);
-    elsewhere a thread notices within half a second that the parent is gone. Ctrl-C is the
-    parent's to handle: it stops the pool itself.
-    """
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if sys.platform.startswith("linux"):
-        try:
-            import ctypes
-
-            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1 = PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
-    if os.getppid() != parent:  # the parent died before the call above took effect
-        os._exit(1)
-    threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="bklva-parent-watch").start()
+def unpack_episode(out: Path, key: str, blob: bytes) -> None:
+    """Put a shipped episode folder at ``OUT/episodes/KEY`` in one step, replacing an earlier cut one."""
+    episodes = out / "episodes"
+    target = episodes / key
+    incoming = episodes / f".incoming-{key}-{os.getpid()}"
+    try:
+        episodes.mkdir(parents=True, exist_ok=True)
+        shutil.rmtree(incoming, ignore_errors=True)
+        with tarfile.open(fileobj=io.BytesIO(blob), mode="r:gz") as tf:
+            tf.extractall(incoming, filter="data")  # members stay inside the folder
+        if target.exists() or target.is_symlink():
+            old = episodes / f".replaced-{key}-{os.getpid()}"
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(target, old)
+            shutil.rmtree(old, ignore_errors=True)
+        os.replace(incoming, target)
+    except (OSError, tarfile.TarError) as exc:
+        shutil.rmtree(incoming, ignore_errors=True)
+        raise BklvaError(f"cannot write the episode record that came back from a worker: {exc}",
+                         path=str(target)) from None
 
 
 def _append_newline_if_cut(path: Path) -> None:
@@ -339,13 +374,35 @@ def _append_newline_if_cut(path: Path) -> None:
             fh.write(b"\n")
 
 
-def run_eval(cfg: EvalConfig, *, progress: bool = True) -> list[dict]:
+def _for_workers(cfg: EvalConfig) -> EvalConfig:
+    """``cfg`` as workers elsewhere must see it: paths absolute, and what the driver's environment
+    decides (the model server, the cache folder) decided here, so every node runs the same episode."""
+    from bklva.models.client import default_cache_dir
+
+    return replace(cfg, out=str(Path(cfg.out).resolve()),
+                   base_url=cfg.base_url or os.environ.get("OPENAI_BASE_URL") or None,
+                   cache_dir=str(Path(cfg.cache_dir or default_cache_dir()).resolve()))
+
+
+def run_eval(cfg: EvalConfig, *, progress: bool = True, backend=None) -> list[dict]:
     """Run every episode ``cfg`` asks for that ``cfg.out`` does not already hold; returns all its rows.
+
+    ``backend`` runs the episodes (``bklva.evaluation.backends``): by default a
+    ``LocalBackend(cfg.workers)``; a ``RayBackend`` runs them as Ray tasks. Whichever runs
+    them, this process alone writes ``results.jsonl`` (one line per episode, synced as it
+    ends) and the tables, so a sweep begun on one backend can be resumed on another.
+    With a ``RayBackend`` each episode's record comes back to ``OUT/episodes/`` from the
+    worker, unless ``backend.shared_out`` says that ``OUT`` is a folder every node shares
+    (then workers write there themselves). An episode that failed every attempt on a worker
+    is recorded as an error with the reason.
 
     Raises BklvaError for bad settings, for an output folder that holds the same episodes run
     with other settings, and when model methods ran and not one model call was answered.
     """
+    from bklva.evaluation.backends import Failed, LocalBackend
+
     check_config(cfg)
+    backend = backend if backend is not None else LocalBackend(cfg.workers)
     out = Path(cfg.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -367,6 +424,7 @@ def run_eval(cfg: EvalConfig, *, progress: bool = True) -> list[dict]:
                    initial=0, postfix={"skipped (done)": skipped} if skipped else None)
     _append_newline_if_cut(results_path)
     ran: list[dict] = []
+    retried = 0
     with open(results_path, "a", encoding="utf-8") as fh:
         def record(row: dict) -> None:
             fh.write(json.dumps(row, default=str) + "\n")
@@ -377,23 +435,35 @@ def run_eval(cfg: EvalConfig, *, progress: bool = True) -> list[dict]:
             if bar is not None:
                 bar.update(1)
 
-        if cfg.workers == 1 or len(jobs) <= 1:
-            for job in jobs:
-                record(_run_one_safe(cfg, *job))
-        else:
-            pool = ProcessPoolExecutor(max_workers=min(cfg.workers, len(jobs)), initializer=_worker_init,
-                                       initargs=(os.getpid(),))
-            try:
-                futures = [pool.submit(_run_one_safe, cfg, *job) for job in jobs]
-                for fut in as_completed(futures):
-                    record(fut.result())
-            except BaseException:
-                # Ctrl-C or a broken pool: stop the episodes still running, keep what is recorded.
-                for p in list(getattr(pool, "_processes", {}).values()):
-                    p.kill()
-                pool.shutdown(wait=False, cancel_futures=True)
-                raise
-            pool.shutdown(wait=True)
+        def on_retry(r) -> None:
+            nonlocal retried
+            retried += 1
+            msg = f"bklva: warning: episode {episode_key(*jobs[r.index])}: run {r.attempt} failed ({r.reason}); running it again"
+            if bar is not None:
+                bar.set_postfix({"retried": retried}, refresh=False)
+                bar.write(msg, file=sys.stderr)
+            else:
+                print(msg, file=sys.stderr, flush=True)
+
+        if jobs:
+            ships = backend.name != "local" and not getattr(backend, "shared_out", False)
+            if backend.name == "local":
+                fn, wcfg = _run_one_safe, cfg
+            else:
+                fn, wcfg = (run_shipped if ships else _run_one_safe), _for_workers(cfg)
+            with backend:
+                for i, outcome in backend.map(fn, [(wcfg, *job) for job in jobs], rate_per_minute=cfg.model_rate,
+                                              on_retry=on_retry):
+                    if isinstance(outcome, Failed):
+                        record(_error_row(cfg, *jobs[i], f"error: {outcome.reason}"))
+                        continue
+                    if ships:
+                        row, blob = outcome
+                        if blob is not None:
+                            unpack_episode(out, row["key"], blob)
+                    else:
+                        row = outcome
+                    record(row)
     if bar is not None:
         bar.close()
     rows = sorted((r for r in done.values() if r.get("task") in cfg.tasks and r.get("method") in cfg.methods

@@ -42,6 +42,20 @@ class _Expired(Exception):
     """The request's deadline passed while it waited for a free slot."""
 
 
+_rate_limiter = None  # one limiter for every client of this process (bklva.models.ratelimit)
+
+
+def set_rate_limiter(limiter):
+    """Make every request attempt of this process wait for a slot of ``limiter`` (None: no limit).
+
+    ``limiter.reserve()`` returns the seconds to wait; see ``bklva.models.ratelimit``.
+    Returns the limiter it replaces.
+    """
+    global _rate_limiter
+    previous, _rate_limiter = _rate_limiter, limiter
+    return previous
+
+
 def default_cache_dir() -> Path:
     env = os.environ.get("BKLVA_CACHE")
     return Path(env) if env else Path.home() / ".cache" / "bklva" / "models"
@@ -292,6 +306,16 @@ class OpenAIChat:
             remaining = deadline - time.monotonic()
             timed_out = ModelError(f"no answer from the model server at {self.base_url} within the "
                                    f"{budget:g} s timeout ({attempt + 1} attempt(s))")
+            limiter = _rate_limiter
+            if limiter is not None and remaining > 0:
+                wait = limiter.reserve()
+                if wait >= remaining:
+                    raise ModelError(f"no answer from the model server at {self.base_url} within the "
+                                     f"{budget:g} s timeout: the request rate limit had no free slot in time "
+                                     f"({attempt + 1} attempt(s))")
+                if wait > 0:
+                    time.sleep(wait)
+                remaining = deadline - time.monotonic()
             if remaining <= 0 or not self._sem.acquire(timeout=remaining):
                 raise timed_out
             try:

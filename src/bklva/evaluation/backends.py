@@ -1,0 +1,368 @@
+"""Where the calls of a sweep run: a local process pool, or Ray tasks on a cluster.
+
+A backend maps one picklable function over a list of argument tuples and yields each
+call's outcome as it ends, in whatever order the calls end. The caller (the evaluation
+driver, the CLG benchmark) does all the writing: workers only compute.
+
+``LocalBackend(workers)``
+    today's process pool; ``workers == 1`` (or a single call) runs in the process itself.
+    Workers die with the driver, even when it is SIGKILLed.
+``RayBackend(address=None, workers=None, attempts=3, timeout=3600, shared_out=False)``
+    each call is a Ray task needing one CPU. With no ``address`` a local Ray with
+    ``workers`` CPUs is started, and stopped again at the end; with one (``"auto"``,
+    ``"HOST:6379"``, ``"ray://HOST:10001"``) the calls run on that cluster, at most
+    ``workers`` at a time (default: every CPU it has). A call whose worker raised or was
+    lost (a crashed process, a dead node) or that ran past ``timeout`` seconds is run again,
+    up to ``attempts`` runs in all; then it is yielded as a :class:`Failed` with the reason.
+    Nothing waits without a bound: the driver polls, and a call past its time is cancelled
+    (its worker killed).
+
+Both take ``rate_per_minute``: one rate limit for the foundation-model requests of every
+worker (``bklva.models.ratelimit``; a Ray actor on Ray, shared memory locally).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+
+from bklva.errors import BklvaError
+
+BACKENDS = ("local", "ray")
+DEFAULT_ATTEMPTS = 3
+DEFAULT_TIMEOUT = 3600.0  # seconds per call (an episode), queueing on the cluster included
+POLL_SECONDS = 0.5
+
+
+@dataclass(frozen=True)
+class Failed:
+    """A call that did not return after every attempt: why (the last failure) and how often it ran."""
+
+    reason: str
+    attempts: int
+
+
+@dataclass(frozen=True)
+class Retry:
+    """Passed to ``on_retry``: call ``index`` failed its ``attempt``-th run for ``reason`` and runs again."""
+
+    index: int
+    attempt: int
+    reason: str
+
+
+def _install_limiter(limiter) -> None:
+    from bklva.models.client import set_rate_limiter
+
+    set_rate_limiter(limiter)
+
+
+# -- the local process pool ---------------------------------------------------------------
+
+
+def _watch_parent(parent: int) -> None:
+    while True:
+        if os.getppid() != parent:
+            os._exit(1)
+        time.sleep(0.5)
+
+
+def _worker_init(parent: int, limiter=None) -> None:
+    """Make a worker die with the driver that started it, even when that is SIGKILLed.
+
+    Linux delivers SIGKILL to the worker the moment its parent dies (PR_SET_PDEATHSIG);
+    elsewhere a thread notices within half a second that the parent is gone. Ctrl-C is the
+    parent's to handle: it stops the pool itself.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # the parent died before the call above took effect
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="bklva-parent-watch").start()
+    if limiter is not None:
+        _install_limiter(limiter)
+
+
+class LocalBackend:
+    name = "local"
+
+    def __init__(self, workers: int = 2, *, mp_context=None):
+        if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
+            raise BklvaError(f"--workers must be a whole number of at least 1, got {workers!r}")
+        self.workers = workers
+        self.mp_context = mp_context
+
+    def describe(self) -> str:
+        return f"local, {self.workers} worker process(es)"
+
+    def __enter__(self) -> LocalBackend:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
+
+    def map(self, fn: Callable, calls: Sequence[tuple], *, rate_per_minute: float | None = None,
+            on_retry: Callable[[Retry], None] | None = None) -> Iterator[tuple[int, object]]:
+        """``(index, fn(*calls[index]))`` as each call ends. A worker that dies breaks the pool:
+        the error goes to the caller (every outcome yielded before it is the caller's to keep)."""
+        from bklva.models.ratelimit import RateLimiter, SharedRateLimiter
+
+        if self.workers == 1 or len(calls) <= 1:
+            previous = None
+            if rate_per_minute is not None:
+                from bklva.models.client import set_rate_limiter
+
+                previous = set_rate_limiter(RateLimiter(rate_per_minute))
+            try:
+                for i, args in enumerate(calls):
+                    yield i, fn(*args)
+            finally:
+                if rate_per_minute is not None:
+                    _install_limiter(previous)
+            return
+        import multiprocessing
+
+        ctx = self.mp_context or multiprocessing.get_context()
+        limiter = SharedRateLimiter(rate_per_minute, ctx) if rate_per_minute is not None else None
+        pool = ProcessPoolExecutor(max_workers=min(self.workers, len(calls)), mp_context=ctx,
+                                   initializer=_worker_init, initargs=(os.getpid(), limiter))
+        try:
+            futures = {pool.submit(fn, *args): i for i, args in enumerate(calls)}
+            for fut in as_completed(futures):
+                yield futures[fut], fut.result()
+        except BaseException:
+            # Ctrl-C, a broken pool or a caller that stopped early: stop what still runs.
+            for p in list(getattr(pool, "_processes", {}).values()):
+                p.kill()
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
+
+
+# -- Ray --------------------------------------------------------------------------------
+
+
+def import_ray():
+    try:
+        import ray
+    except ImportError:
+        raise BklvaError("--backend ray needs Ray: pip install 'bklva[ray]'") from None
+    return ray
+
+
+def _ray_call(fn, args, limiter):
+    """What runs as the Ray task: ``fn(*args)``, its model requests paced by the cluster's limiter."""
+    if limiter is not None:
+        _install_limiter(_ActorLimiter(limiter))
+    try:
+        return fn(*args)
+    finally:
+        if limiter is not None:
+            _install_limiter(None)
+
+
+class _ActorLimiter:
+    """The worker's side of the limiter actor: one round trip books a slot."""
+
+    def __init__(self, handle):
+        self.handle = handle
+
+    def reserve(self) -> float:
+        import ray
+
+        return float(ray.get(self.handle.reserve.remote(), timeout=60))
+
+
+class _RateActor:
+    """The one booking of request slots for the whole cluster, on the actor's own clock."""
+
+    def __init__(self, per_minute: float):
+        from bklva.models.ratelimit import RateSchedule
+
+        self.schedule = RateSchedule(per_minute)
+
+    def reserve(self) -> float:
+        return self.schedule.reserve(time.monotonic())
+
+
+def _failure_reason(ray, exc: BaseException) -> str:
+    """Why an attempt failed, in one line (a Ray error's own text can run to a page of traceback)."""
+    ex = ray.exceptions
+    if isinstance(exc, ex.RayTaskError):
+        cause = getattr(exc, "cause", None)
+        if cause is not None and not isinstance(cause, ex.RayTaskError):
+            return f"the worker raised {type(cause).__name__}: {str(cause).splitlines()[0] if str(cause) else ''}".rstrip(": ")
+        return f"the worker raised: {str(exc).strip().splitlines()[-1][:300]}"
+    lost = tuple(getattr(ex, n) for n in ("WorkerCrashedError", "NodeDiedError", "LocalRayletDiedError",
+                                         "ObjectLostError", "OwnerDiedError", "RayActorError") if hasattr(ex, n))
+    first = (str(exc).strip().splitlines() or [""])[0][:300]
+    if isinstance(exc, lost):
+        return f"the worker was lost ({type(exc).__name__}: {first})".replace(": )", ")")
+    return f"{type(exc).__name__}: {first}".rstrip(": ")
+
+
+def _probe(address: str, timeout: float = 10.0) -> None:
+    """Fail in seconds where nothing listens at ``HOST:PORT`` (Ray itself keeps trying for minutes)."""
+    import socket
+
+    rest = address.split("://", 1)[1] if "://" in address else address
+    host, sep, port = rest.rstrip("/").rpartition(":")
+    if not sep or not port.isdigit():
+        return  # "auto", or a form Ray resolves itself
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise BklvaError(f"cannot reach the Ray cluster at {address}: {why} (is `ray start --head` running there?)") from None
+
+
+class RayBackend:
+    name = "ray"
+
+    def __init__(self, address: str | None = None, *, workers: int | None = None, attempts: int = DEFAULT_ATTEMPTS,
+                 timeout: float | None = DEFAULT_TIMEOUT, shared_out: bool = False, object_store_mb: int | None = None,
+                 init_kwargs: dict | None = None):
+        if workers is not None and (not isinstance(workers, int) or isinstance(workers, bool) or workers < 1):
+            raise BklvaError(f"--workers must be a whole number of at least 1, got {workers!r}")
+        if not isinstance(attempts, int) or isinstance(attempts, bool) or attempts < 1:
+            raise BklvaError(f"--attempts must be a whole number of at least 1, got {attempts!r}")
+        if timeout is not None and not (isinstance(timeout, (int, float)) and 0 < timeout < float("inf")):
+            raise BklvaError(f"--episode-timeout must be a finite number of seconds above 0, got {timeout!r}")
+        if address is not None and not str(address).strip():
+            raise BklvaError("--ray-address is empty; leave it out to start a local Ray")
+        self.address = address
+        self.workers = workers
+        self.attempts = attempts
+        self.timeout = timeout
+        self.shared_out = shared_out  # the driver's output folder is on every node, at the same path
+        self.object_store_mb = object_store_mb
+        self.init_kwargs = dict(init_kwargs or {})
+        self._started = False
+        self._ray = None
+        self.slots = None
+
+    def describe(self) -> str:
+        where = f"the cluster at {self.address}" if self.address else "a local Ray"
+        return f"ray, {where}, {self.slots or self.workers or '?'} episode(s) at a time"
+
+    def __enter__(self) -> RayBackend:
+        ray = import_ray()
+        self._ray = ray
+        if not ray.is_initialized():
+            kw = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.ERROR,
+                  "configure_logging": True, **self.init_kwargs}
+            if self.address is None:
+                kw["num_cpus"] = self.workers or 2
+                if self.object_store_mb is not None:
+                    kw["object_store_memory"] = int(self.object_store_mb) * 1024 * 1024
+            else:
+                kw.pop("include_dashboard")
+                _probe(self.address)
+            try:
+                ray.init(address=self.address, **kw)
+            except (ConnectionError, RuntimeError, ValueError, TimeoutError) as exc:
+                where = f"the Ray cluster at {self.address}" if self.address else "a local Ray"
+                msg = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:300]
+                raise BklvaError(f"cannot start or reach {where}: {msg}") from None
+            self._started = True
+        cpus = int(ray.cluster_resources().get("CPU", 0))
+        if cpus < 1:
+            self.close()
+            raise BklvaError("the Ray cluster has no CPUs to run episodes on")
+        self.slots = min(self.workers, cpus) if self.workers else cpus
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._started and self._ray is not None:
+            self._ray.shutdown()
+            self._started = False
+
+    def map(self, fn: Callable, calls: Sequence[tuple], *, rate_per_minute: float | None = None,
+            on_retry: Callable[[Retry], None] | None = None) -> Iterator[tuple[int, object]]:
+        """``(index, fn(*calls[index]))`` as each call ends, or ``(index, Failed(...))`` after
+        ``attempts`` failed runs. At most ``slots`` calls are submitted at once, so a call's
+        time limit counts its run, not its wait behind the others."""
+        if self._ray is None:
+            raise RuntimeError("use RayBackend as a context manager: with RayBackend(...) as b: b.map(...)")
+        ray = self._ray
+        limiter = None
+        if rate_per_minute is not None:
+            from bklva.models.ratelimit import check_rate
+
+            limiter = ray.remote(num_cpus=0)(_RateActor).remote(check_rate(rate_per_minute))
+        task = ray.remote(num_cpus=1, max_retries=0)(_ray_call)
+        fn_ref = ray.put(fn)
+        queue = [(i, 1) for i in range(len(calls))]  # (index, attempt), next first
+        queue.reverse()
+        pending: dict = {}  # ref -> (index, attempt, submitted at)
+        cancelled: dict = {}  # ref -> why we cancelled it
+        try:
+            while queue or pending:
+                while queue and len(pending) < self.slots:
+                    i, attempt = queue.pop()
+                    ref = task.remote(fn_ref, calls[i], limiter)
+                    pending[ref] = (i, attempt, time.monotonic())
+                ready, _ = ray.wait(list(pending), num_returns=1, timeout=POLL_SECONDS)
+                for ref in ready:
+                    i, attempt, _started = pending.pop(ref)
+                    try:
+                        value = ray.get(ref, timeout=60)
+                    except Exception as exc:
+                        reason = cancelled.pop(ref, None) or _failure_reason(ray, exc)
+                        if attempt < self.attempts:
+                            if on_retry is not None:
+                                on_retry(Retry(i, attempt, reason))
+                            queue.append((i, attempt + 1))
+                        else:
+                            yield i, Failed(f"{reason} (attempt {attempt} of {self.attempts})", attempt)
+                        continue
+                    cancelled.pop(ref, None)
+                    yield i, value
+                if self.timeout is not None:
+                    now = time.monotonic()
+                    for ref, (i, attempt, started) in pending.items():
+                        if ref not in cancelled and now - started > self.timeout:
+                            cancelled[ref] = f"timed out after {self.timeout:g} s"
+                            ray.cancel(ref, force=True)
+        finally:
+            for ref in pending:
+                try:
+                    ray.cancel(ref, force=True)
+                except Exception:  # already finished or its worker already gone
+                    pass
+            if limiter is not None:
+                try:
+                    ray.kill(limiter)
+                except Exception:
+                    pass
+
+
+def make_backend(name: str, *, workers: int | None = None, address: str | None = None,
+                 attempts: int = DEFAULT_ATTEMPTS, timeout: float | None = DEFAULT_TIMEOUT, shared_out: bool = False):
+    """The backend a command line names: ``local`` or ``ray``."""
+    if name == "local":
+        if address is not None:
+            raise BklvaError("--ray-address needs --backend ray")
+        return LocalBackend(workers or 2)
+    if name == "ray":
+        import_ray()
+        return RayBackend(address, workers=workers, attempts=attempts, timeout=timeout, shared_out=shared_out)
+    from bklva.errors import did_you_mean
+
+    raise BklvaError(f"unknown backend {name!r}{did_you_mean(name, BACKENDS)}; backends: {', '.join(BACKENDS)}")
