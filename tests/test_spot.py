@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 import bklva.envs.spot.env as spot_env
-from bklva.envs.spot import Credentials, FixedObject, Site, SpotConnection, SpotEnv, SpotError, credentials, load_site, run_spot
+from bklva.envs.spot import Credentials, FixedObject, Pose2, Site, SpotConnection, SpotEnv, SpotError, credentials, load_site, run_spot
 from bklva.models.client import OpenAIChat
 from bklva.models.pointing_server import ScriptedPointingServer
 from bklva.models.types import ModelConfig
@@ -94,7 +94,7 @@ def test_cup_pick_place_end_to_end(rig, tmp_path):
     out = tmp_path / "run"
     # The site's surveyed box (its top at 0.3 m) is where the hand goes to drop the cups into it,
     # not the centre of the points the detector saw of it.
-    site = Site(objects={"box1": FixedObject("box1", "receptacle", (1.0, 1.0, 0.0), (0.5, 0.4, 0.3))})
+    site = Site(objects={"box1": FixedObject("box1", "receptacle", (1.0, 1.0, 0.0), (0.5, 0.4, 0.3))}, frame="vision")
     r = rig.run(out, site=site)
     assert r.success, r.reason
     drops = [a["point"] for k, a in rig.fake.sent if k == "arm_pose" and abs(a["point"][0] - 1.0) < 1e-6]
@@ -281,10 +281,25 @@ def test_site_file(tmp_path):
     for text, why in [("objects:\n  cup9: {type: cup, position: [0,0,0], size: [1,1,1]}\n", "not a fixed type"),
                       ("place: {}\n", "unknown key"), ("limits: {walk: -1}\n", "above 0"),
                       ("places:\n  a: [1, 2]\n", "list of 3 numbers"), ("start: nowhere\n", "not one of the places"),
-                      ("places: [\n", "not valid YAML")]:
+                      ("places: [\n", "not valid YAML"), ("frame: odom\n", "frame must be start or vision")]:
         f.write_text(text)
         with pytest.raises(SpotError, match=why):
             load_site(f)
+
+
+def test_site_poses_are_read_from_the_start_of_the_run(rig):
+    import math
+
+    # The fake robot starts 1.2 m in front of its table, facing it (+y of the vision frame).
+    site = Site(places={"near": Pose2(1.0, 0.0, 0.0)}, start="near",
+                objects={"table1": FixedObject("table1", "surface", (1.2, 0.0, 0.0), (0.8, 0.6, 0.7))})
+    conn = SpotConnection(rig.fake.hostname, credentials(), cleanup_seconds=1)
+    with SpotEnv("cup-pick-place", conn, site) as env:
+        env.reset()
+        assert all(abs(a - b) < 1e-6 for a, b in zip(env.site_point((1.2, 0.0, 0.35)), (0.0, 1.0, 0.35)))
+        assert env.top_of("table1") == pytest.approx((0.0, 1.0, 0.7))
+    (goal,) = [a["goal"] for k, a in rig.fake.sent if k == "walk"]
+    assert goal == pytest.approx((0.0, 0.8, math.pi / 2))
 
 
 # -- the command line ----------------------------------------------------------------------------

@@ -139,6 +139,9 @@ class Site:
     standoff: float = 0.9  # metres between the body and an object it walks up to
     start: str | None = None  # a place to walk to after standing, before the first look
     path: str | None = None
+    # The frame of the poses: "start" - the body where the run starts, on the ground (x forward,
+    # y left, z up), so a site is surveyed from a marked start spot; "vision" - Spot's vision frame.
+    frame: str = "start"
 
 
 def _numbers(value, n: int, what: str, where: str) -> tuple[float, ...]:
@@ -154,7 +157,7 @@ def _numbers(value, n: int, what: str, where: str) -> tuple[float, ...]:
 
 
 def load_site(path: str | Path | None) -> Site:
-    """Read a site file (YAML): ``places``, ``objects``, optional ``cameras``, ``limits``, ``standoff``, ``start``."""
+    """Read a site file (YAML): ``places``, ``objects``, optional ``cameras``, ``limits``, ``standoff``, ``start``, ``frame``."""
     if path is None:
         return Site()
     try:
@@ -175,10 +178,13 @@ def load_site(path: str | Path | None) -> Site:
     doc = doc or {}
     if not isinstance(doc, dict):
         raise SpotError("a site file is a mapping with places, objects, cameras, limits", path=where)
-    unknown = set(doc) - {"places", "objects", "cameras", "limits", "standoff", "start"}
+    unknown = set(doc) - {"places", "objects", "cameras", "limits", "standoff", "start", "frame"}
     if unknown:
         raise SpotError(f"unknown key(s) {', '.join(sorted(unknown))}; expected places, objects, cameras, limits, "
-                        "standoff, start", path=where)
+                        "standoff, start, frame", path=where)
+    frame = str(doc.get("frame", "start"))
+    if frame not in ("start", "vision"):
+        raise SpotError(f"frame must be start or vision, got {frame!r}", path=where)
     places = {}
     for name, p in (doc.get("places") or {}).items():
         if isinstance(p, dict):
@@ -218,4 +224,4 @@ def load_site(path: str | Path | None) -> Site:
     start = doc.get("start")
     if start is not None and str(start) not in places:
         raise SpotError(f"start {start!r} is not one of the places ({', '.join(places) or 'none'})", path=where)
-    return Site(places, objects, cameras, limits, standoff, None if start is None else str(start), where)
+    return Site(places, objects, cameras, limits, standoff, None if start is None else str(start), where, frame)

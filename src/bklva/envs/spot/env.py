@@ -20,6 +20,8 @@ from __future__ import annotations
 import itertools
 import math
 
+import numpy as np
+
 from bklva.envs.base import Observation, StepInfo
 from bklva.envs.names import Referent
 from bklva.envs.spot.config import Site, SpotError
@@ -50,6 +52,7 @@ class SpotEnv:
         self._referents: dict[str, Referent] = {}
         self._broken: str | None = None
         self._available: set[str] = set()
+        self._site_pose = np.eye(4)  # the site's frame in the vision frame (set at reset)
         self.describe = f"spot:{connection.hostname}" + (" (dry run)" if connection.dry_run else "")
 
     # -- interface -------------------------------------------------------------------
@@ -75,15 +78,18 @@ class SpotEnv:
         if state.manipulator_state.is_gripper_holding_item:
             raise SpotError("the gripper holds something: empty it before the run")
         self._facts = {Atom("handempty", (ROBOT,))}
+        try:
+            self._site_pose = self._start_pose() if self.site.frame == "start" else np.eye(4)
+        except SkillFailure as exc:
+            raise SpotError(f"no body pose at the start: {exc.reason}") from None
         if self.site.start is not None:
             from bosdyn.client.frame_helpers import VISION_FRAME_NAME
             from bosdyn.client.robot_command import RobotCommandBuilder
 
-            p = self.site.places[self.site.start]
+            x, y, yaw = self.place(self.site.start)
             try:
                 self.conn.command(f"walk to the start place {self.site.start}",
-                                  RobotCommandBuilder.synchro_se2_trajectory_point_command(p.x, p.y, p.yaw,
-                                                                                           VISION_FRAME_NAME),
+                                  RobotCommandBuilder.synchro_se2_trajectory_point_command(x, y, yaw, VISION_FRAME_NAME),
                                   walk_done, self.limit("walk"), end_time=True)
             except SkillFailure as exc:
                 raise SpotError(f"the robot did not reach its start place: {exc.reason}") from None
@@ -167,15 +173,34 @@ class SpotEnv:
         for o in self.site.objects.values():
             if not self.domain.is_subtype(o.type, ref.type) and not self.domain.is_subtype(ref.type, o.type):
                 continue
-            d = math.dist(o.centre, ref.position)
+            d = math.dist(self.site_point(o.centre), ref.position)
             if d <= FIXED_MATCH + max(o.size[:2]) / 2 and (best is None or d < best[0]):
                 best = (d, o)
         return None if best is None else best[1]
 
+    def _start_pose(self) -> np.ndarray:
+        """The site frame in the vision frame: the body now, on the ground, turned by its yaw alone."""
+        x, y, _ = self.body_position()
+        yaw = self.body_yaw()
+        m = np.eye(4)
+        m[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
+        m[:3, 3] = (x, y, 0.0)
+        return m
+
+    def site_point(self, p) -> tuple[float, float, float]:
+        """A site-frame point in the vision frame."""
+        return tuple(float(v) for v in (self._site_pose @ np.array([*p, 1.0]))[:3])
+
+    def place(self, name: str) -> tuple[float, float, float]:
+        """A named place of the site as (x, y, yaw) in the vision frame."""
+        p = self.site.places[name]
+        x, y, _ = self.site_point((p.x, p.y, 0.0))
+        return x, y, p.yaw + math.atan2(self._site_pose[1, 0], self._site_pose[0, 0])
+
     def position_of(self, name: str) -> tuple[float, float, float]:
         fixed = self.fixed_object(name)
         if fixed is not None:
-            return fixed.centre
+            return self.site_point(fixed.centre)
         ref = self._referents.get(name)
         if ref is None or ref.position is None:
             raise SkillFailure(f"{name}: the agent holds no position for it")
@@ -185,7 +210,7 @@ class SpotEnv:
         fixed = self.fixed_object(name)
         if fixed is not None:
             x, y, z = fixed.position
-            return (x, y, z + fixed.size[2])
+            return self.site_point((x, y, z + fixed.size[2]))
         return self.position_of(name)
 
     def _body(self):
