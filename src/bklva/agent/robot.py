@@ -47,7 +47,7 @@ from bklva.compile.incremental import Translator
 from bklva.envs.base import Environment, Observation
 from bklva.errors import ModelError
 from bklva.pddl.ground import GroundAction, GroundTask, atoms_of, ground
-from bklva.pddl.model import Atom, ContingentTask, Formula, Problem
+from bklva.pddl.model import Atom, ContingentTask, Exists, Forall, Formula, Problem, subformulas
 from bklva.perception.base import Perceiver
 from bklva.planners.fast_downward import FastDownward
 from bklva.tasks import robot_domain
@@ -203,6 +203,27 @@ class RobotAgent:
     def goal_known(self, belief: RobotBelief) -> bool:
         return belief.knows(self._ground(belief).goal)
 
+    def unseen_goal_types(self, belief: RobotBelief) -> tuple[str, ...]:
+        """The types the goal quantifies over of which the belief holds no object.
+
+        A task that speaks of "the sealed boxes in the cabinet" presupposes some; a goal over
+        none of them holds vacuously, which is no reason to stop before having looked."""
+        have = set(belief.types.values())
+        out = []
+        for node in subformulas(self.goal):
+            if isinstance(node, (Forall, Exists)):
+                for _, t in node.params:
+                    if t not in out and not any(self.domain.is_subtype(h, t) for h in have):
+                        out.append(t)
+        return tuple(out)
+
+    def _exploring_look(self, belief: RobotBelief, explored: set[str]) -> GroundAction | None:
+        """A look that turns the body camera to a known object not yet looked around from."""
+        for a in self._ground(belief).actions:
+            if a.schema == "observenotblocked" and a.args[-1] not in explored:
+                return a
+        return None
+
     def update(self, belief: RobotBelief, obs: Observation, step: int) -> Perceived:
         """Fold an observation into the belief: detect, associate, ask, fuse, apply the place rules.
 
@@ -341,9 +362,19 @@ class RobotAgent:
         reason = "initial plan"
         stuck = 0
 
+        explored: set[str] = set()
         while True:
             if self.goal_known(belief):
-                return done(True, "goal known to hold")
+                missing = self.unseen_goal_types(belief)
+                look = self._exploring_look(belief, explored) if missing else None
+                if look is None:
+                    return done(True, "goal known to hold" + (
+                        f" over the objects found (no {', '.join(missing)} seen after {len(explored)} looks around)"
+                        if missing else ""))
+                # The goal speaks of a kind of object none of which was ever seen: it would hold
+                # vacuously. Look around (the body camera turns to each known object in turn) first.
+                explored.add(look.args[-1])
+                plan, reason = [_Look(look)], f"looking for {', '.join(missing)}: the goal speaks of them, none seen yet"
             if len(steps) >= self.config.max_steps:
                 return done(False, f"step limit ({self.config.max_steps}) reached")
             if not plan:
@@ -406,7 +437,7 @@ class RobotAgent:
                     else:
                         replan = (f"{action.observe} still uncertain (P={p:.3f}, "
                                   f"confidence {self.config.confidence:g} needed)")
-                elif sensed_value != origin.value:
+                elif origin.value is not None and sensed_value != origin.value:
                     replan = f"{action.observe} observed {str(sensed_value).lower()}, plan assumed {str(origin.value).lower()}"
             if replan is None and seen.new:
                 replan = "new object" + ("s " if len(seen.new) > 1 else " ") + ", ".join(seen.new)
@@ -429,6 +460,17 @@ class RobotAgent:
                 recorder.step(rec, obs, belief)
             if replan is not None:
                 plan, reason = None, replan
+
+
+@dataclass(frozen=True)
+class _Look:
+    """A look the agent takes on its own (not from a plan): executed like a planned sensing action
+    whose outcome the agent does not presume."""
+
+    action: GroundAction
+    kind: str = "look"
+    value: bool | None = None
+    executes: bool = True
 
 
 def restrict_looks(ct: ClassicalTask, belief: RobotBelief, *, hopes: frozenset[Atom] | None = None) -> ClassicalTask:

@@ -87,6 +87,9 @@ class RobotBelief:
     confidence: float = DEFAULT_CONFIDENCE
     holders: frozenset[str] = frozenset()  # drawers some object has been believed to lie in
     withheld: frozenset[Atom] = frozenset()  # atoms a place rule keeps unknown whatever the evidence
+    # Per drawer: answers on its emptiness while the rule withheld it (bounds the looks; see
+    # ``unseen_contents``).
+    looked_unseen: Mapping[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "log_odds", MappingProxyType(dict(self.log_odds)))
@@ -317,14 +320,26 @@ def one_place(log_odds: Mapping[Atom, float], confidence: float) -> tuple[dict[A
     return out, tuple(notes)
 
 
+UNSEEN_LOOKS = 3  # looks into a drawer believed non-empty, with nothing seen in it, before the rule yields
+
+
 def unseen_contents(log_odds: Mapping[Atom, float], types: Mapping[str, str], holders: frozenset[str],
-                    confidence: float) -> tuple[frozenset[Atom], tuple[str, ...]]:
+                    confidence: float, looked: Mapping[str, int] | None = None) -> tuple[frozenset[Atom], tuple[str, ...]]:
     """Drawers believed non-empty in which no object was ever seen: their emptiness is withheld
-    (unknown), so the agent looks again instead of declaring a goal over objects never seen."""
+    (unknown), so the agent looks again instead of declaring a goal over objects never seen.
+
+    At most ``UNSEEN_LOOKS`` times per drawer (``looked``: the answers so far while withheld):
+    a detector that misses what lies in a drawer from where the robot looks misses it again
+    from there, and an endless look is worse than a belief that names its gap."""
     t = threshold(confidence)
+    looked = looked or {}
     out, notes = set(), []
     for a, l in sorted(log_odds.items()):
         if a.pred == "containerempty" and l <= -t and types.get(a.args[0]) == "drawer" and a.args[0] not in holders:
+            if looked.get(a.args[0], 0) >= UNSEEN_LOOKS:
+                notes.append(f"{a}: not empty, but nothing seen inside it after {UNSEEN_LOOKS} looks; "
+                             "believed not empty, its content unseen")
+                continue
             out.add(a)
             notes.append(f"{a}: not empty, but nothing seen inside it yet; looking again")
     return frozenset(out), tuple(notes)
@@ -350,7 +365,7 @@ def progress(belief: RobotBelief, action: GroundAction) -> RobotBelief:
             continue  # made false: absent from the facts is false
         log_odds[a] = 0.0 if value is None else (EFFECT_LOG_ODDS if value else -EFFECT_LOG_ODDS)
     return RobotBelief(belief.objects, frozenset(facts), log_odds, belief.confidence, belief.holders,
-                       belief.withheld - changed)
+                       belief.withheld - changed, belief.looked_unseen)
 
 
 def update_beliefs(belief: RobotBelief, association: Association, facts: frozenset[Atom],
@@ -365,6 +380,10 @@ def update_beliefs(belief: RobotBelief, association: Association, facts: frozens
     holders = set(belief.holders) | {a.args[1] for a, l in log_odds.items() if a.pred == "inside" and l >= t}
     holders |= {a.args[1] for a in facts if a.pred == "inside"}
     types = {o.name: o.type for o in association.objects}
-    withheld, notes2 = unseen_contents(log_odds, types, frozenset(holders), belief.confidence)
-    new = RobotBelief(association.objects, facts, log_odds, belief.confidence, frozenset(holders), withheld)
+    looked = dict(belief.looked_unseen)
+    for ans in answers:
+        if ans.value is not None and ans.atom in belief.withheld:
+            looked[ans.atom.args[0]] = looked.get(ans.atom.args[0], 0) + 1
+    withheld, notes2 = unseen_contents(log_odds, types, frozenset(holders), belief.confidence, looked)
+    new = RobotBelief(association.objects, facts, log_odds, belief.confidence, frozenset(holders), withheld, looked)
     return new, fused, notes + notes2

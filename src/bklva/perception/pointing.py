@@ -26,6 +26,7 @@ import re
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 
 from bklva.envs.base import CameraFrame, Observation
 from bklva.errors import BklvaError, ModelError
@@ -95,7 +96,7 @@ WINDOW_METRES = 0.12  # half-width of the depth-window mask at the point's depth
 # Points of one type this close (metres) in two cameras are one object: about half the smallest
 # extent of a body of that type, so that two views of one table merge but two stacked drawers do
 # not. In one image only points whose masks overlap merge.
-MERGE_RADIUS = {"cup": 0.06, "block": 0.05, "sealedbox": 0.07, "drawer": 0.5, "scale": 0.2,
+MERGE_RADIUS = {"cup": 0.09, "block": 0.07, "sealedbox": 0.09, "drawer": 0.5, "scale": 0.2,
                 "receptacle": 0.3, "surface": 0.6}
 # Drawers are wide and stacked: height counts this many times over in their distances.
 VERTICAL_WEIGHT = {"drawer": 3.0}
@@ -105,6 +106,7 @@ def type_distance(a, b, typ: str) -> float:
     """Distance between two points as it matters for objects of ``typ`` (height weighted for drawers)."""
     w = VERTICAL_WEIGHT.get(typ, 1.0)
     return float(np.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (w * (a[2] - b[2])) ** 2))
+MIN_PIXELS = 30  # a small object's mask with fewer pixels is a sliver (mostly hidden): not placed
 SNAP_PX = 12  # how far from a model's point a small object is looked for, when the point misses it
 FLOOR_HEIGHT = 0.015  # metres above the floor plane below which a whole mask is the floor
 EMPTY_DEPTH = (0.02, 19.0)  # depth outside this (metres) is no surface: nothing was hit there
@@ -131,7 +133,14 @@ def depth_window_mask(frame: CameraFrame, u: float, v: float, radius: int | None
         f = float(frame.intrinsics[0, 0]) or 1.0
         radius = int(np.clip(WINDOW_METRES * f / max(d0, 1e-3), 4, 80))
     rs, cs = slice(max(0, r0 - radius), min(h, r0 + radius + 1)), slice(max(0, c0 - radius), min(w, c0 + radius + 1))
-    mask[rs, cs] = np.abs(frame.depth[rs, cs] - d0) <= tolerance
+    band = np.abs(frame.depth[rs, cs] - d0) <= tolerance
+    # Only the pixels joined to the point: elsewhere in the window the floor or the back of a
+    # drawer passes through the same depth (seen from above, a contour of the floor can be as
+    # near as a block's top), and those pixels are no part of what was pointed at.
+    labels, _ = ndimage.label(band)
+    seed = labels[r0 - rs.start, c0 - cs.start]
+    if seed:
+        mask[rs, cs] = labels == seed
     return mask
 
 
@@ -147,6 +156,11 @@ def _touches_window(frame: CameraFrame, mask: np.ndarray, u: float, v: float) ->
     cs, rs = slice(max(0, left), min(w, right + 1)), slice(max(0, top), min(h, bottom + 1))
     return bool((top >= 0 and mask[top, cs].any()) or (bottom < h and mask[bottom, cs].any())
                 or (left >= 0 and mask[rs, left].any()) or (right < w and mask[rs, right].any()))
+
+
+def _cut_by_edge(mask: np.ndarray) -> bool:
+    """Whether a mask reaches the border of the image (the object continues beyond it)."""
+    return bool(mask[0, :].any() or mask[-1, :].any() or mask[:, 0].any() or mask[:, -1].any())
 
 
 def mask_points(frame: CameraFrame, mask: np.ndarray) -> np.ndarray:
@@ -270,10 +284,28 @@ class PointingDetector:
                 return None
             p, mask, pts, span = snapped
             where = {**where, "snapped_to": [round(p.u, 1), round(p.v, 1)]}
+        if limit is not None and int(mask.sum()) < MIN_PIXELS:
+            # A sliver behind something else: too little of it shows to place it (its median is
+            # wherever the occluder's edge runs). Another view shows more of it.
+            record["rejected"].append({**where, "reason": f"too little of it shows ({int(mask.sum())} px)"})
+            return None
+        if limit is not None and _cut_by_edge(mask):
+            # Part of a small object lies outside the image: the median of what is left sits off
+            # its centre by up to half its size, enough to give a neighbour's place or none at
+            # all. Another view shows it whole.
+            record["rejected"].append({**where, "reason": "the mask is cut by the image edge"})
+            return None
         pos = mask_position(frame, mask)
         if pos is None or not np.all(np.isfinite(pos)):
             record["rejected"].append({**where, "reason": "no position from the mask"})
             return None
+        if limit is not None and np.isfinite(span):
+            # Depth shows a small object's near side: its centre lies about half its size further
+            # along the ray. Without this step two cameras place one box up to its size apart.
+            ray = pos - frame.pose[:3, 3]
+            norm = float(np.linalg.norm(ray))
+            if norm > 1e-6:
+                pos = pos + ray / norm * min(span, limit) / 2
         if float(np.percentile(pts[2], 90)) < FLOOR_HEIGHT:
             # The robot knows its floor plane (z = 0): a mask lying flat on it is the floor, no object.
             record["rejected"].append({**where, "reason": "a point on the floor"})

@@ -68,14 +68,31 @@ def scene_state(world: World, state: frozenset[Atom], view: Viewpoint) -> SceneS
         elif a.pred == "holding":
             held = a.args[1]
     # Movables on a movable (a box on the scale holding nothing else) are not modelled.
+    # Things stay where they were put: an object keeps its place on a support when others
+    # arrive or leave (the layout is a function of the world's start, not of who is there now),
+    # as on a real table - a body that shifted when its neighbour was taken would be a new
+    # puzzle for data association that no robot faces.
+    start: dict[str, list[str]] = {}
+    for a in sorted(world.atoms):
+        if a.pred in ("on", "inside") and a.args[0] in objs and a.args[1] in world.anchors:
+            start.setdefault(a.args[1], []).append(a.args[0])
+    movables = sorted({a.args[0] for a in world.atoms if a.pred in ("on", "inside") and a.args[0] in objs
+                       and a.args[0] not in world.anchors})
     for support, items in supports.items():
         base = bodies[support]
         sx, sy, sz = base.size
-        n = len(items)
-        for i, name in enumerate(sorted(items)):
+        first = sorted(start.get(support, ()))
+        later = [m for m in movables if m not in first]
+        later += sorted(n for n in items if n not in first and n not in later)  # (held at the start)
+        for name in sorted(items):
             o = objs[name]
-            x = base.position[0] - sx / 2 + sx * (i + 1) / (n + 1)
             y = base.position[1]
+            if name in first:  # the place it had at the start
+                x = base.position[0] - sx / 2 + sx * (first.index(name) + 1) / (len(first) + 1)
+            else:  # a place of its own among everything that could come here, behind the first row
+                x = base.position[0] - sx / 2 + sx * (later.index(name) + 1) / (len(later) + 1)
+                if first:
+                    y += sy / 4
             if relation[name] == "on":
                 z = base.position[2] + sz
             else:
