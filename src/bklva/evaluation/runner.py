@@ -296,18 +296,22 @@ FAULT_EXIT_ENV = "BKLVA_FAULT_EXIT_ONCE"
 
 
 def _fault_exit_once(key: str) -> None:
-    """Fault injection for tests of lost workers: where ``$BKLVA_FAULT_EXIT_ONCE`` names a folder
-    holding a file ``KEY.exit``, the process that starts episode KEY removes the file and exits
-    at once (``os._exit``), as a worker lost to a crash or a dead node would; the episode's next
-    run finds no file and runs. Without the variable this does nothing."""
+    """Fault injection for tests of lost and hung workers: where ``$BKLVA_FAULT_EXIT_ONCE`` names
+    a folder holding a file ``KEY.exit``, the process that starts episode KEY removes the file
+    and exits at once (``os._exit``), as a worker lost to a crash or a dead node would; with a
+    file ``KEY.hang`` it removes the file and sleeps for an hour, as a hung worker would. The
+    episode's next run finds no file and runs. Without the variable this does nothing."""
     folder = os.environ.get(FAULT_EXIT_ENV)
     if not folder:
         return
-    try:
-        (Path(folder) / f"{key}.exit").unlink()
-    except OSError:
-        return
-    os._exit(70)
+    for fault in ("exit", "hang"):
+        try:
+            (Path(folder) / f"{key}.{fault}").unlink()
+        except OSError:
+            continue
+        if fault == "exit":
+            os._exit(70)
+        time.sleep(3600)
 
 
 def _run_one_safe(cfg, task, method, seed, noise) -> dict:
