@@ -302,6 +302,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--out", metavar="FILE", type=Path, default=DEFAULT_OUT,
                    help=f"markdown report to write (default: {shown_path(DEFAULT_OUT)})")
     p.add_argument("--workers", metavar="N", type=int, default=2, help="instances run in parallel (default 2)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local: a process pool (default); ray: Ray tasks, see docs/distributed.md")
+    p.add_argument("--ray-address", metavar="ADDR", help="a running Ray cluster (default: start a local Ray)")
     p.add_argument("--only", metavar="SUBSTRING", help="run only instances whose family/instance name contains it")
     p.add_argument("--runs", metavar="N", type=int, default=None,
                    help=f"at most N hidden worlds per instance (default: all; {SAMPLED_RUNS} sampled "
@@ -319,6 +322,32 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     if args.runs is not None and args.runs < 1:
         p.error("--runs must be at least 1")
     return args
+
+
+def _worker_failed(name: str, why: str) -> dict:
+    return {"instance": name, "error": f"worker failed: {why}", "seconds": 0.0, "warnings": []}
+
+
+def local_outcomes(futures: dict):
+    for fut in as_completed(futures):
+        name = futures[fut]
+        try:
+            yield name, fut.result()
+        except Exception as exc:  # the worker process itself died
+            yield name, _worker_failed(name, f"{type(exc).__name__}: {exc}")
+
+
+def ray_outcomes(address: str | None, workers: int, calls: list[tuple]):
+    """The instances as Ray tasks (bklva.evaluation.backends): a lost worker's instance runs again."""
+    from bklva.errors import BklvaError
+    from bklva.evaluation.backends import Failed, RayBackend
+
+    try:
+        with RayBackend(address, workers=workers) as backend:
+            for i, r in backend.map(run_instance, calls):
+                yield calls[i][0], _worker_failed(calls[i][0], r.reason) if isinstance(r, Failed) else r
+    except BklvaError as exc:
+        raise SystemExit(fail(str(exc))) from None
 
 
 def fail(msg: str) -> int:
@@ -362,19 +391,17 @@ def main(argv: list[str] | None = None) -> int:
     def run_pass(before: bool) -> dict[str, dict] | None:
         label = "before: " if before else ("after: " if args.before else "")
         results: dict[str, dict] = {}
-        # spawn: each worker starts a fresh interpreter and imports bklva itself
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+        calls = [(name, str(folder), args.runs, args.planner_input, before) for name, folder in instances]
+        pool = None
         start = time.perf_counter()
         try:
-            futures = {pool.submit(run_instance, name, str(folder), args.runs, args.planner_input, before): name
-                       for name, folder in instances}
-            for fut in as_completed(futures):
-                name = futures[fut]
-                try:
-                    r = fut.result()
-                except Exception as exc:  # the worker process itself died
-                    r = {"instance": name, "error": f"worker failed: {type(exc).__name__}: {exc}",
-                         "seconds": 0.0, "warnings": []}
+            if args.backend == "ray":
+                outcomes = ray_outcomes(args.ray_address, workers, calls)
+            else:
+                # spawn: each worker starts a fresh interpreter and imports bklva itself
+                pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+                outcomes = local_outcomes({pool.submit(run_instance, *call): call[0] for call in calls})
+            for name, r in outcomes:
                 results[name] = r
                 for w in r["warnings"]:
                     if not before:
@@ -387,10 +414,12 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{label}[{len(results)}/{len(instances)}] {name}: {status} ({r['seconds']:.1f} s, "
                       f"{time.perf_counter() - start:.0f} s elapsed)", file=sys.stderr, flush=True)
         except KeyboardInterrupt:
-            pool.shutdown(wait=False, cancel_futures=True)
+            if pool is not None:
+                pool.shutdown(wait=False, cancel_futures=True)
             print("clg.py: interrupted", file=sys.stderr)
             return None
-        pool.shutdown()
+        if pool is not None:
+            pool.shutdown()
         results["__seconds__"] = round(time.perf_counter() - start, 1)
         return results
 

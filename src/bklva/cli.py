@@ -9,7 +9,7 @@ from importlib import resources
 from pathlib import Path
 
 from bklva import __version__
-from bklva.agent.contingent import TRANSLATIONS, AgentConfig
+from bklva.agent.contingent import DEFAULT_ASSUMPTION_WEIGHT, TRANSLATIONS, AgentConfig
 from bklva.errors import BklvaError, ModelError
 from bklva.outputs import output_file, same_file, write_atomic
 
@@ -35,6 +35,12 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-steps", type=int, default=500, metavar="N", help="executed-action limit per run (default 500)")
     p.add_argument("--max-worlds", type=int, default=100_000, metavar="N",
                    help="track the belief exactly up to N possible worlds, as known literals beyond (default 100000)")
+    p.add_argument("--sensing-cost", type=float, default=1.0, metavar="C",
+                   help="what a sensing action costs the planner, one real action costing 1 (default 1)")
+    p.add_argument("--assumption-weight", type=float, default=DEFAULT_ASSUMPTION_WEIGHT, metavar="W",
+                   help="actions a wrong guess of a sensing outcome is taken to cost per bit of surprise: "
+                        "the planner prefers outcomes that hold in more possible worlds "
+                        f"(default {DEFAULT_ASSUMPTION_WEIGHT:g}; 0 with --sensing-cost 1: every outcome alike)")
     p.add_argument("--json", metavar="FILE", help="write every run, with its executed actions, to FILE as it finishes")
 
 
@@ -348,6 +354,8 @@ class _GroundingProgress:
 
 
 def _run(args, domain: str, problem: str, hidden: str | None) -> int:
+    import math
+
     from bklva.evaluation.contingent import (
         ROW_HEADER,
         JsonRecorder,
@@ -366,19 +374,24 @@ def _run(args, domain: str, problem: str, hidden: str | None) -> int:
             if given is not None and same_file(args.json, given):
                 raise BklvaError(f"--json would replace the input file {given}", path=args.json)
     search_options(FastDownwardConfig(alias=args.alias))  # an unknown alias is bad input, not an unsolved world
+    for name, value in (("--sensing-cost", args.sensing_cost), ("--assumption-weight", args.assumption_weight)):
+        if not (math.isfinite(value) and value >= 0):
+            raise BklvaError(f"{name} must be a finite number of at least 0, got {value}")
     task, warnings = load_task(domain, problem, hidden)
     for w in warnings:
         _print_err(f"bklva: warning: {w}")
     planner = FastDownwardConfig(alias=args.alias, time_limit=args.planner_timeout,
                                  memory_limit_mb=args.planner_memory, via=args.planner_input)
-    agent = AgentConfig(translation=args.translation, max_steps=args.max_steps, seed=args.seed, max_worlds=args.max_worlds)
+    agent = AgentConfig(translation=args.translation, max_steps=args.max_steps, seed=args.seed, max_worlds=args.max_worlds,
+                        sensing_cost=args.sensing_cost, assumption_weight=args.assumption_weight)
     recorder = None
     if args.json:
         recorder = JsonRecorder(args.json, {
             "domain": str(domain), "problem": str(problem), "hidden": hidden,
             "config": {"alias": args.alias, "planner_timeout": args.planner_timeout, "planner_input": args.planner_input,
                        "translation": args.translation, "max_steps": args.max_steps, "seed": args.seed, "runs": args.runs,
-                       "max_worlds": args.max_worlds},
+                       "max_worlds": args.max_worlds, "sensing_cost": args.sensing_cost,
+                       "assumption_weight": args.assumption_weight},
             "machine": machine(),
         })
     print(f"{task.problem.name}: {len(task.domain.actions)} action schemas, {len(task.objects)} objects", flush=True)
