@@ -70,7 +70,7 @@ def run_instance(name: str, folder: str, runs: int | None, planner_input: str, b
     start = time.perf_counter()
     d = Path(folder)
     hidden_file = d / "hidden.pddl"
-    result = {"instance": name, "folder": folder, "warnings": [], "error": None}
+    result = {"instance": name, "folder": shown_path(folder), "warnings": [], "error": None}
     try:
         task, warnings = load_task(d / "d.pddl", d / "p.pddl", hidden_file if hidden_file.exists() else None)
         result["warnings"] = [shown_text(w) for w in warnings]
@@ -263,7 +263,10 @@ def markdown(results: list[dict], meta: dict) -> str:
         f"- Code: bklva {meta['revision']}" if meta.get("revision") else "- Code: bklva (revision unknown)",
         f"- Planner: Fast Downward `{meta['alias']}`, {meta['time_limit']:g} s and {meta['memory_limit_mb']} MB "
         f"per call, {meta['planner_input']} input (the search binary directly), relevant part of the SAS+ task, incremental translation; agent defaults (translation `{meta['translation']}`, "
-        f"at most {meta['max_steps']} actions per run)",
+        f"at most {meta['max_steps']} actions per run"
+        + (f"; assumption weight {meta['assumption_weight']:g}, sensing cost {meta['sensing_cost']:g}: the K-translations "
+           "with those costs are planned by the cost-aware weighted A* of `bklva.agent.contingent.COST_AWARE_SEARCH`"
+           if meta.get("assumption_weight") or meta.get("sensing_cost", 1) != 1 else "") + ")",
         f"- Worlds per instance: {worlds_rule}",
         f"- Parallelism: {meta['workers']} worker process(es), one instance at a time each",
         f"- Total wall time of the benchmark: {meta['total_seconds']:.1f} s" + (f" (and {meta['before_seconds']:.1f} s for the before pass)" if meta.get("before_seconds") else ""),
@@ -383,6 +386,8 @@ def main(argv: list[str] | None = None) -> int:
         "planner_input": planner.via,
         "translation": agent.translation,
         "max_steps": agent.max_steps,
+        "assumption_weight": agent.assumption_weight,
+        "sensing_cost": agent.sensing_cost,
         "runs_cap": args.runs,
     }
     print(f"clg.py: {len(instances)} instance(s), {workers} worker(s)", file=sys.stderr, flush=True)

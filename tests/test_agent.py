@@ -46,7 +46,8 @@ def test_every_bundled_world_is_solved_and_verified(fetch_paths):
 def test_replans_when_an_observation_contradicts_the_plan(fetch_paths):
     task, g = _fetch(fetch_paths)
     office = frozenset({Atom("in", ("cup", "office"))})
-    ep = ContingentAgent(g, FastDownward()).run(ContingentSimulator(g, office))
+    # the optimistic agent: every assumed outcome costs the same (no likelihood weighting)
+    ep = ContingentAgent(g, FastDownward(), AgentConfig(assumption_weight=0.0)).run(ContingentSimulator(g, office))
     assert ep.solved
     surprises = [s for s in ep.steps if s.observed and s.value != s.expected]
     assert surprises, "the optimistic first plan cannot guess the office"

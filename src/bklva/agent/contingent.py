@@ -19,16 +19,84 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from bklva.belief.state import Belief, LiteralBelief, initial_belief
-from bklva.compile.classical import ClassicalTask, Origin
+from bklva.compile.classical import CAction, ClassicalTask, Origin
 from bklva.compile.incremental import Translator
 from bklva.compile.ktranslate import changing_clauses
 from bklva.envs.contingent import ContingentSimulator
 from bklva.errors import BeliefError
 from bklva.pddl.ground import GroundTask
-from bklva.planners.fast_downward import FastDownward, PlanResult, PlanStatus
+from bklva.planners.fast_downward import FastDownward, FastDownwardConfig, PlanResult, PlanStatus
 
 TRANSLATIONS = ("auto", "k", "tagged")
 COST_SCALE = 10  # planner costs are integers: one real action costs this much
+# Off by default: on the CLG benchmarks' first 10 hidden worlds (docs/plan-quality.md) a weight
+# of 4 (the best of 2, 3, 4, 6 and 8) saves actions on most instances but not on all of them,
+# and the cost-aware search it needs costs planning time.
+DEFAULT_ASSUMPTION_WEIGHT = 0.0
+# A cost-aware search (lama-first's heuristics, with costs; weighted A*, w=3).
+COST_AWARE_SEARCH = (
+    "let(hlm, eval_modify_costs(landmark_sum(lm_factory=lm_reasonable_orders_hps(lm_rhw()),pref=false),"
+    "cost_type=plusone),let(hff, eval_modify_costs(ff(),cost_type=plusone),"
+    "lazy_wastar([hff,hlm],preferred=[hff,hlm],w=3)))"
+)
+
+
+def cost_aware_planner(config: FastDownwardConfig | None = None) -> FastDownward:
+    """Fast Downward with ``COST_AWARE_SEARCH`` and ``config``'s limits and input."""
+    base = config or FastDownwardConfig()
+    return FastDownward(replace(base, alias=None, search=COST_AWARE_SEARCH))
+
+
+def sense_early(task: ClassicalTask, plan: list[CAction]) -> list[CAction]:
+    """``plan`` with each sensing outcome moved as early as it commutes with what precedes it.
+
+    A sensing action moves before an action that neither changes what the sensing reads
+    nor reads or changes what the sensing yields (derived fluents read through the rules
+    that derive them); such neighbours commute, so the plan stays valid and ends in the
+    same state. Sensing early finds out a wrong assumption before the actions that were
+    only worth doing under it are executed. Sensing actions keep their order among
+    themselves.
+    """
+    rules: dict[int, list[tuple]] = {}
+    for r in task.axioms:
+        rules.setdefault(r.head, []).append(r.body)
+    closure: dict[int, frozenset[int]] = {}
+
+    def basic(f: int) -> frozenset[int]:
+        """The fluents ``f`` depends on (itself, and through rules the ones it is derived from)."""
+        if f in closure:
+            return closure[f]
+        closure[f] = frozenset({f})  # guards against cycles
+        out, todo = {f}, [f]
+        while todo:
+            g = todo.pop()
+            for body in rules.get(g, ()):
+                for h, _ in body:
+                    if h not in out:
+                        out.add(h)
+                        todo.append(h)
+        closure[f] = frozenset(out)
+        return closure[f]
+
+    def reads(a: CAction) -> frozenset[int]:
+        fl = {f for f, _ in a.precondition} | {f for e in a.effects for f, _ in e.condition}
+        return frozenset().union(*(basic(f) for f in fl)) if fl else frozenset()
+
+    def writes(a: CAction) -> frozenset[int]:
+        return frozenset(e.fluent for e in a.effects)
+
+    out: list[CAction] = []
+    for a in plan:
+        i = len(out)
+        if a.origin.kind == "sense":
+            ra, wa = reads(a), writes(a)
+            while i > 0:
+                b = out[i - 1]
+                if b.origin.kind == "sense" or writes(b) & ra or wa & (reads(b) | writes(b)):
+                    break
+                i -= 1
+        out.insert(i, a)
+    return out
 
 
 @dataclass(frozen=True)
@@ -43,6 +111,10 @@ class AgentConfig:
     ``track_clauses``: initial clauses over atoms that actions change are handed to the
     K-translation while the exact belief says they still hold (see ``k_translate``'s
     ``holding``), so the plan can draw what an observation implies through them.
+
+    ``sense_early``: each plan's sensing actions are executed as early as they commute
+    with the actions before them (``sense_early``), so a wrong assumption is found out
+    before the actions that only it made worth doing.
 
     Costs the planner sees (they matter only to a cost-aware search, see
     ``COST_AWARE_SEARCH``): every real action costs 1, a sensing action ``sensing_cost``;
@@ -60,8 +132,20 @@ class AgentConfig:
     max_worlds: int = 100_000
     seed: int = 0
     sensing_cost: float = 1.0
-    assumption_weight: float = 0.0
+    assumption_weight: float = DEFAULT_ASSUMPTION_WEIGHT
     track_clauses: bool = True
+    sense_early: bool = True
+
+    @property
+    def sets_costs(self) -> bool:
+        """Whether the planner sees costs other than 1 per action."""
+        return self.sensing_cost != 1.0 or self.assumption_weight != 0.0
+
+    def __post_init__(self):
+        if not (self.sensing_cost >= 0 and math.isfinite(self.sensing_cost)):
+            raise ValueError(f"sensing cost must be a finite number >= 0, not {self.sensing_cost}")
+        if not (self.assumption_weight >= 0 and math.isfinite(self.assumption_weight)):
+            raise ValueError(f"assumption weight must be a finite number >= 0, not {self.assumption_weight}")
 
 
 @dataclass(frozen=True)
@@ -108,12 +192,19 @@ class ContingentAgent:
     """Runs one episode against an environment, never reading its hidden state."""
 
     def __init__(self, task: GroundTask, planner: FastDownward, config: AgentConfig | None = None,
-                 progress: Callable[[str, str], None] | None = None):
+                 progress: Callable[[str, str], None] | None = None, cost_planner: FastDownward | None = None):
         """``progress(stage, kind)`` hears each translation start ("translate") and end
-        ("translated"), for a caller that shows progress on large tasks."""
+        ("translated"), for a caller that shows progress on large tasks.
+
+        ``cost_planner`` (default: ``cost_aware_planner`` with ``planner``'s limits, where
+        the config sets costs) plans the K-translations whose costs the config changes;
+        ``planner`` plans the rest."""
         self.task = task
         self.planner = planner
         self.config = config or AgentConfig()
+        if cost_planner is None and self.config.sets_costs:
+            cost_planner = cost_aware_planner(planner.config)
+        self.cost_planner = cost_planner
         self.progress = progress
         if self.config.translation not in TRANSLATIONS:
             raise ValueError(f"unknown translation {self.config.translation!r}")
@@ -137,7 +228,7 @@ class ContingentAgent:
     def _costed(self, ctask: ClassicalTask, belief: Belief | LiteralBelief) -> ClassicalTask:
         """``ctask`` with the costs of ``AgentConfig`` (unchanged when they are the translation's own)."""
         cfg = self.config
-        if cfg.sensing_cost == 1.0 and cfg.assumption_weight == 0.0:
+        if not cfg.sets_costs:
             return ctask
         worlds = belief.worlds
         share: dict = {}
@@ -166,14 +257,19 @@ class ContingentAgent:
         for kind in kinds:
             if self.progress is not None:
                 self.progress("translate", kind)
-            ctask = self._costed(self._translate(kind, belief, rng), belief)
+            plain = self._translate(kind, belief, rng)
+            ctask = self._costed(plain, belief) if kind == "k" else plain
             if self.progress is not None:
                 self.progress("translated", kind)
-            result = self.planner.plan(ctask)
+            planner = self.cost_planner if (self.cost_planner is not None and ctask is not plain) else self.planner
+            result = planner.plan(ctask)
             calls.append(PlannerCall(kind, result.status.value, result.seconds,
                                      len(result.plan) if result.plan is not None else None, len(belief), reason))
             if result.solved:
-                return [ctask.action_named(n).origin for n in result.plan], result
+                steps = [ctask.action_named(n) for n in result.plan]
+                if self.config.sense_early:
+                    steps = sense_early(ctask, steps)
+                return [a.origin for a in steps], result
             if result.status not in (PlanStatus.UNSOLVABLE, PlanStatus.INCOMPLETE):
                 break  # a timeout or crash is not a reason to try a bigger task
         return None, result
