@@ -77,6 +77,7 @@ from bklva.pddl.model import Atom
 from bklva.tasks import make_world, robot_domain
 from bklva.tasks.world import ROBOT, scene_state
 
+GRASP_PX = 8  # pixels around the asked one a grasp searches
 AUTHORITIES = ("api.spot.robot", "auth.spot.robot", "id.spot.robot", "payload-registration.spot.robot")
 SERVICES = {  # name -> type, as a robot's directory lists them
     "robot-id": "bosdyn.api.RobotIdService", "time-sync": "bosdyn.api.TimeSyncService",
@@ -173,6 +174,7 @@ class FakeSpot:
         self._frames_key = None
         self._served: dict[str, object] = {}  # sensor frame -> the CameraFrame last served from it
         self.hand_target = None
+        self.handle: str | None = None  # the drawer whose front the gripper holds
         ca, key, cert = make_certificate()
         self.cert_path = str(folder / "robot-ca.pem")
         with open(self.cert_path, "wb") as f:
@@ -204,6 +206,8 @@ class FakeSpot:
         for b in self.scene().bodies:
             x, y, z = b.position
             sx, sy, sz = b.size
+            if b.kind == "drawer" and b.open:
+                y -= sy  # pulled out towards the robot
             out[b.name] = Place(b.name, self.types[b.name], (x, y, z + sz / 2), (sx / 2, sy / 2, sz / 2))
         return out
 
@@ -232,9 +236,12 @@ class FakeSpot:
                 continue
             p = np.array(point, float)
             c = np.array(pl.centre)
-            gap = pl.gap(tuple(p)) if not xy else math.dist(c[:2], p[:2])
-            if best is None or gap < best[0]:
-                best = (gap, name)
+            # Within 5 cm of several boxes (a drawer's front in its cabinet, a cup on its table): the smallest.
+            gap = pl.gap(tuple(p))
+            key = ((gap > 0.05, float(np.prod(pl.half)) if gap <= 0.05 else gap) if not xy
+                   else (math.dist(c[:2], p[:2]), 0.0))
+            if best is None or key < best[0]:
+                best = (key, name)
         return None if best is None else best[1]
 
     def snapshot(self, sensor: str | None = None, cam_pose=None) -> geometry_pb2.FrameTreeSnapshot:
@@ -316,10 +323,23 @@ class FakeSpot:
             self.view = Viewpoint("body", target)
         elif kind == "gaze":
             self.view = Viewpoint("hand", self.nearest(args["point"]))
+        elif kind == "arm_pose" and self.handle is not None:
+            # Pulling the held drawer front towards the body opens it; pushing it away closes it.
+            d = self.handle
+            body = self.body_pose()[:2, 3]
+            front = np.array(self.places()[d].centre[:2])
+            pull = math.dist(body, args["point"][:2]) < math.dist(body, front)
+            inside = [a.args[0] for a in self.state if a.pred == "inside" and a.args[1] == d]
+            if pull:
+                self.state |= {Atom("draweropen", (d,))} | {Atom("notblocked", (m,)) for m in inside}
+            else:
+                self.state -= {Atom("draweropen", (d,))} | {Atom("notblocked", (m,)) for m in inside}
         elif kind == "arm_pose":
             self.hand_target = args["point"]
             below = (args["point"][0], args["point"][1], 0.0)
             self.view = Viewpoint("hand_top", self.nearest(below, xy=True))
+        elif kind == "gripper" and abs(args["open"]) > 0.5 and self.handle is not None:
+            self.handle = None
         elif kind == "gripper" and abs(args["open"]) > 0.5:  # radians: -1.57 is fully open
             m = self.held()
             if m is not None and self.hand_target is not None:
@@ -344,7 +364,18 @@ class FakeSpot:
         r, c = int(round(v)), int(round(u))
         if not (0 <= r < h and 0 <= c < w):
             return False
-        label = frame.labels[frame.segmentation[r, c]]
+        # The grasp takes what lies at the pixel or, like a real grasp search, the nearest graspable
+        # thing (a movable, a drawer's front) within a few pixels of it.
+        win = frame.segmentation[max(r - GRASP_PX, 0):r + GRASP_PX + 1, max(c - GRASP_PX, 0):c + GRASP_PX + 1]
+        rows, cols = np.nonzero(np.isin(win, [i for i, n in enumerate(frame.labels) if n in self.types and (
+            self.types[n] == "drawer" or robot_domain().is_subtype(self.types[n], "movable"))]))
+        if rows.size == 0:
+            return False
+        j = int(np.argmin((rows - min(r, GRASP_PX)) ** 2 + (cols - min(c, GRASP_PX)) ** 2))
+        label = frame.labels[win[rows[j], cols[j]]]
+        if label in self.types and self.types[label] == "drawer":
+            self.handle = label
+            return True
         if not label or label not in self.types or not robot_domain().is_subtype(self.types[label], "movable"):
             return False
         self.state = {a for a in self.state if not (a.pred in ("on", "inside") and a.args[0] == label)}
@@ -522,7 +553,7 @@ class FakeSpot:
             def GetRobotState(self, request, context):
                 s = robot_state_pb2.RobotState()
                 s.kinematic_state.transforms_snapshot.CopyFrom(fake.snapshot())
-                s.manipulator_state.is_gripper_holding_item = fake.held() is not None
+                s.manipulator_state.is_gripper_holding_item = fake.held() is not None or fake.handle is not None
                 s.power_state.motor_power_state = (robot_state_pb2.PowerState.MOTOR_POWER_STATE_ON if fake.powered
                                                    else robot_state_pb2.PowerState.MOTOR_POWER_STATE_OFF)
                 e = s.estop_states.add()

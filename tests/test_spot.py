@@ -26,15 +26,16 @@ from bklva.perception.vlm import VLMConfig, VLMPerceiver
 from spot_fakes import FakeSpot, WorldVLM
 
 PASSWORD = "pw-7f3c9a-do-not-print"
-# What the detector points at: the kinds of cup-pick-place (fewer requests per frame than all seven).
-KINDS = {t: POINTING_LABELS[t] for t in ("cup", "receptacle", "surface")}
+# What the detector points at: the kinds of each task's objects (fewer requests per frame than all seven).
+KINDS = {"cup-pick-place": ("cup", "receptacle", "surface"), "drawer-cleaning": ("block", "drawer", "receptacle", "surface")}
 MOTION = {"walk", "stand", "sit", "stow", "carry", "arm_pose", "gaze", "gripper", "grasp", "stop"}
 
 
 class Rig:
-    def __init__(self, tmp_path, monkeypatch, **fake):
+    def __init__(self, tmp_path, monkeypatch, task="cup-pick-place", **fake):
+        self.task = task
         self.pointing = ScriptedPointingServer()
-        self.fake = FakeSpot(tmp_path, pointing=self.pointing, password=PASSWORD, polls=1, **fake)
+        self.fake = FakeSpot(tmp_path, task=task, pointing=self.pointing, password=PASSWORD, polls=1, **fake)
         self.env = None
         real_refer = SpotEnv.refer
         rig = self
@@ -56,11 +57,12 @@ class Rig:
                               use_cache=False)
 
         return VLMPerceiver(chat(self.vlm.base_url, "world"), config=VLMConfig(samples=1),
-                            detector=PointingDetector(chat(self.pointing.base_url, "scripted-pointing"), KINDS))
+                            detector=PointingDetector(chat(self.pointing.base_url, "scripted-pointing"),
+                                                      {t: POINTING_LABELS[t] for t in KINDS[self.task]}))
 
     def run(self, out=None, **kw):
         kw.setdefault("cleanup_seconds", 2.0)
-        return run_spot("cup-pick-place", self.fake.hostname, perceiver=self.perceiver(), out_dir=out, **kw)
+        return run_spot(self.task, self.fake.hostname, perceiver=self.perceiver(), out_dir=out, **kw)
 
     def close(self):
         self.fake.close()
@@ -111,6 +113,22 @@ def test_cup_pick_place_end_to_end(rig, tmp_path):
     assert any(s["perception"]["detections"] for s in steps)
     # The agent's names are its own; every action was one the robot domain has.
     assert any("placeobjectinside" in s["action"] for s in steps)
+
+
+def test_drawer_cleaning_end_to_end(tmp_path, monkeypatch):
+    # Opening a drawer by its front, looking into it, taking out what it holds, closing it again.
+    r = Rig(tmp_path, monkeypatch, task="drawer-cleaning")
+    try:
+        result = r.run(tmp_path / "run")
+        assert result.success, result.reason
+        state = {str(a) for a in r.fake.state}
+        assert {"(inside block1 box1)", "(inside block2 box1)"} <= state and "(draweropen drawer1)" not in state
+        actions = [x["action"] for x in _record(tmp_path / "run") if x.get("type") == "step"]
+        for schema in ("opendrawer", "observedrawercontent", "pickobjectfromcontainer", "closedrawer"):
+            assert any(schema in a for a in actions), actions
+        _ended_safely(r.fake)
+    finally:
+        r.close()
 
 
 # -- failures: each ends the episode, with the robot told to stop and the reason in the record ---
