@@ -651,40 +651,38 @@ class FakeSpot:
         ]
 
 
+# kind -> (feedback group, its field, the field's message class, status when done, status before)
+_FEEDBACK = {
+    "walk": ("mobility_command_feedback", "se2_trajectory_feedback", basic.SE2TrajectoryCommand.Feedback,
+             "STATUS_AT_GOAL", "STATUS_GOING_TO_GOAL"),
+    "stand": ("mobility_command_feedback", "stand_feedback", basic.StandCommand.Feedback,
+              "STATUS_IS_STANDING", "STATUS_IN_PROGRESS"),
+    "sit": ("mobility_command_feedback", "sit_feedback", basic.SitCommand.Feedback, "STATUS_IS_SITTING",
+            "STATUS_IN_PROGRESS"),
+    "stow": ("arm_command_feedback", "named_arm_position_feedback", arm.NamedArmPositionsCommand.Feedback,
+             "STATUS_COMPLETE", "STATUS_IN_PROGRESS"),
+    "arm_pose": ("arm_command_feedback", "arm_cartesian_feedback", arm.ArmCartesianCommand.Feedback,
+                 "STATUS_TRAJECTORY_COMPLETE", "STATUS_IN_PROGRESS"),
+    "gaze": ("arm_command_feedback", "arm_gaze_feedback", arm.GazeCommand.Feedback, "STATUS_TRAJECTORY_COMPLETE",
+             "STATUS_IN_PROGRESS"),
+    "gripper": ("gripper_command_feedback", "claw_gripper_feedback", grip.ClawGripperCommand.Feedback,
+                "STATUS_AT_GOAL", "STATUS_IN_PROGRESS"),
+}
+_FEEDBACK["carry"] = _FEEDBACK["stow"]
+
+
 def _feedback(fb, kind: str, done: bool) -> None:
     """The feedback states a command of ``kind`` goes through: in progress, then done."""
-    P = basic.RobotCommandFeedbackStatus.STATUS_PROCESSING
-    sync = fb.synchronized_feedback
+    processing = basic.RobotCommandFeedbackStatus.STATUS_PROCESSING
     if kind == "stop":
-        fb.full_body_feedback.status = P
-    elif kind == "walk":
-        sync.mobility_command_feedback.status = P
-        sync.mobility_command_feedback.se2_trajectory_feedback.status = (
-            basic.SE2TrajectoryCommand.Feedback.STATUS_AT_GOAL if done else basic.SE2TrajectoryCommand.Feedback.STATUS_GOING_TO_GOAL)
-    elif kind == "stand":
-        sync.mobility_command_feedback.status = P
-        sync.mobility_command_feedback.stand_feedback.status = (
-            basic.StandCommand.Feedback.STATUS_IS_STANDING if done else basic.StandCommand.Feedback.STATUS_IN_PROGRESS)
-    elif kind == "sit":
-        sync.mobility_command_feedback.status = P
-        sync.mobility_command_feedback.sit_feedback.status = (
-            basic.SitCommand.Feedback.STATUS_IS_SITTING if done else basic.SitCommand.Feedback.STATUS_IN_PROGRESS)
-    elif kind in ("stow", "carry"):
-        sync.arm_command_feedback.status = P
-        sync.arm_command_feedback.named_arm_position_feedback.status = (
-            arm.NamedArmPositionsCommand.Feedback.STATUS_COMPLETE if done else arm.NamedArmPositionsCommand.Feedback.STATUS_IN_PROGRESS)
-    elif kind == "arm_pose":
-        sync.arm_command_feedback.status = P
-        sync.arm_command_feedback.arm_cartesian_feedback.status = (
-            arm.ArmCartesianCommand.Feedback.STATUS_TRAJECTORY_COMPLETE if done else arm.ArmCartesianCommand.Feedback.STATUS_IN_PROGRESS)
-    elif kind == "gaze":
-        sync.arm_command_feedback.status = P
-        sync.arm_command_feedback.arm_gaze_feedback.status = (
-            arm.GazeCommand.Feedback.STATUS_TRAJECTORY_COMPLETE if done else arm.GazeCommand.Feedback.STATUS_IN_PROGRESS)
-    elif kind == "gripper":
-        sync.gripper_command_feedback.status = P
-        sync.gripper_command_feedback.claw_gripper_feedback.status = (
-            grip.ClawGripperCommand.Feedback.STATUS_AT_GOAL if done else grip.ClawGripperCommand.Feedback.STATUS_IN_PROGRESS)
+        fb.full_body_feedback.status = processing
+        return
+    if kind not in _FEEDBACK:
+        return
+    group, field, cls, ok, before = _FEEDBACK[kind]
+    part = getattr(fb.synchronized_feedback, group)
+    part.status = processing
+    getattr(part, field).status = getattr(cls, ok if done else before)
 
 
 # -- the fake vision-language model ---------------------------------------------------------------

@@ -221,22 +221,44 @@ class SpotConnection:
         The command is stopped and reported as timed out after ``limit`` seconds; an E-Stop,
         a lost lease or a dropped connection is a fatal failure.
         """
-        from bosdyn.client.exceptions import LeaseUseError
-        from bosdyn.client.lease import NoSuchLease
+        self._record(what)
+        if self.dry_run:
+            return
+        self._moved = True
+        cmd_id = self._send(what, lambda: self.command_client.robot_command(
+            cmd, end_time_secs=time.time() + limit if end_time else None, timeout=self.rpc_timeout))
+        self._poll(what, lambda: self.command_client.robot_command_feedback(cmd_id, timeout=self.rpc_timeout),
+                   done, limit)
+
+    def manipulation(self, what: str, request, done: Callable, limit: float) -> None:
+        """Send a manipulation API request and poll its feedback as ``command`` does."""
+        from bosdyn.api import manipulation_api_pb2
 
         self._record(what)
         if self.dry_run:
             return
-        client = _sdk()
         self._moved = True
+        resp = self._send(what, lambda: self.manipulation_client.manipulation_api_command(
+            manipulation_api_request=request, timeout=self.rpc_timeout))
+        feedback = manipulation_api_pb2.ManipulationApiFeedbackRequest(manipulation_cmd_id=resp.manipulation_cmd_id)
+        self._poll(what, lambda: self.manipulation_client.manipulation_api_feedback_command(
+            manipulation_api_feedback_request=feedback, timeout=self.rpc_timeout), done, limit)
+
+    def _send(self, what: str, rpc: Callable):
+        from bosdyn.client.exceptions import LeaseUseError
+        from bosdyn.client.lease import NoSuchLease
+
         try:
-            cmd_id = self.command_client.robot_command(
-                cmd, end_time_secs=time.time() + limit if end_time else None, timeout=self.rpc_timeout)
+            return rpc()
         except (LeaseUseError, NoSuchLease):
             self._lease_gone = True
             raise SkillFailure(f"{what}: the lease was taken by another client", fatal=True) from None
-        except client.Error as exc:
+        except _sdk().Error as exc:
             raise self._failure(what, exc) from None
+
+    def _poll(self, what: str, feedback: Callable, done: Callable, limit: float) -> None:
+        """Poll ``feedback()`` until ``done`` says True (or a failure), checking the E-Stop each time."""
+        client = _sdk()
         deadline = time.monotonic() + limit
         while True:
             try:
@@ -244,7 +266,7 @@ class SpotConnection:
                 if why is not None:
                     self.stop(f"{what}: {why}")
                     raise SkillFailure(f"{what}: {why}", fatal=True)
-                fb = self.command_client.robot_command_feedback(cmd_id, timeout=self.rpc_timeout)
+                fb = feedback()
             except client.Error as exc:
                 raise self._failure(what, exc) from None
             verdict = done(fb)
@@ -311,46 +333,6 @@ class SpotConnection:
         except Exception as exc:  # noqa: BLE001 - reported, and the end of the episode retries
             self.note(f"the stop command was not accepted: {_rpc_reason(exc)}")
             return False
-
-    def manipulation(self, what: str, request, done: Callable, limit: float) -> None:
-        """Send a manipulation API request and poll its feedback as ``command`` does."""
-        from bosdyn.api import manipulation_api_pb2
-        from bosdyn.client.exceptions import LeaseUseError
-
-        self._record(what)
-        if self.dry_run:
-            return
-        client = _sdk()
-        self._moved = True
-        try:
-            resp = self.manipulation_client.manipulation_api_command(manipulation_api_request=request,
-                                                                     timeout=self.rpc_timeout)
-        except LeaseUseError:
-            raise SkillFailure(f"{what}: the lease was taken by another client", fatal=True) from None
-        except client.Error as exc:
-            raise self._failure(what, exc) from None
-        deadline = time.monotonic() + limit
-        while True:
-            try:
-                why = self.estopped()
-                if why is not None:
-                    self.stop(f"{what}: {why}")
-                    raise SkillFailure(f"{what}: {why}", fatal=True)
-                fb = self.manipulation_client.manipulation_api_feedback_command(
-                    manipulation_api_feedback_request=manipulation_api_pb2.ManipulationApiFeedbackRequest(
-                        manipulation_cmd_id=resp.manipulation_cmd_id), timeout=self.rpc_timeout)
-            except client.Error as exc:
-                raise self._failure(what, exc) from None
-            verdict = done(fb)
-            if verdict is True:
-                return
-            if isinstance(verdict, str):
-                self.stop(f"{what} failed")
-                raise SkillFailure(f"{what}: {verdict}")
-            if time.monotonic() > deadline:
-                self.stop(f"{what} timed out")
-                raise SkillFailure(f"{what}: timed out after {limit:g} s (the robot was told to stop)")
-            time.sleep(POLL_SECONDS)
 
     def state(self):
         return self.state_client.get_robot_state(timeout=self.rpc_timeout)

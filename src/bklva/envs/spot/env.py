@@ -74,7 +74,10 @@ class SpotEnv:
         self._broken = None
         self._referents = {}
         self.failures = []
-        state = self.conn.state()
+        try:
+            state = self.conn.state()
+        except _sdk().Error as exc:
+            raise SpotError(f"cannot read the robot's state: {_rpc_reason(exc)}") from None
         if state.manipulator_state.is_gripper_holding_item:
             raise SpotError("the gripper holds something: empty it before the run")
         self._facts = {Atom("handempty", (ROBOT,))}
