@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import json
 import re
-from pathlib import Path
-
 import pytest
 
 import bklva.envs.spot.env as spot_env
@@ -77,7 +75,7 @@ def rig(tmp_path, monkeypatch):
     r.close()
 
 
-def _record(out: Path) -> list[dict]:
+def _record(out) -> list[dict]:
     return [json.loads(x) for x in (out / "episode.jsonl").read_text().splitlines()]
 
 
@@ -277,7 +275,11 @@ def test_credentials_from_a_file_outside_the_repository(tmp_path, monkeypatch):
     f.write_text("operator\nfrom-file\n")
     monkeypatch.setenv("BKLVA_SPOT_CREDENTIALS", str(f))
     assert credentials() == Credentials("operator", "from-file")
-    inside = Path(__file__).resolve().parent / "spot.cred"
+    checkout = tmp_path / "checkout"
+    (checkout / ".git").mkdir(parents=True)
+    (checkout / "conf").mkdir()
+    inside = checkout / "conf" / "spot.cred"
+    inside.write_text("operator\nfrom-file\n")
     monkeypatch.setenv("BKLVA_SPOT_CREDENTIALS", str(inside))
     with pytest.raises(SpotError, match="inside the git checkout"):
         credentials()
@@ -380,3 +382,19 @@ def test_cli_unreachable_robot_is_one_line(monkeypatch, capsys, tmp_path):
                "--quiet"])
     err = capsys.readouterr().err
     assert rc == 2 and "cannot reach the robot at 127.0.0.1:9" in err and PASSWORD not in err, err
+
+
+def test_cli_dry_run_moves_nothing(rig, capsys, caplog):
+    import logging
+
+    from bklva.cli import main
+
+    caplog.set_level(logging.INFO, logger="bklva.spot")
+    rc = main(["run", "cup-pick-place", "--robot", "spot", "--hostname", rig.fake.hostname, "--dry-run",
+               "--perceiver", "vlm", "--model", "world", "--base-url", rig.vlm.base_url,
+               "--pointer-url", rig.pointing.base_url, "--pointer-model", "scripted-pointing", "--samples", "1",
+               "--max-steps", "2"])
+    shown = capsys.readouterr().out
+    assert rc == 1 and "(dry run)" in shown and "step limit (2) reached" in shown
+    assert rig.fake.commands == [] and "Lease.AcquireLease" not in rig.fake.calls
+    assert "dry run, not sent: stand" in caplog.text and "dry run, not sent: sit" in caplog.text
