@@ -109,8 +109,10 @@ def test_cup_pick_place_end_to_end(rig, tmp_path):
     steps = [x for x in lines if x.get("type") == "step"]
     assert steps and all(s["legal"] for s in steps)
     assert any(s["perception"]["detections"] for s in steps)
-    # The agent's names are its own; every action was one the robot domain has.
     assert any("placeobjectinside" in s["action"] for s in steps)
+    from bklva.report import build_report
+
+    assert "spot:" in build_report(out).read_text()  # the report reads a robot's record as any other
 
 
 def test_drawer_cleaning_end_to_end(tmp_path, monkeypatch):

@@ -163,8 +163,10 @@ def drawer(env, r, d, *, open_it: bool):
     away = away / (np.linalg.norm(away) or 1.0)
     step = DRAWER_PULL if open_it else -DRAWER_PULL
     gx, gy = x + step * away[0], y + step * away[1]
+    yaw = math.atan2(-away[1], -away[0])  # the gripper keeps pointing at the drawer, level
     env.conn.command(f"{'pull' if open_it else 'push'} {d} to ({gx:.2f}, {gy:.2f}, {z:.2f})",
-                     _builder().arm_pose_command(gx, gy, z, 1.0, 0.0, 0.0, 0.0, _vision(), seconds=2),
+                     _builder().arm_pose_command(gx, gy, z, math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2), _vision(),
+                                                 seconds=2),
                      arm_pose_done, env.limit("arm"))
     gripper(env, 1.0, f"let go of {d}")
     env.conn.command("stow the arm", _builder().arm_stow_command(), carry_done, env.limit("arm"))
