@@ -223,6 +223,15 @@ def test_no_estop_endpoint_refuses_to_move(tmp_path, monkeypatch):
         r.close()
 
 
+def test_an_estopped_robot_is_refused(rig):
+    from bosdyn.api import estop_pb2
+
+    rig.fake.stop_level = estop_pb2.ESTOP_LEVEL_CUT
+    with pytest.raises(SpotError, match=r"the robot is E-Stopped \(ESTOP_LEVEL_CUT\): release the E-Stop first"):
+        rig.run()
+    assert rig.fake.commands == [] and "Lease.AcquireLease" not in rig.fake.calls
+
+
 def test_dry_run_sends_no_motion(rig):
     log: list[str] = []
     r = rig.run(dry_run=True, max_steps=3, log=log.append)

@@ -192,10 +192,10 @@ class SpotConnection:
             status = self.estop_client.get_status(timeout=self.rpc_timeout)
         except _sdk().Error as exc:
             raise SpotError(f"cannot read the E-Stop status: {_rpc_reason(exc)}") from None
-        live = [e for e in status.endpoints if e.stop_level == estop_pb2.ESTOP_LEVEL_NONE]
-        if status.stop_level != estop_pb2.ESTOP_LEVEL_NONE and live:
-            raise SpotError("the robot is E-Stopped: release the E-Stop first")
-        if not live:
+        if status.endpoints and status.stop_level != estop_pb2.ESTOP_LEVEL_NONE:
+            raise SpotError(f"the robot is E-Stopped ({estop_pb2.EstopStopLevel.Name(status.stop_level)}): "
+                            "release the E-Stop first")
+        if not status.endpoints:
             if self.dry_run:
                 self.note("no E-Stop endpoint is registered (a dry run sends no motion)")
             elif self.allow_no_estop:
