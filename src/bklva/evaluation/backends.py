@@ -251,8 +251,10 @@ class RayBackend:
         self.object_store_mb = object_store_mb
         self.init_kwargs = dict(init_kwargs or {})
         self._started = False
+        self._depth = 0  # entered this many times: only the outermost exit stops the Ray it started
         self._ray = None
         self.slots = None
+        self.startup_seconds = None  # how long starting (or reaching) Ray took
 
     def describe(self) -> str:
         where = f"the cluster at {self.address}" if self.address else "a local Ray"
@@ -261,6 +263,19 @@ class RayBackend:
     def __enter__(self) -> RayBackend:
         ray = import_ray()
         self._ray = ray
+        self._depth += 1
+        if self._depth > 1:
+            return self
+        try:
+            self._start(ray)
+        except BaseException:
+            self._depth = 1
+            self.close()
+            raise
+        return self
+
+    def _start(self, ray) -> None:
+        t0 = time.perf_counter()
         if not ray.is_initialized():
             kw = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.ERROR,
                   "configure_logging": True, **self.init_kwargs}
@@ -280,16 +295,16 @@ class RayBackend:
             self._started = True
         cpus = int(ray.cluster_resources().get("CPU", 0))
         if cpus < 1:
-            self.close()
             raise BklvaError("the Ray cluster has no CPUs to run episodes on")
         self.slots = min(self.workers, cpus) if self.workers else cpus
-        return self
+        self.startup_seconds = time.perf_counter() - t0
 
     def __exit__(self, *exc) -> None:
         self.close()
 
     def close(self) -> None:
-        if self._started and self._ray is not None:
+        self._depth = max(0, self._depth - 1)
+        if self._depth == 0 and self._started and self._ray is not None:
             self._ray.shutdown()
             self._started = False
 

@@ -1,0 +1,253 @@
+"""Episodes per minute of one sweep on the local pool and on Ray: written into docs/distributed.md.
+
+    python benchmarks/throughput.py                       # 4 tasks x 2 methods x 5 seeds, no rendering
+    python benchmarks/throughput.py --seeds 2 --out /tmp/distributed.md   # a quick look
+
+The same sweep (``bklva eval --methods bklva,random --no-render``) runs, each time into a
+fresh folder, on: the local pool with 1 and 2 worker processes, and a local Ray started with
+1 and 2 CPUs (``--backend ray --workers 1|2``). Ray's start-up is timed on its own; the
+sweep's time is from the first episode submitted to the last recorded. Every run must give
+the same successes, SPL and actions per episode as the first, or the script stops.
+
+Ray's overhead per episode is (Ray sweep time - local sweep time) / episodes at the same
+number of workers: what dispatching a task, shipping the episode's record back and unpacking
+it cost beyond the episode itself. The page also says how busy the machine was while it ran
+(/proc/stat, the load average).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _page import REPO, command_line, shown_path  # noqa: E402
+
+from bklva.evaluation.backends import LocalBackend, RayBackend  # noqa: E402
+from bklva.evaluation.runner import EvalConfig, run_eval  # noqa: E402
+
+TASKS = ("cup-pick-place", "drawer-cleaning", "empty-cup-removal", "sort-weight")
+DEFAULT_OUT = REPO / "docs" / "distributed.md"
+
+
+def cpu_busy() -> float | None:
+    """Busy CPU seconds of the whole machine so far (every process), from /proc/stat."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
+    except OSError:
+        return None
+    ticks = [int(x) for x in fields]
+    idle = ticks[3] + (ticks[4] if len(ticks) > 4 else 0)
+    return (sum(ticks[:8]) - idle) / os.sysconf("SC_CLK_TCK")
+
+
+def outcome(rows: list[dict]) -> dict:
+    return {r["key"]: (r["success"], r["spl"], r["executed"]) for r in rows}
+
+
+def run(name: str, backend, cfg: EvalConfig) -> dict:
+    busy0, t0 = cpu_busy(), time.perf_counter()
+    startup = 0.0
+    if isinstance(backend, RayBackend):
+        backend.__enter__()  # started here, so that run_eval's own entry finds it running
+        startup = backend.startup_seconds
+    try:
+        t1 = time.perf_counter()
+        rows = run_eval(cfg, progress=False, backend=backend)
+        sweep = time.perf_counter() - t1
+    finally:
+        if isinstance(backend, RayBackend):
+            backend.__exit__(None, None, None)
+    total = time.perf_counter() - t0
+    busy1 = cpu_busy()
+    r = {"name": name, "episodes": len(rows), "startup": startup, "sweep": sweep, "total": total, "rows": rows,
+         "episode_seconds": sum(float(x.get("seconds") or 0) for x in rows)}
+    if busy0 is not None and busy1 is not None:
+        r["machine_busy"] = busy1 - busy0
+    print(f"throughput.py: {name}: {len(rows)} episodes, sweep {sweep:.1f} s, start-up {startup:.1f} s",
+          file=sys.stderr, flush=True)
+    return r
+
+
+def git_revision() -> str:
+    out = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    return out.stdout.strip() or "unknown"
+
+
+def page(results: list[dict], meta: dict) -> str:
+    by = {r["name"]: r for r in results}
+    n = results[0]["episodes"]
+    lines = [
+        "# Distributed evaluation: `bklva eval --backend ray`",
+        "",
+        "`bklva eval` runs its episodes on a local process pool (`--backend local`, the default) or as",
+        "[Ray](https://docs.ray.io) tasks (`--backend ray`, the `ray` extra: `pip install 'bklva[ray]'`),",
+        "on this machine or on a cluster. The same episode function runs on both, and the report is the same",
+        "whichever ran it.",
+        "",
+        "## How a sweep runs on Ray",
+        "",
+        "- **One writer.** The driver (the `bklva eval` process) alone appends to `OUT/results.jsonl`, one",
+        "  line per episode, flushed and synced the moment the episode's result arrives. Workers only compute.",
+        "  A rerun skips every episode the file holds, whichever backend wrote it: a sweep begun on the local",
+        "  pool can finish on Ray and the other way round.",
+        "- **Records come back.** A worker records its episode (steps, belief, images) in a temporary folder",
+        "  and sends it back packed with the result; the driver puts it at `OUT/episodes/<key>/` in one step.",
+        "  With `--ray-shared-out` (`--out` on a filesystem every node mounts at the same path) workers write",
+        "  there themselves instead.",
+        "- **Failures are bounded.** An episode whose worker raised, was lost (a crashed process, a dead node)",
+        "  or ran past `--episode-timeout` (default 3600 s; its worker is stopped) runs again, up to",
+        "  `--attempts` runs (default 3); then it is recorded as an error row whose reason says why",
+        "  (`error: the worker was lost (WorkerCrashedError: ...) (attempt 3 of 3)`). The driver polls twice a",
+        "  second, so a sweep never waits without a bound. Each retry is one warning line on stderr.",
+        "- **Model calls.** `--model-rate N` holds the requests of all workers together to N a minute: one",
+        "  Ray actor books the request slots (locally, one counter in shared memory). Every worker reads and",
+        "  writes the same model cache (`--cache-dir`, written atomically: a file is complete or absent), and",
+        "  each episode's accounting (calls, cache hits, tokens, latency, retries, failures) travels in its row,",
+        "  so `summary.json` and `summary.md` sum them across workers exactly as for the local pool.",
+        "- **Progress** is the driver's: the same bar (`episodes done / total`), with a count of retried runs.",
+        "",
+        "## On a cluster",
+        "",
+        "Install the same bklva (with the `ray` extra and the extras your methods need) on every node, then:",
+        "",
+        "```sh",
+        "# on the head node",
+        "ray start --head --port=6379",
+        "# on every other node",
+        "ray start --address=HEAD_IP:6379",
+        "# from the head node (or any machine that reaches it)",
+        "bklva eval --backend ray --ray-address HEAD_IP:6379 --methods bklva,bklva-vlm --model gpt-4o \\",
+        "    --seeds 10 --noise-wrong 0,0.1,0.2 --cache-dir /shared/bklva-cache --model-rate 300 --out eval",
+        "```",
+        "",
+        "- Without `--ray-address` the command starts a Ray on this machine with `--workers` CPUs (default 2)",
+        "  and stops it at the end; `--ray-address auto` joins the cluster this machine is part of.",
+        "- With an address, `--workers W` caps the episodes in flight (default: every CPU of the cluster).",
+        "- Workers call the model server themselves: start Ray on each node with `OPENAI_API_KEY` (and",
+        "  `OPENAI_BASE_URL`, if you use one) in its environment. bklva does not send the key through Ray.",
+        "  The server URL and the cache folder are decided on the driver and given to every worker.",
+        "- Put `--cache-dir` on a filesystem every node shares, so that one worker's answer is every worker's.",
+        "- If the driver is killed, rerun the same command: finished episodes are kept, the rest run.",
+        "",
+        "From Python:",
+        "",
+        "```python",
+        "from bklva.evaluation.backends import RayBackend",
+        "from bklva.evaluation.runner import EvalConfig, run_eval",
+        "",
+        "cfg = EvalConfig(tasks=(\"drawer-cleaning\",), methods=(\"bklva\",), seeds=10, out=\"eval\", render=False)",
+        "rows = run_eval(cfg, backend=RayBackend(\"HEAD_IP:6379\", attempts=3, timeout=3600))",
+        "```",
+        "",
+        "`benchmarks/clg.py --backend ray [--ray-address ADDR]` runs the CLG instances the same way.",
+        "",
+        "## Throughput on this machine",
+        "",
+        f"The sweep: {', '.join(meta['tasks'])}; methods bklva and random; {meta['seeds']} seeds; no rendering:",
+        f"{n} episodes, every run into a fresh folder. Command (from the repository root):",
+        "",
+        "```sh",
+        meta["command"],
+        "```",
+        "",
+        f"Machine: {meta['machine']}; {meta['date']}; bklva {meta['revision']}.",
+        f"**These numbers are from {meta['cpus']} shared, loaded cores** (other engineers' builds and tests ran "
+        f"beside it): the machine's CPUs were {meta['busy_share']:.0%} busy over the run, all processes counted "
+        f"(from /proc/stat), and the 1-minute load average was {meta['load'][0]:.1f} at the start and "
+        f"{meta['load'][1]:.1f} at the end. Take the ratios rather than the absolute rates.",
+        "",
+        f"Each configuration ran {meta['repeat']} time(s); the table shows the fastest sweep (every run's time",
+        "in brackets).",
+        "",
+        "| backend | workers | Ray start-up (s) | sweep (s) | episodes / minute | sum of episodes' own time (s) |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in results:
+        backend, workers = r["name"].split("-")
+        runs = ", ".join(f"{x:.1f}" for x in r["sweeps"])
+        start = ", ".join(f"{x:.1f}" for x in r["startups"]) if backend == "ray" else "-"
+        lines.append(f"| {backend} | {workers} | {start} | {r['sweep']:.1f} ({runs}) | "
+                     f"{60 * r['episodes'] / r['sweep']:.1f} | {r['episode_seconds']:.1f} |")
+    lines += ["", "Ray's overhead per episode, (Ray sweep - local sweep) / episodes at the same number of workers:", ""]
+    for w in meta["workers"]:
+        lo, ra = by.get(f"local-{w}"), by.get(f"ray-{w}")
+        if lo and ra:
+            lines.append(f"- {w} worker(s): {1000 * (ra['sweep'] - lo['sweep']) / n:+.0f} ms per episode "
+                         f"(local {1000 * lo['sweep'] / n:.0f} ms, Ray {1000 * ra['sweep'] / n:.0f} ms of sweep time "
+                         f"per episode), plus {min(ra['startups']):.1f} s or more to start Ray once")
+    lines += [
+        "",
+        "\"sweep\" runs from the first episode submitted to the last one recorded (for Ray, after start-up);",
+        "\"episodes' own time\" sums each episode's `seconds` as its worker measured it. Every run gave the",
+        "same successes, SPL and actions per episode (the script checks). The local backend with one worker",
+        "runs the episodes in the driver process itself. A Ray worker is a long-lived",
+        "process, like a pool worker; what Ray adds per episode is the task's dispatch, the packed episode",
+        "record's trip back, and unpacking it on the driver. The tests (tests/test_ray_backend.py) check",
+        "the rest: identical results to the local pool, resume after a killed driver, a lost worker retried.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", type=int, default=5, metavar="N")
+    ap.add_argument("--tasks", default=",".join(TASKS), metavar="T1,T2")
+    ap.add_argument("--workers", default="1,2", metavar="W1,W2", help="worker counts to measure (default 1,2)")
+    ap.add_argument("--repeat", type=int, default=2, metavar="N", help="runs of each configuration; the fastest counts "
+                    "(default 2)")
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="FILE",
+                    help=f"page to write (default {shown_path(DEFAULT_OUT)})")
+    args = ap.parse_args(argv)
+    workers = [int(w) for w in args.workers.split(",") if w.strip()]
+    tasks = tuple(t.strip() for t in args.tasks.split(",") if t.strip())
+    busy0, load0, t0 = cpu_busy(), os.getloadavg()[0], time.perf_counter()
+    results = []
+    with tempfile.TemporaryDirectory(prefix="bklva-throughput-") as tmp:
+        base = EvalConfig(tasks=tasks, methods=("bklva", "random"), seeds=args.seeds, render=False,
+                          cache_dir=str(Path(tmp) / "cache"), out="unset")
+        # Warm-up, not timed: imports, the planner binaries and the file cache, for every configuration alike.
+        run_eval(replace(base, seeds=1, out=str(Path(tmp) / "warm-up")), progress=False, backend=LocalBackend(1))
+        for w in workers:
+            for name in (f"local-{w}", f"ray-{w}"):
+                best = None
+                for k in range(args.repeat):
+                    backend = LocalBackend(w) if name.startswith("local") else RayBackend(workers=w)
+                    r = run(name, backend, replace(base, workers=w, out=str(Path(tmp) / f"{name}-{k}")))
+                    if (results or best) and outcome(r["rows"]) != outcome((results or [best])[0]["rows"]):
+                        print(f"throughput.py: error: {name} gave other results than the first run", file=sys.stderr)
+                        return 1
+                    r["sweeps"] = (best["sweeps"] if best else []) + [r["sweep"]]
+                    r["startups"] = (best["startups"] if best else []) + [r["startup"]]
+                    if best is None or r["sweep"] < best["sweep"]:
+                        best = r
+                    else:
+                        best["sweeps"], best["startups"] = r["sweeps"], r["startups"]
+                results.append(best)
+    wall = time.perf_counter() - t0
+    busy1 = cpu_busy()
+    cpus = os.cpu_count() or 1
+    busy = (busy1 - busy0) / (wall * cpus) if busy0 is not None and busy1 is not None else float("nan")
+    meta = {"command": command_line(), "tasks": tasks, "seeds": args.seeds, "workers": workers, "cpus": cpus,
+            "machine": f"{platform.machine()}, {cpus} cores, {platform.system()} {platform.release()}, "
+                       f"Python {platform.python_version()}",
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "revision": git_revision(),
+            "busy_share": busy, "repeat": args.repeat, "load": (load0, os.getloadavg()[0])}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp_page = args.out.with_name(f".{args.out.name}.tmp")
+    tmp_page.write_text(page(results, meta))
+    os.replace(tmp_page, args.out)
+    print(f"throughput.py: wrote {shown_path(args.out)} ({wall:.0f} s)", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
