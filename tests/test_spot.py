@@ -25,7 +25,8 @@ from spot_fakes import FakeSpot, WorldVLM
 
 PASSWORD = "pw-7f3c9a-do-not-print"
 # What the detector points at: the kinds of each task's objects (fewer requests per frame than all seven).
-KINDS = {"cup-pick-place": ("cup", "receptacle", "surface"), "drawer-cleaning": ("block", "drawer", "receptacle", "surface")}
+KINDS = {"cup-pick-place": ("cup", "receptacle", "surface"), "drawer-cleaning": ("block", "drawer", "receptacle", "surface"),
+         "empty-cup-removal": ("cup", "receptacle", "surface")}
 MOTION = {"walk", "stand", "sit", "stow", "carry", "arm_pose", "gaze", "gripper", "grasp", "stop"}
 
 
@@ -126,6 +127,22 @@ def test_drawer_cleaning_end_to_end(tmp_path, monkeypatch):
         actions = [x["action"] for x in _record(tmp_path / "run") if x.get("type") == "step"]
         for schema in ("opendrawer", "observedrawercontent", "pickobjectfromcontainer", "closedrawer"):
             assert any(schema in a for a in actions), actions
+        _ended_safely(r.fake)
+    finally:
+        r.close()
+
+
+def test_empty_cup_removal_never_picks_the_full_cup(tmp_path, monkeypatch):
+    # Only the hand's top-down view tells full from empty: the robot looks into each cup, then
+    # takes the empty one to the bin and leaves the full one on its table.
+    r = Rig(tmp_path, monkeypatch, task="empty-cup-removal")
+    try:
+        result = r.run(tmp_path / "run")
+        assert result.success, result.reason
+        state = {str(a) for a in r.fake.state}
+        assert "(inside cup2 bin1)" in state and "(on cup1 table1)" in state  # cup1 is the full one
+        actions = [x["action"] for x in _record(tmp_path / "run") if x.get("type") == "step"]
+        assert any("observecupcontent" in a for a in actions) and any("movetohandviewobjectfromtop" in a for a in actions)
         _ended_safely(r.fake)
     finally:
         r.close()
