@@ -181,7 +181,9 @@ def look_into_drawer(env, r, d):
 
 
 def weigh(env, r, b, s):
-    raise SkillFailure(f"weigh {b}: this Spot reads no scale (no scale service is configured)")
+    """The hand camera looks at the scale: what the box weighs is read off its display by the perceiver."""
+    walk_to(env, s)
+    gaze_at(env, s)
 
 
 SKILLS = {
