@@ -17,10 +17,13 @@ default), and every run is taken apart by replaying it through the exact belief:
   problem's clauses, which the K-translation's literal knowledge had lost): an action a
   better inference would have saved.
 
-The page (``docs/plan-quality.md``) puts the per-instance means side by side; with
-``--baseline FILE`` (the ``--json`` of an earlier run) it shows that run as *before*. With
-``--clg-before`` / ``--clg-after`` (``benchmarks/clg.py --json`` files, all hidden worlds)
-it also writes the comparison with LW1's published numbers.
+Several agent configurations run on the same worlds in one invocation (so their seconds
+compare): *before* (the agent as it was: no clause tracking, no early sensing, every
+assumed outcome alike), *after* (the current defaults) *tracking* (the defaults with
+``track_clauses``) and, for each of ``--weights``, the defaults with that assumption weight. The page (``docs/plan-quality.md``) puts the
+per-instance means side by side; with ``--clg-before`` / ``--clg-after``
+(``benchmarks/clg.py --json`` files, all hidden worlds) it also writes the comparison with
+LW1's published numbers.
 
     python benchmarks/plan_quality.py                    # first 10 worlds per instance
     python benchmarks/plan_quality.py --only doors --runs 3 --out /tmp/doors.md
@@ -125,7 +128,12 @@ def analyse(gtask, reference, world, record, optimum: int | None) -> dict:
     }
 
 
-def run_instance(name: str, folder: str, runs: int) -> dict:
+BEFORE = {"track_clauses": False, "sense_early": False, "assumption_weight": 0.0, "sensing_cost": 1.0}
+
+
+def run_instance(name: str, folder: str, runs: int, configs: dict[str, dict]) -> dict:
+    """Every configuration (label -> AgentConfig fields) on the same worlds, one after the other."""
+    from bklva.agent.contingent import AgentConfig
     from bklva.belief.state import initial_belief
     from bklva.evaluation.contingent import hidden_worlds, run_contingent
     from bklva.pddl.ground import ground
@@ -134,15 +142,16 @@ def run_instance(name: str, folder: str, runs: int) -> dict:
     start = time.perf_counter()
     d = Path(folder)
     hidden = d / "hidden.pddl"
-    out = {"instance": name, "error": None}
+    out = {"instance": name, "error": None, "variants": {}}
     try:
         task, _ = load_task(d / "d.pddl", d / "p.pddl", hidden if hidden.exists() else None)
-        records = run_contingent(task, runs=runs, seed=0)
         gtask = ground(task)
         worlds = hidden_worlds(task, gtask, runs, 0)
         reference = initial_belief(gtask)
-        out["runs"] = [analyse(gtask, reference, w, r, hindsight_optimum(gtask, w))
-                       for w, r in zip(worlds, records)]
+        optima = [hindsight_optimum(gtask, w) for w in worlds]
+        for label, fields in configs.items():
+            records = run_contingent(task, runs=runs, seed=0, agent=AgentConfig(**fields))
+            out["variants"][label] = [analyse(gtask, reference, w, r, o) for w, r, o in zip(worlds, records, optima)]
         out["sampled"] = not task.problem.hidden
     except Exception as exc:  # one broken instance is reported, not a crash of the whole script
         out["error"] = f"{type(exc).__name__}: {exc}"
@@ -152,11 +161,21 @@ def run_instance(name: str, folder: str, runs: int) -> dict:
 
 # --------------------------------------------------------------------------- page
 
+CONFIG_TEXT = {
+    "before": "the agent as it was before this work: no clause tracking, sensing where the plan puts it, "
+              "every assumed outcome alike",
+    "after": "the current defaults: sensing moved as early as it commutes with the plan's actions before it",
+    "tracking": "the defaults, and inference through clauses over changed atoms while the exact belief says "
+                "they hold (a library option)",
+}
+for _w in range(0, 100):
+    CONFIG_TEXT[f"weight {_w}"] = (f"the defaults, and assumed sensing outcomes cost {_w} actions per bit of surprise "
+                                   f"over the belief's worlds, planned by the cost-aware search "
+                                   f"(`--assumption-weight {_w}`)")
 KEYS = ("actions", "physical", "sensing", "resensed", "wrong", "calls", "optimum", "detour")
 
 
-def means(r: dict) -> dict:
-    runs = r["runs"]
+def means(runs: list[dict]) -> dict:
     m = {}
     for k in KEYS:
         vals = [x[k] for x in runs if x[k] is not None]
@@ -171,7 +190,7 @@ def fmt(v, digits: int = 1) -> str:
     return "–" if v is None else f"{v:.{digits}f}"
 
 
-def diagnosis_table(results: list[dict]) -> list[str]:
+def diagnosis_table(results: list[dict], label: str) -> list[str]:
     lines = ["| instance | runs | solved | actions | physical | hindsight optimum | detour | sensing "
              "| wrong assumptions | inferable sensing | planner calls |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
@@ -179,7 +198,7 @@ def diagnosis_table(results: list[dict]) -> list[str]:
         if r.get("error"):
             lines.append(f"| {r['instance']} | – | **error** | – | – | – | – | – | – | – | – |")
             continue
-        m = means(r)
+        m = means(r["variants"][label])
         mark = "" if m["solved"] == m["n"] else "**"
         lines.append(f"| {r['instance']} | {m['n']}{' sampled' if r.get('sampled') else ''} | {mark}{m['solved']}{mark} "
                      f"| {fmt(m['actions'])} | {fmt(m['physical'])} | {fmt(m['optimum'])} | {fmt(m['detour'])} "
@@ -187,21 +206,54 @@ def diagnosis_table(results: list[dict]) -> list[str]:
     return lines
 
 
-def before_after_table(before: list[dict], after: list[dict]) -> list[str]:
-    lines = ["| instance | actions before | after | physical before | after | LW1 physical (first 10) "
-             "| inferable sensing before | after | planner calls before | after | planning s/run before | after |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    by = {r["instance"]: r for r in before if not r.get("error")}
-    for r in after:
-        b = by.get(r["instance"])
-        if r.get("error") or b is None:
+def comparison_table(results: list[dict], labels: list[str]) -> list[str]:
+    """Actions, physical actions, planner calls and planning seconds per run, per configuration."""
+    head = ["instance"]
+    for what in ("actions", "physical"):
+        head += [f"{what} {lab}" for lab in labels]
+        if what == "physical":
+            head.append("LW1 physical (first 10)")
+    head += [f"calls {lab}" for lab in labels] + [f"planning s/run {lab}" for lab in labels]
+    lines = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
+    totals = {lab: [0.0, 0.0, 0.0, 0.0] for lab in labels}
+    count = 0
+    for r in results:
+        if r.get("error"):
             continue
-        mb, ma = means(b), means(r)
-        lines.append(f"| {r['instance']} | {fmt(mb['actions'])} | {fmt(ma['actions'])} | {fmt(mb['physical'])} "
-                     f"| {fmt(ma['physical'])} | {fmt(LW1_FIRST10.get(r['instance']))} | {fmt(mb['resensed'])} "
-                     f"| {fmt(ma['resensed'])} | {fmt(mb['calls'])} | {fmt(ma['calls'])} "
-                     f"| {mb['planning_seconds']:.3f} | {ma['planning_seconds']:.3f} |")
+        ms = {lab: means(r["variants"][lab]) for lab in labels}
+        count += 1
+        cells = [r["instance"]]
+        for key in ("actions", "physical"):
+            cells += [fmt(ms[lab][key]) for lab in labels]
+        cells.append(fmt(LW1_FIRST10.get(r["instance"])))
+        cells += [fmt(ms[lab]["calls"]) for lab in labels]
+        cells += [f"{ms[lab]['planning_seconds']:.3f}" for lab in labels]
+        for lab in labels:
+            t = totals[lab]
+            t[0] += ms[lab]["actions"]
+            t[1] += ms[lab]["physical"]
+            t[2] += ms[lab]["calls"]
+            t[3] += ms[lab]["planning_seconds"]
+        lines.append("| " + " | ".join(cells) + " |")
+    if count:
+        cells = [f"**sum over {count} instances**"]
+        cells += [f"{totals[lab][0]:.1f}" for lab in labels] + [f"{totals[lab][1]:.1f}" for lab in labels] + [""]
+        cells += [f"{totals[lab][2]:.1f}" for lab in labels] + [f"{totals[lab][3]:.3f}" for lab in labels]
+        lines.append("| " + " | ".join(cells) + " |")
     return lines
+
+
+def worse_lines(results: list[dict], base: str, label: str) -> list[str]:
+    """Instances where ``label`` executes more actions per run than ``base``."""
+    out = []
+    for r in results:
+        if r.get("error"):
+            continue
+        b, a = means(r["variants"][base]), means(r["variants"][label])
+        if a["actions"] > b["actions"] + 1e-9:
+            out.append(f"{r['instance']} ({b['actions']:.1f} -> {a['actions']:.1f} actions, "
+                       f"physical {b['physical']:.1f} -> {a['physical']:.1f}, sensing {b['sensing']:.1f} -> {a['sensing']:.1f})")
+    return out
 
 
 def lw1_table(clg_before: dict | None, clg_after: dict | None) -> list[str]:
@@ -234,14 +286,15 @@ def lw1_table(clg_before: dict | None, clg_after: dict | None) -> list[str]:
     return lines
 
 
-def markdown(results: list[dict], meta: dict, before: list[dict] | None, clg_before, clg_after) -> str:
+def markdown(results: list[dict], meta: dict, clg_before, clg_after) -> str:
+    labels = list(meta["configs"])
     lines = [
         "# Plan quality: where the executed actions go",
         "",
-        "Written by `benchmarks/plan_quality.py` from real closed-loop runs of the bklva agent (its default "
-        "configuration) on the CLG benchmarks. Each run is replayed through the exact belief and set against "
-        "the *hindsight optimum*: the fewest physical actions that reach the goal when the hidden world is "
-        "known (optimal search, A* with h_max). Columns are means per run:",
+        "Written by `benchmarks/plan_quality.py` from real closed-loop runs of the bklva agent on the CLG "
+        "benchmarks. Each run is replayed through the exact belief and set against the *hindsight optimum*: "
+        "the fewest physical actions that reach the goal when the hidden world is known (optimal search, A* "
+        "with h_max). Columns are means per run:",
         "",
         "- *physical*: executed actions that are not sensing; *detour*: physical minus the hindsight optimum "
         "(the price of not knowing the world: going to look, or going the wrong way on an optimistic guess);",
@@ -249,8 +302,14 @@ def markdown(results: list[dict], meta: dict, before: list[dict] | None, clg_bef
         "- *inferable sensing*: sensing of an atom whose value the exact belief already held at that moment "
         "(an action a better inference would have saved).",
         "",
+        "Configurations, each run on the same worlds in this one invocation (so their seconds compare):",
+        "",
+        *[f"- *{lab}*: {CONFIG_TEXT.get(lab, lab)} (`AgentConfig({', '.join(f'{k}={v!r}' for k, v in fields.items())})`)"
+          for lab, fields in meta["configs"].items()],
+        "",
         f"- Command (from the repository root): `{meta['command']}`",
-        f"- Date: {meta['date']}; code: bklva {meta.get('revision') or '(revision unknown)'}",
+        f"- Date: {meta['date']}; code: bklva {meta.get('revision') or '(revision unknown)'}; "
+        f"{meta.get('seconds', 0):.0f} s in all",
         f"- Worlds: the first {meta['runs']} hidden worlds of each instance (sampled from the initial belief, "
         "seed 0, where an instance has none)",
         f"- Machine: {meta['machine']}, shared with other work (2 shared cores, loaded): seconds are noisy",
@@ -261,11 +320,13 @@ def markdown(results: list[dict], meta: dict, before: list[dict] | None, clg_bef
             "## bklva beside LW1, all hidden worlds",
             "",
             "From `benchmarks/clg.py --json` runs (every hidden world of every instance, each run verified by the "
-            "independent replay): *before* is the code before the plan-quality work, *after* the current one. "
+            "independent replay): *before* is the code before the plan-quality work, *after* the current default. "
             "*LW1 (published)* is the mean executed actions per run from the results file of LW1's public "
             "repository (`bonetblai/cp2fsc-and-replanner`, branch `pure-lw1`, `results.hpc-as/results.txt`, FF "
             "as its classical planner, its own encodings, where sensing is attached to moves: its counts are "
-            "close to bklva's *physical* column). bklva's *actions* count every action, sensing included.",
+            "close to bklva's *physical* column), as issue 17 quotes them. bklva's *actions* count every action, "
+            "sensing included. The two runs were made at different times on a shared machine: compare their "
+            "seconds with care (the same-invocation comparison below is the fair one).",
             "",
             *lw1_table(clg_before, clg_after),
             "",
@@ -276,21 +337,21 @@ def markdown(results: list[dict], meta: dict, before: list[dict] | None, clg_bef
                 lines.append(f"- *{label}*: `{m['command']}` at bklva {m.get('revision') or '?'}, {m['date']}, "
                              f"{m['workers']} worker(s), {m['total_seconds']:.0f} s in all")
         lines.append("")
-    if before is not None:
-        lines += [
-            f"## Before and after, first {meta['runs']} worlds",
-            "",
-            "*LW1 physical (first 10)* is LW1 on its own encodings with bklva's Fast Downward configuration, "
-            "first 10 hidden worlds, as issue 17 reports it (where it was measured).",
-            "",
-            *before_after_table(before, results),
-            "",
-            f"- *before*: {meta['before_label']}",
-            "",
-        ]
-    lines += ["## Diagnosis" + (" (after)" if before is not None else ""), "", *diagnosis_table(results), ""]
-    if before is not None:
-        lines += ["## Diagnosis before", "", *diagnosis_table(before), ""]
+    lines += [
+        f"## Configurations side by side, first {meta['runs']} worlds",
+        "",
+        "*LW1 physical (first 10)* is LW1 on its own encodings with bklva's Fast Downward configuration, "
+        "first 10 hidden worlds, as issue 17 reports it (where it was measured).",
+        "",
+        *comparison_table(results, labels),
+        "",
+    ]
+    for lab in labels[1:]:
+        worse = worse_lines(results, labels[0], lab)
+        lines.append(f"- *{lab}* executes more actions than *{labels[0]}* on: " + ("; ".join(worse) if worse else "none"))
+    lines.append("")
+    for lab in labels:
+        lines += [f"## Diagnosis: {lab}", "", *diagnosis_table(results, lab), ""]
     lines += ["## Where the actions go, family by family", ""]
     for family in dict.fromkeys(r["instance"].split("/")[0] for r in results):
         if family in FAMILY_NOTES:
@@ -327,7 +388,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", metavar="N", type=int, default=DEFAULT_RUNS, help="worlds per instance (default 10)")
     p.add_argument("--only", metavar="SUBSTRING")
     p.add_argument("--workers", metavar="N", type=int, default=1, choices=(1, 2))
-    p.add_argument("--baseline", metavar="FILE", type=Path, help="an earlier --json of this script, shown as before")
+    p.add_argument("--weights", metavar="W,...", default="4",
+                   help="assumption weights to run besides the defaults (comma-separated; '' for none; default 4)")
     p.add_argument("--clg-before", metavar="FILE", type=Path, help="benchmarks/clg.py --json from before")
     p.add_argument("--clg-after", metavar="FILE", type=Path, help="benchmarks/clg.py --json from now")
     p.add_argument("--page-from", metavar="FILE", type=Path,
@@ -335,7 +397,12 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.runs < 1:
         p.error("--runs must be at least 1")
-    baseline = load_json(args.baseline, "--baseline")
+    try:
+        weights = [float(w) for w in args.weights.split(",") if w.strip()]
+    except ValueError:
+        p.error(f"--weights expects numbers separated by commas, got {args.weights!r}")
+    if any(not (w >= 0) for w in weights):
+        p.error("--weights must be numbers of at least 0")
     clg_before, clg_after = load_json(args.clg_before, "--clg-before"), load_json(args.clg_after, "--clg-after")
     if args.page_from:
         doc = load_json(args.page_from, "--page-from")
@@ -353,34 +420,34 @@ def main(argv: list[str] | None = None) -> int:
 
         from bklva.evaluation.contingent import machine
 
+        configs = {"before": dict(BEFORE), "after": {}, "tracking": {"track_clauses": True}}
+        for w in weights:
+            configs[f"weight {w:g}"] = {"assumption_weight": w}
         meta = {"command": command_line(), "date": datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
-                "machine": machine(), "revision": git_revision(), "runs": args.runs}
+                "machine": machine(), "revision": git_revision(), "runs": args.runs, "configs": configs}
         found: dict[str, dict] = {}
         pool = ProcessPoolExecutor(max_workers=args.workers, mp_context=multiprocessing.get_context("spawn"))
         start = time.perf_counter()
-        futures = {pool.submit(run_instance, n, str(f), args.runs): n for n, f in instances}
+        futures = {pool.submit(run_instance, n, str(f), args.runs, configs): n for n, f in instances}
         for fut in as_completed(futures):
             r = fut.result()
             found[r["instance"]] = r
-            status = r["error"] or f"{means(r)['solved']}/{len(r['runs'])} solved"
+            status = r["error"] or ", ".join(f"{lab} {means(v)['solved']}/{len(v)}" for lab, v in r["variants"].items())
             print(f"[{len(found)}/{len(instances)}] {r['instance']}: {status} ({r['seconds']:.0f} s, "
                   f"{time.perf_counter() - start:.0f} s elapsed)", file=sys.stderr, flush=True)
         pool.shutdown()
         results = [found[n] for n, _ in instances]
         meta["seconds"] = round(time.perf_counter() - start, 1)
-    if baseline is not None:
-        bm = baseline["meta"]
-        meta["before_label"] = f"`{bm['command']}` at bklva {bm.get('revision') or '?'}, {bm['date']}"
     if args.json and not args.page_from:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"meta": meta, "results": results}, indent=1) + "\n")
-    text = markdown(results, meta, baseline["results"] if baseline else None, clg_before, clg_after)
+    text = markdown(results, meta, clg_before, clg_after)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_name(f".{args.out.name}.tmp")
     tmp.write_text(text)
     os.replace(tmp, args.out)
     print(f"plan_quality.py: page {shown_path(args.out)}", file=sys.stderr)
-    ok = all(not r.get("error") and all(x["solved"] for x in r["runs"]) for r in results)
+    ok = all(not r.get("error") and all(x["solved"] for v in r["variants"].values() for x in v) for r in results)
     return EXIT_OK if ok else EXIT_UNSOLVED
 
 

@@ -110,7 +110,10 @@ class AgentConfig:
 
     ``track_clauses``: initial clauses over atoms that actions change are handed to the
     K-translation while the exact belief says they still hold (see ``k_translate``'s
-    ``holding``), so the plan can draw what an observation implies through them.
+    ``holding``), so the plan can draw what an observation implies through them. Off by
+    default: the exact belief already draws those inferences at every replan, and on the
+    CLG benchmarks tracking changed no instance's plans but clog7's, for the worse
+    (docs/plan-quality.md).
 
     ``sense_early``: each plan's sensing actions are executed as early as they commute
     with the actions before them (``sense_early``), so a wrong assumption is found out
@@ -133,7 +136,7 @@ class AgentConfig:
     seed: int = 0
     sensing_cost: float = 1.0
     assumption_weight: float = DEFAULT_ASSUMPTION_WEIGHT
-    track_clauses: bool = True
+    track_clauses: bool = False
     sense_early: bool = True
 
     @property
