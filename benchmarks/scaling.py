@@ -3,12 +3,16 @@
 Runs whole episodes (``bklva.evaluation.episode.run_task``: simulated world, rendering,
 oracle perception, belief update, Fast Downward replanning) on two tasks at growing sizes:
 
-* ``drawer-cleaning`` with drawers = 1, 2, 4, 8, 16, 32 and as many objects as drawers
+* ``drawer-cleaning`` with drawers = 1, 2, 4, 8, 16, 32, 64 and as many objects as drawers
   (objects = drawers, so that both dimensions of the task grow together);
-* ``empty-cup-removal`` with cups = 2, 4, 8, 16, 32 on 2 tables.
+* ``empty-cup-removal`` with cups = 2, 4, 8, 16, 32, 64, 128 on 2 tables.
 
-(The generated scenes stop there: at 64 drawers or 64 cups the start view no longer shows
-the objects - none is ever seen - so the task generators refuse those sizes.)
+The robot stands back to frame a scene in its start view, so in the large scenes (32 and
+64 drawers, 64 and 128 cups) a drawer front or a cup is a few pixels at the default 320 x 240
+cameras, too few to be detected, and the agent would see none of them. Each run therefore
+uses the smallest camera resolution of ``bklva.envs.visibility.RESOLUTIONS`` at which the
+start views show every object not shut in a drawer (``framing_resolution``): 320 x 240 for
+the standard sizes, larger for the large scenes; the tables name it per size.
 
 Each configuration is run once per seed (0 .. N-1). Per run the script records whether
 the agent stopped with the goal known in its belief and whether the run is *solved*: that,
@@ -23,8 +27,10 @@ planning (``StepRecord.seconds``: environment step with rendering, perception an
 update); bklva's own Python per planner call (the call less the planner process); and, for
 sizes up to ``--optimal-up-to``, the optimal plan length on the world made known
 (``bklva.evaluation.metrics.optimal_length``, 60 s limit) and SPL, n/a where it is unknown.
-``--before`` also runs 16 drawers and 32 cups on the previous planning path, and every run
-starts with the fixed cost of a planner call on a trivial task, before and after. The per-call figures come from timing
+``--before`` also runs 16 drawers and 32 cups on two earlier planning paths (the one before
+issue 13's work, and the one before a discovered object's grounding and K-translation were
+extended instead of redone), and every run starts with the fixed cost of a planner call on a
+trivial task, before and after. The per-call figures come from timing
 ``RobotAgent.plan`` around each call, which this script wraps while a run lasts.
 
 Rendering is on by default, since it is part of an episode's cost (and of what the agent
@@ -32,7 +38,7 @@ can see); ``--no-render`` turns it off, ``--also-no-render`` runs the sweep a se
 without it and reports both (the optimal lengths, which depend on the world only, are
 reused).
 
-By default one more episode of the largest size of each task is run under cProfile, and
+By default one more episode of 16 drawers and of 32 cups is run under cProfile, and
 the report gets a "where the time goes" table: rendering, the rest of the environment,
 perception and belief update, the goal check, grounding, K-translation, writing the SAS
 file, and waiting for the Fast Downward process.
@@ -87,12 +93,17 @@ class Sweep:
 
 
 SWEEPS = (
-    Sweep("drawer-cleaning", "drawers", (1, 2, 4, 8, 16, 32), "objects = drawers"),
-    Sweep("empty-cup-removal", "cups", (2, 4, 8, 16, 32), "tables = 2"),
+    Sweep("drawer-cleaning", "drawers", (1, 2, 4, 8, 16, 32, 64), "objects = drawers"),
+    Sweep("empty-cup-removal", "cups", (2, 4, 8, 16, 32, 64, 128), "tables = 2"),
 )
 
 
 # --------------------------------------------------------------------------- measuring one run
+
+class _Calls(list):
+    """Per planner call (seconds of the whole call, seconds the planner reported, of those in the
+    planner process); ``grounding`` holds the seconds of each grounding of the belief task."""
+
 
 @contextlib.contextmanager
 def timed_plan_calls():
@@ -104,8 +115,23 @@ def timed_plan_calls():
     """
     from bklva.agent.robot import RobotAgent
 
-    calls: list[tuple[float, float]] = []
+    import bklva.agent.robot as agent_module
+
+    calls = _Calls()
     original = RobotAgent.plan
+    original_ground = agent_module.ground
+
+    def ground(*args, **kwargs):
+        # The agent grounds its belief task when the object set changes, in its first goal check
+        # after a discovery: part of the replan's cost, though outside RobotAgent.plan.
+        t0 = time.perf_counter()
+        try:
+            return original_ground(*args, **kwargs)
+        finally:
+            grounding.append(time.perf_counter() - t0)
+
+    grounding: list[float] = []
+    calls.grounding = grounding
 
     def plan(self, belief):
         t0 = time.perf_counter()
@@ -118,10 +144,12 @@ def timed_plan_calls():
         return out
 
     RobotAgent.plan = plan
+    agent_module.ground = ground
     try:
         yield calls
     finally:
         RobotAgent.plan = original
+        agent_module.ground = original_ground
 
 
 def check_in_world(task: str, seed: int, sizes: dict, episode) -> tuple[bool, str, list[str]]:
@@ -161,14 +189,28 @@ def run_one(sweep: Sweep, n: int, seed: int, *, render: bool, max_steps: int, op
     from bklva.evaluation.episode import run_task
     from bklva.evaluation.metrics import spl
 
+    from bklva.envs.robot import EnvConfig, RobotEnv
+    from bklva.envs.visibility import RESOLUTIONS, framing_resolution
+    from bklva.evaluation.metrics import optimal_length
+    from bklva.tasks import make_world
+    from bklva.tasks.world import scene_state
+
     key = (sweep.task, n, seed)
     reuse = optimal and known is not None and key in known
     start = time.perf_counter()
+    world = make_world(sweep.task, seed, sweep.params(n))
+    camera = framing_resolution(scene_state(world, frozenset(world.atoms), world.start_view), world.start_view)
+    camera = camera or RESOLUTIONS[-1]
+    env = None
+    if camera != RESOLUTIONS[0]:
+        env = RobotEnv(sweep.task, sweep.params(n), EnvConfig(render=render, width=camera[0], height=camera[1]))
     with timed_plan_calls() as calls:
         r = run_task(sweep.task, seed=seed, sizes=sweep.params(n), max_steps=max_steps, render=render,
-                     compute_optimal=optimal and not reuse, planner=planner)
-    run_seconds = time.perf_counter() - start
+                     compute_optimal=optimal and not reuse and env is None, planner=planner, environment=env)
     best = known[key] if reuse else r.optimal
+    if env is not None and optimal and not reuse:
+        best = optimal_length(world)  # run_task computes none for an environment it is given
+    run_seconds = time.perf_counter() - start
     ep = r.episode
     holds_in_world, problem, never_seen = check_in_world(sweep.task, seed, dict(r.sizes), ep)
     # r.success may already include a world check of run_task's own; ep.success is the agent's word.
@@ -191,6 +233,9 @@ def run_one(sweep: Sweep, n: int, seed: int, *, render: bool, max_steps: int, op
         "ground_translate_seconds": sum(t - fd for t, fd, _ in per_call) if per_call is not None else None,
         # bklva's own Python around each planner call: the whole call less the planner process
         "python_seconds": sum(t - pr for t, _, pr in per_call) if per_call is not None else None,
+        # the groundings of the belief task for the planner (one per object set)
+        "ground_seconds": sum(calls.grounding), "groundings": len(calls.grounding),
+        "camera": f"{camera[0]}x{camera[1]}",
         "wall_seconds": ep.wall_seconds,
         "step_seconds_total": sum(step_seconds),
         "step_seconds_mean": mean(step_seconds) if step_seconds else None,
@@ -250,8 +295,8 @@ PROFILE_KEYS = (
     ("evaluate", "perception/oracle.py", "evaluate", None),
     ("goal_known", "agent/robot.py", "goal_known", None),
     ("agent_plan", *AGENT_PLAN, None),
-    ("ground", "pddl/ground.py", "ground", AGENT_PLAN),
-    ("k_translate", "compile/ktranslate.py", "k_translate", AGENT_PLAN),
+    ("ground", "pddl/ground.py", "ground", ("agent/robot.py", "_ground")),
+    ("k_translate", "compile/incremental.py", "k", AGENT_PLAN),
     ("fd_plan", *FD_PLAN, AGENT_PLAN),
     ("write_sas", "planners/sas.py", "write_sas", FD_PLAN),
     ("fd_wait", "subprocess.py", "communicate", FD_PLAN),
@@ -313,15 +358,16 @@ def profile_one(sweep: Sweep, n: int, plain: dict, *, render: bool, max_steps: i
         ("env", "rest of the environment (reset, step, observation)", minus(env, g("render"))),
         ("perception", "perception (oracle detect + evaluate)", perception),
         ("update", "belief update, other than perception", minus(g("update"), perception)),
-        ("goal", "goal check after each step (grounding the goal over the belief)", g("goal_known")),
-        ("ground", "grounding the belief task for the planner", g("ground")),
-        ("translate", "K-translation", g("k_translate")),
+        ("goal", "goal check after each step, less grounding", minus(g("goal_known"), g("ground"))),
+        ("ground", "grounding the belief task for the planner (on a discovery, in the goal check after it)",
+         g("ground")),
+        ("translate", "K-translation (afresh, reused, or extended to a discovered object)", g("k_translate")),
         ("sas", "planner call: writing the SAS task", g("write_sas")),
         ("fd", "planner call: waiting for the Fast Downward process", g("fd_wait")),
         ("fd_other", "planner call: other (temp dir, reading the plan)",
          minus(g("fd_plan"), g("write_sas"), g("fd_wait"))),
         ("plan_other", "agent plan(): other (belief task, mapping the plan back)",
-         minus(g("agent_plan"), g("ground"), g("k_translate"), g("fd_plan"))),
+         minus(g("agent_plan"), g("k_translate"), g("fd_plan"))),
         ("loop", "rest of the agent loop", minus(total, env, g("update"), g("goal_known"), g("agent_plan"))),
     ]
     return {
@@ -402,6 +448,11 @@ def summarize(records: list[dict]) -> dict:
         "planning_per_call_max": max(maxes) if maxes and None not in maxes else None,
         "ground_translate_per_call": sum(gt) / calls if calls and None not in gt else None,
         "python_per_call": sum(py) / calls if calls and None not in py else None,
+        # the same with the groundings of the belief task (on discoveries) spread over the calls
+        "python_ground_per_call": (sum(py) + sum(r.get("ground_seconds", 0.0) for r in records)) / calls
+        if calls and None not in py else None,
+        "groundings": mean(r.get("groundings", 0) for r in records),
+        "camera": ", ".join(sorted({r.get("camera", "320x240") for r in records})),
         "optimal_skipped": sum(1 for r in records if r.get("optimal_skipped")),
         "step_seconds": sum(r["step_seconds_total"] for r in records) / steps if steps else None,
         "wall_seconds": mean(r["wall_seconds"] for r in records),
@@ -440,8 +491,8 @@ def task_table(sweep: Sweep, records: list[dict]) -> list[str]:
     if show_gt:
         head.append("mean ground+translate s/call")
     if show_py:
-        head.append("mean bklva Python s/replan")
-    head += ["mean step s", "mean episode wall s", "mean optimal", "mean SPL", "size total s"]
+        head += ["mean bklva Python s/replan", "... with grounding"]
+    head += ["camera", "mean step s", "mean episode wall s", "mean optimal", "mean SPL", "size total s"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---:|" * len(head)]
     for n, s in summaries:
         row = [str(n), str(s["runs"]), str(s["agent_success"]), str(s["solved"]), f"{s['actions']:.1f}",
@@ -451,8 +502,8 @@ def task_table(sweep: Sweep, records: list[dict]) -> list[str]:
         if show_gt:
             row.append(fmt(s["ground_translate_per_call"]))
         if show_py:
-            row.append(fmt(s["python_per_call"], 4))
-        row += [fmt(s["step_seconds"], 4), fmt(s["wall_seconds"], 2), *optimal_cells(s), f"{s['size_seconds']:.1f}"]
+            row += [fmt(s["python_per_call"], 4), fmt(s["python_ground_per_call"], 4)]
+        row += [s["camera"], fmt(s["step_seconds"], 4), fmt(s["wall_seconds"], 2), *optimal_cells(s), f"{s['size_seconds']:.1f}"]
         lines.append("| " + " | ".join(row) + " |")
     return lines
 
@@ -489,7 +540,7 @@ def profile_section(profiles: list[dict], level: str = "##") -> list[str]:
     if not profiles:
         return []
     out = [f"{level} Where the time goes", "",
-           ("One extra episode (seed 0) of the largest size of each task, run under cProfile; cumulative "
+           ("One extra episode (seed 0) of 16 drawers and of 32 cups, run under cProfile; cumulative "
            "seconds of the functions that do each part. cProfile slows the Python parts (grounding, "
            "translation, belief update) more than the C parts (PyBullet rendering) and not at all the Fast "
            "Downward process, whose search shows as the time spent waiting for it; the shares are a guide, "
@@ -585,38 +636,52 @@ def fixed_cost_lines(fc: dict) -> list[str]:
     ]
 
 
+BEFORE_PATHS = (  # (label, what it is) of the earlier planning paths --before runs
+    ("start of issue 13", "every replan K-translated afresh, the SAS+ task of every fluent through Fast Downward's driver"),
+    ("before discovery reuse", "today's path, but a discovered object's task ground and K-translated afresh"),
+)
+
+
 def before_after_lines(before: list[dict], records: list[dict]) -> list[str]:
     if not before:
         return []
     lines = [
         "## Per-replan time before and after", "",
-        ("The same episodes (same tasks, sizes and seeds, no rendering) on the previous planning path (`--before`: "
-         "every replan K-translated afresh, the SAS+ task of every fluent handed to Fast Downward's driver) and on "
-         "the current one (the search binary directly on the relevant part of the SAS+ task, the translation "
-         "reused between replans on the same object set). *bklva Python s/replan* is each planner call's time "
-         "outside the planner process (grounding when the object set changed, K-translation, writing the SAS+ "
-         "task, the temporary directory, reading the plan), the mean over all calls; target: at most 0.030 s. "
-         "*planning s/call* adds the planner process."), "",
+        ("The same episodes (same tasks, sizes and seeds, no rendering) on two earlier planning paths and on "
+         "the current one: " + "; ".join(f"*{label}*: {what}" for label, what in BEFORE_PATHS) + "; *after*: the "
+         "search binary directly on the relevant part of the SAS+ task, the translation reused between replans "
+         "on the same object set, and on a discovery the old ground actions reused and the K-translation "
+         "extended with the new object's actions (`bklva.compile.extend`). *bklva Python s/replan* is each "
+         "planner call's time outside the planner process (K-translation, writing the SAS+ task, the temporary "
+         "directory, reading the plan), the mean over all calls; target: at most 0.030 s. *... with grounding* "
+         "adds the agent's groundings of its belief task, which happen on a discovery in the goal check before "
+         "the replan (outside the planner call), spread over the calls. *planning s/call* adds the planner "
+         "process."), "",
         "| task | size | path | runs | solved | mean actions | mean planner calls | mean bklva Python s/replan "
-        "| mean planning s/call | mean episode wall s |",
-        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| ... with grounding | mean planning s/call | mean episode wall s |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     verdicts = []
     for sweep in SWEEPS:
         n = BASE_SIZES[sweep.task]
-        b = [r for r in before if r["task"] == sweep.task and r["size"] == n]
-        a = [r for r in records if r["task"] == sweep.task and r["size"] == n and not r["render"]
-             and r["seed"] in {x["seed"] for x in b}]
-        for label, rs in (("before", b), ("after", a)):
+        seeds = {x["seed"] for x in before if x["task"] == sweep.task and x["size"] == n}
+        groups = [(label, [r for r in before if r["task"] == sweep.task and r["size"] == n
+                           and r.get("path") == label]) for label, _ in BEFORE_PATHS]
+        groups.append(("after", [r for r in records if r["task"] == sweep.task and r["size"] == n and not r["render"]
+                                 and r["seed"] in seeds]))
+        for label, rs in groups:
             if not rs:
                 continue
             sm = summarize(rs)
             lines.append(f"| {sweep.task} | {n} | {label} | {sm['runs']} | {sm['solved']} | {sm['actions']:.1f} "
                          f"| {sm['planner_calls']:.1f} | {fmt(sm['python_per_call'], 4)} "
+                         f"| {fmt(sm['python_ground_per_call'], 4)} "
                          f"| {fmt(sm['planning_per_call'])} | {fmt(sm['wall_seconds'], 2)} |")
             if label == "after" and sm["python_per_call"] is not None:
                 verdicts.append(f"{sweep.task} {n}: {1000 * sm['python_per_call']:.1f} ms "
-                                f"({'met' if sm['python_per_call'] <= 0.030 else 'missed'})")
+                                f"({'met' if sm['python_per_call'] <= 0.030 else 'missed'}), "
+                                f"{1000 * sm['python_ground_per_call']:.1f} ms with grounding "
+                                f"({'met' if sm['python_ground_per_call'] <= 0.030 else 'missed'})")
     if verdicts:
         lines += ["", "Target of at most 30 ms of bklva's own Python per replan: " + "; ".join(verdicts) + "."]
     return lines + [""]
@@ -644,8 +709,10 @@ def write_report(path: Path, args, header: dict, records: list[dict], profiles: 
         (f"- Sizes: drawer-cleaning with drawers = {', '.join(map(str, SWEEPS[0].sizes))} and objects = drawers; "
         f"empty-cup-removal with cups = {', '.join(map(str, SWEEPS[1].sizes))} and tables = 2"),
         (f"- Optimal length and SPL: computed for sizes up to {args.optimal_up_to} on the world made known "
-         "(`bklva.evaluation.metrics.optimal_length`: A* with h_max for 5 s, then SymK's bidirectional symbolic "
-         f"search, {OPTIMAL_TIME_LIMIT:.0f} s in all per search); once a search times out, the larger sizes of "
+         "(`bklva.evaluation.metrics.optimal_length`: the known-world task written without conditional effects "
+         "or axioms, `bklva.evaluation.known_world`; A* with LM-cut on it for a third of the limit, then SymK's "
+         f"bidirectional symbolic search for the rest, {OPTIMAL_TIME_LIMIT:.0f} s in all per search); once a search "
+         "times out, the larger sizes of "
          "that task are not searched; SPL is n/a (never 0) where the optimum is unknown, \"-\" where not computed"),
         "- Runs one at a time in one process (no parallel workers), so the timings do not compete with each other",
         f"- Total wall time of the benchmark: {header['total_seconds']:.1f} s",
@@ -780,7 +847,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.no_profile:
             continue
         for sweep in sweeps:
-            sizes = [n for s, n in plan if s is sweep]
+            sizes = [n for s, n in plan if s is sweep and n <= BASE_SIZES[sweep.task]]
             if not sizes:
                 continue
             print(f"profiling {'render' if render else 'no-render'} {sweep.task} {sweep.label}={sizes[-1]} "
@@ -793,18 +860,29 @@ def main(argv: list[str] | None = None) -> int:
         from bklva.compile.incremental import set_incremental_default
         from bklva.planners.fast_downward import FastDownwardConfig
 
+        from bklva.compile.incremental import set_extend_default
+        from bklva.pddl.ground import set_grounding_reuse
+
         old = FastDownwardConfig(via="sas-driver", relevant_only=False)
-        for sweep, n in plan:
-            if n != BASE_SIZES[sweep.task]:
-                continue
-            for seed in range(args.seeds):
-                set_incremental_default(False)
-                try:
-                    rec = run_one(sweep, n, seed, render=False, max_steps=args.max_steps, optimal=False, planner=old)
-                finally:
-                    set_incremental_default(True)
-                before_records.append(rec)
-                print(f"[before] {progress_line(sweep, rec)}", file=sys.stderr, flush=True)
+        for label, _ in BEFORE_PATHS:
+            for sweep, n in plan:
+                if n != BASE_SIZES[sweep.task]:
+                    continue
+                for seed in range(args.seeds):
+                    set_grounding_reuse(False)
+                    set_extend_default(False)
+                    if label == BEFORE_PATHS[0][0]:
+                        set_incremental_default(False)
+                    try:
+                        rec = run_one(sweep, n, seed, render=False, max_steps=args.max_steps, optimal=False,
+                                      planner=old if label == BEFORE_PATHS[0][0] else None)
+                    finally:
+                        set_incremental_default(True)
+                        set_extend_default(True)
+                        set_grounding_reuse(True)
+                    rec["path"] = label
+                    before_records.append(rec)
+                    print(f"[before: {label}] {progress_line(sweep, rec)}", file=sys.stderr, flush=True)
     total = time.perf_counter() - start
     busy1, own1 = cpu_busy_seconds(), own_cpu_seconds()
     load_after = loadavg()

@@ -190,5 +190,5 @@ def test_episode_record_is_written_as_it_happens(tmp_path):
 def test_bad_task_names_and_sizes():
     with pytest.raises(BklvaError, match="did you mean 'sort-weight'"):
         make_world("sort-wieght")
-    with pytest.raises(BklvaError, match="must be an integer from 1 to 32"):
-        make_world("empty-cup-removal", sizes={"cups": 99})
+    with pytest.raises(BklvaError, match="must be an integer from 1 to 128"):
+        make_world("empty-cup-removal", sizes={"cups": 200})

@@ -58,12 +58,18 @@ from bklva.compile.tagged import TagIndex, tagged_translate_indexed
 from bklva.pddl.ground import GroundTask
 from bklva.pddl.model import Atom, Clause
 
-_DEFAULT = {"incremental": True}
+_DEFAULT = {"incremental": True, "extend": True}
 
 
 def set_incremental_default(enabled: bool) -> None:
     """Whether a ``Translator()`` made without ``incremental=`` reuses translations (default True)."""
     _DEFAULT["incremental"] = bool(enabled)
+
+
+def set_extend_default(enabled: bool) -> None:
+    """Whether a ``Translator()`` made without ``extend=`` extends its last K-translation to a task over
+    more objects (default True; off: such a task is translated afresh, as before ``bklva.compile.extend``)."""
+    _DEFAULT["extend"] = bool(enabled)
 
 
 @dataclass
@@ -99,9 +105,11 @@ class Translator:
     an agent that discovers objects keeps only the recent ones).
     """
 
-    def __init__(self, incremental: bool | None = None, *, exact: bool = False, max_tasks: int = 4):
+    def __init__(self, incremental: bool | None = None, *, exact: bool = False, max_tasks: int = 4,
+                 extend: bool | None = None):
         self.incremental = _DEFAULT["incremental"] if incremental is None else bool(incremental)
         self.exact = exact
+        self.extend = _DEFAULT["extend"] if extend is None else bool(extend)
         self.max_tasks = max_tasks
         self.stats = TranslationStats()
         self._lock = threading.Lock()
@@ -116,7 +124,7 @@ class Translator:
     def _get(self, table: dict, task: GroundTask):
         hit = table.get(id(task))
         if hit is None or hit[0] is not task:  # keyed by identity; the task is held, so ids stay unique
-            return self._extended(task) if table is self._k and not self.exact and table else None
+            return self._extended(task) if table is self._k and self.extend and not self.exact and table else None
         table[id(task)] = table.pop(id(task))  # most recently used last
         return hit[1]
 

@@ -155,3 +155,24 @@ def visible_bodies(state: SceneState, viewpoint: Viewpoint, *, width: int = 320,
         counts = _hits(cam.eye, dirs, cosine, box_arr[keep], owner_arr[keep], len(names), rects, grid) * STEP * STEP
         out[name] = frozenset(names[i] for i in range(1, len(names)) if counts[i] >= min_pixels)
     return out
+
+
+# Camera resolutions to choose from for a large scene, smallest first (4:3, as the default 320 x 240).
+RESOLUTIONS = ((320, 240), (640, 480), (960, 720), (1280, 960))
+
+
+def framing_resolution(state: SceneState, viewpoint: Viewpoint, *, min_pixels: int = 12,
+                       resolutions=RESOLUTIONS) -> tuple[int, int] | None:
+    """The smallest camera resolution at which the views from ``viewpoint`` show every body not
+    shut away (``visible``), counting a body seen by either camera; None where none does.
+
+    Generated scenes grow along a line: the robot stands back to frame them all (``scene_state``),
+    so at 64 drawers or 64 cups a cup or a drawer front is a few pixels at 320 x 240, below the
+    ``min_pixels`` an object needs to be detected, and the agent would see none of them.
+    """
+    wanted = {b.name for b in state.bodies if b.visible and b.name != state.held}
+    for width, height in resolutions:
+        views = visible_bodies(state, viewpoint, width=width, height=height, min_pixels=min_pixels)
+        if wanted <= set().union(*views.values()):
+            return width, height
+    return None

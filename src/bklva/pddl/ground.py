@@ -229,6 +229,14 @@ def _quantified(f) -> bool:
     return False
 
 
+_REUSE = {"enabled": True}
+
+
+def set_grounding_reuse(enabled: bool) -> None:
+    """Whether ``ground(previous=...)`` reuses the earlier ground actions (default True; off: ground afresh, for comparisons)."""
+    _REUSE["enabled"] = bool(enabled)
+
+
 def _reusable(previous: GroundTask, task: ContingentTask) -> dict[tuple[str, tuple[str, ...]], GroundAction] | None:
     """The ground actions of ``previous`` that grounding ``task`` would build again, by (schema, args).
 
@@ -446,7 +454,7 @@ def ground(task: ContingentTask, *, progress=None, previous: GroundTask | None =
     quantifier-free schemas over old objects are taken from it instead of being ground again;
     the result is the same task as without ``previous``, in the same order.
     """
-    reuse = _reusable(previous, task) if previous is not None else None
+    reuse = _reusable(previous, task) if previous is not None and _REUSE["enabled"] else None
     g = _Grounder(task, progress, reuse, frozenset(previous.source.objects) if reuse is not None else frozenset())
     actions = g.ground_actions()
     g.where = "the goal"

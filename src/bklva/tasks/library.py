@@ -177,12 +177,12 @@ TASKS: dict[str, TaskSpec] = {
                  "(forall (?c - cup) (Inside ?c box1))", _build_cup_pick_place, fully_observable=True,
                  reference_optimum=4, named={"box1": "receptacle"}),
         TaskSpec("drawer-cleaning", "Objects may be inside closed drawers; they must end in a box, the drawers closed.",
-                 {"drawers": 1, "objects": 2}, {"drawers": (1, 32), "objects": (0, 64)},
+                 {"drawers": 1, "objects": 2}, {"drawers": (1, 64), "objects": (0, 128)},
                  "Clean out the drawers: put everything you find in them into the box and leave the drawers closed.",
                  f"(and (forall (?m - movable) (Inside ?m box1)) (forall (?d - drawer) (not (DrawerOpen ?d))) {_DRAWERS_KNOWN})",
                  _build_drawer_cleaning, reference_optimum=9, named={"box1": "receptacle"}),
         TaskSpec("empty-cup-removal", "Cups on tables; only a top-down view shows if a cup is empty; empty cups go to "
-                 "the bin; picking a full cup is illegal.", {"cups": 2, "tables": 2}, {"cups": (1, 32), "tables": (1, 8)},
+                 "the bin; picking a full cup is illegal.", {"cups": 2, "tables": 2}, {"cups": (1, 128), "tables": (1, 8)},
                  "Put every empty cup in the bin.", "(forall (?c - cup) (imply (ContainerEmpty ?c) (Inside ?c bin1)))",
                  _build_empty_cup_removal, reference_optimum=10, named={"bin1": "receptacle"}),
         TaskSpec("sort-weight", "Sealed boxes inside a cabinet; only the scale tells empty from full; the empty ones "
