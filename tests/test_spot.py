@@ -426,3 +426,57 @@ def test_cli_dry_run_moves_nothing(rig, capsys, caplog):
     assert rc == 1 and "(dry run)" in shown and "step limit (2) reached" in shown
     assert rig.fake.commands == [] and "Lease.AcquireLease" not in rig.fake.calls
     assert "dry run, not sent: stand" in caplog.text and "dry run, not sent: sit" in caplog.text
+
+
+# -- pieces ------------------------------------------------------------------------------------
+
+def test_images_in_the_formats_a_real_spot_sends():
+    import io
+
+    import numpy as np
+    from bosdyn.api import image_pb2
+    from PIL import Image
+
+    from bklva.envs.spot.observe import decode, intrinsics_matrix, pinhole_of
+
+    I = image_pb2.Image
+    rgb = (np.arange(4 * 6 * 3) % 251).astype(np.uint8).reshape(4, 6, 3)
+    buf = io.BytesIO()
+    Image.fromarray(rgb).save(buf, format="PNG")  # lossless, so the pixels can be compared
+    png = decode(I(rows=4, cols=6, format=I.FORMAT_JPEG, data=buf.getvalue()))
+    assert np.array_equal(png, rgb)
+    grey = decode(I(rows=4, cols=6, format=I.FORMAT_RAW, pixel_format=I.PIXEL_FORMAT_GREYSCALE_U8,
+                    data=rgb[:, :, 0].tobytes()))
+    assert grey.shape == (4, 6, 3) and np.array_equal(grey[:, :, 2], rgb[:, :, 0])
+    mm = np.array([[0, 1000], [1500, 65535]], dtype="<u2")
+    depth = decode(I(rows=2, cols=2, format=I.FORMAT_RAW, pixel_format=I.PIXEL_FORMAT_DEPTH_U16, data=mm.tobytes()),
+                   depth_scale=1000.0)
+    assert depth.dtype == np.float32 and depth[0, 0] == 0.0 and depth[1, 0] == 1.5
+    with pytest.raises(SpotError, match="FORMAT_RLE is not supported"):
+        decode(I(rows=1, cols=1, format=I.FORMAT_RLE, data=b"\x00"))
+    src = image_pb2.ImageSource(name="frontleft_fisheye_image")
+    k = src.kannala_brandt.intrinsics.pinhole_intrinsics  # a fisheye model: its pinhole part
+    k.focal_length.x, k.focal_length.y, k.principal_point.x, k.principal_point.y = 330.0, 331.0, 320.0, 240.0
+    src.kannala_brandt.intrinsics.k1 = 0.1
+    model = pinhole_of(src)
+    assert isinstance(model, image_pb2.ImageSource.PinholeModel)  # what PickObjectInImage takes
+    assert np.allclose(intrinsics_matrix(model), [[330, 0, 320], [0, 331, 240], [0, 0, 1]])
+    assert pinhole_of(image_pb2.ImageSource(name="no model")) is None
+
+
+def test_what_the_robot_knows_of_itself_is_checked_before_any_command(rig):
+    conn = SpotConnection(rig.fake.hostname, credentials(), cleanup_seconds=1)
+    with SpotEnv("cup-pick-place", conn) as env:
+        env.reset()
+        sent = len(rig.fake.commands)
+        _, info = env.step("(placeobjectinside robot cup1 box1)")
+        assert not info.legal and "cup1 is not an object the agent has declared" in info.reason
+        env.refer({"cup1": ("cup", (-0.13, 1.0, 0.75)), "box1": ("receptacle", (1.0, 1.0, 0.15))})
+        _, info = env.step("(placeobjectinside robot cup1 box1)")
+        assert not info.legal and "(holding robot cup1) is false" in info.reason
+        _, info = env.step("(placeobjectinside robot box1 cup1)")
+        assert not info.legal and "box1 is a receptacle, not a movable" in info.reason
+        assert len(rig.fake.commands) == sent  # nothing was sent for any of them
+        obs, info = env.step("(movetoreachobject robot box1)")
+        assert info.legal and spot_env.Atom("reachable", ("robot", "box1")) in obs.facts
+        assert rig.fake.commands[sent:] == ["walk", "stow"]

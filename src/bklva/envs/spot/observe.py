@@ -61,11 +61,16 @@ def decode(image, depth_scale: float | None = None) -> np.ndarray:
 
 
 def pinhole_of(source):
-    """The source's pinhole model (also inside the distorted models), or None."""
-    for field in ("pinhole", "pinhole_brown_conrady", "kannala_brandt"):
+    """The source's pinhole model, or the pinhole part of a distorted one (its distortion left out), or None."""
+    from bosdyn.api import image_pb2
+
+    if source.HasField("pinhole"):
+        return source.pinhole
+    for field in ("pinhole_brown_conrady", "kannala_brandt"):
         if source.HasField(field):
-            m = getattr(source, field)
-            return m if field == "pinhole" else m.pinhole
+            m = image_pb2.ImageSource.PinholeModel()
+            m.intrinsics.CopyFrom(getattr(source, field).intrinsics.pinhole_intrinsics)
+            return m
     return None
 
 
