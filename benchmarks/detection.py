@@ -9,7 +9,7 @@ answers come from the oracle perceiver (no answer noise): what is measured is de
 association and name resolution alone.
 
     python benchmarks/detection.py [--seeds 10] [--sweep-seeds N] [--big-seeds 3] [--cells all|targets]
-                                   [--out docs/detection.md]
+                                   [--workers N] [--out docs/detection.md]
 
 Association precision and recall are over object identities in an episode
 (``bklva.envs.names.identity_scores``): a name is right when it always referred to one and
@@ -25,7 +25,10 @@ import os
 import platform
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
+
+from _page import command_line
 
 from bklva.evaluation.episode import run_task
 from bklva.models.client import OpenAIChat
@@ -110,7 +113,7 @@ def row(results):
 
 def page(rows, big, seeds, machine, seconds, partial):
     lines = ["# Objects found by pointing: detection, association, name resolution", "",
-             "Written by `python benchmarks/detection.py` from real runs" + (" (partial: the run was cut short)" if partial else "")
+             f"Written by `{COMMAND}` from real runs" + (" (partial: the run was cut short)" if partial else "")
              + f"; seeds from 0 ({seeds} for the target cells, the count is in each row), rendering on (320x240), "
              f"on {machine}" + ("" if seconds is None else f", {seconds:.0f} s in all") + ".", "",
              "Objects come from the model detector (`bklva.perception.pointing.PointingDetector`) pointing through the "
@@ -150,17 +153,32 @@ def page(rows, big, seeds, machine, seconds, partial):
     return "\n".join(lines + [""] + lines_after) + "\n"
 
 
+COMMAND = "python benchmarks/detection.py"
+
+
 def main(argv=None):
+    global COMMAND
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--cells", choices=("all", "targets"), default="all")
     ap.add_argument("--big-seeds", type=int, default=3, help="seeds of the 8-drawer run (default 3)")
     ap.add_argument("--sweep-seeds", type=int, default=None, help="seeds of the cells beyond the targets (default --seeds)")
     ap.add_argument("--out", default="docs/detection.md")
+    ap.add_argument("--workers", type=int, default=1, help="episodes run side by side in processes (default 1)")
     ap.add_argument("--results", default=None, metavar="FILE", help="also write every episode's result as JSON")
     ap.add_argument("--page-from", default=None, metavar="FILE",
                     help="write the page again from a --results file of an earlier run (no episodes run)")
     a = ap.parse_args(argv)
+    if not a.page_from:
+        # How many processes ran and where the rows were kept change nothing in them.
+        args, skip = [], False
+        for x in (sys.argv if argv is None else [sys.argv[0], *argv]):
+            if skip or x in ("--workers", "--results"):
+                skip = not skip
+                continue
+            if x.split("=", 1)[0] not in ("--workers", "--results"):
+                args.append(x)
+        COMMAND = command_line(args)
     machine = f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
     if a.page_from:
         doc = json.loads(Path(a.page_from).read_text())
@@ -173,20 +191,42 @@ def main(argv=None):
     start = time.perf_counter()
     plan = [("cell", c, t) for c in cells[:2] for t in TASKS] + [("big", None, None)] + \
            [("cell", c, t) for c in cells[2:] for t in TASKS]
-    for i, (kind, cell, task) in enumerate(plan):
+    # Every episode on its own (each starts its own scripted server on a free port), so that
+    # --workers processes run them side by side; rows fill in the plan's order.
+    jobs = []
+    for kind, cell, task in plan:
         if kind == "big":
-            big = [episode("drawer-cleaning", s, (0, 0.0, 0), {"drawers": 8}) for s in range(a.big_seeds)]
+            jobs += [(("big", None, None), ("drawer-cleaning", s, (0, 0.0, 0), {"drawers": 8})) for s in range(a.big_seeds)]
         else:
             n = a.seeds if cell in TARGETS or a.sweep_seeds is None else a.sweep_seeds
-            rows[(cell, task)] = [episode(task, s, cell) for s in range(n)]
-            s, spl, pr, rc = row(rows[(cell, task)])
-            print(f"{cell} {task}: success {s:.0%} SPL {spl:.2f} precision {pr:.2f} recall {rc:.2f}", flush=True)
-        write_atomic(Path(a.out), page(rows, big, a.seeds, machine, time.perf_counter() - start, i < len(plan) - 1))
-        if a.results:
-            write_atomic(Path(a.results), json.dumps({"rows": [[list(c), t, r] for (c, t), r in rows.items()],
-                                                      "big": big, "seeds": a.seeds, "machine": machine,
-                                                      "seconds": time.perf_counter() - start,
-                                                      "partial": i < len(plan) - 1}, indent=1))
+            jobs += [(("cell", cell, task), (task, s, cell, None)) for s in range(n)]
+    expected = {}
+    for key, _ in jobs:
+        expected[key] = expected.get(key, 0) + 1
+    got: dict = {}
+    done = 0
+    with ProcessPoolExecutor(max_workers=a.workers) as pool:
+        futures = {pool.submit(episode, *args): key for key, args in jobs}
+        for fut in as_completed(futures):
+            key = futures[fut]
+            got.setdefault(key, []).append(fut.result())
+            done += 1
+            if len(got[key]) == expected[key]:
+                if key[0] == "big":
+                    big = got[key]
+                else:
+                    rows[(key[1], key[2])] = got[key]
+                    s, spl, pr, rc = row(got[key])
+                    print(f"{key[1]} {key[2]}: success {s:.0%} SPL {spl:.2f} precision {pr:.2f} recall {rc:.2f}", flush=True)
+                # rows in the plan's order, whatever order they finished in
+                rows = {k: rows[k] for k in [(c, t) for kind, c, t in plan if kind == "cell"] if k in rows}
+                partial = done < len(jobs)
+                write_atomic(Path(a.out), page(rows, big, a.seeds, machine, time.perf_counter() - start, partial))
+                if a.results:
+                    write_atomic(Path(a.results), json.dumps({"rows": [[list(c), t, r] for (c, t), r in rows.items()],
+                                                              "big": big, "seeds": a.seeds, "machine": machine,
+                                                              "seconds": time.perf_counter() - start,
+                                                              "partial": partial}, indent=1))
     return 0
 
 

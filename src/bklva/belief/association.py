@@ -148,20 +148,23 @@ def associate_unnamed(objects: Sequence, detections: Sequence[Detection], step: 
             gate = GATE.get(o.type, GATE[_kind(o.type)] if _kind(o.type) == "movable" else 0.45) + ((o.extent or 0.0) if o.predicted else 0.0)
             dist = type_distance(o.position, d.position, o.type)
             if dist <= gate:
-                pairs.append((dist, i, name))
+                pairs.append((dist, i, name, gate))
     used_d: set[int] = set(in_hand)
     matched: dict[str, int] = {}
     if pairs:
         # One to one, least total distance over the gated pairs (SciPy's assignment solver): when
-        # the objects on a support shift, nearest-first alone can swap two of a kind.
+        # the objects on a support shift, nearest-first alone can swap two of a kind. Each distance
+        # counts in units of its object's gate: an object just put down somewhere is expected only
+        # roughly where its support was seen, one that has stayed put precisely where it was.
         from scipy.optimize import linear_sum_assignment
 
-        dets = sorted({i for _, i, _ in pairs})
-        names = sorted({n for _, _, n in pairs})
+        dets = sorted({i for _, i, _, _ in pairs})
+        names = sorted({n for _, _, n, _ in pairs})
+        far = {(name, i): dist for dist, i, name, _ in pairs}
         big = 1e6
         cost = np.full((len(names), len(dets)), big)
-        for dist, i, name in pairs:
-            cost[names.index(name), dets.index(i)] = dist
+        for dist, i, name, gate in pairs:
+            cost[names.index(name), dets.index(i)] = dist / gate
         for r, c in zip(*linear_sum_assignment(cost)):
             if cost[r, c] >= big:
                 continue
@@ -169,7 +172,7 @@ def associate_unnamed(objects: Sequence, detections: Sequence[Detection], step: 
             used_d.add(i)
             matched[name] = i
             decisions.append({"decision": "matched", "detection": i, "object": name,
-                              "distance": round(float(cost[r, c]), 3)})
+                              "distance": round(float(far[(name, i)]), 3)})
 
     alias: dict[str, str] = {}
     new: list[str] = []

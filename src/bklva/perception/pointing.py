@@ -107,6 +107,8 @@ def type_distance(a, b, typ: str) -> float:
     w = VERTICAL_WEIGHT.get(typ, 1.0)
     return float(np.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (w * (a[2] - b[2])) ** 2))
 MIN_PIXELS = 30  # a small object's mask with fewer pixels is a sliver (mostly hidden): not placed
+FOREGROUND_MARGIN = 0.02  # metres nearer the camera a blob must be to count as in front of another
+GIVE_UP_AFTER = 2  # the first requests of a detection that all fail end it (the endpoint is down)
 SNAP_PX = 12  # how far from a model's point a small object is looked for, when the point misses it
 FLOOR_HEIGHT = 0.015  # metres above the floor plane below which a whole mask is the floor
 EMPTY_DEPTH = (0.02, 19.0)  # depth outside this (metres) is no surface: nothing was hit there
@@ -156,6 +158,11 @@ def _touches_window(frame: CameraFrame, mask: np.ndarray, u: float, v: float) ->
     cs, rs = slice(max(0, left), min(w, right + 1)), slice(max(0, top), min(h, bottom + 1))
     return bool((top >= 0 and mask[top, cs].any()) or (bottom < h and mask[bottom, cs].any())
                 or (left >= 0 and mask[rs, left].any()) or (right < w and mask[rs, right].any()))
+
+
+def _depth_of(frame: CameraFrame, mask: np.ndarray) -> float:
+    """The median camera depth of a mask's pixels."""
+    return float(np.median(frame.depth[mask])) if mask.any() else float("inf")
 
 
 def _cut_by_edge(mask: np.ndarray) -> bool:
@@ -243,6 +250,13 @@ class PointingDetector:
                 except ModelError as exc:
                     failures += 1
                     record["errors"].append({"camera": frame.name, "type": typ, "error": exc.message})
+                    if failures == record["calls"] >= GIVE_UP_AFTER:
+                        # Every request so far failed (each after the client's own retries): the
+                        # endpoint is down, and the other requests would each wait out the timeout.
+                        self.last = record
+                        self.failed_calls += 1
+                        raise ModelError(f"the pointing model answered none of the first {failures} requests "
+                                         f"(the rest were not sent): {exc.message}") from exc
                     continue
                 problems: list[str] = []
                 points = parse_points(reply, w, h, problems)
@@ -284,6 +298,14 @@ class PointingDetector:
                 return None
             p, mask, pts, span = snapped
             where = {**where, "snapped_to": [round(p.u, 1), round(p.v, 1)]}
+        elif limit is not None:
+            # A point just off a small object may land on what it stands on, where a band of equal
+            # depth between two objects looks as small as one. Objects stand in front of their
+            # support: a blob close by that is nearer the camera is what was meant.
+            snapped = self._snap(frame, typ, p, limit)
+            if snapped is not None and _depth_of(frame, snapped[1]) < _depth_of(frame, mask) - FOREGROUND_MARGIN:
+                p, mask, pts, span = snapped
+                where = {**where, "snapped_to": [round(p.u, 1), round(p.v, 1)]}
         if limit is not None and int(mask.sum()) < MIN_PIXELS:
             # A sliver behind something else: too little of it shows to place it (its median is
             # wherever the occluder's edge runs). Another view shows more of it.
@@ -336,6 +358,7 @@ class PointingDetector:
         h, w = frame.depth.shape
         offsets = sorted(((du, dv) for du in range(-SNAP_PX, SNAP_PX + 1, 3) for dv in range(-SNAP_PX, SNAP_PX + 1, 3)
                           if 0 < du * du + dv * dv <= SNAP_PX * SNAP_PX), key=lambda o: o[0] ** 2 + o[1] ** 2)
+        best = None  # the nearest to the camera of the blobs that fit, the closest to the point among equals
         for du, dv in offsets:
             u, v = p.u + du, p.v + dv
             if not (0 <= int(round(u)) < w and 0 <= int(round(v)) < h):
@@ -345,8 +368,10 @@ class PointingDetector:
                 continue
             mask, pts, span = self._mask(frame, typ, u, v)
             if pts.shape[1] >= 4 and span <= limit and float(np.percentile(pts[2], 90)) >= FLOOR_HEIGHT:
-                return Point(p.label, u, v), mask, pts, span
-        return None
+                depth = _depth_of(frame, mask)
+                if best is None or depth < best[0] - FOREGROUND_MARGIN:
+                    best = (depth, (Point(p.label, u, v), mask, pts, span))
+        return None if best is None else best[1]
 
 
 MolmoPointer = PointingDetector  # the name this class had before it became a detector
