@@ -105,6 +105,10 @@ def grasp(env, name: str) -> None:
         if not env.conn.dry_run and not env.gripper_holds():
             raise SkillFailure(f"grasp {name}: the grasp ended but the gripper holds nothing")
         return
+    if env.conn.dry_run:
+        # Nothing moved, so the cameras may not see it from here; a real run would have walked up.
+        env.conn.note(f"dry run, not sent: grasp {name} (no image from where the robot stands shows it)")
+        return
     raise SkillFailure(f"grasp {name}: its position is in no camera image (look at it first)")
 
 
