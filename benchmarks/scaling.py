@@ -26,7 +26,8 @@ count; the episode's wall-clock seconds; the mean seconds per executed step outs
 planning (``StepRecord.seconds``: environment step with rendering, perception and belief
 update); bklva's own Python per planner call (the call less the planner process); and, for
 sizes up to ``--optimal-up-to``, the optimal plan length on the world made known
-(``bklva.evaluation.metrics.optimal_length``, 60 s limit) and SPL, n/a where it is unknown.
+(``bklva.evaluation.metrics.optimal_length``, ``--optimal-limit`` seconds, 300 by default)
+and SPL, n/a where it is unknown.
 ``--before`` also runs 16 drawers and 32 cups on two earlier planning paths (the one before
 issue 13's work, and the one before a discovered object's grounding and K-translation were
 extended instead of redone), and every run starts with the fixed cost of a planner call on a
@@ -73,7 +74,7 @@ from statistics import mean
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = REPO / "docs" / "scaling.md"
-OPTIMAL_TIME_LIMIT = 60.0  # bklva.evaluation.metrics.optimal_length's default, which run_task uses
+OPTIMAL_TIME_LIMIT = 300.0  # seconds per optimal search (--optimal-limit); optimal_length's default is 60
 BASE_SIZES = {"drawer-cleaning": 16, "empty-cup-removal": 32}  # the sizes of the per-replan targets
 BUSY_SHARE = 0.05  # other processes' share of the CPU above which the report warns about timings
 BUSY_LOAD = 0.5  # 1-minute load average before the start above which the report warns
@@ -183,7 +184,7 @@ def check_in_world(task: str, seed: int, sizes: dict, episode) -> tuple[bool, st
 
 
 def run_one(sweep: Sweep, n: int, seed: int, *, render: bool, max_steps: int, optimal: bool,
-            known: dict | None = None, planner=None) -> dict:
+            known: dict | None = None, planner=None, optimal_limit: float = OPTIMAL_TIME_LIMIT) -> dict:
     """One episode; ``known`` maps (task, size, seed) to an optimal length found earlier
     (it depends on the world only, not on rendering), which is then not searched again."""
     from bklva.evaluation.episode import run_task
@@ -206,10 +207,10 @@ def run_one(sweep: Sweep, n: int, seed: int, *, render: bool, max_steps: int, op
         env = RobotEnv(sweep.task, sweep.params(n), EnvConfig(render=render, width=camera[0], height=camera[1]))
     with timed_plan_calls() as calls:
         r = run_task(sweep.task, seed=seed, sizes=sweep.params(n), max_steps=max_steps, render=render,
-                     compute_optimal=optimal and not reuse and env is None, planner=planner, environment=env)
-    best = known[key] if reuse else r.optimal
-    if env is not None and optimal and not reuse:
-        best = optimal_length(world)  # run_task computes none for an environment it is given
+                     compute_optimal=False, planner=planner, environment=env)
+    best = known[key] if reuse else None
+    if optimal and not reuse:
+        best = optimal_length(world, time_limit=optimal_limit)
     run_seconds = time.perf_counter() - start
     ep = r.episode
     holds_in_world, problem, never_seen = check_in_world(sweep.task, seed, dict(r.sizes), ep)
@@ -242,6 +243,7 @@ def run_one(sweep: Sweep, n: int, seed: int, *, render: bool, max_steps: int, op
         "optimal_computed": optimal,
         "optimal": best,  # None: not computed, or the optimal search hit its time limit
         "optimal_reused": reuse,
+        "optimal_limit": optimal_limit,
         # SPL from the checked success (run_task's may trust the agent's word).
         "spl": spl(solved, best, r.executed) if optimal and best is not None else None,
         "optimal_skipped": False,
@@ -454,6 +456,7 @@ def summarize(records: list[dict]) -> dict:
         "groundings": mean(r.get("groundings", 0) for r in records),
         "camera": ", ".join(sorted({r.get("camera", "320x240") for r in records})),
         "optimal_skipped": sum(1 for r in records if r.get("optimal_skipped")),
+        "optimal_limit": max((r.get("optimal_limit", OPTIMAL_TIME_LIMIT) for r in records), default=OPTIMAL_TIME_LIMIT),
         "step_seconds": sum(r["step_seconds_total"] for r in records) / steps if steps else None,
         "wall_seconds": mean(r["wall_seconds"] for r in records),
         "optimal_computed": len(computed), "optimal_found": len(found),
@@ -470,7 +473,7 @@ def optimal_cells(s: dict) -> tuple[str, str]:
     if not s["optimal_computed"]:
         return "-", "-"
     if not s["optimal_found"]:
-        return f"n/a (timeout, {OPTIMAL_TIME_LIMIT:.0f} s)", f"n/a ({s['runs']} runs)"
+        return f"n/a (timeout, {s['optimal_limit']:.0f} s)", f"n/a ({s['runs']} runs)"
     missing = s["runs"] - s["optimal_found"]
     note = "" if not missing else f" ({s['optimal_found']}/{s['runs']}; {missing} n/a)"
     spl_cell = "n/a" if s["spl"] is None else f"{s['spl']:.3f}"
@@ -710,8 +713,8 @@ def write_report(path: Path, args, header: dict, records: list[dict], profiles: 
         f"empty-cup-removal with cups = {', '.join(map(str, SWEEPS[1].sizes))} and tables = 2"),
         (f"- Optimal length and SPL: computed for sizes up to {args.optimal_up_to} on the world made known "
          "(`bklva.evaluation.metrics.optimal_length`: the known-world task written without conditional effects "
-         "or axioms, `bklva.evaluation.known_world`; A* with LM-cut on it for a third of the limit, then SymK's "
-         f"bidirectional symbolic search for the rest, {OPTIMAL_TIME_LIMIT:.0f} s in all per search); once a search "
+         "or axioms, `bklva.evaluation.known_world`; A* with LM-cut on it for two thirds of the limit, then SymK's "
+         f"bidirectional symbolic search for the rest, {args.optimal_limit:.0f} s in all per search); once a search "
          "times out, the larger sizes of "
          "that task are not searched; SPL is n/a (never 0) where the optimum is unknown, \"-\" where not computed"),
         "- Runs one at a time in one process (no parallel workers), so the timings do not compete with each other",
@@ -786,6 +789,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--optimal-up-to", type=int, default=32, metavar="K",
                    help="compute the optimal length and SPL only for sizes up to K (default 32); once a "
                         "search times out, larger sizes of that task are not searched")
+    p.add_argument("--optimal-limit", type=float, default=OPTIMAL_TIME_LIMIT, metavar="S",
+                   help=f"seconds per optimal search (default {OPTIMAL_TIME_LIMIT:.0f})")
     p.add_argument("--max-size", type=int, default=None, metavar="N", help="skip sizes above N (quick checks)")
     p.add_argument("--tasks", nargs="+", choices=[s.task for s in SWEEPS], default=None,
                    help="only these tasks (default both)")
@@ -835,7 +840,8 @@ def main(argv: list[str] | None = None) -> int:
         for sweep, n in plan:
             for seed in range(seeds_of(sweep, n)):
                 optimal = n <= args.optimal_up_to and sweep.task not in timed_out
-                rec = run_one(sweep, n, seed, render=render, max_steps=args.max_steps, optimal=optimal, known=known)
+                rec = run_one(sweep, n, seed, render=render, max_steps=args.max_steps, optimal=optimal, known=known,
+                              optimal_limit=args.optimal_limit)
                 if n <= args.optimal_up_to and sweep.task in timed_out and (sweep.task, n, seed) not in known:
                     rec["optimal_skipped"] = True
                 records.append(rec)

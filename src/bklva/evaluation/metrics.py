@@ -23,8 +23,8 @@ OPTIMAL_SEARCH = "astar(hmax())"  # admissible and, unlike LM-cut, handles condi
 # well under a second what the K-translation's searches needed most of a minute for (4 drawers,
 # 8 cups) and reaches 16 cups; SymK's bidirectional symbolic search (on the task as Fast
 # Downward's translator writes it, with mutex groups) solves some sizes LM-cut does not
-# (6 drawers). So the default, "auto", runs LM-cut on the known-world task for a third of the
-# limit, then SymK on it for the rest; where the task cannot be written without conditional
+# (6 drawers). So the default, "auto", runs LM-cut on the known-world task for two thirds of
+# the limit, then SymK on it for the rest; where the task cannot be written without conditional
 # effects, A* with h_max on the K-translation for a few seconds, then SymK on it.
 OPTIMAL_PLANNERS = {
     "symk": FastDownwardConfig(planner="symk", alias=None, search="sym_bd()", via="pddl"),
@@ -36,7 +36,7 @@ OPTIMAL_PLANNERS = {
 KNOWN_WORLD = ("known-lmcut", "known-symk")  # the planners that search the known-world task
 DEFAULT_OPTIMAL_PLANNER = "auto"
 AUTO_FIRST_SECONDS = 5.0  # "auto" on the K-translation: A* with h_max first (fast on small tasks), SymK with the rest
-AUTO_LMCUT_SHARE = 1 / 3  # "auto" on the known-world task: LM-cut's share of the limit, SymK the rest
+AUTO_LMCUT_SHARE = 2 / 3  # "auto" on the known-world task: LM-cut's share of the limit, SymK the rest
 OPTIMAL_TIME_LIMIT = 60.0
 
 
