@@ -167,26 +167,38 @@ def page(results: list[dict], meta: dict) -> str:
         f"Each configuration ran {meta['repeat']} time(s); the table shows the fastest sweep (every run's time",
         "in brackets).",
         "",
-        "| backend | workers | Ray start-up (s) | sweep (s) | episodes / minute | sum of episodes' own time (s) |",
-        "|---|---:|---:|---:|---:|---:|",
+        "| backend | workers | Ray start-up (s) | sweep (s) | episodes / minute | sum of episodes' own time (s) "
+        "| worker time outside episodes, per episode (ms) |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for r in results:
         backend, workers = r["name"].split("-")
         runs = ", ".join(f"{x:.1f}" for x in r["sweeps"])
         start = ", ".join(f"{x:.1f}" for x in r["startups"]) if backend == "ray" else "-"
+        outside = ", ".join(f"{x:.0f}" for x in r["outside"])
         lines.append(f"| {backend} | {workers} | {start} | {r['sweep']:.1f} ({runs}) | "
-                     f"{60 * r['episodes'] / r['sweep']:.1f} | {r['episode_seconds']:.1f} |")
-    lines += ["", "Ray's overhead per episode, (Ray sweep - local sweep) / episodes at the same number of workers:", ""]
+                     f"{60 * r['episodes'] / r['sweep']:.1f} | {r['episode_seconds']:.1f} | {outside} |")
+    lines += ["", "Ray's overhead per episode, two ways (fastest runs; the second is measured within each run, so the",
+              "load's drift between runs moves it less):", ""]
     for w in meta["workers"]:
         lo, ra = by.get(f"local-{w}"), by.get(f"ray-{w}")
         if lo and ra:
-            lines.append(f"- {w} worker(s): {1000 * (ra['sweep'] - lo['sweep']) / n:+.0f} ms per episode "
-                         f"(local {1000 * lo['sweep'] / n:.0f} ms, Ray {1000 * ra['sweep'] / n:.0f} ms of sweep time "
-                         f"per episode), plus {min(ra['startups']):.1f} s or more to start Ray once")
+            med = lambda xs: sorted(xs)[len(xs) // 2]  # noqa: E731
+            lines.append(f"- {w} worker(s): (Ray sweep - local sweep) / episodes = "
+                         f"{1000 * (ra['sweep'] - lo['sweep']) / n:+.0f} ms; worker time outside episodes, Ray minus "
+                         f"local (medians) = {med(ra['outside']) - med(lo['outside']):+.0f} ms; and "
+                         f"{min(ra['startups']):.1f} s or more to start Ray, once per sweep")
     lines += [
         "",
-        "\"sweep\" runs from the first episode submitted to the last one recorded (for Ray, after start-up);",
-        "\"episodes' own time\" sums each episode's `seconds` as its worker measured it. Every run gave the",
+        "\"sweep\" runs from the first episode submitted to the last one recorded and the tables written (for Ray,",
+        "after start-up); \"episodes' own time\" sums each episode's `seconds` as its worker measured it; \"worker time",
+        "outside episodes\" is (sweep x workers - episodes' own time) / episodes: dispatch, shipping, recording, idle",
+        f"slots at the end. On this loaded machine two runs of the same configuration differed by up to "
+        f"{meta['spread']:.0%}",
+        "(the brackets): a difference between the backends smaller than that is within the noise. A fresh Ray",
+        "worker imports bklva at its first episode (inside the sweep's time); a local pool's forked workers inherit",
+        "the driver's imports. What Ray is for is not measured here: more machines than one, and episodes that",
+        "wait on model calls rather than compute. Every run gave the",
         "same successes, SPL and actions per episode (the script checks). The local backend with one worker",
         "runs the episodes in the driver process itself. A Ray worker is a long-lived",
         "process, like a pool worker; what Ray adds per episode is the task's dispatch, the packed episode",
@@ -202,8 +214,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=5, metavar="N")
     ap.add_argument("--tasks", default=",".join(TASKS), metavar="T1,T2")
     ap.add_argument("--workers", default="1,2", metavar="W1,W2", help="worker counts to measure (default 1,2)")
-    ap.add_argument("--repeat", type=int, default=2, metavar="N", help="runs of each configuration; the fastest counts "
-                    "(default 2)")
+    ap.add_argument("--repeat", type=int, default=3, metavar="N", help="runs of each configuration; the fastest counts "
+                    "(default 3)")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="FILE",
                     help=f"page to write (default {shown_path(DEFAULT_OUT)})")
     args = ap.parse_args(argv)
@@ -216,22 +228,27 @@ def main(argv: list[str] | None = None) -> int:
                           cache_dir=str(Path(tmp) / "cache"), out="unset")
         # Warm-up, not timed: imports, the planner binaries and the file cache, for every configuration alike.
         run_eval(replace(base, seeds=1, out=str(Path(tmp) / "warm-up")), progress=False, backend=LocalBackend(1))
-        for w in workers:
-            for name in (f"local-{w}", f"ray-{w}"):
-                best = None
-                for k in range(args.repeat):
-                    backend = LocalBackend(w) if name.startswith("local") else RayBackend(workers=w)
-                    r = run(name, backend, replace(base, workers=w, out=str(Path(tmp) / f"{name}-{k}")))
-                    if (results or best) and outcome(r["rows"]) != outcome((results or [best])[0]["rows"]):
-                        print(f"throughput.py: error: {name} gave other results than the first run", file=sys.stderr)
-                        return 1
-                    r["sweeps"] = (best["sweeps"] if best else []) + [r["sweep"]]
-                    r["startups"] = (best["startups"] if best else []) + [r["startup"]]
-                    if best is None or r["sweep"] < best["sweep"]:
-                        best = r
-                    else:
-                        best["sweeps"], best["startups"] = r["sweeps"], r["startups"]
-                results.append(best)
+        names = [f"{kind}-{w}" for w in workers for kind in ("local", "ray")]
+        runs: dict[str, list[dict]] = {name: [] for name in names}
+        # Round by round, every configuration once per round: the machine's load drifts over minutes,
+        # and this way each configuration sees every part of it.
+        for k in range(args.repeat):
+            for name in names:
+                kind, w = name.split("-")
+                backend = LocalBackend(int(w)) if kind == "local" else RayBackend(workers=int(w))
+                r = run(name, backend, replace(base, workers=int(w), out=str(Path(tmp) / f"{name}-{k}")))
+                first = next((x[0] for x in runs.values() if x), None)
+                if first is not None and outcome(r["rows"]) != outcome(first["rows"]):
+                    print(f"throughput.py: error: {name} gave other results than {first['name']}", file=sys.stderr)
+                    return 1
+                runs[name].append(r)
+        for name in names:
+            best = dict(min(runs[name], key=lambda r: r["sweep"]))
+            best["sweeps"] = [r["sweep"] for r in runs[name]]
+            best["startups"] = [r["startup"] for r in runs[name]]
+            best["outside"] = [1000 * (r["sweep"] * int(name.split("-")[1]) - r["episode_seconds"]) / r["episodes"]
+                               for r in runs[name]]
+            results.append(best)
     wall = time.perf_counter() - t0
     busy1 = cpu_busy()
     cpus = os.cpu_count() or 1
@@ -240,7 +257,8 @@ def main(argv: list[str] | None = None) -> int:
             "machine": f"{platform.machine()}, {cpus} cores, {platform.system()} {platform.release()}, "
                        f"Python {platform.python_version()}",
             "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "revision": git_revision(),
-            "busy_share": busy, "repeat": args.repeat, "load": (load0, os.getloadavg()[0])}
+            "busy_share": busy, "repeat": args.repeat,
+            "spread": max((max(r["sweeps"]) - min(r["sweeps"])) / min(r["sweeps"]) for r in results), "load": (load0, os.getloadavg()[0])}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp_page = args.out.with_name(f".{args.out.name}.tmp")
     tmp_page.write_text(page(results, meta))

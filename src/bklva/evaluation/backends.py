@@ -39,6 +39,7 @@ BACKENDS = ("local", "ray")
 DEFAULT_ATTEMPTS = 3
 DEFAULT_TIMEOUT = 3600.0  # seconds per call (an episode), queueing on the cluster included
 POLL_SECONDS = 0.5
+CANCEL_GRACE = 60.0  # seconds a cancelled call may take to report back before it counts as ended
 
 
 @dataclass(frozen=True)
@@ -334,27 +335,32 @@ class RayBackend:
                     ref = task.remote(fn_ref, calls[i], limiter)
                     pending[ref] = (i, attempt, time.monotonic())
                 ready, _ = ray.wait(list(pending), num_returns=1, timeout=POLL_SECONDS)
+                ended = []  # (index, attempt, value, reason or None)
                 for ref in ready:
                     i, attempt, _started = pending.pop(ref)
+                    why = cancelled.pop(ref, None)
                     try:
-                        value = ray.get(ref, timeout=60)
+                        ended.append((i, attempt, ray.get(ref, timeout=60), None))
                     except Exception as exc:
-                        reason = cancelled.pop(ref, None) or _failure_reason(ray, exc)
-                        if attempt < self.attempts:
-                            if on_retry is not None:
-                                on_retry(Retry(i, attempt, reason))
-                            queue.append((i, attempt + 1))
-                        else:
-                            yield i, Failed(f"{reason} (attempt {attempt} of {self.attempts})", attempt)
-                        continue
-                    cancelled.pop(ref, None)
-                    yield i, value
-                if self.timeout is not None:
-                    now = time.monotonic()
-                    for ref, (i, attempt, started) in pending.items():
-                        if ref not in cancelled and now - started > self.timeout:
-                            cancelled[ref] = f"timed out after {self.timeout:g} s"
-                            ray.cancel(ref, force=True)
+                        ended.append((i, attempt, None, why[0] if why else _failure_reason(ray, exc)))
+                now = time.monotonic()
+                for ref, (i, attempt, started) in list(pending.items()):
+                    if ref in cancelled:
+                        if now - cancelled[ref][1] > CANCEL_GRACE:  # its worker never reported back: give up on it
+                            del pending[ref]
+                            ended.append((i, attempt, None, cancelled.pop(ref)[0]))
+                    elif self.timeout is not None and now - started > self.timeout:
+                        cancelled[ref] = (f"timed out after {self.timeout:g} s", now)
+                        ray.cancel(ref, force=True)
+                for i, attempt, value, reason in ended:
+                    if reason is None:
+                        yield i, value
+                    elif attempt < self.attempts:
+                        if on_retry is not None:
+                            on_retry(Retry(i, attempt, reason))
+                        queue.append((i, attempt + 1))
+                    else:
+                        yield i, Failed(f"{reason} (attempt {attempt} of {self.attempts})", attempt)
         finally:
             for ref in pending:
                 try:
