@@ -80,8 +80,24 @@ def _record(out) -> list[dict]:
     return [json.loads(x) for x in (out / "episode.jsonl").read_text().splitlines()]
 
 
+def _sdk_threads() -> list[str]:
+    """The SDK's background threads still running (token refresh, time sync, lease check-ins)."""
+    import threading
+    import time
+
+    for _ in range(50):
+        left = [t.name for t in threading.enumerate()
+                if any(k in t.name for k in ("token_manager", "_timesync_thread", "_periodic_check_in"))]
+        if not left:
+            break
+        time.sleep(0.05)
+    return left
+
+
 def _ended_safely(fake, after: int = 0, *, stow_and_sit: bool = True) -> None:
-    """After index ``after`` of the commands the robot was told to stop, then (if it can) to stow and sit."""
+    """After index ``after`` of the commands the robot was told to stop, then (if it can) to stow and sit;
+    and the SDK's threads are gone."""
+    assert _sdk_threads() == []
     tail = fake.commands[after:]
     assert "stop" in tail, fake.commands
     if stow_and_sit:

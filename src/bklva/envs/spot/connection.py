@@ -390,7 +390,8 @@ class SpotConnection:
             except Exception:  # noqa: BLE001 - nothing left to tell the robot
                 pass
             try:
-                robot.shutdown()
+                robot.__exit__(None, None, None)  # the SDK's own end: the token and time-sync threads stop
+                robot.shutdown()  # and the channels close
             except Exception:  # noqa: BLE001
                 pass
             self.note("disconnected")
