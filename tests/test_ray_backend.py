@@ -28,7 +28,9 @@ from bklva.evaluation.backends import LocalBackend, RayBackend  # noqa: E402
 from bklva.evaluation.runner import FAULT_EXIT_ENV, EvalConfig, run_eval  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import test_rate_limit  # noqa: E402
 from fake_openai import FakeOpenAI  # noqa: E402
+from test_rate_limit import _paced_sends  # noqa: E402
 
 SWEEP = EvalConfig(tasks=("cup-pick-place", "drawer-cleaning"), methods=("bklva", "random"), seeds=2, render=False,
                    workers=2, out="unset")
@@ -158,19 +160,8 @@ def test_a_sweep_begun_locally_finishes_on_ray(cluster, local_rows, tmp_path):
     assert {r["key"]: _outcome(r) for r in rows} == {k: _outcome(r) for k, r in local.items()}
 
 
-def _paced_sends(n: int) -> tuple[int, list[float]]:
-    """On a worker: ``n`` requests' send times as the installed limiter lets them go."""
-    from bklva.models import client
-
-    sends = []
-    for _ in range(n):
-        time.sleep(client._rate_limiter.reserve())
-        sends.append(time.time())
-    return os.getpid(), sends
-
-
 def test_one_rate_limit_across_workers(cluster):
-    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    ray.cloudpickle.register_pickle_by_value(test_rate_limit)  # Ray's workers need not import the tests
     with RayBackend(workers=2) as b:
         got = dict(b.map(_paced_sends, [(4,), (4,)], rate_per_minute=240))  # a slot every 0.25 s
     assert len({pid for pid, _ in got.values()}) == 2  # two worker processes asked
