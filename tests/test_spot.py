@@ -496,3 +496,18 @@ def test_what_the_robot_knows_of_itself_is_checked_before_any_command(rig):
         obs, info = env.step("(movetoreachobject robot box1)")
         assert info.legal and spot_env.Atom("reachable", ("robot", "box1")) in obs.facts
         assert rig.fake.commands[sent:] == ["walk", "stow"]
+
+
+def test_cli_refuses_a_robot_without_estop_in_one_line(tmp_path, monkeypatch, capsys):
+    from bklva.cli import main
+
+    r = Rig(tmp_path, monkeypatch, estop_endpoint=False)
+    try:
+        rc = main(["run", "cup-pick-place", "--robot", "spot", "--hostname", r.fake.hostname, "--quiet",
+                   "--perceiver", "vlm", "--model", "world", "--base-url", r.vlm.base_url,
+                   "--pointer-url", r.pointing.base_url, "--pointer-model", "scripted-pointing"])
+        err = capsys.readouterr().err
+        assert rc == 2 and err.count("\n") == 1 and "no E-Stop endpoint is registered" in err and "--allow-no-estop" in err
+        assert r.fake.commands == [] and _sdk_threads() == []
+    finally:
+        r.close()
