@@ -160,6 +160,21 @@ def _touches_window(frame: CameraFrame, mask: np.ndarray, u: float, v: float) ->
                 or (left >= 0 and mask[rs, left].any()) or (right < w and mask[rs, right].any()))
 
 
+def _off_the_floor(frame: CameraFrame, mask: np.ndarray) -> np.ndarray:
+    """``mask`` without the pixels whose world point lies on the floor plane (z below FLOOR_HEIGHT)."""
+    rows, cols = np.nonzero(mask)
+    z = frame.depth[rows, cols].astype(float)
+    k = frame.intrinsics
+    world_z = (frame.pose[2, 0] * (cols - k[0, 2]) * z / k[0, 0] + frame.pose[2, 1] * (rows - k[1, 2]) * z / k[1, 1]
+               + frame.pose[2, 2] * z + frame.pose[2, 3])
+    on_floor = (z > EMPTY_DEPTH[0]) & (z < EMPTY_DEPTH[1]) & (world_z < FLOOR_HEIGHT)
+    if not on_floor.any():
+        return mask
+    out = mask.copy()
+    out[rows[on_floor], cols[on_floor]] = False
+    return out
+
+
 def _depth_of(frame: CameraFrame, mask: np.ndarray) -> float:
     """The median camera depth of a mask's pixels."""
     return float(np.median(frame.depth[mask])) if mask.any() else float("inf")
@@ -317,6 +332,13 @@ class PointingDetector:
             # all. Another view shows it whole.
             record["rejected"].append({**where, "reason": "the mask is cut by the image edge"})
             return None
+        if float(np.percentile(pts[2], 90)) < FLOOR_HEIGHT:
+            # The robot knows its floor plane (z = 0): a mask lying flat on it is the floor, no object.
+            record["rejected"].append({**where, "reason": "a point on the floor"})
+            return None
+        # Floor pixels are part of no object (a cabinet's base meets the floor at one depth):
+        # the position comes from the rest.
+        mask = _off_the_floor(frame, mask)
         pos = mask_position(frame, mask)
         if pos is None or not np.all(np.isfinite(pos)):
             record["rejected"].append({**where, "reason": "no position from the mask"})
@@ -328,10 +350,6 @@ class PointingDetector:
             norm = float(np.linalg.norm(ray))
             if norm > 1e-6:
                 pos = pos + ray / norm * min(span, limit) / 2
-        if float(np.percentile(pts[2], 90)) < FLOOR_HEIGHT:
-            # The robot knows its floor plane (z = 0): a mask lying flat on it is the floor, no object.
-            record["rejected"].append({**where, "reason": "a point on the floor"})
-            return None
         box, rle = encode_mask(mask)
         record["points"].append({**where, "label": label, "box": list(box)})
         sight = Sighting(frame.name, round(p.u, 1), round(p.v, 1), label, box, rle)
