@@ -10,6 +10,7 @@ the whole run) and plots.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -388,46 +389,19 @@ def _for_workers(cfg: EvalConfig) -> EvalConfig:
                    cache_dir=str(Path(cfg.cache_dir or default_cache_dir()).resolve()))
 
 
-def run_eval(cfg: EvalConfig, *, progress: bool = True, backend=None) -> list[dict]:
-    """Run every episode ``cfg`` asks for that ``cfg.out`` does not already hold; returns all its rows.
+def _run_jobs(cfg: EvalConfig, backend, jobs: list[tuple], skipped: int, done: dict, ran: list, progress: bool) -> None:
+    """Run ``jobs`` on ``backend`` (entered), appending each row to ``results.jsonl`` as it ends."""
+    from bklva.evaluation.backends import Failed
 
-    ``backend`` runs the episodes (``bklva.evaluation.backends``): by default a
-    ``LocalBackend(cfg.workers)``; a ``RayBackend`` runs them as Ray tasks. Whichever runs
-    them, this process alone writes ``results.jsonl`` (one line per episode, synced as it
-    ends) and the tables, so a sweep begun on one backend can be resumed on another.
-    With a ``RayBackend`` each episode's record comes back to ``OUT/episodes/`` from the
-    worker, unless ``backend.shared_out`` says that ``OUT`` is a folder every node shares
-    (then workers write there themselves). An episode that failed every attempt on a worker
-    is recorded as an error with the reason.
-
-    Raises BklvaError for bad settings, for an output folder that holds the same episodes run
-    with other settings, and when model methods ran and not one model call was answered.
-    """
-    from bklva.evaluation.backends import Failed, LocalBackend
-
-    check_config(cfg)
-    backend = backend if backend is not None else LocalBackend(cfg.workers)
     out = Path(cfg.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise BklvaError(f"cannot create the output folder: {exc.strerror}", path=str(out)) from None
     results_path = out / "results.jsonl"
-    if results_path.exists() and not results_path.is_file():
-        raise BklvaError("not a regular file", path=str(results_path))
-    done = _done(results_path)
-    wanted = [(t, m, s, n) for t in cfg.tasks for m in cfg.methods for n in cfg.noise_wrong for s in range(cfg.seeds)]
-    check_resume(cfg, done, wanted)
-    jobs = [job for job in wanted if episode_key(*job) not in done]
     bar = None
     if progress:
         from tqdm import tqdm
 
-        skipped = len(wanted) - len(jobs)
         bar = tqdm(total=len(jobs), desc="episodes", unit="ep", file=sys.stderr, dynamic_ncols=True,
                    initial=0, postfix={"skipped (done)": skipped} if skipped else None)
     _append_newline_if_cut(results_path)
-    ran: list[dict] = []
     retried = 0
     with open(results_path, "a", encoding="utf-8") as fh:
         def record(row: dict) -> None:
@@ -455,21 +429,58 @@ def run_eval(cfg: EvalConfig, *, progress: bool = True, backend=None) -> list[di
                 fn, wcfg = _run_one_safe, cfg
             else:
                 fn, wcfg = (run_shipped if ships else _run_one_safe), _for_workers(cfg)
-            with backend:
-                for i, outcome in backend.map(fn, [(wcfg, *job) for job in jobs], rate_per_minute=cfg.model_rate,
-                                              on_retry=on_retry):
-                    if isinstance(outcome, Failed):
-                        record(_error_row(cfg, *jobs[i], f"error: {outcome.reason}"))
-                        continue
-                    if ships:
-                        row, blob = outcome
-                        if blob is not None:
-                            unpack_episode(out, row["key"], blob)
-                    else:
-                        row = outcome
-                    record(row)
+            for i, outcome in backend.map(fn, [(wcfg, *job) for job in jobs], rate_per_minute=cfg.model_rate,
+                                          on_retry=on_retry):
+                if isinstance(outcome, Failed):
+                    record(_error_row(cfg, *jobs[i], f"error: {outcome.reason}"))
+                    continue
+                if ships:
+                    row, blob = outcome
+                    if blob is not None:
+                        unpack_episode(out, row["key"], blob)
+                else:
+                    row = outcome
+                record(row)
     if bar is not None:
         bar.close()
+
+
+def run_eval(cfg: EvalConfig, *, progress: bool = True, backend=None) -> list[dict]:
+    """Run every episode ``cfg`` asks for that ``cfg.out`` does not already hold; returns all its rows.
+
+    ``backend`` runs the episodes (``bklva.evaluation.backends``): by default a
+    ``LocalBackend(cfg.workers)``; a ``RayBackend`` runs them as Ray tasks. Whichever runs
+    them, this process alone writes ``results.jsonl`` (one line per episode, synced as it
+    ends) and the tables, so a sweep begun on one backend can be resumed on another.
+    With a ``RayBackend`` each episode's record comes back to ``OUT/episodes/`` from the
+    worker, unless ``backend.shared_out`` says that ``OUT`` is a folder every node shares
+    (then workers write there themselves). An episode that failed every attempt on a worker
+    is recorded as an error with the reason.
+
+    Raises BklvaError for bad settings, for an output folder that holds the same episodes run
+    with other settings, and when model methods ran and not one model call was answered.
+    """
+    from bklva.evaluation.backends import LocalBackend
+
+    check_config(cfg)
+    backend = backend if backend is not None else LocalBackend(cfg.workers)
+    out = Path(cfg.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BklvaError(f"cannot create the output folder: {exc.strerror}", path=str(out)) from None
+    results_path = out / "results.jsonl"
+    if results_path.exists() and not results_path.is_file():
+        raise BklvaError("not a regular file", path=str(results_path))
+    done = _done(results_path)
+    wanted = [(t, m, s, n) for t in cfg.tasks for m in cfg.methods for n in cfg.noise_wrong for s in range(cfg.seeds)]
+    check_resume(cfg, done, wanted)
+    jobs = [job for job in wanted if episode_key(*job) not in done]
+    ran: list[dict] = []
+    with contextlib.ExitStack() as stack:
+        if jobs:
+            stack.enter_context(backend)  # a Ray that cannot start is one error, results.jsonl untouched
+        _run_jobs(cfg, backend, jobs, len(wanted) - len(jobs), done, ran, progress)
     rows = sorted((r for r in done.values() if r.get("task") in cfg.tasks and r.get("method") in cfg.methods
                    and r.get("noise_wrong") in cfg.noise_wrong and isinstance(r.get("seed"), int)
                    and 0 <= r["seed"] < cfg.seeds),
