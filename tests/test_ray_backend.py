@@ -185,3 +185,15 @@ def test_model_calls_are_cached_for_every_worker_and_summed_in_the_summary(clust
         total2 = json.loads((tmp_path / "b" / "summary.json").read_text())["model_calls"]
         assert total2["calls"] == 0 and total2["cache_hits"] == total["calls"] + total["cache_hits"]
         assert [_outcome(r) for r in again] == [_outcome(r) for r in rows]
+
+
+def test_images_come_back_and_a_shared_out_is_written_by_the_workers(cluster, tmp_path):
+    cfg = EvalConfig(tasks=("cup-pick-place",), methods=("bklva",), seeds=1, render=True, out=str(tmp_path / "local"))
+    (local,) = run_eval(cfg, progress=False, backend=LocalBackend(1))
+    files = sorted(str(p.relative_to(tmp_path / "local")) for p in (tmp_path / "local" / "episodes").rglob("*"))
+    assert any(f.endswith(".png") for f in files)
+    for name, backend in (("shipped", RayBackend(workers=1)), ("shared", RayBackend(workers=1, shared_out=True))):
+        (row,) = run_eval(replace(cfg, out=str(tmp_path / name)), progress=False, backend=backend)
+        assert _outcome(row) == _outcome(local)
+        got = sorted(str(p.relative_to(tmp_path / name)) for p in (tmp_path / name / "episodes").rglob("*"))
+        assert got == files, name
