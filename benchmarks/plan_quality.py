@@ -67,25 +67,39 @@ LW1_FIRST10 = {"colorballs/colorballs-02-2": 9.5, "colorballs/colorballs-03-1": 
 FAMILY_NOTES = {
     "clog": "trucks and planes carry packages whose starting office is unknown; the agent senses where a "
             "package is only once it stands there, so a wrong optimistic guess costs a small detour (a "
-            "vehicle sent to the wrong office).",
+            "vehicle sent to the wrong office). Tracking the package clauses (which actions change) made the "
+            "optimistic planner guess worse on clog7, which is why it is off by default.",
     "colorballs": "balls lie in unknown cells of a grid and their colours are unknown. The agent walks to "
                   "the cell it assumes holds a ball and looks; a wrong guess means walking on to the next "
-                  "candidate. The detour column is where the physical gap to LW1 lies: the optimistic "
-                  "planner picks the nearest candidate whatever its odds.",
+                  "candidate. Before this work the plans also carried a ball toward the bin of the colour "
+                  "they assumed before looking at its colour (the look can be done anywhere while holding "
+                  "it): moving sensing as early as it commutes removed those moves, the largest saving on "
+                  "the page. What is left of the detour is the search for the balls (the optimistic planner "
+                  "tries the nearest candidate, whatever its odds) and lama-first's own plans (it may carry "
+                  "one ball to its bin and come back for a second that lay in the same cell). In a few worlds "
+                  "the replan after a contradiction found earlier leads the optimistic planner into one more "
+                  "wrong guess, and so one more planner call.",
     "doors": "each column of the grid has one open door at an unknown row; the agent senses doors as it "
-             "walks. Physical actions are close to the hindsight optimum; the extra actions are the "
-             "sensing itself, about one per closed door tried.",
+             "walks. Physical actions are close to the hindsight optimum and to LW1's; the extra actions are "
+             "the sensing itself, about one per closed door tried, which LW1's encoding attaches to moves.",
     "ebtcs": "one of n packages holds the bomb. Physical actions equal the hindsight optimum (this CLG file "
-             "starts with the toilet clogged: flush, then dunk; LW1's own encoding needs only the dunk). "
-             "Sensing packages one by one until the bomb is found, the last one inferred, is the least a "
-             "sequential search can expect; each wrong guess is also a replan.",
+             "starts with the toilet clogged: flush, then dunk; LW1's own encoding needs only the dunk, so "
+             "its 1.0 cannot be reached on this file). Sensing packages one by one until the bomb is found, "
+             "the last one inferred, is the least a sequential search can expect; each wrong guess is also "
+             "a replan.",
     "localize": "the agent does not know where it is and senses walls; physical actions are close to the "
-                "hindsight optimum.",
+                "hindsight optimum. The world-tagged translation plans these.",
     "unix": "the file is in one unknown directory; the hindsight optimum goes straight to it, any agent has "
             "to look. The detour is that search (bklva is below LW1's published means here).",
-    "wumpus": "the largest detours. The optimistic planner heads along the shortest path to the gold and "
-              "assumes the next observation (no stench, no breeze) clears it - an outcome that holds in few "
-              "of the possible worlds; when it fails the agent walks back to try another route.",
+    "wumpus": "the largest detours, and the instances where LW1 is furthest ahead. The optimistic planner "
+              "walks the shortest path toward the gold without sensing on the way and assumes that the "
+              "observations at its end (no stench, no breeze) clear the last cells; when they do not, it "
+              "walks back to try another route. LW1's encoding senses stench and breeze with every move, "
+              "so it finds a blocked diagonal as it walks; here each observation is an action the planner "
+              "puts only where its assumption needs it. Assumption weights help wumpus05 but not wumpus07. "
+              "What would close the gap: sensing on the way where the belief says the observation bears on "
+              "the plan's later assumptions (a value-of-information rule over the possible worlds), then "
+              "replanning with likelihood costs when it lowers the plan's odds.",
 }
 
 
@@ -256,6 +270,49 @@ def worse_lines(results: list[dict], base: str, label: str) -> list[str]:
     return out
 
 
+def all_worlds_note(name: str, all_worlds: dict) -> str:
+    if name not in all_worlds:
+        return ""
+    b, a = all_worlds[name]
+    return (f" - over all {a['runs']} hidden worlds (table above): {b['mean_executed']:.1f} -> "
+            f"{a['mean_executed']:.1f} actions, {b['mean_planner_calls']:.1f} -> {a['mean_planner_calls']:.1f} "
+            "planner calls")
+
+
+def targets(results: list[dict], labels: list[str], all_worlds: dict) -> list[str]:
+    """The issue's targets, each read off the runs above."""
+    out = []
+    if all_worlds:
+        runs = sum(a["runs"] for _, a in all_worlds.values())
+        solved = sum(a["solved"] for _, a in all_worlds.values())
+        out.append(f"- Coverage, all hidden worlds, every run verified by the independent replay: {solved}/{runs}.")
+        more = [f"{n} ({b['mean_executed']:.1f} -> {a['mean_executed']:.1f})" for n, (b, a) in all_worlds.items()
+                if a["mean_executed"] > b["mean_executed"] + 1e-9]
+        out.append("- Instances whose mean actions grew (all hidden worlds): " + (", ".join(more) or "none") + ".")
+        calls = [f"{n} ({b['mean_planner_calls']:.3f} -> {a['mean_planner_calls']:.3f})"
+                 for n, (b, a) in all_worlds.items() if a["mean_planner_calls"] > b["mean_planner_calls"] + 1e-9]
+        out.append("- Instances whose mean planner calls grew (all hidden worlds): " + (", ".join(calls) or "none") + ".")
+    if "before" in labels and "after" in labels:
+        def total(lab):
+            return sum(means(r["variants"][lab])["planning_seconds"] for r in results if not r.get("error"))
+
+        tb, ta = total("before"), total("after")
+        if tb:
+            out.append(f"- Planning seconds per run, summed over the instances, same invocation: before {tb:.3f}, "
+                       f"after {ta:.3f} ({ta / tb:.2f}x; the target is at most 2x).")
+        met, missed = [], []
+        for r in results:
+            lw = LW1_FIRST10.get(r["instance"])
+            if r.get("error") or lw is None:
+                continue
+            phys = means(r["variants"]["after"])["physical"]
+            (met if phys <= lw + 1e-9 else missed).append(f"{r['instance']} ({phys:.1f} vs {lw:.1f})")
+        out.append("- Physical actions at most LW1's (first 10 worlds), met: " + (", ".join(met) or "none") + ".")
+        out.append("- ... missed: " + (", ".join(missed) or "none") + "; why, and what would close the gap, family "
+                   "by family below.")
+    return out
+
+
 def lw1_table(clg_before: dict | None, clg_after: dict | None) -> list[str]:
     """All hidden worlds (benchmarks/clg.py), bklva before/after beside LW1's published means."""
     def by(doc):
@@ -346,10 +403,18 @@ def markdown(results: list[dict], meta: dict, clg_before, clg_after) -> str:
         *comparison_table(results, labels),
         "",
     ]
+    all_worlds = {}
+    if clg_before and clg_after:
+        b = {r["instance"]: r["summary"] for r in clg_before["instances"] if not r.get("error")}
+        a = {r["instance"]: r["summary"] for r in clg_after["instances"] if not r.get("error")}
+        all_worlds = {n: (b[n], a[n]) for n in a if n in b}
     for lab in labels[1:]:
         worse = worse_lines(results, labels[0], lab)
+        if lab == "after" and all_worlds:
+            worse = [w + all_worlds_note(w.split(" ")[0], all_worlds) for w in worse]
         lines.append(f"- *{lab}* executes more actions than *{labels[0]}* on: " + ("; ".join(worse) if worse else "none"))
     lines.append("")
+    lines += ["## Targets (issue 17)", "", *targets(results, labels, all_worlds), ""]
     for lab in labels:
         lines += [f"## Diagnosis: {lab}", "", *diagnosis_table(results, lab), ""]
     lines += ["## Where the actions go, family by family", ""]
