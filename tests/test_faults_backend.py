@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import socket
 
 import pytest
@@ -41,3 +42,39 @@ def test_an_address_where_no_ray_listens_fails_in_seconds(box):
         port = s.getsockname()[1]
         box.expect_error(*BASE, "--backend", "ray", "--ray-address", f"127.0.0.1:{port}",
                          match=f"cannot reach the Ray cluster at 127.0.0.1:{port}", allowed=("ev",))
+
+
+def _sweep(out):
+    from bklva.evaluation.runner import EvalConfig
+
+    return EvalConfig(tasks=("cup-pick-place", "drawer-cleaning"), methods=("bklva",), seeds=2, render=False, out=str(out))
+
+
+@pytest.mark.parametrize("fault", ["exit", "hang"])
+def test_the_local_pool_runs_a_lost_or_hung_episode_again(tmp_path, monkeypatch, capsys, fault):
+    from bklva.evaluation.backends import LocalBackend
+    from bklva.evaluation.runner import FAULT_EXIT_ENV, run_eval
+
+    key = "drawer-cleaning__bklva__s0__n0"
+    monkeypatch.setenv(FAULT_EXIT_ENV, str(tmp_path))
+    (tmp_path / f"{key}.{fault}").touch()  # its first run exits at once, or sleeps for an hour
+    rows = run_eval(_sweep(tmp_path / "ev"), progress=False, backend=LocalBackend(2, attempts=2, timeout=5))
+    assert not (tmp_path / f"{key}.{fault}").exists()
+    assert [r["success"] for r in rows] == [True] * 4, [r["reason"] for r in rows]
+    why = "a worker process was lost" if fault == "exit" else "timed out after 5 s"
+    assert f"episode {key}: run 1 failed ({why}" in capsys.readouterr().err
+    lines = (tmp_path / "ev" / "results.jsonl").read_text().splitlines()
+    assert sorted(json.loads(x)["key"] for x in lines) == sorted(r["key"] for r in rows)  # each once
+
+
+def test_an_episode_past_its_time_on_every_run_is_an_error_row_and_the_others_finish(tmp_path, monkeypatch):
+    from bklva.evaluation.backends import LocalBackend
+    from bklva.evaluation.runner import FAULT_EXIT_ENV, run_eval
+
+    key = "cup-pick-place__bklva__s1__n0"
+    monkeypatch.setenv(FAULT_EXIT_ENV, str(tmp_path))
+    (tmp_path / f"{key}.hang").touch()
+    rows = {r["key"]: r for r in run_eval(_sweep(tmp_path / "ev"), progress=False,
+                                          backend=LocalBackend(2, attempts=1, timeout=2))}
+    assert rows.pop(key)["reason"] == "error: timed out after 2 s (attempt 1 of 1)"
+    assert all(r["success"] for r in rows.values()) and len(rows) == 3  # stopped beside it: run again, uncharged

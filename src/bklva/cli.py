@@ -197,9 +197,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--out is on a filesystem every Ray node mounts at the same path: workers write episode "
                         "records there instead of sending them back")
     p.add_argument("--attempts", type=int, default=3, metavar="N",
-                   help="runs of an episode whose Ray worker raised, was lost or timed out, before it is recorded as an error (default 3)")
+                   help="runs of an episode whose worker raised, was lost or timed out, before it is recorded as an "
+                        "error (default 3; with local --workers 1 episodes run in this process, unguarded)")
     p.add_argument("--episode-timeout", type=float, default=3600.0, metavar="SEC",
-                   help="seconds one episode may run on Ray before its worker is stopped and it runs again (default 3600)")
+                   help="seconds one episode may run before its worker is stopped and it runs again (default 3600)")
     p.add_argument("--model-rate", type=float, default=None, metavar="N",
                    help="at most N model requests a minute, all workers together (default: no limit)")
     p.add_argument("--out", default="eval", metavar="DIR", help="output folder (default ./eval); a rerun resumes it")

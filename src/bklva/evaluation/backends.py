@@ -4,9 +4,10 @@ A backend maps one picklable function over a list of argument tuples and yields 
 call's outcome as it ends, in whatever order the calls end. The caller (the evaluation
 driver, the CLG benchmark) does all the writing: workers only compute.
 
-``LocalBackend(workers)``
-    today's process pool; ``workers == 1`` (or a single call) runs in the process itself.
-    Workers die with the driver, even when it is SIGKILLed.
+``LocalBackend(workers, attempts=3, timeout=3600)``
+    a process pool; ``workers == 1`` (or a single call) runs in the process itself.
+    Workers die with the driver, even when it is SIGKILLed. A call whose worker died or that
+    ran past ``timeout`` runs again, up to ``attempts`` runs, as on Ray.
 ``RayBackend(address=None, workers=None, attempts=3, timeout=3600, shared_out=False)``
     each call is a Ray task needing one CPU. With no ``address`` a local Ray with
     ``workers`` CPUs is started, and stopped again at the end; with one (``"auto"``,
@@ -30,7 +31,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 from bklva.errors import BklvaError
@@ -97,13 +98,29 @@ def _worker_init(parent: int, limiter=None) -> None:
         _install_limiter(limiter)
 
 
+def _kill_pool(pool: ProcessPoolExecutor) -> None:
+    """Stop every worker of ``pool`` now (SIGKILL) and drop what it still holds."""
+    for p in list((getattr(pool, "_processes", None) or {}).values()):
+        p.kill()
+    pool.shutdown(wait=False, cancel_futures=True)
+
+
 class LocalBackend:
+    """Worker processes on this machine; with more than one, a call whose worker died or that ran past
+    ``timeout`` runs again, up to ``attempts`` runs (as on Ray). A pool cannot tell which of its calls
+    killed a worker: every call running at that moment is charged a run. A call past its time is
+    stopped by restarting the pool; the others running beside it run again uncharged."""
+
     name = "local"
 
-    def __init__(self, workers: int = 2, *, mp_context=None):
+    def __init__(self, workers: int = 2, *, attempts: int = DEFAULT_ATTEMPTS, timeout: float | None = DEFAULT_TIMEOUT,
+                 mp_context=None):
         if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
             raise BklvaError(f"--workers must be a whole number of at least 1, got {workers!r}")
+        _check_attempts_and_timeout(attempts, timeout)
         self.workers = workers
+        self.attempts = attempts
+        self.timeout = timeout
         self.mp_context = mp_context
 
     def describe(self) -> str:
@@ -117,8 +134,9 @@ class LocalBackend:
 
     def map(self, fn: Callable, calls: Sequence[tuple], *, rate_per_minute: float | None = None,
             on_retry: Callable[[Retry], None] | None = None) -> Iterator[tuple[int, object]]:
-        """``(index, fn(*calls[index]))`` as each call ends. A worker that dies breaks the pool:
-        the error goes to the caller (every outcome yielded before it is the caller's to keep)."""
+        """``(index, fn(*calls[index]))`` as each call ends, or ``(index, Failed(...))`` after
+        ``attempts`` failed runs. With one worker (or one call) the calls run in this process,
+        one after the other, and nothing can be retried or stopped."""
         from bklva.models.ratelimit import RateLimiter, SharedRateLimiter
 
         if self.workers == 1 or len(calls) <= 1:
@@ -135,22 +153,72 @@ class LocalBackend:
                     _install_limiter(previous)
             return
         import multiprocessing
+        from concurrent.futures import FIRST_COMPLETED, wait
+        from concurrent.futures.process import BrokenProcessPool
 
         ctx = self.mp_context or multiprocessing.get_context()
         limiter = SharedRateLimiter(rate_per_minute, ctx) if rate_per_minute is not None else None
-        pool = ProcessPoolExecutor(max_workers=min(self.workers, len(calls)), mp_context=ctx,
-                                   initializer=_worker_init, initargs=(os.getpid(), limiter))
+        slots = min(self.workers, len(calls))
+
+        def new_pool() -> ProcessPoolExecutor:
+            return ProcessPoolExecutor(max_workers=slots, mp_context=ctx, initializer=_worker_init,
+                                       initargs=(os.getpid(), limiter))
+
+        pool = new_pool()
+        queue = [(i, 1) for i in reversed(range(len(calls)))]  # (index, attempt), next last
+        pending: dict = {}  # future -> (index, attempt, submitted at)
         try:
-            futures = {pool.submit(fn, *args): i for i, args in enumerate(calls)}
-            for fut in as_completed(futures):
-                yield futures[fut], fut.result()
+            while queue or pending:
+                while queue and len(pending) < slots:  # no more than it runs: submitted = started
+                    i, attempt = queue.pop()
+                    pending[pool.submit(fn, *calls[i])] = (i, attempt, time.monotonic())
+                ready, _ = wait(list(pending), timeout=POLL_SECONDS, return_when=FIRST_COMPLETED)
+                ended = []  # (index, attempt, value, reason or None)
+                broken = False
+                for fut in ready:
+                    i, attempt, _started = pending.pop(fut)
+                    try:
+                        ended.append((i, attempt, fut.result(), None))
+                    except BrokenProcessPool:
+                        broken = True
+                        ended.append((i, attempt, None, "a worker process was lost while it ran (the pool broke)"))
+                    except Exception as exc:  # the call's result could not come back (pickling, say)
+                        ended.append((i, attempt, None, f"the worker raised {type(exc).__name__}: {exc}"))
+                now = time.monotonic()
+                late = [f for f, (_, _, started) in pending.items()
+                        if self.timeout is not None and now - started > self.timeout]
+                if broken or late:
+                    _kill_pool(pool)
+                    for fut, (i, attempt, _started) in list(pending.items()):
+                        del pending[fut]
+                        if fut in late:
+                            ended.append((i, attempt, None, f"timed out after {self.timeout:g} s"))
+                        elif broken:
+                            ended.append((i, attempt, None, "a worker process was lost while it ran (the pool broke)"))
+                        else:
+                            queue.append((i, attempt))  # stopped only because the pool restarted: not charged
+                    pool = new_pool()
+                for i, attempt, value, reason in ended:
+                    if reason is None:
+                        yield i, value
+                    elif attempt < self.attempts:
+                        if on_retry is not None:
+                            on_retry(Retry(i, attempt, reason))
+                        queue.append((i, attempt + 1))
+                    else:
+                        yield i, Failed(f"{reason} (attempt {attempt} of {self.attempts})", attempt)
         except BaseException:
-            # Ctrl-C, a broken pool or a caller that stopped early: stop what still runs.
-            for p in list(getattr(pool, "_processes", {}).values()):
-                p.kill()
-            pool.shutdown(wait=False, cancel_futures=True)
+            # Ctrl-C or a caller that stopped early: stop what still runs.
+            _kill_pool(pool)
             raise
         pool.shutdown(wait=True)
+
+
+def _check_attempts_and_timeout(attempts, timeout) -> None:
+    if not isinstance(attempts, int) or isinstance(attempts, bool) or attempts < 1:
+        raise BklvaError(f"--attempts must be a whole number of at least 1, got {attempts!r}")
+    if timeout is not None and not (isinstance(timeout, (int, float)) and 0 < timeout < float("inf")):
+        raise BklvaError(f"--episode-timeout must be a finite number of seconds above 0, got {timeout!r}")
 
 
 # -- Ray --------------------------------------------------------------------------------
@@ -238,10 +306,7 @@ class RayBackend:
                  init_kwargs: dict | None = None):
         if workers is not None and (not isinstance(workers, int) or isinstance(workers, bool) or workers < 1):
             raise BklvaError(f"--workers must be a whole number of at least 1, got {workers!r}")
-        if not isinstance(attempts, int) or isinstance(attempts, bool) or attempts < 1:
-            raise BklvaError(f"--attempts must be a whole number of at least 1, got {attempts!r}")
-        if timeout is not None and not (isinstance(timeout, (int, float)) and 0 < timeout < float("inf")):
-            raise BklvaError(f"--episode-timeout must be a finite number of seconds above 0, got {timeout!r}")
+        _check_attempts_and_timeout(attempts, timeout)
         if address is not None and not str(address).strip():
             raise BklvaError("--ray-address is empty; leave it out to start a local Ray")
         self.address = address
@@ -380,7 +445,7 @@ def make_backend(name: str, *, workers: int | None = None, address: str | None =
     if name == "local":
         if address is not None:
             raise BklvaError("--ray-address needs --backend ray")
-        return LocalBackend(workers or 2)
+        return LocalBackend(workers or 2, attempts=attempts, timeout=timeout)
     if name == "ray":
         import_ray()
         return RayBackend(address, workers=workers, attempts=attempts, timeout=timeout, shared_out=shared_out)
