@@ -399,6 +399,8 @@ def _run_jobs(cfg: EvalConfig, backend, jobs: list[tuple], skipped: int, done: d
     if progress:
         from tqdm import tqdm
 
+        if jobs and backend.name != "local":
+            print(f"bklva: running on {backend.describe()}", file=sys.stderr, flush=True)
         bar = tqdm(total=len(jobs), desc="episodes", unit="ep", file=sys.stderr, dynamic_ncols=True,
                    initial=0, postfix={"skipped (done)": skipped} if skipped else None)
     _append_newline_if_cut(results_path)
