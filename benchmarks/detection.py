@@ -45,25 +45,38 @@ HOW = """## How objects are found, named and resolved
    Molmo-format pointer (`--pointer-url`, `--pointer-model`), or Molmo in-process
    (`--pointer-path`, extra `molmo`). Points are read strictly (`parse_points`): an
    unreadable or out-of-image point, a point on empty depth, a failing or timed-out request
-   gives no detection and a reason in the step record; only a call in which every request
-   failed is a model error (the episode ends stuck, with it as the reason).
-2. **Masks and positions**: SAM (extra `sam`) or the depth window around the point (12 cm at
-   the point's depth; 1.2 cm depth tolerance for small types). A small type's mask must stay
-   inside the window and span at most the type's size, or the point is moved to the nearest
-   such blob within 12 px (a point just off a cup), else rejected; a mask lying on the floor
-   plane is rejected. Position: the median of the mask's back-projected points; extent: half
-   its 10-90 % span. Points of one type close together (two cameras) are merged.
+   gives no detection and a reason in the step record. A call whose first two requests both
+   fail ends there (the endpoint is down) and is a model error, as is a call in which every
+   request failed: the episode ends stuck, with it as the reason.
+2. **Masks and positions**: SAM (extra `sam`) or the depth window around the point: the blob
+   of pixels joined to the point at about its depth (1.2 cm tolerance for small types, 3 cm
+   for large ones) inside a window 12 cm wide each side at the point's depth. A small type's
+   blob must not reach the window's edge and must span at most the type's size; a point off
+   such a blob, or on what a small object stands on, moves to the blob nearest the camera
+   within 12 px (objects stand in front of their support), else is rejected. Small objects
+   whose mask is cut by the image edge or shows fewer than 30 px are not placed (another view
+   shows them whole). Floor pixels (z below 1.5 cm: the robot knows its floor plane) count
+   for no object; a mask lying on the floor is rejected. Position: the median of the mask's
+   back-projected points, moved half the object's size further along the ray for small types
+   (depth shows the near side); extent: half its 10-90 % span. Points of one type close
+   together (two cameras) are merged.
 3. **Association** (`bklva.belief.association`): gated by type, description and distance
    (wider for large bodies and for an object placed by the robot, not yet seen there), one to
-   one by least total distance; what the gripper holds is matched near the hand, what lies in
-   a closed drawer is not expected; misses where a camera should see an object are counted
-   once per view, a once-seen object missed twice is dropped as a false detection; new
-   objects get the goal's name (`box1`) or the agent's own (`cup1`, `cup2`, ...).
+   one by least total distance counted in units of each object's gate; what the gripper holds
+   is matched near the hand, what lies in a closed drawer is not expected; misses where a
+   camera should see an object are counted once per view, a once-seen object missed twice is
+   dropped as a false detection; new objects get the goal's name (`box1`) or the agent's own
+   (`cup1`, `cup2`, ...).
 4. **Name resolution** (`bklva.envs.names`): the agent declares each name with its type and
    position (`Observation.refer`); the environment binds it to the body whose box holds that
    position (an object the robot placed: the body on that support it acted on) and judges
    the next action against those bodies. A name bound to nothing is a phantom: acting on it
    is an illegal step, with the reason.
+5. **What the agent does about what it has not seen** (`bklva.agent.robot`,
+   `bklva.belief.robot`): a goal over a kind of object of which none was seen (a drawer every
+   camera missed in the first view) does not end the episode; the body camera turns to each
+   known object in turn first. A drawer believed non-empty in which nothing was seen is looked
+   into again, at most three times.
 
 Command line (one episode through the scripted server, oracle answers):
 
@@ -77,14 +90,13 @@ bklva run cup-pick-place --perceiver vlm --model M --base-url URL --detector ora
 The report draws each step's masks (tinted), points (labelled with the agent's name) and
 rejected points (red crosses) on the images.
 
-Known limits: a block the pointer missed in an open drawer (both cameras, the same view each
-time) stays unknown; taking the other block out does not make the drawer's content uncertain
-in the robot domain, so the agent closes the drawer on it and believes the goal holds. The
-simulator lays out the objects on a support evenly, so when one is added or
-taken away the others shift by up to 8-13 cm; two objects of a kind in one container (the
-drawer task's two blocks in the box) can then swap names, which costs association precision
-but not success. The first view is the only one before the first plan: an object every
-camera missed there is unknown to the agent until a later view shows it.
+Known limits: a false point (a pointer naming something where nothing is) makes an
+object the planner may act on at once; when the action is a pick or a look from the hand
+camera, the environment judges it illegal and the episode ends, before the association's
+misses could drop it. A point off a large body (a drawer's front) lands on whatever is behind
+it, which may give a second name to the cabinet or drawer it belongs to: that costs
+association precision and a few looks, not success. An object every camera missed in the
+first view is unknown to the agent until a later view shows it.
 """
 
 TASKS = ("cup-pick-place", "drawer-cleaning", "empty-cup-removal", "sort-weight")
@@ -182,6 +194,7 @@ def main(argv=None):
     machine = f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
     if a.page_from:
         doc = json.loads(Path(a.page_from).read_text())
+        COMMAND = doc.get("command", COMMAND)
         rows = {(tuple(c), t): r for c, t, r in doc["rows"]}
         write_atomic(Path(a.out), page(rows, doc["big"], doc.get("seeds", a.seeds), doc.get("machine", machine),
                                        doc.get("seconds"), doc.get("partial", True)))
@@ -226,6 +239,7 @@ def main(argv=None):
                     write_atomic(Path(a.results), json.dumps({"rows": [[list(c), t, r] for (c, t), r in rows.items()],
                                                               "big": big, "seeds": a.seeds, "machine": machine,
                                                               "seconds": time.perf_counter() - start,
+                                                              "command": COMMAND,
                                                               "partial": partial}, indent=1))
     return 0
 
