@@ -50,6 +50,7 @@ from bklva.pddl.ground import GroundAction, GroundTask, atoms_of, ground
 from bklva.pddl.model import Atom, ContingentTask, Exists, Forall, Formula, Problem, subformulas
 from bklva.perception.base import Perceiver
 from bklva.planners.fast_downward import FastDownward
+from bklva.planners.sas import with_actions
 from bklva.tasks import robot_domain
 from bklva.tasks.library import property_atoms
 from bklva.tasks.predicates import PREDICATES, kind_of
@@ -500,7 +501,7 @@ def restrict_looks(ct: ClassicalTask, belief: RobotBelief, *, hopes: frozenset[A
         keep.append(a)
     if len(keep) == len(ct.actions):
         return ct
-    return replace(ct, actions=tuple(keep))
+    return with_actions(ct, tuple(keep))  # the SAS writer then reuses what it indexed of ``ct``
 
 
 def _precondition_atoms(g: GroundTask) -> frozenset[Atom]:

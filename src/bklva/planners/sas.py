@@ -25,18 +25,22 @@ that change only the initial state rewrite only that section.
 from __future__ import annotations
 
 from collections import defaultdict
+from dataclasses import replace
 
 from bklva.compile.classical import CAction, ClassicalTask
 
 SAS_VERSION = 3
 
 
-def _operator_lines(task: ClassicalTask, a: CAction, var: dict[int, int] | None = None) -> list[str] | None:
-    """The operator's SAS+ lines, fluents renumbered by ``var`` (effects on fluents outside it dropped)."""
+def _operator_lines(task: ClassicalTask, a: CAction, var: dict[int, int] | None = None,
+                    rel: frozenset[int] | None = None) -> list[str] | None:
+    """The operator's SAS+ lines, fluents renumbered by ``var`` (effects on fluents outside ``rel``,
+    by default outside ``var``, dropped)."""
     pre = dict(a.precondition)
     by_var: dict[int, list[tuple[tuple[tuple[int, bool], ...], bool]]] = defaultdict(list)
+    keep = var if rel is None else rel
     for e in a.effects:
-        if var is not None and e.fluent not in var:
+        if keep is not None and e.fluent not in keep:
             continue  # irrelevant: nothing reads it
         cond = []
         ok = True
@@ -83,15 +87,54 @@ def _operator_lines(task: ClassicalTask, a: CAction, var: dict[int, int] | None 
     return lines
 
 
+def with_actions(task: ClassicalTask, actions: tuple[CAction, ...]) -> ClassicalTask:
+    """``task`` with only ``actions`` (some of its own), remembering ``task`` so that the relevance
+    analysis of the result reuses the index of who writes what built for ``task`` once."""
+    out = replace(task, actions=actions)
+    object.__setattr__(out, "_sas_base", task.__dict__.get("_sas_base", task))
+    return out
+
+
+_WRITERS: dict[int, tuple] = {}  # id(actions tuple) -> (actions, axioms, writers, rules), a few recent ones
+
+
+def _writers(task: ClassicalTask) -> tuple[dict, dict]:
+    """fluent -> [(action, effect condition)] and head -> [rule body], kept per actions tuple (a task
+    and its ``with_init`` copies share theirs)."""
+    key = id(task.actions)
+    cached = _WRITERS.pop(key, None)
+    if cached is None or cached[0] is not task.actions or cached[1] is not task.axioms:
+        writers: dict[int, list[tuple[CAction, tuple]]] = defaultdict(list)
+        for a in task.actions:
+            for e in a.effects:
+                writers[e.fluent].append((a, e.condition))
+        rules: dict[int, list[tuple]] = defaultdict(list)
+        for r in task.axioms:
+            rules[r.head].append(r.body)
+        cached = [task.actions, task.axioms, writers, rules, None]
+    _WRITERS[key] = cached
+    while len(_WRITERS) > 4:
+        _WRITERS.pop(next(iter(_WRITERS)))
+    return cached[2], cached[3]
+
+
+def _base_relevant(base: ClassicalTask) -> tuple[int, ...]:
+    """The fluents relevant to ``base``, sorted; kept with its index of writers (``_writers``)."""
+    _writers(base)
+    cached = _WRITERS[id(base.actions)]
+    if cached[4] is None:
+        cached[4] = tuple(sorted(relevant_fluents(base)))
+    return cached[4]
+
+
 def relevant_fluents(task: ClassicalTask) -> frozenset[int]:
-    """The fluents the goal depends on (see the module docstring), by a backward closure from the goal."""
-    writers: dict[int, list[tuple[int, tuple]]] = defaultdict(list)  # fluent -> (action index, effect condition)
-    for i, a in enumerate(task.actions):
-        for e in a.effects:
-            writers[e.fluent].append((i, e.condition))
-    rules: dict[int, list[tuple]] = defaultdict(list)
-    for r in task.axioms:
-        rules[r.head].append(r.body)
+    """The fluents the goal depends on (see the module docstring), by a backward closure from the goal.
+
+    A task made by ``with_actions`` reads the index of its base task, skipping the actions it left out.
+    """
+    base = task.__dict__.get("_sas_base")
+    writers, rules = _writers(task if base is None else base)
+    kept = None if base is None else set(map(id, task.actions))
     relevant: set[int] = set()
     used_actions: set[int] = set()
     todo = [f for f, _ in task.goal]
@@ -100,11 +143,14 @@ def relevant_fluents(task: ClassicalTask) -> frozenset[int]:
         if f in relevant:
             continue
         relevant.add(f)
-        for i, cond in writers.get(f, ()):
+        for a, cond in writers.get(f, ()):
+            i = id(a)
+            if kept is not None and i not in kept:
+                continue
             todo.extend(g for g, _ in cond)
             if i not in used_actions:
                 used_actions.add(i)
-                todo.extend(g for g, _ in task.actions[i].precondition)
+                todo.extend(g for g, _ in a.precondition)
         for body in rules.get(f, ()):
             todo.extend(g for g, _ in body)
     return frozenset(relevant)
@@ -124,25 +170,57 @@ def _var_map(keep: tuple[int, ...]) -> dict[int, int]:
     return var
 
 
-def _cached_operator_lines(task: ClassicalTask, a: CAction, var: dict[int, int] | None) -> list[str] | None:
-    """An operator's lines, kept on the (immutable) action for the numbering they were written with.
+def _cached_operator_lines(task: ClassicalTask, a: CAction, var: dict[int, int] | None,
+                           rel: frozenset[int] | None = None) -> list[str] | None:
+    """An operator's lines, kept on the (immutable) action for the numbering they were written with
+    (and which of its effects were relevant).
 
     A task that keeps some of another task's actions (the robot agent drops the looks the
     evidence argues against) then writes only the operators it has not written before.
     """
+    kept = var if rel is None else rel
+    sig = None if kept is None else tuple(e.fluent in kept for e in a.effects)
     cached = a.__dict__.get("_sas_lines")
-    if cached is not None and cached[0] is var:
-        return cached[1]
-    lines = _operator_lines(task, a, var)
-    object.__setattr__(a, "_sas_lines", (var, lines))
+    if cached is not None and cached[1] == sig:
+        if cached[0] is var:
+            return cached[3]
+        # Another numbering that gives this operator's fluents the same numbers (a discovery
+        # numbers its new fluents after the old ones) gives the same lines.
+        if var is not None and cached[2] == tuple(var.get(f) for f in _touched(a)):
+            object.__setattr__(a, "_sas_lines", (var, sig, cached[2], cached[3]))
+            return cached[3]
+    lines = _operator_lines(task, a, var, rel)
+    nums = None if var is None else tuple(var.get(f) for f in _touched(a))
+    object.__setattr__(a, "_sas_lines", (var, sig, nums, lines))
     return lines
+
+
+def _touched(a: CAction) -> tuple[int, ...]:
+    """Every fluent an operator's lines can name, kept on the action."""
+    out = a.__dict__.get("_sas_touched")
+    if out is None:
+        fs = {f for f, _ in a.precondition}
+        for e in a.effects:
+            fs.add(e.fluent)
+            fs.update(f for f, _ in e.condition)
+        out = tuple(sorted(fs))
+        object.__setattr__(a, "_sas_touched", out)
+    return out
 
 
 class SasTemplate:
     """A task's SAS+ text with the initial-state section left open: ``text(init)`` fills it in."""
 
     def __init__(self, task: ClassicalTask, relevant: bool = True):
-        keep = tuple(sorted(relevant_fluents(task))) if relevant else range(len(task.fluents))
+        base = task.__dict__.get("_sas_base") if relevant else None
+        rel = relevant_fluents(task) if relevant else None
+        if base is not None:
+            # Numbered as the fluents relevant to the task it was cut from, which stay the same
+            # between replans: the operators' lines written before are then written again as
+            # they were. The fluents only that task needs become variables nothing reads or writes.
+            keep = _base_relevant(base)
+        else:
+            keep = tuple(sorted(rel)) if relevant else range(len(task.fluents))
         var = _var_map(keep) if relevant else None
         num = (lambda f: f) if var is None else var.__getitem__
         out = ["begin_version", str(SAS_VERSION), "end_version", "begin_metric", "1", "end_metric"]
@@ -160,11 +238,12 @@ class SasTemplate:
         out = ["end_state", "begin_goal", str(len(goal))]
         out.extend(f"{num(f)} {int(v)}" for f, v in sorted(goal.items(), key=lambda fv: num(fv[0])))
         out.append("end_goal")
-        ops = [lines for a in task.actions if (lines := _cached_operator_lines(task, a, var)) is not None]
+        cut = rel if base is not None else None
+        ops = [lines for a in task.actions if (lines := _cached_operator_lines(task, a, var, cut)) is not None]
         out.append(str(len(ops)))
         for lines in ops:
             out.extend(lines)
-        rules = [r for r in task.axioms if var is None or r.head in var]
+        rules = [r for r in task.axioms if rel is None or r.head in rel]
         out.append(str(len(rules)))
         for r in rules:
             out += ["begin_rule", str(len(r.body))]
