@@ -106,7 +106,9 @@ def page(results: list[dict], meta: dict) -> str:
         "  or ran past `--episode-timeout` (default 3600 s; its worker is stopped) runs again, up to",
         "  `--attempts` runs (default 3); then it is recorded as an error row whose reason says why",
         "  (`error: the worker was lost (WorkerCrashedError: ...) (attempt 3 of 3)`). The driver polls twice a",
-        "  second, so a sweep never waits without a bound. Each retry is one warning line on stderr.",
+        "  second, so a sweep never waits without a bound. Each retry is one warning line on stderr. The local",
+        "  pool does the same with more than one worker (it cannot tell which episode killed a worker, so every",
+        "  episode running then is charged a run; `--workers 1` runs episodes in the driver, unguarded).",
         "- **Model calls.** `--model-rate N` holds the requests of all workers together to N a minute: one",
         "  Ray actor books the request slots (locally, one counter in shared memory). Every worker reads and",
         "  writes the same model cache (`--cache-dir`, written atomically: a file is complete or absent), and",
@@ -239,7 +241,10 @@ def main(argv: list[str] | None = None) -> int:
                 r = run(name, backend, replace(base, workers=int(w), out=str(Path(tmp) / f"{name}-{k}")))
                 first = next((x[0] for x in runs.values() if x), None)
                 if first is not None and outcome(r["rows"]) != outcome(first["rows"]):
-                    print(f"throughput.py: error: {name} gave other results than {first['name']}", file=sys.stderr)
+                    a, b = outcome(first["rows"]), outcome(r["rows"])
+                    diff = "; ".join(f"{k}: {a.get(k)} vs {b.get(k)}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k))
+                    print(f"throughput.py: error: {name} gave other results than {first['name']} "
+                          f"(success, SPL, actions): {diff}", file=sys.stderr)
                     return 1
                 runs[name].append(r)
         for name in names:
