@@ -690,6 +690,46 @@ def before_after_lines(before: list[dict], records: list[dict]) -> list[str]:
     return lines + [""]
 
 
+def target_lines(records: list[dict]) -> list[str]:
+    """What the optimal searches reached, and the large scenes, as measured; why the optimum stops."""
+    lines = ["## Optima and large scenes", ""]
+    for sweep in SWEEPS:
+        rs = [r for r in records if r["task"] == sweep.task and not r["render"]] or \
+            [r for r in records if r["task"] == sweep.task]
+        if not rs:
+            continue
+        sizes = sorted({r["size"] for r in rs})
+        full = [n for n in sizes if all(r["optimal"] is not None for r in rs if r["size"] == n)]
+        some = [n for n in sizes if any(r["optimal"] is not None for r in rs if r["size"] == n)]
+        base = BASE_SIZES[sweep.task]
+        at_base = [r for r in rs if r["size"] == base]
+        found = sum(r["optimal"] is not None for r in at_base)
+        limit = max((r.get("optimal_limit", OPTIMAL_TIME_LIMIT) for r in rs), default=OPTIMAL_TIME_LIMIT)
+        text = (f"- {sweep.task}: the optimum (and SPL) is known for every run up to {sweep.label} = "
+                f"{max(full) if full else '-'}" + (f" and for some runs up to {max(some)}" if some and some != full
+                                                  and max(some) > max(full or [0]) else "")
+                + f"; at {sweep.label} = {base} for {found} of {len(at_base)} runs within {limit:.0f} s per search "
+                f"(target: SPL at {base} {sweep.label}, {'met' if at_base and found == len(at_base) else 'missed'}).")
+        large = [r for r in rs if r["size"] > base]
+        for n in sorted({r["size"] for r in large}):
+            rn = [r for r in large if r["size"] == n]
+            sm = summarize(rn)
+            text += (f" {sweep.label} = {n}: {sm['solved']}/{sm['runs']} solved, camera {sm['camera']}, "
+                     f"{fmt(sm['python_per_call'], 4)} s of bklva's Python per replan "
+                     f"({fmt(sm['python_ground_per_call'], 4)} s with grounding), {sm['planner_calls']:.0f} planner calls.")
+        lines.append(text)
+    lines += ["", ("Why the optimum stops there: it is a classical task (`bklva.evaluation.known_world`), searched "
+                   "with A* and LM-cut, then SymK. The drawers (cups) are nearly independent sub-tasks joined by the "
+                   "robot's hand, and A* expands every interleaving of them whose estimate is below the optimum. "
+                   "LM-cut, a delete-relaxation bound, does not see what must be undone: a drawer is closed at the "
+                   "start, so closing it after opening it costs nothing in the estimate, nor does walking back to the "
+                   "bin after each look from above (the look makes every object out of reach). The error grows with "
+                   "the size and the states below the optimum grow exponentially with it; symbolic search (SymK) "
+                   "does no better within the limit. Heuristics that would add the sub-tasks' costs exactly "
+                   "(operator counting) need an LP solver, which the Fast Downward wheel is built without."), ""]
+    return lines
+
+
 def write_report(path: Path, args, header: dict, records: list[dict], profiles: list[dict], notes: list[str],
                  before: list[dict] | None = None) -> None:
     modes = header["modes"]
@@ -729,6 +769,7 @@ def write_report(path: Path, args, header: dict, records: list[dict], profiles: 
         lines += [note, ""]
     lines += fixed_cost_lines(header.get("fixed_cost") or {})
     lines += before_after_lines(before or [], records)
+    lines += target_lines(records)
     lines += [
         ("Columns: *agent done* counts the runs whose agent stopped with the goal known in its belief; *solved* "
         "counts those of them where replaying the executed actions in the true world (independently of the agent) "
@@ -736,7 +777,7 @@ def write_report(path: Path, args, header: dict, records: list[dict], profiles: 
         "plus the replans; *planning s/call* is the time of the agent's Fast Downward calls (writing the SAS task, "
         "running the search) over the calls, the mean over all calls of the size and the slowest single call; "
         "*ground+translate s/call* is what the agent spends before each call grounding its belief task and "
-        "K-translating it, which the planning seconds do not count; *bklva Python s/replan* is each call's time outside the planner process (grounding, translation, writing the SAS task, reading the plan); *mean step s* is the mean over executed actions "
+        "K-translating it, which the planning seconds do not count; *bklva Python s/replan* is each call's time outside the planner process (translation, writing the SAS task, reading the plan) and *... with grounding* adds the groundings of the belief task (one per object set, outside the call), spread over the calls; *camera* is the resolution of the run's cameras (`framing_resolution`); *mean step s* is the mean over executed actions "
         "of the time outside planning (environment step with rendering, perception, belief update); *mean episode "
         "wall s* is the whole episode; *size total s* is the time of all runs of the size including the optimal "
         "searches. SPL = optimal / max(executed, optimal) for a solved run, 0 otherwise."), "",
@@ -791,6 +832,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         "search times out, larger sizes of that task are not searched")
     p.add_argument("--optimal-limit", type=float, default=OPTIMAL_TIME_LIMIT, metavar="S",
                    help=f"seconds per optimal search (default {OPTIMAL_TIME_LIMIT:.0f})")
+    p.add_argument("--page-from", type=Path, default=None, metavar="JSON",
+                   help="write the page again from an earlier run's --json file (no runs)")
     p.add_argument("--max-size", type=int, default=None, metavar="N", help="skip sizes above N (quick checks)")
     p.add_argument("--tasks", nargs="+", choices=[s.task for s in SWEEPS], default=None,
                    help="only these tasks (default both)")
@@ -814,6 +857,22 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     from bklva.evaluation.contingent import machine
+
+    if args.page_from is not None:
+        try:
+            doc = json.loads(args.page_from.read_text())
+        except (OSError, ValueError) as exc:
+            print(f"scaling: cannot read {args.page_from}: {exc}", file=sys.stderr)
+            return 2
+        for key in ("seeds", "max_steps", "optimal_up_to"):
+            setattr(args, key, doc.get(key, getattr(args, key)))
+        args.large_seeds = doc.get("large_seeds", args.large_seeds)
+        args.optimal_limit = doc.get("optimal_limit", args.optimal_limit)
+        notes = list(doc.get("notes", [])) + [
+            "This page was written again from the run's recorded results (`--page-from`): the numbers are the run's."]
+        write_report(args.out, args, doc, doc["runs"], doc.get("profiles", []), notes, doc.get("before_runs", []))
+        print(f"scaling: page {args.out} written from {args.page_from}", file=sys.stderr)
+        return 0
 
     sweeps = [s for s in SWEEPS if args.tasks is None or s.task in args.tasks]
     plan = [(s, n) for s in sweeps for n in s.sizes if args.max_size is None or n <= args.max_size]
@@ -925,6 +984,7 @@ def main(argv: list[str] | None = None) -> int:
     write_report(args.out, args, header, records, profiles, notes, before_records)
     if args.json is not None:
         doc = {**header, "seeds": args.seeds, "max_steps": args.max_steps, "optimal_up_to": args.optimal_up_to,
+               "large_seeds": args.large_seeds, "optimal_limit": args.optimal_limit, "notes": notes,
                "runs": records,
                "summary": {f"{'render' if m else 'no-render'}/{s.task}/{n}":
                            summarize([r for r in records
