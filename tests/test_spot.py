@@ -493,9 +493,16 @@ def test_what_the_robot_knows_of_itself_is_checked_before_any_command(rig):
         _, info = env.step("(placeobjectinside robot box1 cup1)")
         assert not info.legal and "box1 is a receptacle, not a movable" in info.reason
         assert len(rig.fake.commands) == sent  # nothing was sent for any of them
+        A = spot_env.Atom
         obs, info = env.step("(movetoreachobject robot box1)")
-        assert info.legal and spot_env.Atom("reachable", ("robot", "box1")) in obs.facts
+        assert info.legal and A("reachable", ("robot", "box1")) in obs.facts
         assert rig.fake.commands[sent:] == ["walk", "stow"]
+        # The domain's effects on the robot's own predicates, a forall among them: looking into a
+        # cup from above puts everything out of reach.
+        obs, info = env.step("(movetohandviewobjectfromtop robot cup1)")
+        assert info.legal and rig.fake.commands[-1] == "arm_pose"
+        assert {A("inhandviewfromtop", ("robot", "cup1")), A("inhandview", ("robot", "cup1"))} <= obs.facts
+        assert not any(a.pred == "reachable" for a in obs.facts)
 
 
 def test_cli_refuses_a_robot_without_estop_in_one_line(tmp_path, monkeypatch, capsys):
@@ -511,3 +518,23 @@ def test_cli_refuses_a_robot_without_estop_in_one_line(tmp_path, monkeypatch, ca
         assert r.fake.commands == [] and _sdk_threads() == []
     finally:
         r.close()
+
+
+def test_feedback_states_read_as_done_in_progress_or_the_failure():
+    from bosdyn.api import arm_command_pb2, basic_command_pb2, robot_command_pb2
+
+    from bklva.envs.spot.connection import arm_pose_done, walk_done
+
+    fb = robot_command_pb2.RobotCommandFeedbackResponse()
+    mob = fb.feedback.synchronized_feedback.mobility_command_feedback
+    mob.status = basic_command_pb2.RobotCommandFeedbackStatus.STATUS_PROCESSING
+    mob.se2_trajectory_feedback.status = basic_command_pb2.SE2TrajectoryCommand.Feedback.STATUS_GOING_TO_GOAL
+    assert walk_done(fb) is False
+    mob.se2_trajectory_feedback.status = basic_command_pb2.SE2TrajectoryCommand.Feedback.STATUS_AT_GOAL
+    assert walk_done(fb) is True
+    mob.status = basic_command_pb2.RobotCommandFeedbackStatus.STATUS_COMMAND_TIMED_OUT
+    assert walk_done(fb) == "the robot reports STATUS_COMMAND_TIMED_OUT"
+    arm = fb.feedback.synchronized_feedback.arm_command_feedback
+    arm.status = basic_command_pb2.RobotCommandFeedbackStatus.STATUS_PROCESSING
+    arm.arm_cartesian_feedback.status = arm_command_pb2.ArmCartesianCommand.Feedback.STATUS_TRAJECTORY_STALLED
+    assert arm_pose_done(fb) == "the robot reports STATUS_TRAJECTORY_STALLED"

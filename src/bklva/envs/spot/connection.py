@@ -15,6 +15,7 @@ the credentials; errors are ``SpotError`` with a reason and never the password.
 
 from __future__ import annotations
 
+import importlib
 import logging
 import time
 from collections.abc import Callable
@@ -409,14 +410,6 @@ class SpotConnection:
 
 # -- what each feedback says ---------------------------------------------------------------
 
-def _mobility(fb):
-    return fb.feedback.synchronized_feedback.mobility_command_feedback
-
-
-def _arm(fb):
-    return fb.feedback.synchronized_feedback.arm_command_feedback
-
-
 def _status_failure(status) -> str | None:
     from bosdyn.api import basic_command_pb2
 
@@ -426,68 +419,33 @@ def _status_failure(status) -> str | None:
     return f"the robot reports {S.Status.Name(status)}"
 
 
-def _stand_done(fb):
-    from bosdyn.api import basic_command_pb2
+def _until(group: str, field: str, module: str, message: str, ok: tuple[str, ...], bad: tuple[str, ...] = ()):
+    """A feedback check: True once ``synchronized_feedback.<group>.<field>.status`` is one of ``ok``,
+    the failure when it is one of ``bad`` (or the group's own status says the command ended)."""
+    def done(fb):
+        cls = getattr(importlib.import_module(f"bosdyn.api.{module}"), message).Feedback
+        part = getattr(fb.feedback.synchronized_feedback, group)
+        status = getattr(part, field).status
+        if status in {getattr(cls, n) for n in bad}:
+            return f"the robot reports {cls.Status.Name(status)}"
+        return _status_failure(part.status) or status in {getattr(cls, n) for n in ok}
 
-    m = _mobility(fb)
-    return _status_failure(m.status) or m.stand_feedback.status == basic_command_pb2.StandCommand.Feedback.STATUS_IS_STANDING
-
-
-def _sit_done(fb):
-    from bosdyn.api import basic_command_pb2
-
-    m = _mobility(fb)
-    return _status_failure(m.status) or m.sit_feedback.status == basic_command_pb2.SitCommand.Feedback.STATUS_IS_SITTING
-
-
-def _stow_done(fb):
-    from bosdyn.api import arm_command_pb2
-
-    a = _arm(fb)
-    S = arm_command_pb2.NamedArmPositionsCommand.Feedback
-    if a.named_arm_position_feedback.status == S.STATUS_STALLED_HOLDING_ITEM:
-        return "the arm stalled holding an item"
-    return _status_failure(a.status) or a.named_arm_position_feedback.status == S.STATUS_COMPLETE
+    return done
 
 
-def walk_done(fb):
-    from bosdyn.api import basic_command_pb2
-
-    m = _mobility(fb)
-    return _status_failure(m.status) or (
-        m.se2_trajectory_feedback.status == basic_command_pb2.SE2TrajectoryCommand.Feedback.STATUS_AT_GOAL)
-
-
-def arm_pose_done(fb):
-    from bosdyn.api import arm_command_pb2
-
-    a = _arm(fb)
-    S = arm_command_pb2.ArmCartesianCommand.Feedback
-    if a.arm_cartesian_feedback.status in (S.STATUS_TRAJECTORY_CANCELLED, S.STATUS_TRAJECTORY_STALLED):
-        return f"the arm reports {S.Status.Name(a.arm_cartesian_feedback.status)}"
-    return _status_failure(a.status) or a.arm_cartesian_feedback.status == S.STATUS_TRAJECTORY_COMPLETE
-
-
-def gaze_done(fb):
-    from bosdyn.api import arm_command_pb2
-
-    a = _arm(fb)
-    S = arm_command_pb2.GazeCommand.Feedback
-    if a.arm_gaze_feedback.status == S.STATUS_TOOL_TRAJECTORY_STALLED:
-        return "the arm stalled"
-    return _status_failure(a.status) or a.arm_gaze_feedback.status == S.STATUS_TRAJECTORY_COMPLETE
-
-
-def carry_done(fb):
-    return _stow_done(fb)
-
-
-def gripper_done(fb):
-    from bosdyn.api import gripper_command_pb2
-
-    g = fb.feedback.synchronized_feedback.gripper_command_feedback
-    S = gripper_command_pb2.ClawGripperCommand.Feedback
-    return _status_failure(g.status) or g.claw_gripper_feedback.status in (S.STATUS_AT_GOAL, S.STATUS_APPLYING_FORCE)
+walk_done = _until("mobility_command_feedback", "se2_trajectory_feedback", "basic_command_pb2", "SE2TrajectoryCommand",
+                   ("STATUS_AT_GOAL",))
+_stand_done = _until("mobility_command_feedback", "stand_feedback", "basic_command_pb2", "StandCommand",
+                     ("STATUS_IS_STANDING",))
+_sit_done = _until("mobility_command_feedback", "sit_feedback", "basic_command_pb2", "SitCommand", ("STATUS_IS_SITTING",))
+carry_done = _stow_done = _until("arm_command_feedback", "named_arm_position_feedback", "arm_command_pb2",
+                                 "NamedArmPositionsCommand", ("STATUS_COMPLETE",), ("STATUS_STALLED_HOLDING_ITEM",))
+arm_pose_done = _until("arm_command_feedback", "arm_cartesian_feedback", "arm_command_pb2", "ArmCartesianCommand",
+                       ("STATUS_TRAJECTORY_COMPLETE",), ("STATUS_TRAJECTORY_CANCELLED", "STATUS_TRAJECTORY_STALLED"))
+gaze_done = _until("arm_command_feedback", "arm_gaze_feedback", "arm_command_pb2", "GazeCommand",
+                   ("STATUS_TRAJECTORY_COMPLETE",), ("STATUS_TOOL_TRAJECTORY_STALLED",))
+gripper_done = _until("gripper_command_feedback", "claw_gripper_feedback", "gripper_command_pb2", "ClawGripperCommand",
+                      ("STATUS_AT_GOAL", "STATUS_APPLYING_FORCE"))
 
 
 def grasp_done(fb):
