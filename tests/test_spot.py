@@ -385,6 +385,9 @@ def test_cli_runs_cup_pick_place_on_the_fake_robot(rig, tmp_path, capsys):
     assert {str(a) for a in rig.fake.state if a.pred == "inside"} == {"(inside cup1 box1)", "(inside cup2 box1)"}
     _ended_safely(rig.fake)
     assert PASSWORD not in shown.out + shown.err
+    written = [f for f in tmp_path.rglob("*") if f.is_file()]  # the record, the summary, the model cache
+    assert any("cache" in str(f) for f in written)
+    assert not any(PASSWORD.encode() in f.read_bytes() for f in written)
 
 
 @pytest.mark.parametrize("extra, message", [
