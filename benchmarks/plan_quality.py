@@ -19,9 +19,10 @@ default), and every run is taken apart by replaying it through the exact belief:
 
 Several agent configurations run on the same worlds in one invocation (so their seconds
 compare): *before* (the agent as it was: no clause tracking, no early sensing, every
-assumed outcome alike), *after* (the current defaults) *tracking* (the defaults with
-``track_clauses``) and, for each of ``--weights``, the defaults with that assumption weight. The page (``docs/plan-quality.md``) puts the
-per-instance means side by side; with ``--clg-before`` / ``--clg-after``
+assumed outcome alike), *after* (the current defaults), *tracking* (the defaults with
+``track_clauses``), for each of ``--weights`` the defaults with that assumption weight,
+and *wastar* (the defaults with a weighted A* search in place of lama-first). The page
+(``docs/plan-quality.md``) puts the per-instance means side by side; with ``--clg-before`` / ``--clg-after``
 (``benchmarks/clg.py --json`` files, all hidden worlds) it also writes the comparison with
 LW1's published numbers.
 
@@ -42,9 +43,9 @@ from datetime import datetime
 from pathlib import Path
 
 from _page import command_line, shown_path
+from clg import DEFAULT_CLG, find_instances, git_revision  # the same instances and revision line as clg.py
 
 REPO = Path(__file__).resolve().parent.parent
-DEFAULT_CLG = REPO.parent / "shared" / "benchmarks" / "clg"
 DEFAULT_OUT = REPO / "docs" / "plan-quality.md"
 DEFAULT_RUNS = 10
 HINDSIGHT_SECONDS = 20.0
@@ -68,7 +69,8 @@ FAMILY_NOTES = {
     "clog": "trucks and planes carry packages whose starting office is unknown; the agent senses where a "
             "package is only once it stands there, so a wrong optimistic guess costs a small detour (a "
             "vehicle sent to the wrong office). Tracking the package clauses (which actions change) made the "
-            "optimistic planner guess worse on clog7, which is why it is off by default.",
+            "optimistic planner guess worse on clog7, which is why it is off by default; *wastar*'s shorter "
+            "plans save a little more.",
     "colorballs": "balls lie in unknown cells of a grid and their colours are unknown. The agent walks to "
                   "the cell it assumes holds a ball and looks; a wrong guess means walking on to the next "
                   "candidate. Before this work the plans also carried a ball toward the bin of the colour "
@@ -76,7 +78,9 @@ FAMILY_NOTES = {
                   "it): moving sensing as early as it commutes removed those moves, the largest saving on "
                   "the page. What is left of the detour is the search for the balls (the optimistic planner "
                   "tries the nearest candidate, whatever its odds) and lama-first's own plans (it may carry "
-                  "one ball to its bin and come back for a second that lay in the same cell). In a few worlds "
+                  "one ball to its bin and come back for a second that lay in the same cell; the *wastar* "
+                  "configuration, a weighted A* in place of lama-first, finds shorter plans under the same "
+                  "assumptions and closes most of the physical gap to LW1 on colorballs-03-2 and -04-1). In a few worlds "
                   "the replan after a contradiction found earlier leads the optimistic planner into one more "
                   "wrong guess, and so one more planner call.",
     "doors": "each column of the grid has one open door at an unknown row; the agent senses doors as it "
@@ -96,7 +100,9 @@ FAMILY_NOTES = {
               "observations at its end (no stench, no breeze) clear the last cells; when they do not, it "
               "walks back to try another route. LW1's encoding senses stench and breeze with every move, "
               "so it finds a blocked diagonal as it walks; here each observation is an action the planner "
-              "puts only where its assumption needs it. Assumption weights help wumpus05 but not wumpus07. "
+              "puts only where its assumption needs it. Assumption weights help wumpus05 but not wumpus07; "
+              "*wastar* trades walking for sensing here (on wumpus07 fewer physical actions but more sensing, "
+              "wrong guesses and replans, and more actions in all), which is why it is not the default. "
               "What would close the gap: sensing on the way where the belief says the observation bears on "
               "the plan's later assumptions (a value-of-information rule over the possible worlds), then "
               "replanning with likelihood costs when it lowers the plan's odds.",
@@ -152,6 +158,7 @@ def run_instance(name: str, folder: str, runs: int, configs: dict[str, dict]) ->
     from bklva.evaluation.contingent import hidden_worlds, run_contingent
     from bklva.pddl.ground import ground
     from bklva.pddl.reader import load_task
+    from bklva.planners.fast_downward import FastDownwardConfig
 
     start = time.perf_counter()
     d = Path(folder)
@@ -164,7 +171,10 @@ def run_instance(name: str, folder: str, runs: int, configs: dict[str, dict]) ->
         reference = initial_belief(gtask)
         optima = [hindsight_optimum(gtask, w) for w in worlds]
         for label, fields in configs.items():
-            records = run_contingent(task, runs=runs, seed=0, agent=AgentConfig(**fields))
+            fields = dict(fields)
+            search = fields.pop("search", None)
+            planner = None if search is None else FastDownwardConfig(alias=None, search=search)
+            records = run_contingent(task, runs=runs, seed=0, agent=AgentConfig(**fields), planner=planner)
             out["variants"][label] = [analyse(gtask, reference, w, r, o) for w, r, o in zip(worlds, records, optima)]
         out["sampled"] = not task.problem.hidden
     except Exception as exc:  # one broken instance is reported, not a crash of the whole script
@@ -186,6 +196,9 @@ for _w in range(0, 100):
     CONFIG_TEXT[f"weight {_w}"] = (f"the defaults, and assumed sensing outcomes cost {_w} actions per bit of surprise "
                                    f"over the belief's worlds, planned by the cost-aware search "
                                    f"(`--assumption-weight {_w}`)")
+CONFIG_TEXT["wastar"] = ("the defaults, with Fast Downward's lazy weighted A* (w=2, lama-first's heuristics, the "
+                         "task's own costs) in place of lama-first: `FastDownwardConfig(alias=None, "
+                         "search=bklva.agent.contingent.WASTAR_SEARCH)`")
 KEYS = ("actions", "physical", "sensing", "resensed", "wrong", "calls", "optimum", "detour")
 
 
@@ -310,6 +323,12 @@ def targets(results: list[dict], labels: list[str], all_worlds: dict) -> list[st
         out.append("- Physical actions at most LW1's (first 10 worlds), met: " + (", ".join(met) or "none") + ".")
         out.append("- ... missed: " + (", ".join(missed) or "none") + "; why, and what would close the gap, family "
                    "by family below.")
+        for lab in labels:
+            if lab in ("before", "after"):
+                continue
+            met = [r["instance"] for r in results if not r.get("error") and r["instance"] in LW1_FIRST10
+                   and means(r["variants"][lab])["physical"] <= LW1_FIRST10[r["instance"]] + 1e-9]
+            out.append(f"- With *{lab}*, physical actions at most LW1's on: " + (", ".join(met) or "none") + ".")
     return out
 
 
@@ -361,7 +380,9 @@ def markdown(results: list[dict], meta: dict, clg_before, clg_after) -> str:
         "",
         "Configurations, each run on the same worlds in this one invocation (so their seconds compare):",
         "",
-        *[f"- *{lab}*: {CONFIG_TEXT.get(lab, lab)} (`AgentConfig({', '.join(f'{k}={v!r}' for k, v in fields.items())})`)"
+        *[f"- *{lab}*: {CONFIG_TEXT.get(lab, lab)}"
+          + (f" (`AgentConfig({', '.join(f'{k}={v!r}' for k, v in fields.items() if k != 'search')})`)"
+             if any(k != "search" for k in fields) else "")
           for lab, fields in meta["configs"].items()],
         "",
         f"- Command (from the repository root): `{meta['command']}`",
@@ -426,16 +447,6 @@ def markdown(results: list[dict], meta: dict, clg_before, clg_after) -> str:
 
 # --------------------------------------------------------------------------- driver
 
-def find_instances(clg: Path, only: str | None) -> list[tuple[str, Path]]:
-    found = []
-    for problem in sorted(clg.glob("*/*/p.pddl")):
-        folder = problem.parent
-        name = f"{folder.parent.name}/{folder.name}"
-        if (folder / "d.pddl").is_file() and (only is None or only in name):
-            found.append((name, folder))
-    return found
-
-
 def load_json(path: Path | None, what: str):
     if path is None:
         return None
@@ -455,6 +466,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", metavar="N", type=int, default=1, choices=(1, 2))
     p.add_argument("--weights", metavar="W,...", default="4",
                    help="assumption weights to run besides the defaults (comma-separated; '' for none; default 4)")
+    p.add_argument("--no-wastar", dest="wastar", action="store_false",
+                   help="leave out the run with weighted A* instead of lama-first")
     p.add_argument("--clg-before", metavar="FILE", type=Path, help="benchmarks/clg.py --json from before")
     p.add_argument("--clg-after", metavar="FILE", type=Path, help="benchmarks/clg.py --json from now")
     p.add_argument("--page-from", metavar="FILE", type=Path,
@@ -480,14 +493,15 @@ def main(argv: list[str] | None = None) -> int:
         if not instances:
             print("plan_quality.py: error: no instances found", file=sys.stderr)
             return EXIT_USAGE
-        sys.path.insert(0, str(Path(__file__).resolve().parent))
-        from clg import git_revision  # the same revision line as the benchmark page
-
         from bklva.evaluation.contingent import machine
 
         configs = {"before": dict(BEFORE), "after": {}, "tracking": {"track_clauses": True}}
         for w in weights:
             configs[f"weight {w:g}"] = {"assumption_weight": w}
+        if args.wastar:
+            from bklva.agent.contingent import WASTAR_SEARCH
+
+            configs["wastar"] = {"search": WASTAR_SEARCH}
         meta = {"command": command_line(), "date": datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
                 "machine": machine(), "revision": git_revision(), "runs": args.runs, "configs": configs}
         found: dict[str, dict] = {}

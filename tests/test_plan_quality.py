@@ -155,3 +155,14 @@ def test_sensing_moves_before_actions_it_does_not_depend_on():
     assert sense_early(task, [move, look_either]) == [move, look_either]
     # sensing keeps its order among itself
     assert sense_early(task, [move, look_there, look_light]) == [move, look_there, look_light]
+
+
+def test_the_weighted_a_star_search_plans(find):
+    from bklva.agent.contingent import WASTAR_SEARCH
+    from bklva.planners.fast_downward import FastDownwardConfig
+
+    b = Belief.initial(find)
+    ct = k_translate(find, b.known_true, b.known_false)
+    result = FastDownward(FastDownwardConfig(alias=None, search=WASTAR_SEARCH)).plan(ct)
+    assert result.solved, result.status
+    assert ct.action_named(result.plan[-1]).origin.action.schema == "take"

@@ -40,6 +40,15 @@ COST_AWARE_SEARCH = (
     "lazy_wastar([hff,hlm],preferred=[hff,hlm],w=3)))"
 )
 
+# lama-first's heuristics in a lazy weighted A* (w=2) over the task's own costs (every action
+# 1, inference 0): plans closer to the shortest under the same optimistic assumptions, for
+# FastDownwardConfig(alias=None, search=WASTAR_SEARCH). Not the default: on the CLG benchmarks
+# it saves actions on clog and colorballs but costs some on wumpus07 (docs/plan-quality.md).
+WASTAR_SEARCH = (
+    "let(hlm, landmark_sum(lm_factory=lm_reasonable_orders_hps(lm_rhw()),pref=false), "
+    "let(hff, ff(), lazy_wastar([hff,hlm],preferred=[hff,hlm],w=2)))"
+)
+
 
 def cost_aware_planner(config: FastDownwardConfig | None = None) -> FastDownward:
     """Fast Downward with ``COST_AWARE_SEARCH`` and ``config``'s limits and input."""
