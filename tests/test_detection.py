@@ -384,3 +384,17 @@ def test_snapping_near_the_image_edge_stays_inside_it():
 
     for u, v in ((19.6, 19.6), (0.0, 19.4), (19.5, 0.2)):  # every offset that rounds past the edge is skipped
         det._snap(frame, "cup", Point("cup", u, v), 0.16)
+
+
+def test_a_body_cut_by_the_image_edge_matches_what_is_known_but_founds_nothing_new():
+    import dataclasses as dc
+
+    from bklva.belief.robot import associate
+
+    known = associate([], [_det("drawer", (0, 0, 0.2))], 0, belief=_belief([]), named={})
+    objs = list(known.objects)
+    edge = dc.replace(_det("drawer", (0.1, 0, 0.2)), partial=True)
+    far = dc.replace(_det("drawer", (3.0, 0, 0.2)), partial=True)
+    a = associate(objs, [edge, far], 1, belief=_belief(objs), named={})
+    assert a.alias["#0"] == "drawer1" and a.new == ()
+    assert any(d["decision"] == "ignored" and "image edge" in d["note"] for d in a.decisions)

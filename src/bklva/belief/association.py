@@ -203,6 +203,10 @@ def associate_unnamed(objects: Sequence, detections: Sequence[Detection], step: 
             decisions.append({"decision": "re-acquired", "detection": i, "object": lost,
                               "note": "its position had been given up"})
             continue
+        if d.partial:
+            decisions.append({"decision": "ignored", "detection": i,
+                              "note": "cut by the image edge in every view: not taken for a new object"})
+            continue
         goal_name = next((n for n, t in sorted(named.items()) if n not in objs and t == d.type), None)
         name = goal_name or agent_name(d.type, taken)
         taken.add(name)

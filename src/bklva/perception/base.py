@@ -38,6 +38,9 @@ class Detection:
     position: tuple[float, float, float] | None = None
     extent: float | None = None
     sightings: tuple[Sighting, ...] = ()
+    # Every view of it is cut by the image edge: its position is off its centre, good enough to
+    # match what the agent already knows, not to found a new object on.
+    partial: bool = False
 
 
 @dataclass(frozen=True)

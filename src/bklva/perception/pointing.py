@@ -353,7 +353,8 @@ class PointingDetector:
         box, rle = encode_mask(mask)
         record["points"].append({**where, "label": label, "box": list(box)})
         sight = Sighting(frame.name, round(p.u, 1), round(p.v, 1), label, box, rle)
-        return Detection("", typ, label, tuple(round(float(x), 3) for x in pos), round(span / 2, 3), (sight,))
+        return Detection("", typ, label, tuple(round(float(x), 3) for x in pos), round(span / 2, 3), (sight,),
+                         partial=_cut_by_edge(mask))
 
 
     def _mask(self, frame: CameraFrame, typ: str, u: float, v: float):
@@ -428,9 +429,11 @@ def merge_detections(found: list[Detection]) -> tuple[Detection, ...]:
             groups.append([d])
     out = []
     for g in groups:
-        pos = tuple(round(float(x), 3) for x in np.median(np.array([d.position for d in g]), axis=0))
+        whole = [d for d in g if not d.partial] or g  # views cut by the image edge place it only where none other does
+        pos = tuple(round(float(x), 3) for x in np.median(np.array([d.position for d in whole]), axis=0))
         ext = max(d.extent or 0.0 for d in g)
-        out.append(Detection("", g[0].type, g[0].description, pos, ext, tuple(s for d in g for s in d.sightings)))
+        out.append(Detection("", g[0].type, g[0].description, pos, ext, tuple(s for d in g for s in d.sightings),
+                             partial=all(d.partial for d in g)))
     return tuple(out)
 
 
