@@ -10,7 +10,8 @@ driver, the CLG benchmark) does all the writing: workers only compute.
     ran past ``timeout`` runs again, up to ``attempts`` runs, as on Ray.
 ``RayBackend(address=None, workers=None, attempts=3, timeout=3600, shared_out=False)``
     each call is a Ray task needing one CPU. With no ``address`` a local Ray with
-    ``workers`` CPUs is started, and stopped again at the end; with one (``"auto"``,
+    ``workers`` CPUs is started, and stopped again at the end (unless ``$RAY_ADDRESS`` names
+    a cluster, as Ray reads it); with one (``"auto"``,
     ``"HOST:6379"``, ``"ray://HOST:10001"``) the calls run on that cluster, at most
     ``workers`` at a time (default: every CPU it has). A call whose worker raised or was
     lost (a crashed process, a dead node) or that ran past ``timeout`` seconds is run again,
@@ -309,7 +310,8 @@ class RayBackend:
         _check_attempts_and_timeout(attempts, timeout)
         if address is not None and not str(address).strip():
             raise BklvaError("--ray-address is empty; leave it out to start a local Ray")
-        self.address = address
+        # As Ray itself does: $RAY_ADDRESS names the cluster when no address is given.
+        self.address = address if address is not None else (os.environ.get("RAY_ADDRESS", "").strip() or None)
         self.workers = workers
         self.attempts = attempts
         self.timeout = timeout
