@@ -197,3 +197,22 @@ def test_images_come_back_and_a_shared_out_is_written_by_the_workers(cluster, tm
         assert _outcome(row) == _outcome(local)
         got = sorted(str(p.relative_to(tmp_path / name)) for p in (tmp_path / name / "episodes").rglob("*"))
         assert got == files, name
+
+
+def test_ctrl_c_stops_a_ray_sweep_with_one_line_and_keeps_what_finished(cluster, tmp_path):
+    out = tmp_path / "ev"
+    proc = subprocess.Popen([sys.executable, "-m", "bklva.cli", "eval", "--tasks", "sort-weight", "--methods", "bklva",
+                             "--seeds", "20", "--out", str(out), "--no-render", "--no-progress", "--backend", "ray",
+                             "--ray-address", cluster["address"], "--workers", "1"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    results = out / "results.jsonl"
+    deadline = time.time() + 90
+    while time.time() < deadline and proc.poll() is None and (
+            not results.exists() or len(results.read_text().splitlines()) < 1):
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-2000:]
+    assert [line for line in err.splitlines() if line.strip()] == ["bklva: interrupted"]
+    rows = _lines(results)
+    assert 1 <= len(rows) < 20 and len({r["key"] for r in rows}) == len(rows)
