@@ -61,6 +61,21 @@ class Retry:
     reason: str
 
 
+def _settle(ended: list[tuple], queue: list[tuple], attempts: int, on_retry) -> Iterator[tuple[int, object]]:
+    """Yield what ended: a value, or after the last attempt a Failed; queue the rest to run again.
+
+    ``ended`` holds ``(index, attempt, value, reason)``, ``reason`` None for a call that returned."""
+    for i, attempt, value, reason in ended:
+        if reason is None:
+            yield i, value
+        elif attempt < attempts:
+            if on_retry is not None:
+                on_retry(Retry(i, attempt, reason))
+            queue.append((i, attempt + 1))
+        else:
+            yield i, Failed(f"{reason} (attempt {attempt} of {attempts})", attempt)
+
+
 def _install_limiter(limiter) -> None:
     from bklva.models.client import set_rate_limiter
 
@@ -199,15 +214,7 @@ class LocalBackend:
                         else:
                             queue.append((i, attempt))  # stopped only because the pool restarted: not charged
                     pool = new_pool()
-                for i, attempt, value, reason in ended:
-                    if reason is None:
-                        yield i, value
-                    elif attempt < self.attempts:
-                        if on_retry is not None:
-                            on_retry(Retry(i, attempt, reason))
-                        queue.append((i, attempt + 1))
-                    else:
-                        yield i, Failed(f"{reason} (attempt {attempt} of {self.attempts})", attempt)
+                yield from _settle(ended, queue, self.attempts, on_retry)
         except BaseException:
             # Ctrl-C or a caller that stopped early: stop what still runs.
             _kill_pool(pool)
@@ -419,15 +426,7 @@ class RayBackend:
                     elif self.timeout is not None and now - started > self.timeout:
                         cancelled[ref] = (f"timed out after {self.timeout:g} s", now)
                         ray.cancel(ref, force=True)
-                for i, attempt, value, reason in ended:
-                    if reason is None:
-                        yield i, value
-                    elif attempt < self.attempts:
-                        if on_retry is not None:
-                            on_retry(Retry(i, attempt, reason))
-                        queue.append((i, attempt + 1))
-                    else:
-                        yield i, Failed(f"{reason} (attempt {attempt} of {self.attempts})", attempt)
+                yield from _settle(ended, queue, self.attempts, on_retry)
         finally:
             for ref in pending:
                 try:
