@@ -133,6 +133,20 @@ class Action:
 
 
 @dataclass(frozen=True)
+class StateVariable:
+    """A multi-valued state variable: ``(:variable (name ?x - t) value...)`` in LW1's dialect.
+
+    Each value is an atom over the variable's parameters and its own quantified variables
+    (``(forall (?l - loc) (at ?x ?l))`` gives one value per location); in every state exactly
+    one value of each ground variable holds."""
+
+    name: str
+    params: tuple[tuple[str, str], ...]
+    values: tuple[tuple[tuple[tuple[str, str], ...], Atom], ...]  # (quantified variables, atom)
+    line: int | None = None
+
+
+@dataclass(frozen=True)
 class Domain:
     name: str
     requirements: tuple[str, ...]
@@ -141,6 +155,9 @@ class Domain:
     predicates: dict[str, tuple[str, ...]]  # name -> argument types
     actions: tuple[Action, ...]
     path: str | None = None
+    # Multi-valued state variables of a domain written in LW1's dialect (bklva.pddl.lw1): a
+    # problem gives each ground variable exactly one of its values (a oneof clause when unknown).
+    variables: tuple["StateVariable", ...] = ()
 
     def action(self, name: str) -> Action:
         for a in self.actions:

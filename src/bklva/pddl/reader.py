@@ -149,6 +149,11 @@ def parse_domain(text: str, path: str | None = None, warnings: list[str] | None 
     r = _Reader(path)
     has_types = False
     name, form = _define_parts(r, text, "domain")
+    from bklva.pddl import lw1  # LW1's dialect: state variables and sensing models, rewritten into ours
+
+    lw1_variables = None
+    if lw1.is_lw1_domain(form):
+        form, lw1_variables = lw1.rewrite_domain(r, form)
     requirements: list[str] = []
     types: dict[str, str] = {}
     constants: dict[str, str] = {}
@@ -231,7 +236,10 @@ def parse_domain(text: str, path: str | None = None, warnings: list[str] | None 
             raise r.semantic(f"action {action.name!r} defined twice", sec.line)
         seen.add(action.name)
         actions.append(action)
-    return replace(domain, actions=tuple(actions))
+    domain = replace(domain, actions=tuple(actions))
+    if lw1_variables is not None:
+        domain = replace(domain, variables=lw1.read_variables(r, lw1_variables, domain))
+    return domain
 
 
 def _parse_action(r: _Reader, sec: SList, domain: Domain) -> Action:
@@ -568,6 +576,10 @@ def parse_problem(text: str, domain: Domain, path: str | None = None) -> tuple[P
         name, domain_name or domain.name, objects, frozenset(facts), frozenset(unknown), tuple(clauses), goal,
         (), path, goal_line,
     )
+    if domain.variables:
+        from bklva.pddl import lw1
+
+        problem = lw1.complete_problem(r, problem, domain, table, negated, init_node.line)
     hidden = tuple(_hidden_world(r, h, domain, table) for h in hidden_nodes)
     return replace(problem, hidden=hidden), warnings
 

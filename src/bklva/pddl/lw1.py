@@ -1,0 +1,443 @@
+"""LW1's PDDL dialect, read as a translation into bklva's own model.
+
+The encodings that the LW1 planner reads declare multi-valued state variables
+and sensing models instead of ``oneof`` clauses and ``:observe``::
+
+    (:variable (obj-pos ?o - obj) (holding ?o) (forall (?p - pos) (obj-at ?o ?p)))
+    (:obs-variable (seen ?o - obj ?p - pos) (obs-at ?o ?p))
+    (:action move ... :effect (and (not (at ?i)) (at ?j))
+        :sensing (forall (?o - obj)
+                   (model-for (seen ?o ?j) (obs-at ?o ?j) (obj-at ?o ?j))
+                   (model-for (seen ?o ?j) (not (obs-at ?o ?j)) (not (obj-at ?o ?j)))))
+
+What they become here, so that grounding, the translations, the agent and the
+verification see an ordinary contingent task:
+
+- a state variable is its value atoms; in a problem, each ground variable whose
+  value ``:init`` does not state gets a ``oneof`` clause over the values that
+  ``:init`` does not state false (one such value left: a fact);
+- an action's sensing becomes sensing actions of its own, one per observed atom
+  schema (bklva senses one atom per action): the observation ``(obs-at ?o ?j)``
+  defined by the condition ``(obj-at ?o ?j)`` is the sensing action observing
+  ``(obj-at ?o ?j)``, its ``forall`` variables added to the parameters. The
+  model for the negative observation is read as the complement of the positive
+  one (as LW1's encodings write it); a condition that is not one literal is
+  refused. ``(:variable (v ...))`` as a sensing model senses each value atom;
+- an action that acts and senses keeps its effects, and its sensing actions are
+  applicable where the action leaves the world: the action's precondition
+  conjuncts that its effects leave alone, plus its unconditional effects (so the
+  agent may sense there later too, not only right after the action). A pure
+  sensing action keeps its precondition and, where it senses one schema, its name;
+- ``(:hidden ...)`` worlds (one per form, in the problem or a file of their own)
+  are bklva's hidden worlds, read by the ordinary reader.
+
+Not read (one error with file and line): ``:sensing-model``,
+``:default-sensing-model``, ``:state-variable``, ``(when ...)`` inside a
+variable's values, conditions of more than one literal.
+"""
+
+from __future__ import annotations
+
+from itertools import product
+
+from bklva.errors import did_you_mean
+from bklva.pddl.model import Atom, Clause, Domain, Literal, Problem, StateVariable
+from bklva.pddl.sexpr import SExpr, SList, Token
+
+_DIALECT_SECTIONS = {":variable", ":obs-variable"}
+_REFUSED_SECTIONS = {
+    ":state-variable": "':state-variable' (an older form of LW1's ':variable') is not supported; write ':variable'",
+    ":default-sensing-model": "':default-sensing-model' is not supported; give each action its ':sensing'",
+    ":sensing-model": "a domain-level ':sensing-model' section is not supported; give each action its ':sensing'",
+}
+_LOGIC = {"and", "or", "not", "imply", "exists", "forall", "when"}
+
+
+def is_lw1_domain(form: SList) -> bool:
+    """Whether a ``(define (domain ...) ...)`` form uses LW1's dialect (variables or sensing models)."""
+    for node in form.items[2:]:
+        if not isinstance(node, SList):
+            continue
+        head = node.head()
+        if head in _DIALECT_SECTIONS or head in _REFUSED_SECTIONS:
+            return True
+        if head == ":action" and any(isinstance(x, Token) and x.text in (":sensing", ":sensing-model")
+                                     for x in node.items):
+            return True
+    return False
+
+
+def _render(node: SExpr) -> str:
+    if isinstance(node, Token):
+        return node.text
+    return "(" + " ".join(_render(x) for x in node.items) + ")"
+
+
+def _subst(node: SExpr, binding: dict[str, str]) -> SExpr:
+    if isinstance(node, Token):
+        return Token(binding.get(node.text, node.text), node.line)
+    return SList(tuple(_subst(x, binding) for x in node.items), node.line)
+
+
+def _tok(text: str, line: int) -> Token:
+    return Token(text, line)
+
+
+def _variable_name(r, sec: SList, what: str) -> tuple[str, tuple[SExpr, ...]]:
+    """A variable's name and its parameter items: ``name`` or ``(name ?x - t ...)``."""
+    if len(sec) < 2:
+        raise r.syntax(f"'{sec.head()}' without a name", sec.line)
+    header = sec[1]
+    if isinstance(header, Token):
+        return header.text, ()
+    if not header.items or not isinstance(header.items[0], Token):
+        raise r.syntax(f"expected the {what}'s name", header.line)
+    return header.items[0].text, header.items[1:]
+
+
+def rewrite_domain(r, form: SList) -> tuple[SList, list[SList]]:
+    """The domain form with its variables taken out and its sensing turned into ``:observe`` actions.
+
+    Returns the rewritten form (for the ordinary reader) and the ``:variable`` sections."""
+    items: list[SExpr] = list(form.items[:2])
+    variables: list[SList] = []
+    obs_vars: dict[str, int] = {}
+    actions: list[SList] = []
+    for node in form.items[2:]:
+        if not isinstance(node, SList):
+            items.append(node)  # refused by the ordinary reader, with its line
+            continue
+        head = node.head()
+        if head == ":variable":
+            _variable_name(r, node, "variable")
+            variables.append(node)
+        elif head == ":obs-variable":
+            name, _ = _variable_name(r, node, "observable variable")
+            obs_vars[name] = node.line
+        elif head in _REFUSED_SECTIONS:
+            raise r.unsupported(_REFUSED_SECTIONS[head], node.line)
+        elif head == ":requirements":
+            # ':translation' names how LW1 itself compiles the file; nothing for bklva to do.
+            items.append(SList(tuple(x for x in node.items if not (isinstance(x, Token) and x.text == ":translation")),
+                               node.line))
+        elif head == ":action":
+            actions.append(node)
+        else:
+            items.append(node)
+    var_decls = {}
+    for sec in variables:
+        name, _ = _variable_name(r, sec, "variable")
+        var_decls[name] = sec
+    for sec in actions:
+        items.extend(_split_action(r, sec, obs_vars, var_decls))
+    return SList(tuple(items), form.line), variables
+
+
+def _fields(r, sec: SList) -> tuple[list[SExpr], dict[str, SExpr], tuple[Token, list[SList]] | None]:
+    """The action's items without ':sensing', its keyword values, and the ':sensing' keyword with its forms."""
+    out: list[SExpr] = []
+    fields: dict[str, SExpr] = {}
+    sensing = None
+    items = sec.items
+    i = 0
+    while i < len(items):
+        x = items[i]
+        if isinstance(x, Token) and x.text in (":sensing", ":sensing-model") and i >= 2:
+            if x.text == ":sensing-model":
+                raise r.unsupported("':sensing-model' (an older form of LW1's sensing) is not supported; write "
+                                    "':sensing' with '(model-for OBS-VARIABLE OBS-LITERAL CONDITION)'", x.line)
+            if sensing is not None:
+                raise r.syntax("':sensing' given twice", x.line)
+            j = i + 1
+            forms = []
+            while j < len(items) and isinstance(items[j], SList):
+                forms.append(items[j])
+                j += 1
+            if not forms:
+                raise r.syntax("':sensing' needs a sensing model", x.line)
+            sensing = (x, forms)
+            i = j
+            continue
+        if isinstance(x, Token) and x.text.startswith(":") and i + 1 < len(items) and isinstance(items[i + 1], SList):
+            fields[x.text] = items[i + 1]
+        out.append(x)
+        i += 1
+    return out, fields, sensing
+
+
+def _predicates_in(node: SExpr) -> set[str]:
+    if isinstance(node, Token):
+        return set()
+    head = node.head()
+    if head in _LOGIC:
+        start = 2 if head in ("exists", "forall") else 1
+        return set().union(*(_predicates_in(x) for x in node.items[start:])) if len(node) > start else set()
+    return {head} if head else set()
+
+
+def _conjuncts(node: SExpr | None) -> list[SExpr]:
+    if node is None:
+        return []
+    if isinstance(node, SList) and node.head() == "and":
+        return [x for y in node.items[1:] for x in _conjuncts(y)]
+    return [node]
+
+
+def _unconditional(effect: SExpr) -> list[SExpr]:
+    """The literals an effect sets whatever the state (not under 'when' or 'forall')."""
+    out = []
+    for x in _conjuncts(effect):
+        if isinstance(x, SList) and x.head() not in ("when", "forall"):
+            out.append(x)
+    return out
+
+
+def _models(r, node: SList, quantified: tuple[SExpr, ...], out: list) -> None:
+    """Collect ``(quantified variables, kind, payload, line)`` from a sensing form."""
+    head = node.head()
+    if head == "and":
+        for x in node.items[1:]:
+            _models(r, r.slist(x, "a sensing model"), quantified, out)
+    elif head == "forall":
+        if len(node) < 3:
+            raise r.syntax("'forall' in ':sensing' takes a variable list and sensing models", node.line)
+        vl = r.slist(node[1], "the variable list of 'forall'")
+        for x in node.items[2:]:
+            _models(r, r.slist(x, "a sensing model"), quantified + vl.items, out)
+    elif head in ("model-for", ":model-for"):
+        if len(node) != 4:
+            raise r.syntax(f"'({head} OBS-VARIABLE OBS-LITERAL CONDITION)' takes three parts, found {len(node) - 1}",
+                           node.line)
+        out.append((quantified, "model", node, node.line))
+    elif head == ":variable":
+        if len(node) != 2:
+            raise r.syntax("'(:variable (NAME ARGS...))' names one state variable", node.line)
+        out.append((quantified, "variable", node[1], node.line))
+    else:
+        raise r.unsupported(f"sensing form '({head} ...)' is not supported; bklva reads '(model-for ...)', "
+                            "'(:variable ...)', 'forall' and 'and' in ':sensing'", node.line)
+
+
+def _literal_atom(r, action: str, cond: SExpr) -> SList:
+    """The atom a one-literal condition is about."""
+    node = r.slist(cond, "a condition")
+    if node.head() == "not" and len(node) == 2 and isinstance(node[1], SList) and node[1].head() not in _LOGIC:
+        node = node[1]
+    if node.head() in _LOGIC or node.head() is None:
+        raise r.unsupported(f"action {action!r}: the sensing condition {_render(cond)} is not one literal; bklva "
+                            "senses one atom per sensing action, so a model's condition must be an atom or its "
+                            "negation", cond.line)
+    if node.head() == "=":
+        raise r.unsupported(f"action {action!r}: sensing equality is meaningless", cond.line)
+    return node
+
+
+def _param_names(plist: SExpr | None) -> set[str]:
+    if not isinstance(plist, SList):
+        return set()
+    return {x.text for x in plist.items if isinstance(x, Token) and x.text.startswith("?")}
+
+
+def _split_action(r, sec: SList, obs_vars: dict[str, int], var_decls: dict[str, SList]) -> list[SList]:
+    out, fields, sensing = _fields(r, sec)
+    if sensing is None:
+        return [sec]
+    if len(sec) < 2 or not isinstance(sec[1], Token):
+        raise r.syntax("':action' without a name", sec.line)
+    name = sec[1].text
+    keyword, forms = sensing
+    models: list = []
+    for f in forms:
+        _models(r, f, (), models)
+    # (quantified variable items, observed atom form, line), one per observed atom schema
+    observed: list[tuple[tuple[SExpr, ...], SList, int]] = []
+    positive_keys = set()
+    pending_negative = []
+    for quantified, kind, payload, line in models:
+        if kind == "variable":
+            observed.extend(_variable_values(r, name, payload, var_decls, quantified))
+            continue
+        ref, obs, cond = payload.items[1:]
+        ref_name = ref.text if isinstance(ref, Token) else (ref.head() or "")
+        if ref_name not in obs_vars:
+            raise r.semantic(f"action {name!r}: sensing model for undeclared observable variable {ref_name!r}"
+                             + did_you_mean(ref_name, obs_vars), payload.line)
+        obs_node = r.slist(obs, "an observation literal")
+        key = (_render(SList(quantified, 0)), _render(ref))
+        atom = _literal_atom(r, name, cond)
+        if obs_node.head() == "not":
+            pending_negative.append((key, quantified, atom, line))
+        else:
+            positive_keys.add(key)
+            observed.append((quantified, atom, line))
+    for key, quantified, atom, line in pending_negative:
+        if key not in positive_keys:  # only the negative model given: it still tells the atom's value
+            observed.append((quantified, atom, line))
+            positive_keys.add(key)
+    # one sensing action per distinct observed schema
+    seen, unique = set(), []
+    for quantified, atom, line in observed:
+        k = (_render(SList(quantified, 0)), _render(atom))
+        if k not in seen:
+            seen.add(k)
+            unique.append((quantified, atom, line))
+    effect = fields.get(":effect")
+    acts = effect is not None and _conjuncts(effect) != []
+    params = fields.get(":parameters")
+    taken = _param_names(params)
+    pre = fields.get(":precondition")
+    if acts:
+        touched = set().union(*(_predicates_in(x) for x in _conjuncts(effect)))
+        kept = [c for c in _conjuncts(pre) if not (_predicates_in(c) & touched)]
+        sense_pre = kept + _unconditional(effect)
+    else:
+        sense_pre = _conjuncts(pre)
+    result = [SList(tuple(out), sec.line)] if acts else []
+    used_names: set[str] = set()
+    for quantified, atom, line in unique:
+        # quantified variables become parameters; renamed where they clash with the action's own
+        binding, qitems = {}, []
+        for x in quantified:
+            if isinstance(x, Token) and x.text.startswith("?") and x.text in taken:
+                k = 1
+                while f"{x.text}-{k}" in taken:
+                    k += 1
+                binding[x.text] = f"{x.text}-{k}"
+            qitems.append(x)
+        qitems = [_subst(x, binding) for x in qitems]
+        atom = _subst(atom, binding)
+        if not acts and len(unique) == 1:
+            sname = name
+        else:
+            sname = f"{name}-sense-{atom.head()}"
+            k = 2
+            while sname in used_names:
+                sname = f"{name}-sense-{atom.head()}-{k}"
+                k += 1
+        used_names.add(sname)
+        plist = SList(tuple(params.items if isinstance(params, SList) else ()) + tuple(qitems), line)
+        pre_form = SList((_tok("and", line), *sense_pre), line)
+        result.append(SList((
+            _tok(":action", line), _tok(sname, line),
+            _tok(":parameters", line), plist,
+            _tok(":precondition", line), pre_form,
+            _tok(":observe", line), atom,
+        ), line))
+    return result
+
+
+def _variable_values(r, action: str, ref: SExpr, var_decls: dict[str, SList], quantified):
+    """Sensing ``(:variable (v args))``: one observed atom schema per value of the variable."""
+    ref = r.slist(ref, "'(NAME ARGS...)' of a state variable")
+    vname = ref.head()
+    if vname not in var_decls:
+        raise r.semantic(f"action {action!r}: senses undeclared state variable {vname!r}"
+                         + did_you_mean(vname or "", var_decls), ref.line)
+    decl = var_decls[vname]
+    _, pitems = _variable_name(r, decl, "variable")
+    pnames = [x.text for x in pitems if isinstance(x, Token) and x.text.startswith("?")]
+    args = [r.symbol(a, "an argument") for a in ref.items[1:]]
+    if len(args) != len(pnames):
+        raise r.semantic(f"action {action!r}: state variable {vname!r} takes {len(pnames)} argument(s), "
+                         f"found {len(args)}", ref.line)
+    binding = dict(zip(pnames, args))
+    out = []
+    for value in decl.items[2:]:
+        value = r.slist(value, "a value atom")
+        qitems: tuple[SExpr, ...] = ()
+        if value.head() == "forall":
+            if len(value) != 3:
+                raise r.syntax("'forall' in a variable takes a variable list and one atom", value.line)
+            qitems = r.slist(value[1], "the variable list of 'forall'").items
+            value = r.slist(value[2], "a value atom")
+        _value_atom(r, vname, value)
+        out.append((tuple(quantified) + qitems, _subst(value, binding), ref.line))
+    return out
+
+
+def _value_atom(r, vname: str, body: SList) -> None:
+    if body.head() in _LOGIC or body.head() is None:
+        raise r.unsupported(f"state variable {vname!r}: a value must be an atom (or 'forall' over one); "
+                            f"'({body.head()} ...)' is not supported", body.line)
+
+
+def read_variables(r, sections: list[SList], domain: Domain) -> tuple[StateVariable, ...]:
+    """The ``:variable`` sections, checked against the domain's types and predicates."""
+    from bklva.pddl.reader import _check_atom, _objects_table, _quantified
+
+    constants = _objects_table(domain, {})
+
+    out = []
+    seen = set()
+    for sec in sections:
+        name, pitems = _variable_name(r, sec, "variable")
+        if name in seen:
+            raise r.semantic(f"state variable {name!r} declared twice", sec.line)
+        seen.add(name)
+        params = _quantified(r, SList(pitems, sec.line), domain)
+        scope = dict(params)
+        values = []
+        if len(sec) < 3:
+            raise r.semantic(f"state variable {name!r} has no values", sec.line)
+        for value in sec.items[2:]:
+            if isinstance(value, Token):
+                raise r.unsupported(f"state variable {name!r}: {value.text!r} is not supported among the values",
+                                    value.line)
+            qparams: tuple[tuple[str, str], ...] = ()
+            body = value
+            if value.head() == "forall":
+                if len(value) != 3:
+                    raise r.syntax("'forall' in a variable takes a variable list and one atom", value.line)
+                qparams = _quantified(r, r.slist(value[1], "the variable list of 'forall'"), domain)
+                body = r.slist(value[2], "a value atom")
+            _value_atom(r, name, body)
+            inner = dict(scope)
+            inner.update(qparams)
+            atom = _check_atom(r, body, domain, inner, constants)
+            if atom.pred == "=":
+                raise r.semantic(f"state variable {name!r}: equality cannot be a value", body.line)
+            values.append((qparams, atom))
+        out.append(StateVariable(name, params, tuple(values), sec.line))
+    return tuple(out)
+
+
+def complete_problem(r, problem: Problem, domain: Domain, table: dict[str, str], negated: set[Atom],
+                     init_line: int | None) -> Problem:
+    """``problem`` with a ``oneof`` clause (or a fact) for each ground state variable ``:init`` leaves open."""
+    from dataclasses import replace
+
+    def objects_of(t: str) -> list[str]:
+        return sorted(o for o, ot in table.items() if domain.is_subtype(ot, t))
+
+    facts = set(problem.facts)
+    uncertain = problem.uncertain_atoms()
+    clauses = list(problem.clauses)
+    for var in domain.variables:
+        names = [v for v, _ in var.params]
+        for binding in product(*(objects_of(t) for _, t in var.params)):
+            b = dict(zip(names, binding))
+            values: list[Atom] = []
+            for qparams, atom in var.values:
+                qnames = [v for v, _ in qparams]
+                for qb in product(*(objects_of(t) for _, t in qparams)):
+                    full = dict(b)
+                    full.update(zip(qnames, qb))
+                    values.append(atom.substitute(full))
+            values = list(dict.fromkeys(values))
+            if not values or any(v in uncertain for v in values):
+                continue  # the problem states this variable's uncertainty itself
+            label = "(" + " ".join((var.name, *binding)) + ")"
+            true = [v for v in values if v in facts]
+            if len(true) > 1:
+                raise r.semantic(f"state variable {label} has two values true in ':init', {true[0]} and {true[1]}",
+                                 init_line)
+            if true:
+                continue
+            left = [v for v in values if v not in negated]
+            if not left:
+                raise r.semantic(f"every value of state variable {label} is stated false in ':init'", init_line)
+            if len(left) == 1:
+                facts.add(left[0])
+            else:
+                clauses.append(Clause("oneof", tuple(Literal(v) for v in left), init_line))
+    return replace(problem, facts=frozenset(facts), clauses=tuple(clauses))

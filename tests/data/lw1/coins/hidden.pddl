@@ -1,0 +1,5 @@
+(define (problem coins-4)
+  (:hidden (coin-at k1 c2) (color k1 gold))
+  (:hidden (coin-at k1 c3) (color k1 silver))
+  (:hidden (coin-at k1 c4) (color k1 gold))
+  (:hidden (coin-at k1 c4) (color k1 silver)))

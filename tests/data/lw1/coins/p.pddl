@@ -1,0 +1,10 @@
+(define (problem coins-4)
+  (:domain coins)
+  (:objects c1 c2 c3 c4 - cell k1 - coin gold silver - col b-gold b-silver - bin)
+  (:init
+    (adj c1 c2) (adj c2 c1) (adj c2 c3) (adj c3 c2) (adj c3 c4) (adj c4 c3)
+    (at c1)
+    (bin-at b-gold c1) (bin-for b-gold gold)
+    (bin-at b-silver c4) (bin-for b-silver silver)
+    (not (coin-at k1 c1)) (not (holding k1)) (not (stored k1)))
+  (:goal (stored k1)))

@@ -1,0 +1,173 @@
+"""LW1's dialect (state variables, sensing models, hidden worlds) read into bklva's model and run closed loop.
+
+The files under tests/data/lw1/ are small ones written for these tests in that dialect."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+from bklva.errors import PDDLSemanticError, PDDLSyntaxError, UnsupportedFeatureError
+from bklva.evaluation.contingent import run_contingent
+from bklva.evaluation.verify import verify_run
+from bklva.pddl.ground import ground
+from bklva.pddl.model import Atom, Literal
+from bklva.pddl.reader import load_task, parse_domain, parse_problem
+from conftest import write
+
+COINS = Path(__file__).parent / "data" / "lw1" / "coins"
+DOMAIN = (COINS / "d.pddl").read_text()
+PROBLEM = (COINS / "p.pddl").read_text()
+
+
+def coins():
+    return load_task(COINS / "d.pddl", COINS / "p.pddl", COINS / "hidden.pddl")
+
+
+def test_variables_become_oneof_clauses_and_facts():
+    task, warnings = coins()
+    assert warnings == []
+    p = task.problem
+    clauses = {frozenset(str(l) for l in c.literals) for c in p.clauses}
+    # coin-pos: holding, stored and (coin-at k1 c1) are stated false, three cells are left
+    assert clauses == {
+        frozenset({"(coin-at k1 c2)", "(coin-at k1 c3)", "(coin-at k1 c4)"}),
+        frozenset({"(color k1 gold)", "(color k1 silver)"}),
+    }
+    assert all(c.kind == "oneof" for c in p.clauses)
+    assert Atom("at", ("c1",)) in p.facts  # robot-pos is known: no clause for it
+    assert [v.name for v in task.domain.variables] == ["robot-pos", "coin-pos", "coin-col"]
+    # the four (:hidden ...) forms of the hidden file are four worlds
+    assert [sorted(map(str, w.atoms)) for w in p.hidden][0] == ["(coin-at k1 c2)", "(color k1 gold)"]
+    assert len(p.hidden) == 4
+
+
+def test_sensing_models_become_sensing_actions():
+    task, _ = coins()
+    acts = {a.name: a for a in task.domain.actions}
+    assert set(acts) == {"look", "move", "move-sense-coin-at", "pick", "check-color", "store"}
+    # a pure sensing action keeps its name; its forall variable becomes a parameter
+    assert acts["look"].observe == Atom("coin-at", ("?k", "?a"))
+    assert acts["look"].params == (("?a", "cell"), ("?k", "coin"))
+    # an acting action keeps its effects and loses its sensing to a sensing action of its own,
+    # applicable where the move leaves the robot
+    assert not acts["move"].is_sensing and acts["move"].effects
+    s = acts["move-sense-coin-at"]
+    assert s.observe == Atom("coin-at", ("?k", "?b")) and not s.effects
+    assert str(s.precondition.args[-1]) == "(at ?b)"
+    assert Atom("at", ("?a",)) not in s.precondition.args  # the move deletes it
+    # (:variable (coin-col ?k)) senses the colour atom, one parameter per value
+    assert acts["check-color"].observe == Atom("color", ("?k", "?c"))
+
+
+def test_grounds_and_runs_closed_loop_verified():
+    task, _ = coins()
+    g = ground(task)
+    assert sorted(map(str, g.uncertain)) == ["(coin-at k1 c2)", "(coin-at k1 c3)", "(coin-at k1 c4)",
+                                            "(color k1 gold)", "(color k1 silver)"]
+    records = run_contingent(task)
+    assert len(records) == 4
+    for r in records:
+        assert r.verified == "ok" and r.solved, (r.world, r.reason, r.verified)
+        # the coin ends in the bin of its colour, so the colour was sensed in every world
+        assert any(a["action"].startswith("(check-color") for a in r.actions)
+
+
+def test_cli_contingent_on_lw1_files(tmp_path):
+    out = tmp_path / "runs.json"
+    r = subprocess.run([sys.executable, "-m", "bklva.cli", "contingent", COINS / "d.pddl", COINS / "p.pddl",
+                        "--hidden", COINS / "hidden.pddl", "--json", out], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines()[-2].split()[:2] == ["all", "4/4"]
+    doc = json.loads(out.read_text())
+    g = ground(coins()[0])
+    for run in doc["runs"]:
+        world = frozenset(Atom(s[1:-1].split()[0], tuple(s[1:-1].split()[1:])) for s in run["hidden"])
+        steps = [SimpleNamespace(action=a["action"], value=a.get("value")) for a in run["actions"]]
+        assert verify_run(g, world, steps).ok
+
+
+def test_negative_model_alone_and_clashing_quantified_variable():
+    text = DOMAIN.replace(
+        """               (model-for (coin-seen ?k ?a) (seen ?k ?a) (coin-at ?k ?a))
+               (model-for (coin-seen ?k ?a) (not (seen ?k ?a)) (not (coin-at ?k ?a)))))""",
+        """               (model-for (coin-seen ?k ?a) (not (seen ?k ?a)) (not (coin-at ?k ?a)))))""")
+    text = text.replace("(:action look\n    :parameters (?a - cell)", "(:action look\n    :parameters (?a - cell ?k - coin)")
+    assert text != DOMAIN
+    d = parse_domain(text)
+    look = d.action("look")
+    assert look.params == (("?a", "cell"), ("?k", "coin"), ("?k-1", "coin"))
+    assert look.observe == Atom("coin-at", ("?k-1", "?a"))
+
+
+def test_problem_stating_the_value_keeps_it_and_a_lone_value_is_a_fact(tmp_path):
+    d = parse_domain(DOMAIN)
+    text = PROBLEM.replace("(not (coin-at k1 c1))", "(not (coin-at k1 c1)) (not (coin-at k1 c2)) (not (coin-at k1 c3))")
+    p, _ = parse_problem(text.replace("(at c1)", "(at c1) (color k1 gold)"), d)
+    assert Atom("coin-at", ("k1", "c4")) in p.facts and Atom("color", ("k1", "gold")) in p.facts
+    assert p.clauses == ()
+    # a clause the problem writes itself is left as written
+    p, _ = parse_problem(PROBLEM.replace("(at c1)", "(at c1) (oneof (color k1 gold) (color k1 silver))"), d)
+    assert [c.literals for c in p.clauses if c.literals[0].atom.pred == "color"] == [
+        (Literal(Atom("color", ("k1", "gold"))), Literal(Atom("color", ("k1", "silver"))))]
+
+
+BAD_DOMAIN = [
+    # a condition LW1 reads but bklva's one-atom sensing cannot
+    ("(model-for (coin-seen ?k ?a) (seen ?k ?a) (coin-at ?k ?a))",
+     "(model-for (coin-seen ?k ?a) (seen ?k ?a) (or (coin-at ?k ?a) (holding ?k)))",
+     UnsupportedFeatureError, "is not one literal"),
+    ("(model-for (coin-seen ?k ?a) (seen ?k ?a)", "(model-for (coin-sen ?k ?a) (seen ?k ?a)",
+     PDDLSemanticError, "undeclared observable variable 'coin-sen' (did you mean 'coin-seen'?)"),
+    (":sensing (:variable (coin-col ?k))", ":sensing (:variable (coin-color ?k))",
+     PDDLSemanticError, "undeclared state variable 'coin-color' (did you mean 'coin-col'?)"),
+    ("(forall (?c - col) (color ?k ?c))", "(forall (?c - col) (colour ?k ?c))",
+     PDDLSemanticError, "unknown predicate 'colour' (did you mean 'color'?)"),
+    ("(forall (?c - col) (color ?k ?c))", "(forall (?c - col) (when (holding ?k) (color ?k ?c)))",
+     UnsupportedFeatureError, "a value must be an atom"),
+    ("    :sensing (forall (?k - coin)\n               (model-for", "    :sensing-model (forall (?k - coin)\n               (model-for",
+     UnsupportedFeatureError, "':sensing-model'"),
+    ("(:variable robot-pos", "(:state-variable robot-pos", UnsupportedFeatureError, "':state-variable'"),
+    ("(model-for (coin-seen ?k ?a) (seen ?k ?a) (coin-at ?k ?a))", "(model-for (coin-seen ?k ?a) (seen ?k ?a))",
+     PDDLSyntaxError, "takes three parts"),
+]
+
+
+@pytest.mark.parametrize("old,new,kind,message", BAD_DOMAIN, ids=[m for *_, m in BAD_DOMAIN])
+def test_bad_dialect_domain_is_one_clear_error(tmp_path, old, new, kind, message):
+    assert old in DOMAIN
+    text = DOMAIN.replace(old, new, 1)
+    line = next(i for i, ln in enumerate(text.splitlines(), 1) if new.splitlines()[0] in ln)
+    path = write(tmp_path, "d.pddl", text)
+    with pytest.raises(kind) as exc:
+        load_task(path, COINS / "p.pddl")
+    assert message in str(exc.value)
+    assert str(exc.value).startswith(f"{path}:{line}:") or str(exc.value).startswith(f"{path}:{line + 1}:"), str(exc.value)
+
+
+def test_bad_dialect_problem_is_one_clear_error(tmp_path):
+    d = parse_domain(DOMAIN)
+    every = PROBLEM.replace("(not (coin-at k1 c1))", "(not (coin-at k1 c1)) (not (coin-at k1 c2)) "
+                            "(not (coin-at k1 c3)) (not (coin-at k1 c4))")
+    with pytest.raises(PDDLSemanticError, match=r"p.pddl:4: every value of state variable \(coin-pos k1\) is stated false"):
+        parse_problem(every, d, "p.pddl")
+    two = PROBLEM.replace("(at c1)", "(at c1) (at c2)")
+    with pytest.raises(PDDLSemanticError, match=r"p.pddl:4: state variable \(robot-pos\) has two values true"):
+        parse_problem(two, d, "p.pddl")
+
+
+def test_cli_bad_dialect_input_exits_2_with_one_line(tmp_path):
+    bad = write(tmp_path, "d.pddl", DOMAIN.replace("(seen ?k ?b) (coin-at ?k ?b))",
+                                                   "(seen ?k ?b) (exists (?c - cell) (coin-at ?k ?c)))"))
+    r = subprocess.run([sys.executable, "-m", "bklva.cli", "contingent", bad, COINS / "p.pddl"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"bklva: error: {bad}:30: action 'move': the sensing condition")
+
