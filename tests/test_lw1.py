@@ -93,10 +93,8 @@ def test_cli_contingent_on_lw1_files(tmp_path):
 
 
 def test_negative_model_alone_and_clashing_quantified_variable():
-    text = DOMAIN.replace(
-        """               (model-for (coin-seen ?k ?a) (seen ?k ?a) (coin-at ?k ?a))
-               (model-for (coin-seen ?k ?a) (not (seen ?k ?a)) (not (coin-at ?k ?a)))))""",
-        """               (model-for (coin-seen ?k ?a) (not (seen ?k ?a)) (not (coin-at ?k ?a)))))""")
+    text = DOMAIN.replace("(model-for (coin-seen ?k ?a) (seen ?k ?a) (coin-at ?k ?a))",
+                          "(model-for (coin-seen ?k ?a) (not (seen ?k ?a)) (not (coin-at ?k ?a)))")
     text = text.replace("(:action look\n    :parameters (?a - cell)", "(:action look\n    :parameters (?a - cell ?k - coin)")
     assert text != DOMAIN
     d = parse_domain(text)
@@ -122,6 +120,9 @@ BAD_DOMAIN = [
     ("(model-for (coin-seen ?k ?a) (seen ?k ?a) (coin-at ?k ?a))",
      "(model-for (coin-seen ?k ?a) (seen ?k ?a) (or (coin-at ?k ?a) (holding ?k)))",
      UnsupportedFeatureError, "is not one literal"),
+    # a negative model over another atom is no complement of the positive one
+    ("(not (seen ?k ?b)) (not (coin-at ?k ?b))", "(not (seen ?k ?b)) (not (holding ?k))",
+     UnsupportedFeatureError, "sense (coin-at ?k ?b) and (holding ?k)"),
     ("(model-for (coin-seen ?k ?a) (seen ?k ?a)", "(model-for (coin-sen ?k ?a) (seen ?k ?a)",
      PDDLSemanticError, "undeclared observable variable 'coin-sen' (did you mean 'coin-seen'?)"),
     (":sensing (:variable (coin-col ?k))", ":sensing (:variable (coin-color ?k))",
@@ -169,5 +170,6 @@ def test_cli_bad_dialect_input_exits_2_with_one_line(tmp_path):
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith(f"bklva: error: {bad}:30: action 'move': the sensing condition")
+    line = next(i for i, ln in enumerate(DOMAIN.splitlines(), 1) if "(:model-for (coin-seen ?k ?b) (seen ?k ?b)" in ln)
+    assert len(lines) == 1 and lines[0].startswith(f"bklva: error: {bad}:{line}: action 'move': the sensing condition")
 

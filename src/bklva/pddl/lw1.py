@@ -232,6 +232,12 @@ def _literal_atom(r, action: str, cond: SExpr) -> SList:
     return node
 
 
+def _is_literal(cond: SExpr) -> bool:
+    if isinstance(cond, SList) and cond.head() == "not" and len(cond) == 2:
+        cond = cond[1]
+    return isinstance(cond, SList) and cond.head() not in _LOGIC and cond.head() is not None
+
+
 def _param_names(plist: SExpr | None) -> set[str]:
     if not isinstance(plist, SList):
         return set()
@@ -251,7 +257,7 @@ def _split_action(r, sec: SList, obs_vars: dict[str, int], var_decls: dict[str, 
         _models(r, f, (), models)
     # (quantified variable items, observed atom form, line), one per observed atom schema
     observed: list[tuple[tuple[SExpr, ...], SList, int]] = []
-    positive_keys = set()
+    positive: dict[tuple[str, str], SList] = {}
     pending_negative = []
     for quantified, kind, payload, line in models:
         if kind == "variable":
@@ -264,16 +270,22 @@ def _split_action(r, sec: SList, obs_vars: dict[str, int], var_decls: dict[str, 
                              + did_you_mean(ref_name, obs_vars), payload.line)
         obs_node = r.slist(obs, "an observation literal")
         key = (_render(SList(quantified, 0)), _render(ref))
-        atom = _literal_atom(r, name, cond)
         if obs_node.head() == "not":
-            pending_negative.append((key, quantified, atom, line))
+            pending_negative.append((key, quantified, cond, line))
         else:
-            positive_keys.add(key)
+            atom = _literal_atom(r, name, cond)
+            positive[key] = atom
             observed.append((quantified, atom, line))
-    for key, quantified, atom, line in pending_negative:
-        if key not in positive_keys:  # only the negative model given: it still tells the atom's value
+    for key, quantified, cond, line in pending_negative:
+        if key not in positive:  # only the negative model given: it still tells the atom's value
+            atom = _literal_atom(r, name, cond)
+            positive[key] = atom
             observed.append((quantified, atom, line))
-            positive_keys.add(key)
+        elif _is_literal(cond) and _render(_literal_atom(r, name, cond)) != _render(positive[key]):
+            # a negative model over another atom than the positive one's is no complement
+            raise r.unsupported(f"action {name!r}: the models of {key[1]} sense "
+                                f"{_render(positive[key])} and {_render(_literal_atom(r, name, cond))}; bklva reads "
+                                "the negative model as the complement of the positive one", cond.line)
     # one sensing action per distinct observed schema
     seen, unique = set(), []
     for quantified, atom, line in observed:

@@ -20,7 +20,10 @@
     :precondition (at ?a)
     :sensing (forall (?k - coin)
                (model-for (coin-seen ?k ?a) (seen ?k ?a) (coin-at ?k ?a))
-               (model-for (coin-seen ?k ?a) (not (seen ?k ?a)) (not (coin-at ?k ?a)))))
+               ; the negative model as the other values of the coin's position
+               (model-for (coin-seen ?k ?a) (not (seen ?k ?a))
+                          (or (holding ?k) (stored ?k)
+                              (exists (?c - cell) (and (not (= ?c ?a)) (coin-at ?k ?c)))))))
 
   (:action move
     :parameters (?a ?b - cell)
