@@ -165,3 +165,14 @@ def test_a_goal_over_a_kind_never_seen_is_not_taken_as_holding_before_looking_ar
     looks = [s.action for s in never.episode.steps]
     assert looks and all(a.startswith("(observenotblocked") for a in looks) and len(set(looks)) == len(looks)
     assert r.episode.steps[0].action.startswith("(observenotblocked")  # it looked around first
+
+
+def test_an_object_the_goal_names_that_was_not_in_view_is_looked_for_before_giving_up():
+    # drawer-cleaning's goal names box1; the first views miss it, and no plan can put anything in it.
+    r = run_task("drawer-cleaning", seed=0, render=False, compute_optimal=False,
+                 perceiver=OraclePerceiver(detector=_Blinks({"receptacle"}, blind=4)))
+    assert r.success, r.reason
+    assert any(s.action.startswith("(observenotblocked") for s in r.episode.steps)
+    never = run_task("drawer-cleaning", seed=0, render=False, compute_optimal=False,
+                     perceiver=OraclePerceiver(detector=_Blinks({"receptacle"}, blind=10 ** 6)))
+    assert not never.success and "box1 not found after" in never.episode.reason

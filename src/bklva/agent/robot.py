@@ -218,6 +218,12 @@ class RobotAgent:
                         out.append(t)
         return tuple(out)
 
+    def unfound_goal_objects(self, belief: RobotBelief) -> tuple[str, ...]:
+        """The objects the goal names (``box1``) that the belief does not hold yet."""
+        named = {a for n in subformulas(self.goal) if isinstance(n, Atom) for a in n.args
+                 if not a.startswith("?") and a != ROBOT and a not in self.domain.constants}
+        return tuple(sorted(n for n in named if n not in belief.types))
+
     def _exploring_look(self, belief: RobotBelief, explored: set[str]) -> GroundAction | None:
         """A look that turns the body camera to a known object not yet looked around from."""
         for a in self._ground(belief).actions:
@@ -386,7 +392,15 @@ class RobotAgent:
                 planning += result.seconds
                 replans.append(reason)
                 if plan is None:
-                    return done(False, f"stuck: no plan from the current belief ({result.status.value})")
+                    missing = self.unseen_goal_types(belief) + self.unfound_goal_objects(belief)
+                    look = self._exploring_look(belief, explored) if missing else None
+                    if look is None:
+                        return done(False, f"stuck: no plan from the current belief ({result.status.value})"
+                                    + (f"; {', '.join(missing)} not found after {len(explored)} looks around"
+                                       if missing else ""))
+                    # What the goal names may simply not have been in view yet: look around first.
+                    explored.add(look.args[-1])
+                    plan, reason = [_Look(look)], f"looking for {', '.join(missing)}: the goal needs them, none seen yet"
                 plan = [o for o in plan if o.executes]
                 if not plan:
                     return done(False, "stuck: the plan holds no executable action but the goal is not known")
