@@ -173,3 +173,47 @@ def test_cli_bad_dialect_input_exits_2_with_one_line(tmp_path):
     line = next(i for i, ln in enumerate(DOMAIN.splitlines(), 1) if "(:model-for (coin-seen ?k ?b) (seen ?k ?b)" in ln)
     assert len(lines) == 1 and lines[0].startswith(f"bklva: error: {bad}:{line}: action 'move': the sensing condition")
 
+
+
+LOCK = Path(__file__).parent / "data" / "lw1" / "lock"
+
+
+def test_a_sensed_formula_gets_an_atom_of_its_own():
+    task, _ = load_task(LOCK / "d.pddl", LOCK / "p.pddl", LOCK / "hidden.pddl")
+    probe = task.domain.action("probe")
+    assert probe.observe == Atom("lw1-probe-1", ("?c",))
+    (cond,) = task.domain.conditions
+    assert cond.pred == "lw1-probe-1" and cond.params == (("?c", "code"),)
+    clauses = {str(c) for c in task.problem.clauses}
+    # below k3: k1 or k2, both ways
+    assert "(or (not (lw1-probe-1 k3)) (right k1) (right k2))" in clauses
+    assert "(or (lw1-probe-1 k3) (not (right k2)))" in clauses
+    # nothing lies below k1: the atom is false and known, no clause
+    assert not any("(lw1-probe-1 k1)" in c for c in clauses)
+    # each hidden world holds the atoms its code makes true
+    worlds = [sorted(map(str, w.atoms)) for w in task.problem.hidden]
+    assert worlds[1] == ["(lw1-probe-1 k3)", "(lw1-probe-1 k4)", "(right k2)"]
+    assert worlds[3] == ["(right k4)"]
+
+
+def test_sensed_formula_closed_loop_one_attempt_each_world():
+    task, _ = load_task(LOCK / "d.pddl", LOCK / "p.pddl", LOCK / "hidden.pddl")
+    records = run_contingent(task)
+    assert len(records) == 4
+    for r, code in zip(records, ("k1", "k2", "k3", "k4")):
+        assert r.verified == "ok" and r.solved, (r.world, r.reason)
+        tries = [a["action"] for a in r.actions if a["action"].startswith("(try")]
+        assert tries == [f"(try {code})"]
+    # worlds sampled from the clauses (no hidden file) are consistent with them too
+    task, _ = load_task(LOCK / "d.pddl", LOCK / "p.pddl")
+    assert all(r.solved and r.verified == "ok" for r in run_contingent(task, runs=3, seed=2))
+
+
+def test_sensed_formula_the_reader_cannot_tie_to_clauses(tmp_path):
+    text = (LOCK / "d.pddl").read_text().replace(
+        "(exists (?d - code) (and (right ?d) (below ?d ?c)))",
+        "(exists (?d - code) (and (right ?d) (below ?d ?c) (not (right ?c))))")
+    d = write(tmp_path, "d.pddl", text)
+    with pytest.raises(UnsupportedFeatureError, match=r"p.pddl:4: the sensing condition of line 1[0-9] of the domain "
+                                                      r"is, for \(lw1-probe-1 k[2-4]\), a nested and/or"):
+        load_task(d, LOCK / "p.pddl")

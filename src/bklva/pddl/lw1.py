@@ -21,8 +21,13 @@ verification see an ordinary contingent task:
   defined by the condition ``(obj-at ?o ?j)`` is the sensing action observing
   ``(obj-at ?o ?j)``, its ``forall`` variables added to the parameters. The
   model for the negative observation is read as the complement of the positive
-  one (as LW1's encodings write it); a condition that is not one literal is
-  refused. ``(:variable (v ...))`` as a sensing model senses each value atom;
+  one (as LW1's encodings write it). ``(:variable (v ...))`` as a sensing model
+  senses each value atom;
+- a condition of more than one literal (``(exists (?q) (and (secret ?q) (lt ?q ?p)))``)
+  over atoms no action changes gets an atom of its own, ``(lw1-ACTION-N args)``, that
+  the sensing action observes; initial clauses tie each ground one to its condition
+  (evaluated over what :init knows: the rest must be a disjunction or a conjunction
+  of literals), and hidden worlds get the ones that hold in them;
 - an action that acts and senses keeps its effects, and its sensing actions are
   applicable where the action leaves the world: the action's precondition
   conjuncts that its effects leave alone, plus its unconditional effects (so the
@@ -33,7 +38,8 @@ verification see an ordinary contingent task:
 
 Not read (one error with file and line): ``:sensing-model``,
 ``:default-sensing-model``, ``:state-variable``, ``(when ...)`` inside a
-variable's values, conditions of more than one literal.
+variable's values, a condition of more than one literal over atoms some action
+changes (its atom would go stale).
 """
 
 from __future__ import annotations
@@ -41,7 +47,25 @@ from __future__ import annotations
 from itertools import product
 
 from bklva.errors import did_you_mean
-from bklva.pddl.model import Atom, Clause, Domain, Literal, Problem, StateVariable
+from bklva.pddl.model import (
+    And,
+    Atom,
+    Clause,
+    Domain,
+    Exists,
+    Forall,
+    ForallEffect,
+    HiddenWorld,
+    Imply,
+    Literal,
+    Not,
+    Or,
+    Problem,
+    SensedCondition,
+    StateVariable,
+    When,
+    subformulas,
+)
 from bklva.pddl.sexpr import SExpr, SList, Token
 
 _DIALECT_SECTIONS = {":variable", ":obs-variable"}
@@ -128,9 +152,57 @@ def rewrite_domain(r, form: SList) -> tuple[SList, list[SList]]:
     for sec in variables:
         name, _ = _variable_name(r, sec, "variable")
         var_decls[name] = sec
+    conditions: list[tuple[str, SList, SExpr, int, str]] = []
     for sec in actions:
-        items.extend(_split_action(r, sec, obs_vars, var_decls))
-    return SList(tuple(items), form.line), variables
+        items.extend(_split_action(r, sec, obs_vars, var_decls, conditions))
+    if conditions:
+        # the atoms that stand for sensed conditions are predicates of the domain
+        declared = tuple(SList((_tok(aux, line), *plist.items), line) for aux, plist, _, line, _ in conditions)
+        for i, node in enumerate(items):
+            if isinstance(node, SList) and node.head() == ":predicates":
+                items[i] = SList(node.items + declared, node.line)
+                break
+        else:
+            items.append(SList((_tok(":predicates", form.line), *declared), form.line))
+    return SList(tuple(items), form.line), (variables, conditions)
+
+
+def finish_domain(r, parts, domain: Domain) -> Domain:
+    """The domain with its state variables and sensed conditions, checked against it."""
+    from dataclasses import replace
+
+    variables, conditions = parts
+    return replace(domain, variables=read_variables(r, variables, domain),
+                   conditions=_read_conditions(r, conditions, domain))
+
+
+def _effect_predicates(effects) -> set[str]:
+    out = set()
+    for e in effects:
+        if isinstance(e, Literal):
+            out.add(e.atom.pred)
+        elif isinstance(e, (When, ForallEffect)):
+            out |= _effect_predicates(e.effects)
+    return out
+
+
+def _read_conditions(r, conditions, domain: Domain) -> tuple[SensedCondition, ...]:
+    from bklva.pddl.reader import _formula, _objects_table, _quantified
+
+    changed = set()
+    for a in domain.actions:
+        changed |= _effect_predicates(a.effects)
+    out = []
+    for aux, plist, cond, line, action in conditions:
+        params = _quantified(r, plist, domain)
+        f = _formula(r, cond, domain, dict(params), _objects_table(domain, {}))
+        moved = sorted({x.pred for x in subformulas(f) if isinstance(x, Atom)} & changed)
+        if moved:
+            raise r.unsupported(f"action {action!r}: the sensing condition {_render(cond)} is not one literal and depends on "
+                                f"{moved[0]!r}, which actions change; bklva senses one atom per sensing action, "
+                                "and reads a larger condition only over atoms no action changes", cond.line)
+        out.append(SensedCondition(aux, params, f, line))
+    return tuple(out)
 
 
 def _fields(r, sec: SList) -> tuple[list[SExpr], dict[str, SExpr], tuple[Token, list[SList]] | None]:
@@ -244,7 +316,8 @@ def _param_names(plist: SExpr | None) -> set[str]:
     return {x.text for x in plist.items if isinstance(x, Token) and x.text.startswith("?")}
 
 
-def _split_action(r, sec: SList, obs_vars: dict[str, int], var_decls: dict[str, SList]) -> list[SList]:
+def _split_action(r, sec: SList, obs_vars: dict[str, int], var_decls: dict[str, SList],
+                  conditions: list[tuple[str, SList, SExpr, int, str]]) -> list[SList]:
     out, fields, sensing = _fields(r, sec)
     if sensing is None:
         return [sec]
@@ -255,13 +328,14 @@ def _split_action(r, sec: SList, obs_vars: dict[str, int], var_decls: dict[str, 
     models: list = []
     for f in forms:
         _models(r, f, (), models)
-    # (quantified variable items, observed atom form, line), one per observed atom schema
-    observed: list[tuple[tuple[SExpr, ...], SList, int]] = []
-    positive: dict[tuple[str, str], SList] = {}
+    # (quantified variable items, observed atom form, line, condition), one per observed atom
+    # schema; the atom is None where the condition is more than one literal (see _sensed_condition)
+    observed: list[tuple[tuple[SExpr, ...], SList | None, int, SExpr]] = []
+    positive: dict[tuple[str, str], SList | None] = {}
     pending_negative = []
     for quantified, kind, payload, line in models:
         if kind == "variable":
-            observed.extend(_variable_values(r, name, payload, var_decls, quantified))
+            observed.extend((q, a, ln, a) for q, a, ln in _variable_values(r, name, payload, var_decls, quantified))
             continue
         ref, obs, cond = payload.items[1:]
         ref_name = ref.text if isinstance(ref, Token) else (ref.head() or "")
@@ -273,26 +347,27 @@ def _split_action(r, sec: SList, obs_vars: dict[str, int], var_decls: dict[str, 
         if obs_node.head() == "not":
             pending_negative.append((key, quantified, cond, line))
         else:
-            atom = _literal_atom(r, name, cond)
+            atom = _literal_atom(r, name, cond) if _is_literal(cond) else None
             positive[key] = atom
-            observed.append((quantified, atom, line))
+            observed.append((quantified, atom, line, cond))
     for key, quantified, cond, line in pending_negative:
         if key not in positive:  # only the negative model given: it still tells the atom's value
-            atom = _literal_atom(r, name, cond)
+            atom = _literal_atom(r, name, cond) if _is_literal(cond) else None
             positive[key] = atom
-            observed.append((quantified, atom, line))
-        elif _is_literal(cond) and _render(_literal_atom(r, name, cond)) != _render(positive[key]):
+            observed.append((quantified, atom, line, cond))
+        elif (_is_literal(cond) and positive[key] is not None
+              and _render(_literal_atom(r, name, cond)) != _render(positive[key])):
             # a negative model over another atom than the positive one's is no complement
             raise r.unsupported(f"action {name!r}: the models of {key[1]} sense "
                                 f"{_render(positive[key])} and {_render(_literal_atom(r, name, cond))}; bklva reads "
                                 "the negative model as the complement of the positive one", cond.line)
     # one sensing action per distinct observed schema
     seen, unique = set(), []
-    for quantified, atom, line in observed:
-        k = (_render(SList(quantified, 0)), _render(atom))
+    for quantified, atom, line, cond in observed:
+        k = (_render(SList(quantified, 0)), _render(atom if atom is not None else cond))
         if k not in seen:
             seen.add(k)
-            unique.append((quantified, atom, line))
+            unique.append((quantified, atom, line, cond))
     effect = fields.get(":effect")
     acts = effect is not None and _conjuncts(effect) != []
     params = fields.get(":parameters")
@@ -306,7 +381,7 @@ def _split_action(r, sec: SList, obs_vars: dict[str, int], var_decls: dict[str, 
         sense_pre = _conjuncts(pre)
     result = [SList(tuple(out), sec.line)] if acts else []
     used_names: set[str] = set()
-    for quantified, atom, line in unique:
+    for quantified, atom, line, cond in unique:
         # quantified variables become parameters; renamed where they clash with the action's own
         binding, qitems = {}, []
         for x in quantified:
@@ -317,7 +392,15 @@ def _split_action(r, sec: SList, obs_vars: dict[str, int], var_decls: dict[str, 
                 binding[x.text] = f"{x.text}-{k}"
             qitems.append(x)
         qitems = [_subst(x, binding) for x in qitems]
-        atom = _subst(atom, binding)
+        plist = SList(tuple(params.items if isinstance(params, SList) else ()) + tuple(qitems), line)
+        if atom is None:
+            # a condition of more than one literal: sensed as an atom of its own, defined by it
+            aux = f"lw1-{name}-{len(conditions) + 1}"
+            pvars = [x for x in plist.items if isinstance(x, Token) and x.text.startswith("?")]
+            atom = SList((_tok(aux, line), *pvars), line)
+            conditions.append((aux, plist, _subst(cond, binding), line, name))
+        else:
+            atom = _subst(atom, binding)
         if not acts and len(unique) == 1:
             sname = name
         else:
@@ -327,7 +410,6 @@ def _split_action(r, sec: SList, obs_vars: dict[str, int], var_decls: dict[str, 
                 sname = f"{name}-sense-{atom.head()}-{k}"
                 k += 1
         used_names.add(sname)
-        plist = SList(tuple(params.items if isinstance(params, SList) else ()) + tuple(qitems), line)
         pre_form = SList((_tok("and", line), *sense_pre), line)
         result.append(SList((
             _tok(":action", line), _tok(sname, line),
@@ -452,4 +534,110 @@ def complete_problem(r, problem: Problem, domain: Domain, table: dict[str, str],
                 facts.add(left[0])
             else:
                 clauses.append(Clause("oneof", tuple(Literal(v) for v in left), init_line))
+    uncertain = set(uncertain)
+    for c in clauses:
+        uncertain.update(lit.atom for lit in c.literals)
+    for cond in domain.conditions:
+        names = [v for v, _ in cond.params]
+        for binding in product(*(objects_of(t) for _, t in cond.params)):
+            atom = Atom(cond.pred, binding)
+            value = _ground_value(cond.condition, dict(zip(names, binding)), facts, uncertain, objects_of)
+            if value is True:
+                facts.add(atom)
+            elif value is not False:
+                clauses.extend(_definition(r, atom, value, cond, init_line))
     return replace(problem, facts=frozenset(facts), clauses=tuple(clauses))
+
+
+def _neg(v):
+    if isinstance(v, bool):
+        return not v
+    if isinstance(v, Literal):
+        return v.negate()
+    kind, items = v
+    return ("or" if kind == "and" else "and", [_neg(x) for x in items])
+
+
+def _join(kind: str, values):
+    """And/or of ground values, simplified: True/False, a Literal, or (kind, [values])."""
+    absorbing = kind == "or"  # True absorbs an or, False an and
+    items = []
+    for v in values:
+        if isinstance(v, bool):
+            if v == absorbing:
+                return absorbing
+            continue
+        if isinstance(v, tuple) and v[0] == kind:
+            items.extend(v[1])
+        else:
+            items.append(v)
+    if not items:
+        return not absorbing
+    return items[0] if len(items) == 1 else (kind, items)
+
+
+def _ground_value(f, b: dict[str, str], facts, uncertain, objects_of):
+    """A lifted formula under ``b``: known atoms evaluated, uncertain ones kept as literals."""
+    if isinstance(f, Atom):
+        if f.pred == "=":
+            x, y = (b.get(a, a) for a in f.args)
+            return x == y
+        a = f.substitute(b)
+        return Literal(a) if a in uncertain else a in facts
+    if isinstance(f, Not):
+        return _neg(_ground_value(f.arg, b, facts, uncertain, objects_of))
+    if isinstance(f, (And, Or)):
+        return _join("and" if isinstance(f, And) else "or",
+                     (_ground_value(x, b, facts, uncertain, objects_of) for x in f.args))
+    if isinstance(f, Imply):
+        return _join("or", (_neg(_ground_value(f.lhs, b, facts, uncertain, objects_of)),
+                            _ground_value(f.rhs, b, facts, uncertain, objects_of)))
+    if isinstance(f, (Exists, Forall)):
+        names = [v for v, _ in f.params]
+        values = []
+        for combo in product(*(objects_of(t) for _, t in f.params)):
+            inner = dict(b)
+            inner.update(zip(names, combo))
+            values.append(_ground_value(f.body, inner, facts, uncertain, objects_of))
+        return _join("or" if isinstance(f, Exists) else "and", values)
+    raise TypeError(f"not a formula: {f!r}")
+
+
+def _definition(r, atom: Atom, value, cond: SensedCondition, init_line) -> list[Clause]:
+    """Clauses for ``atom <-> value``, value a literal or an and/or of literals."""
+    a = Literal(atom)
+    if isinstance(value, Literal):
+        return [Clause("or", (a.negate(), value), init_line), Clause("or", (a, value.negate()), init_line)]
+    kind, items = value
+    if not all(isinstance(x, Literal) for x in items):
+        raise r.unsupported(f"the sensing condition of line {cond.line} of the domain is, for {atom}, a nested "
+                            "and/or over atoms the initial state leaves open; bklva reads a disjunction or a "
+                            "conjunction of such literals there", init_line)
+    if kind == "or":
+        return ([Clause("or", (a.negate(), *items), init_line)]
+                + [Clause("or", (a, x.negate()), init_line) for x in items])
+    return ([Clause("or", (a.negate(), x), init_line) for x in items]
+            + [Clause("or", (a, *(x.negate() for x in items)), init_line)])
+
+
+def complete_hidden(domain: Domain, problem: Problem, hidden: tuple[HiddenWorld, ...]) -> tuple[HiddenWorld, ...]:
+    """Hidden worlds with the atoms of sensed conditions that hold in them (the clauses tie each to its condition)."""
+    from dataclasses import replace
+
+    preds = {c.pred for c in domain.conditions}
+    if not preds or not hidden:
+        return hidden
+    defining: dict[Atom, list[Clause]] = {}
+    for c in problem.clauses:
+        for lit in c.literals:
+            if lit.atom.pred in preds:
+                defining.setdefault(lit.atom, []).append(c)
+    out = []
+    for hw in hidden:
+        world = set(hw.atoms)
+        for atom, cs in defining.items():
+            with_it = world | {atom}
+            if all(any((l.atom in with_it) == l.positive for l in c.literals) for c in cs):
+                world.add(atom)
+        out.append(replace(hw, atoms=frozenset(world)))
+    return tuple(out)

@@ -147,6 +147,20 @@ class StateVariable:
 
 
 @dataclass(frozen=True)
+class SensedCondition:
+    """An atom ``(pred ?x...)`` that stands for a condition over atoms no action changes.
+
+    LW1's sensing models may sense a formula (``(exists (?q) (and (secret ?q) (lt ?q ?p)))``);
+    bklva senses atoms, so the formula gets an atom of its own, tied to it by initial clauses
+    (it keeps its value, as the atoms it depends on do)."""
+
+    pred: str
+    params: tuple[tuple[str, str], ...]
+    condition: Formula
+    line: int | None = None
+
+
+@dataclass(frozen=True)
 class Domain:
     name: str
     requirements: tuple[str, ...]
@@ -158,6 +172,8 @@ class Domain:
     # Multi-valued state variables of a domain written in LW1's dialect (bklva.pddl.lw1): a
     # problem gives each ground variable exactly one of its values (a oneof clause when unknown).
     variables: tuple["StateVariable", ...] = ()
+    # Sensing conditions of more than one literal in LW1's dialect, each sensed as an atom of its own.
+    conditions: tuple["SensedCondition", ...] = ()
 
     def action(self, name: str) -> Action:
         for a in self.actions:

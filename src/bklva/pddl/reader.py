@@ -151,9 +151,9 @@ def parse_domain(text: str, path: str | None = None, warnings: list[str] | None 
     name, form = _define_parts(r, text, "domain")
     from bklva.pddl import lw1  # LW1's dialect: state variables and sensing models, rewritten into ours
 
-    lw1_variables = None
+    lw1_parts = None
     if lw1.is_lw1_domain(form):
-        form, lw1_variables = lw1.rewrite_domain(r, form)
+        form, lw1_parts = lw1.rewrite_domain(r, form)
     requirements: list[str] = []
     types: dict[str, str] = {}
     constants: dict[str, str] = {}
@@ -237,8 +237,8 @@ def parse_domain(text: str, path: str | None = None, warnings: list[str] | None 
         seen.add(action.name)
         actions.append(action)
     domain = replace(domain, actions=tuple(actions))
-    if lw1_variables is not None:
-        domain = replace(domain, variables=lw1.read_variables(r, lw1_variables, domain))
+    if lw1_parts is not None:
+        domain = lw1.finish_domain(r, lw1_parts, domain)
     return domain
 
 
@@ -576,11 +576,12 @@ def parse_problem(text: str, domain: Domain, path: str | None = None) -> tuple[P
         name, domain_name or domain.name, objects, frozenset(facts), frozenset(unknown), tuple(clauses), goal,
         (), path, goal_line,
     )
-    if domain.variables:
+    hidden = tuple(_hidden_world(r, h, domain, table) for h in hidden_nodes)
+    if domain.variables or domain.conditions:
         from bklva.pddl import lw1
 
         problem = lw1.complete_problem(r, problem, domain, table, negated, init_node.line)
-    hidden = tuple(_hidden_world(r, h, domain, table) for h in hidden_nodes)
+        hidden = lw1.complete_hidden(domain, problem, hidden)
     return replace(problem, hidden=hidden), warnings
 
 
@@ -617,7 +618,12 @@ def parse_hidden(text: str, domain: Domain, problem: Problem, path: str | None =
             raise r.syntax(f"expected '(define (problem NAME) (:hidden ...) ...)', found {form.head()!r}", form.line)
     if not nodes:
         raise r.syntax("the file holds no '(:hidden ...)' world", 1)
-    return tuple(_hidden_world(r, n, domain, table) for n in nodes)
+    hidden = tuple(_hidden_world(r, n, domain, table) for n in nodes)
+    if domain.conditions:
+        from bklva.pddl import lw1
+
+        hidden = lw1.complete_hidden(domain, problem, hidden)
+    return hidden
 
 
 def _read(path: str | Path) -> str:

@@ -1,0 +1,5 @@
+(define (problem lock-4)
+  (:hidden (right k1))
+  (:hidden (right k2))
+  (:hidden (right k3))
+  (:hidden (right k4)))

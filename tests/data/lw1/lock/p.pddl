@@ -1,0 +1,6 @@
+(define (problem lock-4)
+  (:domain lock)
+  (:objects k1 k2 k3 k4 - code)
+  (:init (untried)
+         (below k1 k2) (below k1 k3) (below k1 k4) (below k2 k3) (below k2 k4) (below k3 k4))
+  (:goal (open)))
