@@ -217,3 +217,33 @@ def test_sensed_formula_the_reader_cannot_tie_to_clauses(tmp_path):
     with pytest.raises(UnsupportedFeatureError, match=r"p.pddl:4: the sensing condition of line 1[0-9] of the domain "
                                                       r"is, for \(lw1-probe-1 k[2-4]\), a nested and/or"):
         load_task(d, LOCK / "p.pddl")
+
+
+def test_benchmark_script_runs_a_folder_of_lw1_files(tmp_path):
+    """benchmarks/lw1_files.py --lw1-dir: folders with p.pddl, p*.pddl beside d.pddl with h*.pddl, and bad files."""
+    import shutil
+
+    top = tmp_path / "lw1"
+    shutil.copytree(COINS, top / "coins")
+    lock = top / "lock"
+    lock.mkdir(parents=True)
+    shutil.copy(LOCK / "d.pddl", lock / "d.pddl")
+    shutil.copy(LOCK / "p.pddl", lock / "p04.pddl")
+    (lock / "h1.pddl").write_text("(define (problem lock-4) (:hidden (right k3)))\n")
+    (lock / "h2.pddl").write_text("(define (problem other) (:hidden (right k9)))\n")  # another problem's
+    bad = top / "bad"
+    shutil.copytree(COINS, bad)
+    (bad / "d.pddl").write_text(DOMAIN.replace("(:variable robot-pos", "(:state-variable robot-pos"))
+    out = tmp_path / "page.md"
+    root = Path(__file__).parent.parent
+    r = subprocess.run([sys.executable, "benchmarks/lw1_files.py", "--lw1-dir", top, "--out", out],
+                       capture_output=True, text=True, cwd=root)
+    assert r.returncode == 1, r.stderr  # the file it cannot read
+    assert "Traceback" not in r.stderr
+    page = out.read_text()
+    assert "| coins | 4 hidden | 4/4 | 4/4 |" in page
+    assert "| lock/p04 | 1 hidden | 1/1 | 1/1 |" in page
+    assert "| bad | - | not read |" in page
+    line = next(i for i, ln in enumerate((bad / "d.pddl").read_text().splitlines(), 1) if ":state-variable" in ln)
+    assert f"- bad: {bad / 'd.pddl'}:{line}: ':state-variable'" in page
+    assert "bonetblai/cp2fsc-and-replanner" in page
