@@ -247,3 +247,9 @@ def test_benchmark_script_runs_a_folder_of_lw1_files(tmp_path):
     line = next(i for i, ln in enumerate((bad / "d.pddl").read_text().splitlines(), 1) if ":state-variable" in ln)
     assert f"- bad: {bad / 'd.pddl'}:{line}: ':state-variable'" in page
     assert "bonetblai/cp2fsc-and-replanner" in page
+
+
+def test_an_empty_list_where_an_atom_belongs_is_an_error_not_a_crash(tmp_path):
+    text = (LOCK / "d.pddl").read_text().replace("(when (right ?c) (open))", "(when (right ?c) ())")
+    with pytest.raises(PDDLSyntaxError, match=r"d.pddl:1[0-9]: expected an atom, found '\(\)'"):
+        parse_domain(text, "d.pddl")

@@ -318,6 +318,8 @@ def _objects_table(domain: Domain, objects: dict[str, str]) -> dict[str, str]:
 
 
 def _check_atom(r: _Reader, node: SList, domain: Domain, scope: dict[str, str], objects: dict[str, str]) -> Atom:
+    if not node.items:
+        raise r.syntax("expected an atom, found '()'", node.line)
     pname = r.symbol(node[0], "a predicate name")
     if pname in ("oneof", "unknown"):
         raise r.unsupported(f"'({pname} ...)' is only allowed in ':init'", node.line)
