@@ -251,5 +251,5 @@ def test_benchmark_script_runs_a_folder_of_lw1_files(tmp_path):
 
 def test_an_empty_list_where_an_atom_belongs_is_an_error_not_a_crash(tmp_path):
     text = (LOCK / "d.pddl").read_text().replace("(when (right ?c) (open))", "(when (right ?c) ())")
-    with pytest.raises(PDDLSyntaxError, match=r"d.pddl:1[0-9]: expected an atom, found '\(\)'"):
+    with pytest.raises(PDDLSyntaxError, match=r"d.pddl:20: expected an atom, found '\(\)'"):
         parse_domain(text, "d.pddl")
