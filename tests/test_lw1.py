@@ -129,10 +129,12 @@ BAD_DOMAIN = [
      PDDLSemanticError, "undeclared state variable 'coin-color' (did you mean 'coin-col'?)"),
     ("(forall (?c - col) (color ?k ?c))", "(forall (?c - col) (colour ?k ?c))",
      PDDLSemanticError, "unknown predicate 'colour' (did you mean 'color'?)"),
-    ("(forall (?c - col) (color ?k ?c))", "(forall (?c - col) (when (holding ?k) (color ?k ?c)))",
+    ("(forall (?c - col) (color ?k ?c))", "(forall (?c - col) (or (color ?k ?c) (holding ?k)))",
      UnsupportedFeatureError, "a value must be an atom"),
+    ("  (:action look", "  (:sensing-model :parameters (?a - cell))\n  (:action look",
+     UnsupportedFeatureError, "a domain-level ':sensing-model' section is not supported"),
     ("    :sensing (forall (?k - coin)\n               (model-for", "    :sensing-model (forall (?k - coin)\n               (model-for",
-     UnsupportedFeatureError, "':sensing-model'"),
+     UnsupportedFeatureError, "sensing model '(model-for ...)' is not supported in ':sensing-model'"),
     ("(:variable robot-pos", "(:state-variable robot-pos", UnsupportedFeatureError, "':state-variable'"),
     ("(model-for (coin-seen ?k ?a) (seen ?k ?a) (coin-at ?k ?a))", "(model-for (coin-seen ?k ?a) (seen ?k ?a))",
      PDDLSyntaxError, "takes three parts"),
@@ -253,3 +255,35 @@ def test_an_empty_list_where_an_atom_belongs_is_an_error_not_a_crash(tmp_path):
     text = (LOCK / "d.pddl").read_text().replace("(when (right ?c) (open))", "(when (right ?c) ())")
     with pytest.raises(PDDLSyntaxError, match=r"d.pddl:20: expected an atom, found '\(\)'"):
         parse_domain(text, "d.pddl")
+
+
+SMELL = Path(__file__).parent / "data" / "lw1" / "smell"
+GATES = Path(__file__).parent / "data" / "lw1" / "gates"
+
+
+def test_sensing_model_when_over_an_observable_atom():
+    """':sensing-model' with (when C (stench ?i)) under forall: the stench tells whether some C holds."""
+    task, _ = load_task(SMELL / "d.pddl", SMELL / "p.pddl", SMELL / "hidden.pddl")
+    smell = task.domain.action("smell")
+    assert smell.params == (("?i", "cell"),) and smell.observe == Atom("lw1-smell-1", ("?i",))
+    (cond,) = task.domain.conditions
+    assert str(cond.condition.body.args[1]) == "(monster-at ?p)"  # (exists (?p) (and (adj ?i ?p) (monster-at ?p)))
+    clauses = {str(c) for c in task.problem.clauses}
+    assert "(or (not (lw1-smell-1 p11)) (monster-at p12))" in clauses
+    records = run_contingent(task)
+    assert [r.solved and r.verified == "ok" for r in records] == [True, True]
+    # one sniff at the start tells which way is safe
+    assert [(r.actions[0]["action"], r.actions[0]["value"]) for r in records] == [("(smell p11)", True),
+                                                                                ("(smell p11)", False)]
+
+
+def test_sensing_model_when_over_a_state_atom_and_limited_variable_values():
+    """(when (adj ?i ?j) (opened ?j)): where adjacent, the atom is observed; a variable's values under when."""
+    task, _ = load_task(GATES / "d.pddl", GATES / "p.pddl", GATES / "hidden.pddl")
+    look = task.domain.action("look")
+    assert look.observe == Atom("opened", ("?j",)) and look.params == (("?i", "pos"), ("?j", "pos"))
+    assert [str(x) for x in look.precondition.args] == ["(at ?i)", "(adj ?i ?j)"]
+    # only the cells of column c2 are values of (gate-at c2)
+    assert [str(c) for c in task.problem.clauses] == ["(oneof (opened p21) (opened p22))"]
+    records = run_contingent(task)
+    assert [r.solved and r.verified == "ok" for r in records] == [True, True]

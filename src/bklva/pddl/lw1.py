@@ -33,13 +33,18 @@ verification see an ordinary contingent task:
   conjuncts that its effects leave alone, plus its unconditional effects (so the
   agent may sense there later too, not only right after the action). A pure
   sensing action keeps its precondition and, where it senses one schema, its name;
+- the older action form ``:sensing-model`` of ``(when C LITERAL)`` under ``forall``/``and``:
+  over an observable variable's atom, the literal tells whether C holds (for some
+  value of the quantified variables the literal does not mention), read as the
+  condition of a ``model-for``; over a state atom, the atom is observed where C
+  holds (C joins the sensing action's precondition). A variable's value
+  ``(when C atom)`` is a value only where C holds over what the problem states;
 - ``(:hidden ...)`` worlds (one per form, in the problem or a file of their own)
   are bklva's hidden worlds, read by the ordinary reader.
 
-Not read (one error with file and line): ``:sensing-model``,
-``:default-sensing-model``, ``:state-variable``, ``(when ...)`` inside a
-variable's values, a condition of more than one literal over atoms some action
-changes (its atom would go stale).
+Not read (one error with file and line): domain-level ``:sensing-model`` sections,
+``:default-sensing-model``, ``:state-variable``, a condition of more than one
+literal over atoms some action changes (its atom would go stale).
 """
 
 from __future__ import annotations
@@ -126,6 +131,7 @@ def rewrite_domain(r, form: SList) -> tuple[SList, list[SList]]:
     items: list[SExpr] = list(form.items[:2])
     variables: list[SList] = []
     obs_vars: dict[str, int] = {}
+    obs_preds: set[str] = set()  # the predicates of observable variables' values
     actions: list[SList] = []
     for node in form.items[2:]:
         if not isinstance(node, SList):
@@ -138,6 +144,8 @@ def rewrite_domain(r, form: SList) -> tuple[SList, list[SList]]:
         elif head == ":obs-variable":
             name, _ = _variable_name(r, node, "observable variable")
             obs_vars[name] = node.line
+            for value in node.items[2:]:
+                obs_preds |= _value_heads(value)
         elif head in _REFUSED_SECTIONS:
             raise r.unsupported(_REFUSED_SECTIONS[head], node.line)
         elif head == ":requirements":
@@ -154,7 +162,7 @@ def rewrite_domain(r, form: SList) -> tuple[SList, list[SList]]:
         var_decls[name] = sec
     conditions: list[tuple[str, SList, SExpr, int, str]] = []
     for sec in actions:
-        items.extend(_split_action(r, sec, obs_vars, var_decls, conditions))
+        items.extend(_split_action(r, sec, obs_vars, obs_preds, var_decls, conditions))
     if conditions:
         # the atoms that stand for sensed conditions are predicates of the domain
         declared = tuple(SList((_tok(aux, line), *plist.items), line) for aux, plist, _, line, _ in conditions)
@@ -215,18 +223,15 @@ def _fields(r, sec: SList) -> tuple[list[SExpr], dict[str, SExpr], tuple[Token, 
     while i < len(items):
         x = items[i]
         if isinstance(x, Token) and x.text in (":sensing", ":sensing-model") and i >= 2:
-            if x.text == ":sensing-model":
-                raise r.unsupported("':sensing-model' (an older form of LW1's sensing) is not supported; write "
-                                    "':sensing' with '(model-for OBS-VARIABLE OBS-LITERAL CONDITION)'", x.line)
             if sensing is not None:
-                raise r.syntax("':sensing' given twice", x.line)
+                raise r.syntax(f"'{x.text}' given twice", x.line)
             j = i + 1
             forms = []
             while j < len(items) and isinstance(items[j], SList):
                 forms.append(items[j])
                 j += 1
             if not forms:
-                raise r.syntax("':sensing' needs a sensing model", x.line)
+                raise r.syntax(f"'{x.text}' needs a sensing model", x.line)
             sensing = (x, forms)
             i = j
             continue
@@ -290,6 +295,53 @@ def _models(r, node: SList, quantified: tuple[SExpr, ...], out: list) -> None:
                             "'(:variable ...)', 'forall' and 'and' in ':sensing'", node.line)
 
 
+def _value_heads(node: SExpr) -> set[str]:
+    """The predicates of an observable variable's value forms (under forall, when, and)."""
+    if not isinstance(node, SList) or node.head() is None:
+        return set()
+    head = node.head()
+    if head in ("forall", "when") and len(node) == 3:
+        return _value_heads(node[2])
+    if head in ("and", "not"):
+        return set().union(*(_value_heads(x) for x in node.items[1:])) if len(node) > 1 else set()
+    return {head}
+
+
+def _when_models(r, node: SList, quantified: tuple[SExpr, ...], out: list) -> None:
+    """Collect ``(quantified, "when", (condition, literal), line)`` from a ':sensing-model' form."""
+    head = node.head()
+    if head == "and":
+        for x in node.items[1:]:
+            _when_models(r, r.slist(x, "a sensing model"), quantified, out)
+    elif head == "forall":
+        if len(node) < 3:
+            raise r.syntax("'forall' takes a variable list and sensing models", node.line)
+        vl = r.slist(node[1], "the variable list of 'forall'")
+        for x in node.items[2:]:
+            _when_models(r, r.slist(x, "a sensing model"), quantified + vl.items, out)
+    elif head == "when":
+        if len(node) != 3:
+            raise r.syntax("'when' takes a condition and the literals observed", node.line)
+        for lit in _conjuncts(r.slist(node[2], "an observed literal")):
+            out.append((quantified, "when", (node[1], r.slist(lit, "an observed literal")), node.line))
+    elif head is None or head in _LOGIC or head in ("model-for", ":model-for", ":variable"):
+        raise r.unsupported(f"sensing model '({head} ...)' is not supported in ':sensing-model'; bklva reads "
+                            "'when', 'forall' and 'and' there", node.line)
+    else:
+        out.append((quantified, "when", (None, node), node.line))
+
+
+def _split_quantified(r, quantified: tuple[SExpr, ...], atom: SList) -> tuple[tuple[SExpr, ...], tuple[SExpr, ...]]:
+    """The quantified variable items the atom mentions (kept as parameters) and the others (existential)."""
+    used = {x.text for x in atom.items[1:] if isinstance(x, Token)}
+    kept: list[SExpr] = []
+    extra: list[SExpr] = []
+    for v, t, line in r.typed_list(quantified, variables=True, line=atom.line):
+        target = kept if v in used else extra
+        target.extend((_tok(v, line), _tok("-", line), _tok(t, line)))
+    return tuple(kept), tuple(extra)
+
+
 def _literal_atom(r, action: str, cond: SExpr) -> SList:
     """The atom a one-literal condition is about."""
     node = r.slist(cond, "a condition")
@@ -316,7 +368,7 @@ def _param_names(plist: SExpr | None) -> set[str]:
     return {x.text for x in plist.items if isinstance(x, Token) and x.text.startswith("?")}
 
 
-def _split_action(r, sec: SList, obs_vars: dict[str, int], var_decls: dict[str, SList],
+def _split_action(r, sec: SList, obs_vars: dict[str, int], obs_preds: set[str], var_decls: dict[str, SList],
                   conditions: list[tuple[str, SList, SExpr, int, str]]) -> list[SList]:
     out, fields, sensing = _fields(r, sec)
     if sensing is None:
@@ -327,15 +379,41 @@ def _split_action(r, sec: SList, obs_vars: dict[str, int], var_decls: dict[str, 
     keyword, forms = sensing
     models: list = []
     for f in forms:
-        _models(r, f, (), models)
-    # (quantified variable items, observed atom form, line, condition), one per observed atom
-    # schema; the atom is None where the condition is more than one literal (see _sensed_condition)
-    observed: list[tuple[tuple[SExpr, ...], SList | None, int, SExpr]] = []
+        if keyword.text == ":sensing-model":
+            _when_models(r, f, (), models)
+        else:
+            _models(r, f, (), models)
+    # (quantified variable items, observed atom form, line, condition[, extra precondition]), one
+    # per observed atom schema; the atom is None where the condition is more than one literal
+    observed: list[tuple] = []
+    when_positive: dict[tuple[str, str], list] = {}
+    when_negative: dict[tuple[str, str], list] = {}
     positive: dict[tuple[str, str], SList | None] = {}
     pending_negative = []
     for quantified, kind, payload, line in models:
         if kind == "variable":
-            observed.extend((q, a, ln, a) for q, a, ln in _variable_values(r, name, payload, var_decls, quantified))
+            observed.extend((q, a, ln, a, pre) for q, a, ln, pre in _variable_values(r, name, payload, var_decls,
+                                                                                      quantified))
+            continue
+        if kind == "when":
+            cond, lit = payload
+            negative = lit.head() == "not"
+            atom = r.slist(lit[1], "an atom") if negative else lit
+            if atom.head() in _LOGIC or atom.head() is None:
+                raise r.unsupported(f"action {name!r}: a sensing model's effect must be literals, found "
+                                    f"{_render(lit)}", lit.line)
+            if atom.head() not in obs_preds:
+                # '(when C (p ...))' over a state atom: where C holds, the atom is observed
+                observed.append((quantified, atom, line, atom, cond))
+                continue
+            # over an observable atom: its value tells whether C holds (for some value of the
+            # variables it does not mention)
+            kept, extra = _split_quantified(r, quantified, atom)
+            c = cond if cond is not None else SList((_tok("and", line),), line)
+            if extra:
+                c = SList((_tok("exists", line), SList(extra, line), c), line)
+            group = when_negative if negative else when_positive
+            group.setdefault((_render(atom), _render(SList(kept, 0))), []).append((kept, c, line))
             continue
         ref, obs, cond = payload.items[1:]
         ref_name = ref.text if isinstance(ref, Token) else (ref.head() or "")
@@ -350,6 +428,12 @@ def _split_action(r, sec: SList, obs_vars: dict[str, int], var_decls: dict[str, 
             atom = _literal_atom(r, name, cond) if _is_literal(cond) else None
             positive[key] = atom
             observed.append((quantified, atom, line, cond))
+    for key, entries in list(when_positive.items()) + [(k, v) for k, v in when_negative.items()
+                                                       if k not in when_positive]:
+        kept, line = entries[0][0], entries[0][2]
+        conds = [c for _, c, _ in entries]
+        cond = conds[0] if len(conds) == 1 else SList((_tok("or", line), *conds), line)
+        observed.append((kept, _literal_atom(r, name, cond) if _is_literal(cond) else None, line, cond))
     for key, quantified, cond, line in pending_negative:
         if key not in positive:  # only the negative model given: it still tells the atom's value
             atom = _literal_atom(r, name, cond) if _is_literal(cond) else None
@@ -363,11 +447,13 @@ def _split_action(r, sec: SList, obs_vars: dict[str, int], var_decls: dict[str, 
                                 "the negative model as the complement of the positive one", cond.line)
     # one sensing action per distinct observed schema
     seen, unique = set(), []
-    for quantified, atom, line, cond in observed:
-        k = (_render(SList(quantified, 0)), _render(atom if atom is not None else cond))
+    for quantified, atom, line, cond, *extra in observed:
+        extra_pre = extra[0] if extra else None
+        k = (_render(SList(quantified, 0)), _render(atom if atom is not None else cond),
+             _render(extra_pre) if extra_pre is not None else "")
         if k not in seen:
             seen.add(k)
-            unique.append((quantified, atom, line, cond))
+            unique.append((quantified, atom, line, cond, extra_pre))
     effect = fields.get(":effect")
     acts = effect is not None and _conjuncts(effect) != []
     params = fields.get(":parameters")
@@ -381,7 +467,7 @@ def _split_action(r, sec: SList, obs_vars: dict[str, int], var_decls: dict[str, 
         sense_pre = _conjuncts(pre)
     result = [SList(tuple(out), sec.line)] if acts else []
     used_names: set[str] = set()
-    for quantified, atom, line, cond in unique:
+    for quantified, atom, line, cond, extra_pre in unique:
         # quantified variables become parameters; renamed where they clash with the action's own
         binding, qitems = {}, []
         for x in quantified:
@@ -410,7 +496,8 @@ def _split_action(r, sec: SList, obs_vars: dict[str, int], var_decls: dict[str, 
                 sname = f"{name}-sense-{atom.head()}-{k}"
                 k += 1
         used_names.add(sname)
-        pre_form = SList((_tok("and", line), *sense_pre), line)
+        pre_form = SList((_tok("and", line), *sense_pre,
+                          *(() if extra_pre is None else (_subst(extra_pre, binding),))), line)
         result.append(SList((
             _tok(":action", line), _tok(sname, line),
             _tok(":parameters", line), plist,
@@ -444,8 +531,11 @@ def _variable_values(r, action: str, ref: SExpr, var_decls: dict[str, SList], qu
                 raise r.syntax("'forall' in a variable takes a variable list and one atom", value.line)
             qitems = r.slist(value[1], "the variable list of 'forall'").items
             value = r.slist(value[2], "a value atom")
+        filt = None
+        if value.head() == "when" and len(value) == 3:
+            filt, value = _subst(value[1], binding), r.slist(value[2], "a value atom")
         _value_atom(r, vname, value)
-        out.append((tuple(quantified) + qitems, _subst(value, binding), ref.line))
+        out.append((tuple(quantified) + qitems, _subst(value, binding), ref.line, filt))
     return out
 
 
@@ -457,7 +547,7 @@ def _value_atom(r, vname: str, body: SList) -> None:
 
 def read_variables(r, sections: list[SList], domain: Domain) -> tuple[StateVariable, ...]:
     """The ``:variable`` sections, checked against the domain's types and predicates."""
-    from bklva.pddl.reader import _check_atom, _objects_table, _quantified
+    from bklva.pddl.reader import _check_atom, _formula, _objects_table, _quantified
 
     constants = _objects_table(domain, {})
 
@@ -470,7 +560,7 @@ def read_variables(r, sections: list[SList], domain: Domain) -> tuple[StateVaria
         seen.add(name)
         params = _quantified(r, SList(pitems, sec.line), domain)
         scope = dict(params)
-        values = []
+        values, filters = [], []
         if len(sec) < 3:
             raise r.semantic(f"state variable {name!r} has no values", sec.line)
         for value in sec.items[2:]:
@@ -484,14 +574,21 @@ def read_variables(r, sections: list[SList], domain: Domain) -> tuple[StateVaria
                     raise r.syntax("'forall' in a variable takes a variable list and one atom", value.line)
                 qparams = _quantified(r, r.slist(value[1], "the variable list of 'forall'"), domain)
                 body = r.slist(value[2], "a value atom")
-            _value_atom(r, name, body)
             inner = dict(scope)
             inner.update(qparams)
+            filt = None
+            if body.head() == "when" and len(body) == 3:
+                # '(when C (p ...))': a value only where C holds (C over what the problem states)
+                filt = _formula(r, body[1], domain, inner, constants)
+                body = r.slist(body[2], "a value atom")
+            _value_atom(r, name, body)
             atom = _check_atom(r, body, domain, inner, constants)
             if atom.pred == "=":
                 raise r.semantic(f"state variable {name!r}: equality cannot be a value", body.line)
             values.append((qparams, atom))
-        out.append(StateVariable(name, params, tuple(values), sec.line))
+            filters.append(filt)
+        out.append(StateVariable(name, params, tuple(values), sec.line,
+                                 tuple(filters) if any(f is not None for f in filters) else ()))
     return tuple(out)
 
 
@@ -511,11 +608,21 @@ def complete_problem(r, problem: Problem, domain: Domain, table: dict[str, str],
         for binding in product(*(objects_of(t) for _, t in var.params)):
             b = dict(zip(names, binding))
             values: list[Atom] = []
-            for qparams, atom in var.values:
+            for k, (qparams, atom) in enumerate(var.values):
                 qnames = [v for v, _ in qparams]
+                filt = var.filters[k] if var.filters else None
                 for qb in product(*(objects_of(t) for _, t in qparams)):
                     full = dict(b)
                     full.update(zip(qnames, qb))
+                    if filt is not None:
+                        keep = _ground_value(filt, full, facts, uncertain, objects_of)
+                        if not isinstance(keep, bool):
+                            raise r.unsupported(f"state variable {var.name!r}: the condition of a value (line "
+                                                f"{var.line} of the domain) depends on atoms the initial state "
+                                                "leaves open; bklva reads conditions over what :init states",
+                                                init_line)
+                        if not keep:
+                            continue
                     values.append(atom.substitute(full))
             values = list(dict.fromkeys(values))
             if not values or any(v in uncertain for v in values):

@@ -144,6 +144,8 @@ class StateVariable:
     params: tuple[tuple[str, str], ...]
     values: tuple[tuple[tuple[tuple[str, str], ...], Atom], ...]  # (quantified variables, atom)
     line: int | None = None
+    # per value, a condition over what a problem states that limits it ('(when C atom)'); () if none
+    filters: tuple["Formula | None", ...] = ()
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,3 @@
+(define (problem gates-3x2)
+  (:hidden (opened p21))
+  (:hidden (opened p22)))

@@ -1,0 +1,7 @@
+(define (problem smell-2x3)
+  (:domain smell)
+  (:init (at p11)
+    (adj p11 p12) (adj p12 p11) (adj p12 p13) (adj p13 p12)
+    (adj p21 p22) (adj p22 p21) (adj p22 p23) (adj p23 p22)
+    (adj p11 p21) (adj p21 p11) (adj p12 p22) (adj p22 p12) (adj p13 p23) (adj p23 p13))
+  (:goal (at p13)))
