@@ -69,7 +69,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
-from _page import command_line
+from _page import command_line, shown_path
 from statistics import mean
 
 REPO = Path(__file__).resolve().parent.parent
@@ -645,7 +645,7 @@ BEFORE_PATHS = (  # (label, what it is) of the earlier planning paths --before r
 )
 
 
-def before_after_lines(before: list[dict], records: list[dict]) -> list[str]:
+def before_after_lines(before: list[dict], records: list[dict], source: str = "") -> list[str]:
     if not before:
         return []
     lines = [
@@ -659,7 +659,7 @@ def before_after_lines(before: list[dict], records: list[dict]) -> list[str]:
          "directory, reading the plan), the mean over all calls; target: at most 0.030 s. *... with grounding* "
          "adds the agent's groundings of its belief task, which happen on a discovery in the goal check before "
          "the replan (outside the planner call), spread over the calls. *planning s/call* adds the planner "
-         "process."), "",
+         "process." + (" " + source if source else "")), "",
         "| task | size | path | runs | solved | mean actions | mean planner calls | mean bklva Python s/replan "
         "| ... with grounding | mean planning s/call | mean episode wall s |",
         "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|",
@@ -731,7 +731,7 @@ def target_lines(records: list[dict]) -> list[str]:
 
 
 def write_report(path: Path, args, header: dict, records: list[dict], profiles: list[dict], notes: list[str],
-                 before: list[dict] | None = None) -> None:
+                 before: list[dict] | None = None, compare: dict | None = None) -> None:
     modes = header["modes"]
     lines = [
         "# Scaling: the bklva agent on growing robot tasks", "",
@@ -768,7 +768,16 @@ def write_report(path: Path, args, header: dict, records: list[dict], profiles: 
     for note in notes:
         lines += [note, ""]
     lines += fixed_cost_lines(header.get("fixed_cost") or {})
-    lines += before_after_lines(before or [], records)
+    if compare is not None:
+        la, lb = compare.get("load_before"), compare.get("load_after")
+        lines += before_after_lines(compare["before_runs"], compare["runs"], (
+            f"These runs come from a separate run that takes the three paths in turn, seed by seed, so that the "
+            f"machine's load falls alike on each: `{compare['command']}` ({compare['date']}, bklva "
+            f"{compare['revision']}, {compare['total_seconds']:.0f} s; 1-minute load average "
+            f"{la[0] if la else '?'} before, {lb[0] if lb else '?'} after). The main sweep's own --before runs came "
+            f"after all its other runs, under a different load, and are left out."))
+    else:
+        lines += before_after_lines(before or [], records)
     lines += target_lines(records)
     lines += [
         ("Columns: *agent done* counts the runs whose agent stopped with the goal known in its belief; *solved* "
@@ -832,6 +841,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         "search times out, larger sizes of that task are not searched")
     p.add_argument("--optimal-limit", type=float, default=OPTIMAL_TIME_LIMIT, metavar="S",
                    help=f"seconds per optimal search (default {OPTIMAL_TIME_LIMIT:.0f})")
+    p.add_argument("--compare-only", action="store_true",
+                   help="only 16 drawers and 32 cups, the current path and the earlier ones seed by seed in turn; "
+                        "the results go to --json (for --page-from ... --compare-from)")
+    p.add_argument("--compare-from", type=Path, default=None, metavar="JSON",
+                   help="with --page-from: the before/after table from a --compare-only run's JSON")
     p.add_argument("--page-from", type=Path, default=None, metavar="JSON",
                    help="write the page again from an earlier run's --json file (no runs)")
     p.add_argument("--max-size", type=int, default=None, metavar="N", help="skip sizes above N (quick checks)")
@@ -854,10 +868,61 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
+def run_before(label: str, sweep: Sweep, n: int, seed: int, max_steps: int) -> dict:
+    """One run on an earlier planning path (``BEFORE_PATHS``), no rendering, no optimum."""
+    from bklva.compile.incremental import set_extend_default, set_incremental_default
+    from bklva.pddl.ground import set_grounding_reuse
+    from bklva.planners.fast_downward import FastDownwardConfig
+
+    first = label == BEFORE_PATHS[0][0]
+    set_grounding_reuse(False)
+    set_extend_default(False)
+    if first:
+        set_incremental_default(False)
+    try:
+        rec = run_one(sweep, n, seed, render=False, max_steps=max_steps, optimal=False,
+                      planner=FastDownwardConfig(via="sas-driver", relevant_only=False) if first else None)
+    finally:
+        set_incremental_default(True)
+        set_extend_default(True)
+        set_grounding_reuse(True)
+    rec["path"] = label
+    print(f"[before: {label}] {progress_line(sweep, rec)}", file=sys.stderr, flush=True)
+    return rec
+
+
+def compare_only(args) -> int:
+    """16 drawers and 32 cups on the current path and the earlier ones, seed by seed in turn, so that
+    the machine's load falls alike on every path; written as JSON for ``--page-from --compare-from``."""
+    from bklva.evaluation.contingent import machine
+
+    load_before = loadavg()
+    start = time.perf_counter()
+    after, before = [], []
+    for sweep in SWEEPS:
+        n = BASE_SIZES[sweep.task]
+        for seed in range(args.seeds):
+            rec = run_one(sweep, n, seed, render=False, max_steps=args.max_steps, optimal=False)
+            print(f"[after] {progress_line(sweep, rec)}", file=sys.stderr, flush=True)
+            after.append(rec)
+            for label, _ in BEFORE_PATHS:
+                before.append(run_before(label, sweep, n, seed, args.max_steps))
+    doc = {"command": command_line(), "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+           "machine": machine(), "revision": git_revision(), "total_seconds": time.perf_counter() - start,
+           "load_before": load_before, "load_after": loadavg(), "runs": after, "before_runs": before}
+    out = args.json or Path("scaling-compare.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=1, default=str) + "\n")
+    print(f"scaling: comparison written to {out}", file=sys.stderr)
+    return 0 if all(r["success"] for r in after + before) else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     from bklva.evaluation.contingent import machine
 
+    if args.compare_only:
+        return compare_only(args)
     if args.page_from is not None:
         try:
             doc = json.loads(args.page_from.read_text())
@@ -868,9 +933,20 @@ def main(argv: list[str] | None = None) -> int:
             setattr(args, key, doc.get(key, getattr(args, key)))
         args.large_seeds = doc.get("large_seeds", args.large_seeds)
         args.optimal_limit = doc.get("optimal_limit", args.optimal_limit)
+        again = f"--page-from {shown_path(args.page_from)}" + (
+            f" --compare-from {shown_path(args.compare_from)}" if args.compare_from is not None else "")
         notes = list(doc.get("notes", [])) + [
-            "This page was written again from the run's recorded results (`--page-from`): the numbers are the run's."]
-        write_report(args.out, args, doc, doc["runs"], doc.get("profiles", []), notes, doc.get("before_runs", []))
+            f"This page was written again from the run's recorded results (`python benchmarks/scaling.py {again}`): "
+            "the numbers are the run's."]
+        compare = None
+        if args.compare_from is not None:
+            try:
+                compare = json.loads(args.compare_from.read_text())
+            except (OSError, ValueError) as exc:
+                print(f"scaling: cannot read {args.compare_from}: {exc}", file=sys.stderr)
+                return 2
+        write_report(args.out, args, doc, doc["runs"], doc.get("profiles", []), notes, doc.get("before_runs", []),
+                     compare)
         print(f"scaling: page {args.out} written from {args.page_from}", file=sys.stderr)
         return 0
 
@@ -922,32 +998,12 @@ def main(argv: list[str] | None = None) -> int:
             profiles.append(profile_one(sweep, sizes[-1], plain, render=render, max_steps=args.max_steps))
     before_records: list[dict] = []
     if args.before:
-        from bklva.compile.incremental import set_incremental_default
-        from bklva.planners.fast_downward import FastDownwardConfig
-
-        from bklva.compile.incremental import set_extend_default
-        from bklva.pddl.ground import set_grounding_reuse
-
-        old = FastDownwardConfig(via="sas-driver", relevant_only=False)
         for label, _ in BEFORE_PATHS:
             for sweep, n in plan:
                 if n != BASE_SIZES[sweep.task]:
                     continue
                 for seed in range(args.seeds):
-                    set_grounding_reuse(False)
-                    set_extend_default(False)
-                    if label == BEFORE_PATHS[0][0]:
-                        set_incremental_default(False)
-                    try:
-                        rec = run_one(sweep, n, seed, render=False, max_steps=args.max_steps, optimal=False,
-                                      planner=old if label == BEFORE_PATHS[0][0] else None)
-                    finally:
-                        set_incremental_default(True)
-                        set_extend_default(True)
-                        set_grounding_reuse(True)
-                    rec["path"] = label
-                    before_records.append(rec)
-                    print(f"[before: {label}] {progress_line(sweep, rec)}", file=sys.stderr, flush=True)
+                    before_records.append(run_before(label, sweep, n, seed, args.max_steps))
     total = time.perf_counter() - start
     busy1, own1 = cpu_busy_seconds(), own_cpu_seconds()
     load_after = loadavg()
