@@ -51,6 +51,9 @@ in the world, not only claimed by the agent), 1 otherwise, 2 on a usage error.
     python benchmarks/scaling.py                       # the full sweep, 3 seeds, rendered
     python benchmarks/scaling.py --also-no-render      # and again without rendering
     python benchmarks/scaling.py --seeds 1 --max-size 4 --out /tmp/scaling.md
+    python benchmarks/scaling.py --no-render --before --large-seeds 1 --json docs/data/scaling.json
+    python benchmarks/scaling.py --compare-only --json docs/data/scaling-compare.json
+    python benchmarks/scaling.py --page-from docs/data/scaling.json --compare-from docs/data/scaling-compare.json
 """
 
 from __future__ import annotations
@@ -755,7 +758,7 @@ def write_report(path: Path, args, header: dict, records: list[dict], profiles: 
          "(`bklva.evaluation.metrics.optimal_length`: the known-world task written without conditional effects "
          "or axioms, `bklva.evaluation.known_world`; A* with LM-cut on it for two thirds of the limit, then SymK's "
          f"bidirectional symbolic search for the rest, {args.optimal_limit:.0f} s in all per search); once a search "
-         "times out, the larger sizes of "
+         "times out, the other seeds of that size and the larger sizes of "
          "that task are not searched; SPL is n/a (never 0) where the optimum is unknown, \"-\" where not computed"),
         "- Runs one at a time in one process (no parallel workers), so the timings do not compete with each other",
         f"- Total wall time of the benchmark: {header['total_seconds']:.1f} s",
