@@ -301,7 +301,7 @@ PROFILE_KEYS = (
     ("goal_known", "agent/robot.py", "goal_known", None),
     ("agent_plan", *AGENT_PLAN, None),
     ("ground", "pddl/ground.py", "ground", ("agent/robot.py", "_ground")),
-    ("k_translate", "compile/incremental.py", "k", AGENT_PLAN),
+    ("k_translate", "compile/incremental.py", "k", ("agent/robot.py", "translate")),
     ("fd_plan", *FD_PLAN, AGENT_PLAN),
     ("write_sas", "planners/sas.py", "write_sas", FD_PLAN),
     ("fd_wait", "subprocess.py", "communicate", FD_PLAN),
@@ -849,6 +849,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         "the results go to --json (for --page-from ... --compare-from)")
     p.add_argument("--compare-from", type=Path, default=None, metavar="JSON",
                    help="with --page-from: the before/after table from a --compare-only run's JSON")
+    p.add_argument("--reprofile", action="store_true",
+                   help="with --page-from: run the profiled episodes again and keep them in that JSON")
     p.add_argument("--page-from", type=Path, default=None, metavar="JSON",
                    help="write the page again from an earlier run's --json file (no runs)")
     p.add_argument("--max-size", type=int, default=None, metavar="N", help="skip sizes above N (quick checks)")
@@ -941,6 +943,20 @@ def main(argv: list[str] | None = None) -> int:
         notes = list(doc.get("notes", [])) + [
             f"This page was written again from the run's recorded results (`python benchmarks/scaling.py {again}`): "
             "the numbers are the run's."]
+        if args.reprofile:
+            # the profiled episodes again (the run's own are replaced), against the run's plain records
+            doc["profiles"] = []
+            for sweep in SWEEPS:
+                n = BASE_SIZES[sweep.task]
+                plain = next((r for r in doc["runs"] if r["task"] == sweep.task and r["size"] == n and r["seed"] == 0
+                              and not r["render"]), None)
+                if plain is not None:
+                    doc["profiles"].append(profile_one(sweep, n, plain, render=False, max_steps=args.max_steps))
+            doc["reprofiled"] = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+            args.page_from.write_text(json.dumps(doc, indent=1, default=str) + "\n")
+        if doc.get("reprofiled"):
+            notes.append(f"The profiled episodes (\"Where the time goes\") were run again on {doc['reprofiled']} "
+                         "(`--reprofile`), after the K-translation's profile entry was corrected.")
         compare = None
         if args.compare_from is not None:
             try:
