@@ -112,14 +112,22 @@ def episode(task, seed, cell, sizes=None):
         p = OraclePerceiver(NoiseModel(seed=seed), detector=PointingDetector(chat))
         r = run_task(task, seed=seed, sizes=sizes, perceiver=p, pointing_server=srv)
     ids = r.identities or {"precision": float("nan"), "recall": float("nan")}
-    return {"success": r.success, "spl": r.spl or 0.0, "precision": ids["precision"], "recall": ids["recall"],
+    # SPL: 0 for a failure, None (n/a, never 0) for a success whose optimum is unknown
+    spl = r.spl if r.success else 0.0
+    return {"success": r.success, "spl": spl, "precision": ids["precision"], "recall": ids["recall"],
             "reason": r.reason, "steps": r.executed}
 
 
+def _spl(x: float) -> str:
+    return "n/a" if x != x else f"{x:.2f}"
+
+
 def row(results):
+    """success rate, mean SPL (over the episodes whose optimum is known; NaN where none is), precision, recall"""
     n = len(results)
     ok = sum(r["success"] for r in results)
-    return (ok / n, sum(r["spl"] for r in results) / n, sum(r["precision"] for r in results) / n,
+    spls = [r["spl"] for r in results if r["spl"] is not None]
+    return (ok / n, sum(spls) / len(spls) if spls else float("nan"), sum(r["precision"] for r in results) / n,
             sum(r["recall"] for r in results) / n)
 
 
@@ -142,11 +150,11 @@ def page(rows, big, seeds, machine, seconds, partial):
              "|---|---|---|---|---|---|---|---|---|"]
     for (cell, task), res in rows.items():
         s, spl, pr, rc = row(res)
-        lines.append(f"| {cell[0]} | {cell[1]:.0%} | {cell[2]} | {task} | {len(res)} | {s:.0%} | {spl:.2f} | {pr:.2f} | {rc:.2f} |")
+        lines.append(f"| {cell[0]} | {cell[1]:.0%} | {cell[2]} | {task} | {len(res)} | {s:.0%} | {_spl(spl)} | {pr:.2f} | {rc:.2f} |")
     if big:
         s, spl, pr, rc = row(big)
         lines += ["", f"Drawer cleaning with 8 drawers (`--size drawers=8`), no pointing noise, {len(big)} seeds: "
-                  f"success {s:.0%}, SPL {spl:.2f}, association precision {pr:.2f}, recall {rc:.2f}."]
+                  f"success {s:.0%}, SPL {_spl(spl)}, association precision {pr:.2f}, recall {rc:.2f}."]
     lines += ["", "## Against the targets", ""]
     lines_after = HOW.splitlines()
     notes = []
@@ -158,7 +166,18 @@ def page(rows, big, seeds, machine, seconds, partial):
             notes.append(f"- 10 px jitter, 10% misses, {task}: success {s:.0%} (target >= 90%)")
     if big and row(big)[0] < 1:
         notes.append(f"- 8 drawers at no noise: success {row(big)[0]:.0%} (target: solved)")
-    lines += notes or ["Every target cell that ran meets its target."]
+    met = []
+    for cell, what, ok in (((0, 0.0, 0), "no noise: 100% success and association precision and recall 1.00",
+                            lambda s, pr, rc: s == 1 and pr == 1 and rc == 1),
+                           ((10, 0.1, 0), "10 px jitter with 10% misses: at least 90% success",
+                            lambda s, pr, rc: s >= 0.9)):
+        cells = [(task, row(res)) for (c, task), res in rows.items() if c == cell]
+        if cells and all(ok(r[0], r[2], r[3]) for _, r in cells):
+            met.append(f"- {what} on {' / '.join(t for t, _ in cells)}: met "
+                       f"(success {' / '.join(f'{r[0]:.0%}' for _, r in cells)})")
+    if big and row(big)[0] == 1:
+        met.append(f"- drawer cleaning at 8 drawers solved at no noise: met ({len(big)} of {len(big)} seeds)")
+    lines += notes + met or ["No target cell has run yet."]
     fails = sorted({r["reason"] for res in rows.values() for r in res if not r["success"]})
     if fails:
         lines += ["", "Failure reasons seen:", ""] + [f"- {f}" for f in fails[:20]]
@@ -230,7 +249,7 @@ def main(argv=None):
                 else:
                     rows[(key[1], key[2])] = got[key]
                     s, spl, pr, rc = row(got[key])
-                    print(f"{key[1]} {key[2]}: success {s:.0%} SPL {spl:.2f} precision {pr:.2f} recall {rc:.2f}", flush=True)
+                    print(f"{key[1]} {key[2]}: success {s:.0%} SPL {_spl(spl)} precision {pr:.2f} recall {rc:.2f}", flush=True)
                 # rows in the plan's order, whatever order they finished in
                 rows = {k: rows[k] for k in [(c, t) for kind, c, t in plan if kind == "cell"] if k in rows}
                 partial = done < len(jobs)
