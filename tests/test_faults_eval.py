@@ -15,6 +15,16 @@ import pytest
 
 from fault_harness import Sandbox
 
+
+# `bklva` started as a terminal starts it, SIGINT at its default. A child inherits an ignored
+# SIGINT from its parent, and something in the test process can leave SIGINT ignored for a
+# moment: seen once in a full CI run, where both Ctrl-C tests' children ran their sweeps to the
+# end, deaf to the signal (reproduced by ignoring SIGINT in the test process). The Ctrl-C tests
+# check bklva's handling of Ctrl-C, not what the test process happens to pass on.
+AS_FROM_A_TERMINAL = (sys.executable, "-c",
+                      "import signal, runpy; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                      "runpy.run_module('bklva.cli', run_name='__main__', alter_sys=True)")
+
 BASE = ("eval", "--tasks", "cup-pick-place", "--methods", "bklva", "--seeds", "1", "--no-progress", "--out", "ev")
 
 
@@ -175,7 +185,7 @@ def test_an_output_in_the_way_is_one_line_and_the_episodes_stay(box, case, where
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_ctrl_c_stops_the_evaluation_and_its_workers(tmp_path):
     out = tmp_path / "ev"
-    cmd = [sys.executable, "-m", "bklva.cli", "eval", "--tasks", "sort-weight", "--methods", "bklva", "--seeds", "200",
+    cmd = [*AS_FROM_A_TERMINAL, "eval", "--tasks", "sort-weight", "--methods", "bklva", "--seeds", "200",
            "--workers", "2", "--out", str(out), "--no-render", "--no-progress"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     results = out / "results.jsonl"

@@ -32,6 +32,16 @@ import test_rate_limit  # noqa: E402
 from fake_openai import FakeOpenAI  # noqa: E402
 from test_rate_limit import _paced_sends  # noqa: E402
 
+
+# `bklva` started as a terminal starts it, SIGINT at its default. A child inherits an ignored
+# SIGINT from its parent, and something in the test process can leave SIGINT ignored for a
+# moment: seen once in a full CI run, where both Ctrl-C tests' children ran their sweeps to the
+# end, deaf to the signal (reproduced by ignoring SIGINT in the test process). The Ctrl-C tests
+# check bklva's handling of Ctrl-C, not what the test process happens to pass on.
+AS_FROM_A_TERMINAL = (sys.executable, "-c",
+                      "import signal, runpy; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                      "runpy.run_module('bklva.cli', run_name='__main__', alter_sys=True)")
+
 SWEEP = EvalConfig(tasks=("cup-pick-place", "drawer-cleaning"), methods=("bklva", "random"), seeds=2, render=False,
                    workers=2, out="unset")
 
@@ -201,7 +211,7 @@ def test_images_come_back_and_a_shared_out_is_written_by_the_workers(cluster, tm
 
 def test_ctrl_c_stops_a_ray_sweep_with_one_line_and_keeps_what_finished(cluster, tmp_path):
     out = tmp_path / "ev"
-    proc = subprocess.Popen([sys.executable, "-m", "bklva.cli", "eval", "--tasks", "sort-weight", "--methods", "bklva",
+    proc = subprocess.Popen([*AS_FROM_A_TERMINAL, "eval", "--tasks", "sort-weight", "--methods", "bklva",
                              "--seeds", "20", "--out", str(out), "--no-render", "--no-progress", "--backend", "ray",
                              "--ray-address", cluster["address"], "--workers", "1"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
