@@ -32,7 +32,7 @@ from bklva.envs.base import CameraFrame, Observation
 from bklva.errors import BklvaError, ModelError
 from bklva.models.types import ChatModel
 from bklva.perception.base import Detection, Sighting
-from bklva.perception.geometry import mask_position
+from bklva.perception.geometry import mask_position, pixel_points
 from bklva.perception.masks import encode_mask
 
 _ATTR = re.compile(r'(\w+)\s*=\s*"([^"]*)"')
@@ -163,11 +163,8 @@ def _touches_window(frame: CameraFrame, mask: np.ndarray, u: float, v: float) ->
 def _off_the_floor(frame: CameraFrame, mask: np.ndarray) -> np.ndarray:
     """``mask`` without the pixels whose world point lies on the floor plane (z below FLOOR_HEIGHT)."""
     rows, cols = np.nonzero(mask)
-    z = frame.depth[rows, cols].astype(float)
-    k = frame.intrinsics
-    world_z = (frame.pose[2, 0] * (cols - k[0, 2]) * z / k[0, 0] + frame.pose[2, 1] * (rows - k[1, 2]) * z / k[1, 1]
-               + frame.pose[2, 2] * z + frame.pose[2, 3])
-    on_floor = (z > EMPTY_DEPTH[0]) & (z < EMPTY_DEPTH[1]) & (world_z < FLOOR_HEIGHT)
+    z = frame.depth[rows, cols]
+    on_floor = (z > EMPTY_DEPTH[0]) & (z < EMPTY_DEPTH[1]) & (pixel_points(frame, rows, cols)[2] < FLOOR_HEIGHT)
     if not on_floor.any():
         return mask
     out = mask.copy()
@@ -188,12 +185,9 @@ def _cut_by_edge(mask: np.ndarray) -> bool:
 def mask_points(frame: CameraFrame, mask: np.ndarray) -> np.ndarray:
     """The world points (3 x N) of a mask's pixels that hit a surface."""
     rows, cols = np.nonzero(mask)
-    z = frame.depth[rows, cols].astype(float)
+    z = frame.depth[rows, cols]
     ok = (z > EMPTY_DEPTH[0]) & (z < EMPTY_DEPTH[1])
-    rows, cols, z = rows[ok], cols[ok], z[ok]
-    k = frame.intrinsics
-    pts = np.stack([(cols - k[0, 2]) * z / k[0, 0], (rows - k[1, 2]) * z / k[1, 1], z, np.ones_like(z)])
-    return (frame.pose @ pts)[:3]
+    return pixel_points(frame, rows[ok], cols[ok])
 
 
 class SamMasker:
