@@ -169,6 +169,7 @@ class RobotAgent:
         self._grounded: tuple[tuple, GroundTask] | None = None  # (object set, its ground task)
         self.planned_confidence = self.config.confidence  # the threshold the plan in force was made at
         self.translator = Translator()  # reuses the translated task between replans (cleared per run)
+        self._fluents_of: tuple | None = None  # (ground task, its fluents, those known false unless true)
 
     # -- belief ---------------------------------------------------------------------
 
@@ -224,11 +225,15 @@ class RobotAgent:
                  if not a.startswith("?") and a != ROBOT and a not in self.domain.constants}
         return tuple(sorted(n for n in named if n not in belief.types))
 
-    def _exploring_look(self, belief: RobotBelief, explored: set[str]) -> GroundAction | None:
-        """A look that turns the body camera to a known object not yet looked around from."""
+    def _look_around(self, belief: RobotBelief, explored: set[str], missing: tuple[str, ...]) -> list | None:
+        """Where something is ``missing``, a one-look plan that turns the body camera to a known object
+        not yet looked around from (noted in ``explored``); None when nothing is missing or all were."""
+        if not missing:
+            return None
         for a in self._ground(belief).actions:
             if a.schema == "observenotblocked" and a.args[-1] not in explored:
-                return a
+                explored.add(a.args[-1])
+                return [_Look(a)]
         return None
 
     def update(self, belief: RobotBelief, obs: Observation, step: int) -> Perceived:
@@ -303,7 +308,7 @@ class RobotAgent:
 
     def _fluent_sets(self, g: GroundTask) -> tuple[frozenset[Atom], frozenset[Atom]]:
         """The task's fluents, and those of them the robot knows false unless known true (its own state, properties)."""
-        cached = getattr(self, "_fluents_of", None)
+        cached = self._fluents_of
         if cached is None or cached[0] is not g:
             fl = frozenset(g.fluents)
             cached = (g, fl, frozenset(a for a in fl if kind_of(a.pred) in ("robot", "property")))
@@ -372,16 +377,14 @@ class RobotAgent:
         explored: set[str] = set()
         while True:
             if self.goal_known(belief):
+                # A goal over a kind of object none of which was ever seen holds vacuously: look first.
                 missing = self.unseen_goal_types(belief)
-                look = self._exploring_look(belief, explored) if missing else None
+                look = self._look_around(belief, explored, missing)
                 if look is None:
                     return done(True, "goal known to hold" + (
                         f" over the objects found (no {', '.join(missing)} seen after {len(explored)} looks around)"
                         if missing else ""))
-                # The goal speaks of a kind of object none of which was ever seen: it would hold
-                # vacuously. Look around (the body camera turns to each known object in turn) first.
-                explored.add(look.args[-1])
-                plan, reason = [_Look(look)], f"looking for {', '.join(missing)}: the goal speaks of them, none seen yet"
+                plan, reason = look, f"looking for {', '.join(missing)}: the goal speaks of them, none seen yet"
             if len(steps) >= self.config.max_steps:
                 return done(False, f"step limit ({self.config.max_steps}) reached")
             if not plan:
@@ -392,15 +395,14 @@ class RobotAgent:
                 planning += result.seconds
                 replans.append(reason)
                 if plan is None:
+                    # What the goal names may simply not have been in view yet: look around first.
                     missing = self.unseen_goal_types(belief) + self.unfound_goal_objects(belief)
-                    look = self._exploring_look(belief, explored) if missing else None
+                    look = self._look_around(belief, explored, missing)
                     if look is None:
                         return done(False, f"stuck: no plan from the current belief ({result.status.value})"
                                     + (f"; {', '.join(missing)} not found after {len(explored)} looks around"
                                        if missing else ""))
-                    # What the goal names may simply not have been in view yet: look around first.
-                    explored.add(look.args[-1])
-                    plan, reason = [_Look(look)], f"looking for {', '.join(missing)}: the goal needs them, none seen yet"
+                    plan, reason = look, f"looking for {', '.join(missing)}: the goal needs them, none seen yet"
                 plan = [o for o in plan if o.executes]
                 if not plan:
                     return done(False, "stuck: the plan holds no executable action but the goal is not known")
