@@ -287,3 +287,40 @@ def test_sensing_model_when_over_a_state_atom_and_limited_variable_values():
     assert [str(c) for c in task.problem.clauses] == ["(oneof (opened p21) (opened p22))"]
     records = run_contingent(task)
     assert [r.solved and r.verified == "ok" for r in records] == [True, True]
+
+
+DIAGNOSE = Path(__file__).parent / "data" / "lw1" / "diagnose"
+
+
+def test_an_action_senses_all_its_models_at_once():
+    """LW1 senses every model of an action in one execution, and a move senses where it lands."""
+    task, _ = coins()
+    groups = {s: (o, n) for s, o, n in task.domain.sensing_groups}
+    # the move and its sensing share the move's two arguments; look senses every coin at once
+    assert groups["move"] == ("move", 2) and groups["move-sense-coin-at"] == ("move", 2)
+    assert groups["look"] == ("look", 1) and groups["check-color"] == ("check-color", 1)
+    assert "pick" not in groups  # an action without sensing senses nothing
+
+    dtask, _ = load_task(DIAGNOSE / "d.pddl", DIAGNOSE / "p.pddl", DIAGNOSE / "hidden.pddl")
+    records = run_contingent(dtask)
+    assert len(records) == 5
+    for r in records:
+        assert r.solved and r.verified == "ok", (r.world, r.reason, r.verified)
+        # one reading of the panel tells the faulty part through the code table: read, replace
+        assert r.executed == 2 and r.sensing == 1, r.actions
+        paid = [a for a in r.actions if not a.get("free")]
+        assert paid[0]["action"].startswith("(read-panel") and paid[1]["action"].startswith("(replace")
+        # what the reading also showed is in the record (and was checked by the replay), at no cost
+        assert all(a["action"].startswith("(read-panel") for a in r.actions if a.get("free"))
+    assert any(a.get("free") for r in records for a in r.actions)
+
+
+def test_without_sensing_together_the_panel_is_read_code_by_code():
+    """The same files with each model sensed by an action of its own (CLG's one atom per action)."""
+    from dataclasses import replace
+    dtask, _ = load_task(DIAGNOSE / "d.pddl", DIAGNOSE / "p.pddl", DIAGNOSE / "hidden.pddl")
+    apart = replace(dtask, domain=replace(dtask.domain, sensing_groups=()))
+    records = run_contingent(apart)
+    assert all(r.solved for r in records)
+    assert max(r.executed for r in records) > 2
+    assert not any(a.get("free") for r in records for a in r.actions)

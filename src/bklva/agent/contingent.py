@@ -24,7 +24,7 @@ from bklva.compile.incremental import Translator
 from bklva.compile.ktranslate import changing_clauses
 from bklva.envs.contingent import ContingentSimulator
 from bklva.errors import BeliefError
-from bklva.pddl.ground import GroundTask
+from bklva.pddl.ground import GroundAction, GroundTask
 from bklva.planners.fast_downward import FastDownward, FastDownwardConfig, PlanResult, PlanStatus
 
 TRANSLATIONS = ("auto", "k", "tagged")
@@ -166,6 +166,9 @@ class ExecutedStep:
     observed: str | None = None  # the atom a sensing action observed
     value: bool | None = None  # what it returned
     expected: bool | None = None  # what the plan assumed
+    # An observation made by the step before it, as part of that action (a domain whose
+    # actions sense several things at once: ``Domain.sensing_groups``): no action of its own.
+    free: bool = False
 
 
 @dataclass(frozen=True)
@@ -187,8 +190,13 @@ class Episode:
     wall_seconds: float
 
     @property
+    def executed(self) -> int:
+        """Actions executed (observations made as part of another action do not count)."""
+        return sum(1 for s in self.steps if not s.free)
+
+    @property
     def sensing_steps(self) -> int:
-        return sum(1 for s in self.steps if s.observed is not None)
+        return sum(1 for s in self.steps if s.observed is not None and not s.free)
 
     @property
     def planning_seconds(self) -> float:
@@ -224,6 +232,43 @@ class ContingentAgent:
         # Reuses a translation where a fresh one would be the same task, so plans stay as they were.
         self.translator = Translator(exact=True)
         self._changing = changing_clauses(task)
+        # The sensing actions that observe together with each ground action (sensing_groups).
+        domain = task.source.domain
+        self._together: dict[str, tuple[GroundAction, ...]] = {}
+        if domain.sensing_groups:
+            keyed: dict[tuple, list[GroundAction]] = {}
+            key_of: dict[str, tuple] = {}
+            for a in task.actions:
+                g = domain.sensing_group(a.schema)
+                if g is not None:
+                    key = (g[0], a.args[:g[1]])
+                    key_of[a.name] = key
+                    if a.observe is not None:
+                        keyed.setdefault(key, []).append(a)
+            self._together = {name: tuple(keyed.get(key, ())) for name, key in key_of.items()}
+
+    def _sense_together(self, action: GroundAction, env: ContingentSimulator, belief, steps: list) -> Belief | LiteralBelief:
+        """The observations ``action`` makes as part of itself (``Domain.sensing_groups``): every
+        sensing action of its group whose atom is unknown and whose precondition is known."""
+        for s in self._together.get(action.name, ()):
+            if s is action or belief.value(s.observe) is not None or not belief.knows(s.precondition):
+                continue
+            outcome = env.step(s)
+            if not outcome.legal:  # the belief knew its precondition, so the world must allow it
+                raise BeliefError(f"{s.name} senses together with {action.name} but is illegal in the world")
+            value = bool(outcome.observation)
+            steps.append(ExecutedStep(s.name, str(s.observe), value, None, free=True))
+            belief = belief.observe(s.observe, value)
+        return belief
+
+    @staticmethod
+    def _contradicted(plan: list[Origin], belief) -> Origin | None:
+        """The first sensing outcome the rest of ``plan`` assumes that the belief knows to be otherwise."""
+        for o in plan:
+            if o.kind == "sense" and belief.value(o.action.observe) is not None \
+                    and belief.value(o.action.observe) != o.value:
+                return o
+        return None
 
     def _translate(self, kind: str, belief: Belief | LiteralBelief, rng: np.random.Generator) -> ClassicalTask:
         if kind == "k":
@@ -304,7 +349,7 @@ class ContingentAgent:
         while True:
             if belief.knows(self.task.goal):
                 return done(True, "goal known to hold")
-            if len(steps) >= self.config.max_steps:
+            if sum(1 for x in steps if not x.free) >= self.config.max_steps:
                 return done(False, f"step limit ({self.config.max_steps}) reached")
             if not plan:
                 if len(calls) >= self.config.max_planner_calls:
@@ -327,6 +372,11 @@ class ContingentAgent:
                 plan, reason = None, f"precondition of {action.name} not known"
                 continue
             stuck = 0
+            if action.observe is not None and belief.value(action.observe) is not None:
+                # Already known (observed with an earlier action): nothing to execute.
+                if belief.value(action.observe) != origin.value:
+                    plan, reason = None, f"{action.observe} known {str(not origin.value).lower()}, plan assumed {str(origin.value).lower()}"
+                continue
             outcome = env.step(action)
             if not outcome.legal:
                 steps.append(ExecutedStep(action.name))
@@ -334,12 +384,20 @@ class ContingentAgent:
             if action.observe is None:
                 steps.append(ExecutedStep(action.name))
                 belief = belief.progress(action)
-                continue
-            value = bool(outcome.observation)
-            steps.append(ExecutedStep(action.name, str(action.observe), value, origin.value))
-            try:
-                belief = belief.observe(action.observe, value)
-            except BeliefError as exc:
-                return done(False, f"observation contradicts the belief: {exc}")
-            if value != origin.value:
-                plan, reason = None, f"{action.observe} observed {str(value).lower()}, plan assumed {str(origin.value).lower()}"
+            else:
+                value = bool(outcome.observation)
+                steps.append(ExecutedStep(action.name, str(action.observe), value, origin.value))
+                try:
+                    belief = belief.observe(action.observe, value)
+                except BeliefError as exc:
+                    return done(False, f"observation contradicts the belief: {exc}")
+                if value != origin.value:
+                    plan, reason = None, f"{action.observe} observed {str(value).lower()}, plan assumed {str(origin.value).lower()}"
+            if self._together:
+                try:
+                    belief = self._sense_together(action, env, belief, steps)
+                except BeliefError as exc:
+                    return done(False, f"observation contradicts the belief: {exc}")
+                if plan and (bad := self._contradicted(plan, belief)) is not None:
+                    plan, reason = None, (f"{bad.action.observe} observed {str(not bad.value).lower()} with "
+                                          f"{action.name}, plan assumed {str(bad.value).lower()}")

@@ -119,7 +119,8 @@ def run_contingent(
 def _record(gtask: GroundTask, i: int, world: frozenset[Atom], ep: Episode, reference) -> RunRecord:
     verdict = verify_run(gtask, world, ep.steps, initial=reference)
     actions = tuple(
-        {"action": s.action, **({"observe": s.observed, "value": s.value, "expected": s.expected} if s.observed else {})}
+        {"action": s.action, **({"observe": s.observed, "value": s.value, "expected": s.expected} if s.observed else {}),
+         **({"free": True} if s.free else {})}
         for s in ep.steps
     )
     return RunRecord(
@@ -128,7 +129,7 @@ def _record(gtask: GroundTask, i: int, world: frozenset[Atom], ep: Episode, refe
         solved=ep.solved and verdict.ok,
         reason=ep.reason,
         verified="ok" if verdict.ok else verdict.problem,
-        executed=len(ep.steps),
+        executed=ep.executed,
         sensing=ep.sensing_steps,
         planner_calls=len(ep.calls),
         planning_seconds=round(ep.planning_seconds, 4),

@@ -33,6 +33,12 @@ verification see an ordinary contingent task:
   conjuncts that its effects leave alone, plus its unconditional effects (so the
   agent may sense there later too, not only right after the action). A pure
   sensing action keeps its precondition and, where it senses one schema, its name;
+- as in LW1, one execution of an action senses all of its models at once, and an
+  action that acts senses on its own: the domain's ``sensing_groups`` tie each
+  sensing action to the action it came from (the ground ones whose leading
+  arguments are that action's agree), and the agent takes the observations of a
+  group as part of the action it executes (``bklva.agent.contingent``), at no
+  action of their own;
 - the older action form ``:sensing-model`` of ``(when C LITERAL)`` under ``forall``/``and``:
   over an observable variable's atom, the literal tells whether C holds (for some
   value of the quantified variables the literal does not mention), read as the
@@ -161,8 +167,9 @@ def rewrite_domain(r, form: SList) -> tuple[SList, list[SList]]:
         name, _ = _variable_name(r, sec, "variable")
         var_decls[name] = sec
     conditions: list[tuple[str, SList, SExpr, int, str]] = []
+    groups: list[tuple[str, str, int]] = []
     for sec in actions:
-        items.extend(_split_action(r, sec, obs_vars, obs_preds, var_decls, conditions))
+        items.extend(_split_action(r, sec, obs_vars, obs_preds, var_decls, conditions, groups))
     if conditions:
         # the atoms that stand for sensed conditions are predicates of the domain
         declared = tuple(SList((_tok(aux, line), *plist.items), line) for aux, plist, _, line, _ in conditions)
@@ -172,16 +179,16 @@ def rewrite_domain(r, form: SList) -> tuple[SList, list[SList]]:
                 break
         else:
             items.append(SList((_tok(":predicates", form.line), *declared), form.line))
-    return SList(tuple(items), form.line), (variables, conditions)
+    return SList(tuple(items), form.line), (variables, conditions, tuple(groups))
 
 
 def finish_domain(r, parts, domain: Domain) -> Domain:
     """The domain with its state variables and sensed conditions, checked against it."""
     from dataclasses import replace
 
-    variables, conditions = parts
+    variables, conditions, groups = parts
     return replace(domain, variables=read_variables(r, variables, domain),
-                   conditions=_read_conditions(r, conditions, domain))
+                   conditions=_read_conditions(r, conditions, domain), sensing_groups=groups)
 
 
 def _effect_predicates(effects) -> set[str]:
@@ -369,7 +376,10 @@ def _param_names(plist: SExpr | None) -> set[str]:
 
 
 def _split_action(r, sec: SList, obs_vars: dict[str, int], obs_preds: set[str], var_decls: dict[str, SList],
-                  conditions: list[tuple[str, SList, SExpr, int, str]]) -> list[SList]:
+                  conditions: list[tuple[str, SList, SExpr, int, str]],
+                  groups: list[tuple[str, str, int]]) -> list[SList]:
+    """The action's sensing split into sensing actions (module docstring); ``groups`` hears
+    which of them (and the action itself, where it acts) sense together."""
     out, fields, sensing = _fields(r, sec)
     if sensing is None:
         return [sec]
@@ -466,6 +476,10 @@ def _split_action(r, sec: SList, obs_vars: dict[str, int], obs_preds: set[str], 
     else:
         sense_pre = _conjuncts(pre)
     result = [SList(tuple(out), sec.line)] if acts else []
+    own = len([x for x in (params.items if isinstance(params, SList) else ()) if isinstance(x, Token)
+               and x.text.startswith("?")])
+    if acts:
+        groups.append((name, name, own))
     used_names: set[str] = set()
     for quantified, atom, line, cond, extra_pre in unique:
         # quantified variables become parameters; renamed where they clash with the action's own
@@ -496,6 +510,7 @@ def _split_action(r, sec: SList, obs_vars: dict[str, int], obs_preds: set[str], 
                 sname = f"{name}-sense-{atom.head()}-{k}"
                 k += 1
         used_names.add(sname)
+        groups.append((sname, name, own))
         pre_form = SList((_tok("and", line), *sense_pre,
                           *(() if extra_pre is None else (_subst(extra_pre, binding),))), line)
         result.append(SList((

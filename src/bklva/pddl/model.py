@@ -176,6 +176,18 @@ class Domain:
     variables: tuple["StateVariable", ...] = ()
     # Sensing conditions of more than one literal in LW1's dialect, each sensed as an atom of its own.
     conditions: tuple["SensedCondition", ...] = ()
+    # LW1's dialect senses every model of an action at once, as part of the action: each
+    # entry (schema, origin, n) says that ground actions of ``schema`` whose first ``n``
+    # arguments agree belong to one execution of the LW1 action ``origin`` (its sensing
+    # actions, and the action itself where it also acts), so they observe together.
+    sensing_groups: tuple[tuple[str, str, int], ...] = ()
+
+    def sensing_group(self, schema: str) -> tuple[str, int] | None:
+        """``(origin, n)`` of an action schema that senses together with others (see ``sensing_groups``)."""
+        for s, origin, n in self.sensing_groups:
+            if s == schema:
+                return origin, n
+        return None
 
     def action(self, name: str) -> Action:
         for a in self.actions:

@@ -1,0 +1,6 @@
+(define (problem diagnose-5)
+  (:hidden (faulty p1))
+  (:hidden (faulty p2))
+  (:hidden (faulty p3))
+  (:hidden (faulty p4))
+  (:hidden (faulty p5)))

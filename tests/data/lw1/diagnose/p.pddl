@@ -1,0 +1,5 @@
+(define (problem diagnose-5)
+  (:domain diagnose)
+  (:objects p1 p2 p3 p4 p5 - part c1 c2 c3 c4 c5 - code)
+  (:init (maps c3 p1) (maps c5 p2) (maps c2 p3) (maps c4 p4) (maps c1 p5))
+  (:goal (working)))
