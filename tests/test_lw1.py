@@ -324,3 +324,17 @@ def test_without_sensing_together_the_panel_is_read_code_by_code():
     assert all(r.solved for r in records)
     assert max(r.executed for r in records) > 2
     assert not any(a.get("free") for r in records for a in r.actions)
+
+
+def test_hidden_causes_benchmark_writes_its_page(tmp_path):
+    out, js = tmp_path / "hc.md", tmp_path / "hc.json"
+    script = Path(__file__).parent.parent / "benchmarks" / "hidden_causes.py"
+    proc = subprocess.run([sys.executable, str(script), "--sizes", "3,6", "--runs", "4", "--out", str(out),
+                           "--json", str(js)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(js.read_text())
+    sizes = {r["size"]: r["modes"] for r in doc["results"]}
+    assert sizes[3]["together"]["runs"] == 3 and sizes[6]["together"]["runs"] == 4
+    assert all(max(m["together"]["actions"]) == 2 for m in sizes.values())
+    assert max(sizes[6]["apart"]["actions"]) > 2
+    assert "About 2 actions per run at every size: met" in out.read_text()
