@@ -64,8 +64,10 @@ def run_instance(name: str, folder: str, runs: int | None, planner_input: str, b
     from bklva.planners.fast_downward import FastDownwardConfig
 
     set_incremental_default(not before)
+    from bklva.agent.contingent import default_planner
+
     planner = (FastDownwardConfig(via="sas-driver", relevant_only=False) if before
-               else FastDownwardConfig(via=planner_input))
+               else default_planner(via=planner_input))
 
     start = time.perf_counter()
     d = Path(folder)
@@ -262,7 +264,7 @@ def markdown(results: list[dict], meta: dict) -> str:
         f"- Machine: {meta['machine']}",
         f"- Code: bklva {meta['revision']}" if meta.get("revision") else "- Code: bklva (revision unknown)",
         f"- Planner: Fast Downward `{meta['alias']}`, {meta['time_limit']:g} s and {meta['memory_limit_mb']} MB "
-        f"per call, {meta['planner_input']} input (the search binary directly), relevant part of the SAS+ task, incremental translation; agent defaults (translation `{meta['translation']}`, "
+        f"per call, {meta['planner_input']} input (the search binary directly), relevant part of the SAS+ task, incremental translation; agent defaults (sensing on the way, translation `{meta['translation']}`, "
         f"at most {meta['max_steps']} actions per run"
         + (f"; assumption weight {meta['assumption_weight']:g}, sensing cost {meta['sensing_cost']:g}: the K-translations "
            "with those costs are planned by the cost-aware weighted A* of `bklva.agent.contingent.COST_AWARE_SEARCH`"
@@ -367,11 +369,10 @@ def main(argv: list[str] | None = None) -> int:
         what = f"matching --only {args.only!r} " if args.only else ""
         return fail(f"no instances {what}under {args.clg} (expected <family>/<instance>/p.pddl and d.pddl)")
 
-    from bklva.agent.contingent import AgentConfig
+    from bklva.agent.contingent import AgentConfig, default_planner
     from bklva.evaluation.contingent import machine
-    from bklva.planners.fast_downward import FastDownwardConfig
 
-    planner, agent = FastDownwardConfig(via=args.planner_input), AgentConfig()
+    planner, agent = default_planner(via=args.planner_input), AgentConfig()
     workers = min(args.workers, len(instances))
     meta = {
         "command": command_line(),
@@ -380,7 +381,7 @@ def main(argv: list[str] | None = None) -> int:
         "revision": git_revision(),
         "clg": shown_path(args.clg),
         "workers": workers,
-        "alias": planner.alias,
+        "alias": planner.alias or "lazy weighted A* (w=2, lama-first's heuristics: bklva.agent.contingent.WASTAR_SEARCH)",
         "time_limit": planner.time_limit,
         "memory_limit_mb": planner.memory_limit_mb,
         "planner_input": planner.via,

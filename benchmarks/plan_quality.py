@@ -18,10 +18,12 @@ default), and every run is taken apart by replaying it through the exact belief:
   better inference would have saved.
 
 Several agent configurations run on the same worlds in one invocation (so their seconds
-compare): *before* (the agent as it was: no clause tracking, no early sensing, every
-assumed outcome alike), *after* (the current defaults), *tracking* (the defaults with
-``track_clauses``), for each of ``--weights`` the defaults with that assumption weight,
-and *wastar* (the defaults with a weighted A* search in place of lama-first). The page
+compare): *before* (the agent as it was: lama-first, no clause tracking, no early sensing,
+every assumed outcome alike), *sense early* (lama-first with early sensing, the first round
+of this work), *after* (the current defaults: early sensing, sensing on the way and the
+weighted A* search), and unless ``--no-variants`` the defaults less one part (*on the way,
+lama-first*, *wastar alone*) or with ``track_clauses`` (*tracking*), and for each of
+``--weights`` the defaults with that assumption weight. The page
 (``docs/plan-quality.md``) puts the per-instance means side by side; with ``--clg-before`` / ``--clg-after``
 (``benchmarks/clg.py --json`` files, all hidden worlds) it also writes the comparison with
 LW1's published numbers.
@@ -148,7 +150,10 @@ def analyse(gtask, reference, world, record, optimum: int | None) -> dict:
     }
 
 
-BEFORE = {"track_clauses": False, "sense_early": False, "assumption_weight": 0.0, "sensing_cost": 1.0}
+# The agent before issue 17, and as the last session left it: lama-first, no sensing on the way.
+BEFORE = {"track_clauses": False, "sense_early": False, "sense_on_the_way": False, "assumption_weight": 0.0,
+          "sensing_cost": 1.0, "alias": "lama-first"}
+SENSE_EARLY = {"sense_on_the_way": False, "alias": "lama-first"}
 
 
 def run_instance(name: str, folder: str, runs: int, configs: dict[str, dict]) -> dict:
@@ -172,8 +177,9 @@ def run_instance(name: str, folder: str, runs: int, configs: dict[str, dict]) ->
         optima = [hindsight_optimum(gtask, w) for w in worlds]
         for label, fields in configs.items():
             fields = dict(fields)
-            search = fields.pop("search", None)
-            planner = None if search is None else FastDownwardConfig(alias=None, search=search)
+            search, alias = fields.pop("search", None), fields.pop("alias", None)
+            planner = (FastDownwardConfig(alias=alias) if alias is not None
+                       else None if search is None else FastDownwardConfig(alias=None, search=search))
             records = run_contingent(task, runs=runs, seed=0, agent=AgentConfig(**fields), planner=planner)
             out["variants"][label] = [analyse(gtask, reference, w, r, o) for w, r, o in zip(worlds, records, optima)]
         out["sampled"] = not task.problem.hidden
@@ -186,9 +192,17 @@ def run_instance(name: str, folder: str, runs: int, configs: dict[str, dict]) ->
 # --------------------------------------------------------------------------- page
 
 CONFIG_TEXT = {
-    "before": "the agent as it was before this work: no clause tracking, sensing where the plan puts it, "
-              "every assumed outcome alike",
-    "after": "the current defaults: sensing moved as early as it commutes with the plan's actions before it",
+    "before": "the agent as it was before this work: lama-first, no clause tracking, sensing where the plan "
+              "puts it, every assumed outcome alike",
+    "sense early": "lama-first, sensing moved as early as it commutes with the plan's actions before it (the "
+                   "defaults of the first round of this work)",
+    "after": "the current defaults: sensing early, sensing on the way (`bklva.agent.lookahead`: an observation "
+             "the plan does not ask for, made where one of its outcomes would show the plan lost in most of the "
+             "belief's worlds left with it and that saves more walking, in expectation, than it costs), and Fast "
+             "Downward's lazy weighted A* (w=2, lama-first's heuristics, the task's own costs: "
+             "`bklva.agent.contingent.WASTAR_SEARCH`) in place of lama-first",
+    "on the way, lama-first": "the defaults with lama-first in place of the weighted A* (`--alias lama-first`)",
+    "wastar alone": "the defaults without sensing on the way (the weighted A* and sensing early)",
     "tracking": "the defaults, and inference through clauses over changed atoms while the exact belief says "
                 "they hold (a library option)",
 }
@@ -196,9 +210,6 @@ for _w in range(0, 100):
     CONFIG_TEXT[f"weight {_w}"] = (f"the defaults, and assumed sensing outcomes cost {_w} actions per bit of surprise "
                                    f"over the belief's worlds, planned by the cost-aware search "
                                    f"(`--assumption-weight {_w}`)")
-CONFIG_TEXT["wastar"] = ("the defaults, with Fast Downward's lazy weighted A* (w=2, lama-first's heuristics, the "
-                         "task's own costs) in place of lama-first: `FastDownwardConfig(alias=None, "
-                         "search=bklva.agent.contingent.WASTAR_SEARCH)`")
 KEYS = ("actions", "physical", "sensing", "resensed", "wrong", "calls", "optimum", "detour")
 
 
@@ -381,8 +392,9 @@ def markdown(results: list[dict], meta: dict, clg_before, clg_after) -> str:
         "Configurations, each run on the same worlds in this one invocation (so their seconds compare):",
         "",
         *[f"- *{lab}*: {CONFIG_TEXT.get(lab, lab)}"
-          + (f" (`AgentConfig({', '.join(f'{k}={v!r}' for k, v in fields.items() if k != 'search')})`)"
-             if any(k != "search" for k in fields) else "")
+          + (f" (`AgentConfig({', '.join(f'{k}={v!r}' for k, v in fields.items() if k not in ('search', 'alias'))})`"
+             + (f", Fast Downward `{fields['alias']}`" if "alias" in fields else "") + ")"
+             if any(k not in ("search", "alias") for k in fields) else "")
           for lab, fields in meta["configs"].items()],
         "",
         f"- Command (from the repository root): `{meta['command']}`",
@@ -466,8 +478,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", metavar="N", type=int, default=1, choices=(1, 2))
     p.add_argument("--weights", metavar="W,...", default="4",
                    help="assumption weights to run besides the defaults (comma-separated; '' for none; default 4)")
-    p.add_argument("--no-wastar", dest="wastar", action="store_false",
-                   help="leave out the run with weighted A* instead of lama-first")
+    p.add_argument("--no-variants", dest="variants", action="store_false",
+                   help="run only before, sense early, after (and --weights): leave out the defaults less one part")
     p.add_argument("--clg-before", metavar="FILE", type=Path, help="benchmarks/clg.py --json from before")
     p.add_argument("--clg-after", metavar="FILE", type=Path, help="benchmarks/clg.py --json from now")
     p.add_argument("--page-from", metavar="FILE", type=Path,
@@ -495,13 +507,12 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_USAGE
         from bklva.evaluation.contingent import machine
 
-        configs = {"before": dict(BEFORE), "after": {}, "tracking": {"track_clauses": True}}
+        configs = {"before": dict(BEFORE), "sense early": dict(SENSE_EARLY), "after": {}}
+        if args.variants:
+            configs.update({"on the way, lama-first": {"alias": "lama-first"},
+                            "wastar alone": {"sense_on_the_way": False}, "tracking": {"track_clauses": True}})
         for w in weights:
             configs[f"weight {w:g}"] = {"assumption_weight": w}
-        if args.wastar:
-            from bklva.agent.contingent import WASTAR_SEARCH
-
-            configs["wastar"] = {"search": WASTAR_SEARCH}
         meta = {"command": command_line(), "date": datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
                 "machine": machine(), "revision": git_revision(), "runs": args.runs, "configs": configs}
         found: dict[str, dict] = {}

@@ -9,7 +9,7 @@ from importlib import resources
 from pathlib import Path
 
 from bklva import __version__
-from bklva.agent.contingent import DEFAULT_ASSUMPTION_WEIGHT, TRANSLATIONS, AgentConfig
+from bklva.agent.contingent import DEFAULT_ASSUMPTION_WEIGHT, TRANSLATIONS, AgentConfig, default_planner
 from bklva.errors import BklvaError, ModelError
 from bklva.outputs import output_file, same_file, write_atomic
 
@@ -24,7 +24,9 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs", type=int, default=None, metavar="N",
                    help="number of hidden worlds to run (default: all the problem has; 10 sampled when it has none)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="seed for sampled worlds and tag samples (default 0)")
-    p.add_argument("--alias", default="lama-first", metavar="A", help="Fast Downward search alias (default lama-first)")
+    p.add_argument("--alias", default=None, metavar="A",
+                   help="Fast Downward search alias, lama-first say (default: bklva's own search, a lazy weighted "
+                        "A* with lama-first's heuristics)")
     p.add_argument("--planner-timeout", type=float, default=60.0, metavar="SEC",
                    help="wall-clock limit per planner call in seconds (default 60)")
     p.add_argument("--planner-memory", type=int, default=4096, metavar="MB", help="memory limit per planner call (default 4096)")
@@ -374,15 +376,16 @@ def _run(args, domain: str, problem: str, hidden: str | None) -> int:
         for given in (domain, problem, hidden):
             if given is not None and same_file(args.json, given):
                 raise BklvaError(f"--json would replace the input file {given}", path=args.json)
-    search_options(FastDownwardConfig(alias=args.alias))  # an unknown alias is bad input, not an unsolved world
+    if args.alias is not None:
+        search_options(FastDownwardConfig(alias=args.alias))  # an unknown alias is bad input, not an unsolved world
     for name, value in (("--sensing-cost", args.sensing_cost), ("--assumption-weight", args.assumption_weight)):
         if not (math.isfinite(value) and value >= 0):
             raise BklvaError(f"{name} must be a finite number of at least 0, got {value}")
     task, warnings = load_task(domain, problem, hidden)
     for w in warnings:
         _print_err(f"bklva: warning: {w}")
-    planner = FastDownwardConfig(alias=args.alias, time_limit=args.planner_timeout,
-                                 memory_limit_mb=args.planner_memory, via=args.planner_input)
+    limits = dict(time_limit=args.planner_timeout, memory_limit_mb=args.planner_memory, via=args.planner_input)
+    planner = default_planner(**limits) if args.alias is None else FastDownwardConfig(alias=args.alias, **limits)
     agent = AgentConfig(translation=args.translation, max_steps=args.max_steps, seed=args.seed, max_worlds=args.max_worlds,
                         sensing_cost=args.sensing_cost, assumption_weight=args.assumption_weight)
     recorder = None

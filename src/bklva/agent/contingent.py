@@ -20,6 +20,7 @@ import numpy as np
 
 from bklva.belief.state import Belief, LiteralBelief, initial_belief
 from bklva.compile.classical import CAction, ClassicalTask, Origin
+from bklva.agent.lookahead import DECISIVE, failure_points, worth_sensing
 from bklva.compile.incremental import Translator
 from bklva.compile.ktranslate import changing_clauses
 from bklva.envs.contingent import ContingentSimulator
@@ -41,13 +42,20 @@ COST_AWARE_SEARCH = (
 )
 
 # lama-first's heuristics in a lazy weighted A* (w=2) over the task's own costs (every action
-# 1, inference 0): plans closer to the shortest under the same optimistic assumptions, for
-# FastDownwardConfig(alias=None, search=WASTAR_SEARCH). Not the default: on the CLG benchmarks
-# it saves actions on clog and colorballs but costs some on wumpus07 (docs/plan-quality.md).
+# 1, inference 0): plans closer to the shortest under the same optimistic assumptions. The
+# agent's default search (``default_planner``): with sensing on the way, it executed no more
+# actions than lama-first on any CLG benchmark instance and fewer on clog, colorballs and
+# wumpus (docs/plan-quality.md); alone, it had cost actions on wumpus07.
 WASTAR_SEARCH = (
     "let(hlm, landmark_sum(lm_factory=lm_reasonable_orders_hps(lm_rhw()),pref=false), "
     "let(hff, ff(), lazy_wastar([hff,hlm],preferred=[hff,hlm],w=2)))"
 )
+
+
+def default_planner(**limits) -> FastDownwardConfig:
+    """The contingent agent's planner: Fast Downward with ``WASTAR_SEARCH`` (``limits``: the other
+    ``FastDownwardConfig`` fields, time and memory limits, input)."""
+    return FastDownwardConfig(alias=None, search=WASTAR_SEARCH, **limits)
 
 
 def cost_aware_planner(config: FastDownwardConfig | None = None) -> FastDownward:
@@ -128,6 +136,11 @@ class AgentConfig:
     with the actions before them (``sense_early``), so a wrong assumption is found out
     before the actions that only it made worth doing.
 
+    ``sense_on_the_way``: before each physical action, an observation the plan does not
+    ask for is made where one of its outcomes would show the plan lost in most of the
+    belief's possible worlds left with it (``bklva.agent.lookahead``) and the physical
+    actions that saves, expected over the worlds, exceed its cost (``sensing_cost``).
+
     Costs the planner sees (they matter only to a cost-aware search, see
     ``COST_AWARE_SEARCH``): every real action costs 1, a sensing action ``sensing_cost``;
     assuming a sensing outcome ``v`` that holds in a fraction ``P`` of the belief's
@@ -147,6 +160,7 @@ class AgentConfig:
     assumption_weight: float = DEFAULT_ASSUMPTION_WEIGHT
     track_clauses: bool = False
     sense_early: bool = True
+    sense_on_the_way: bool = True
 
     @property
     def sets_costs(self) -> bool:
@@ -232,6 +246,7 @@ class ContingentAgent:
         # Reuses a translation where a fresh one would be the same task, so plans stay as they were.
         self.translator = Translator(exact=True)
         self._changing = changing_clauses(task)
+        self._sensing = tuple(a for a in task.actions if a.observe is not None)
         # The sensing actions that observe together with each ground action (sensing_groups).
         domain = task.source.domain
         self._together: dict[str, tuple[GroundAction, ...]] = {}
@@ -260,6 +275,13 @@ class ContingentAgent:
             steps.append(ExecutedStep(s.name, str(s.observe), value, None, free=True))
             belief = belief.observe(s.observe, value)
         return belief
+
+    def _on_the_way(self, origin: Origin, plan: list[Origin], belief: Belief) -> GroundAction | None:
+        """A sensing action worth making before ``origin`` (``bklva.agent.lookahead``), or None."""
+        candidates = [s for s in self._sensing
+                      if belief.value(s.observe) is None and belief.knows(s.precondition)]
+        best = worth_sensing([origin, *plan], belief.worlds, candidates, self.config.sensing_cost)
+        return None if best is None else best[0]
 
     @staticmethod
     def _contradicted(plan: list[Origin], belief) -> Origin | None:
@@ -372,6 +394,24 @@ class ContingentAgent:
                 plan, reason = None, f"precondition of {action.name} not known"
                 continue
             stuck = 0
+            if (origin.kind == "act" and self.config.sense_on_the_way and belief.worlds is not None
+                    and (extra := self._on_the_way(origin, plan, belief)) is not None):
+                outcome = env.step(extra)
+                if not outcome.legal:
+                    steps.append(ExecutedStep(extra.name))
+                    return done(False, f"illegal step: {extra.name} is not applicable in the true world")
+                value = bool(outcome.observation)
+                steps.append(ExecutedStep(extra.name, str(extra.observe), value, None))
+                try:
+                    belief = belief.observe(extra.observe, value)
+                except BeliefError as exc:
+                    return done(False, f"observation contradicts the belief: {exc}")
+                fails = failure_points([origin, *plan], belief.worlds)
+                if sum(f is not None for f in fails) >= DECISIVE * len(fails):
+                    plan, reason = None, f"{extra.observe} observed {str(value).lower()} on the way: the plan fails in every world left"
+                else:
+                    plan.insert(0, origin)
+                continue
             if action.observe is not None and belief.value(action.observe) is not None:
                 # Already known (observed with an earlier action): nothing to execute.
                 if belief.value(action.observe) != origin.value:

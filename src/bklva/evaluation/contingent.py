@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bklva.agent.contingent import AgentConfig, ContingentAgent, Episode
+from bklva.agent.contingent import AgentConfig, ContingentAgent, Episode, default_planner
 from bklva.belief.state import DEFAULT_MAX_WORLDS, initial_belief
 from bklva.belief.worlds import enumerate_worlds, iter_satisfies, sample_world
 from bklva.envs.contingent import ContingentSimulator
@@ -104,7 +104,7 @@ def run_contingent(
     worlds = hidden_worlds(task, gtask, runs, seed, cfg.max_worlds)
     # One agent and one checking belief for all runs: enumerating the initial worlds is the
     # costly part of setting up a run (6,048 worlds for wumpus07).
-    bot = ContingentAgent(gtask, FastDownward(planner), cfg, progress=progress)
+    bot = ContingentAgent(gtask, FastDownward(planner or default_planner()), cfg, progress=progress)
     reference = initial_belief(gtask)
     records = []
     for i, world in enumerate(worlds):
