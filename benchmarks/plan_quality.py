@@ -70,44 +70,55 @@ LW1_FIRST10 = {"colorballs/colorballs-02-2": 9.5, "colorballs/colorballs-03-1": 
 FAMILY_NOTES = {
     "clog": "trucks and planes carry packages whose starting office is unknown; the agent senses where a "
             "package is only once it stands there, so a wrong optimistic guess costs a small detour (a "
-            "vehicle sent to the wrong office). Tracking the package clauses (which actions change) made the "
-            "optimistic planner guess worse on clog7, which is why it is off by default; *wastar*'s shorter "
-            "plans save a little more.",
+            "vehicle sent to the wrong office). The weighted A*'s shorter plans under the same assumptions save "
+            "most of what is left: physical actions are within 0.1 of the hindsight optimum on the first 10 "
+            "worlds. Tracking the package clauses (which actions change) made the optimistic planner guess "
+            "worse on clog7 in the first round of this work, which is why it is off by default.",
     "colorballs": "balls lie in unknown cells of a grid and their colours are unknown. The agent walks to "
                   "the cell it assumes holds a ball and looks; a wrong guess means walking on to the next "
                   "candidate. Before this work the plans also carried a ball toward the bin of the colour "
                   "they assumed before looking at its colour (the look can be done anywhere while holding "
-                  "it): moving sensing as early as it commutes removed those moves, the largest saving on "
-                  "the page. What is left of the detour is the search for the balls (the optimistic planner "
-                  "tries the nearest candidate, whatever its odds) and lama-first's own plans (it may carry "
-                  "one ball to its bin and come back for a second that lay in the same cell; the *wastar* "
-                  "configuration, a weighted A* in place of lama-first, finds shorter plans under the same "
-                  "assumptions and closes most of the physical gap to LW1 on colorballs-03-2 and -04-1). In a few worlds "
-                  "the replan after a contradiction found earlier leads the optimistic planner into one more "
-                  "wrong guess, and so one more planner call.",
+                  "it): moving sensing as early as it commutes removed those moves. lama-first's own plans "
+                  "carried one ball to its bin and came back for a second that lay in the same cell; the "
+                  "weighted A* finds the shorter plans (colorballs-04-1: 10.7 -> 8.3 physical actions on the "
+                  "first 10 worlds), and sensing on the way looks into the cells the agent walks through "
+                  "where a ball there would show the plan's guess wrong (colorballs-03-2 with lama-first: "
+                  "11.2 -> 9.6). What is left of the detour is the search itself: the optimistic planner "
+                  "tries the candidate cells in the order its search meets them, whatever their odds, and on "
+                  "colorballs-04-1 two of the first 10 worlds (14 and 17 physical actions against optima of 4 "
+                  "and 7) hold almost all of the remaining 0.1 gap to LW1; ordering the candidates by their "
+                  "share of the belief's worlds and their distance would close it.",
     "doors": "each column of the grid has one open door at an unknown row; the agent senses doors as it "
-             "walks. Physical actions are close to the hindsight optimum and to LW1's; the extra actions are "
-             "the sensing itself, about one per closed door tried, which LW1's encoding attaches to moves.",
+             "walks. Physical actions are close to the hindsight optimum and below LW1's published means over "
+             "all worlds; the extra actions are the sensing itself, about one per closed door tried, which "
+             "LW1's encoding attaches to moves (bklva's reading of LW1's dialect does the same: "
+             "`docs/hidden-causes.md`). Nothing on this page changes the doors plans: every observation that "
+             "could tell the plan lost is already the next action of the plan.",
     "ebtcs": "one of n packages holds the bomb. Physical actions equal the hindsight optimum (this CLG file "
              "starts with the toilet clogged: flush, then dunk; LW1's own encoding needs only the dunk, so "
-             "its 1.0 cannot be reached on this file). Sensing packages one by one until the bomb is found, "
-             "the last one inferred, is the least a sequential search can expect; each wrong guess is also "
-             "a replan.",
+             "its 1.0 cannot be reached on this file). Sensing is at its least too: with the bomb equally "
+             "likely in each package and one package sensed per action, a search that stops at the bomb and "
+             "infers the last package needs (n-1)(n+2)/(2n) sensing actions in expectation, 5.4 for n = 10 "
+             "and 15.5 for n = 30 - exactly bklva's means over all hidden worlds. Each wrong guess is also a "
+             "replan.",
     "localize": "the agent does not know where it is and senses walls; physical actions are close to the "
                 "hindsight optimum. The world-tagged translation plans these.",
     "unix": "the file is in one unknown directory; the hindsight optimum goes straight to it, any agent has "
             "to look. The detour is that search (bklva is below LW1's published means here).",
-    "wumpus": "the largest detours, and the instances where LW1 is furthest ahead. The optimistic planner "
-              "walks the shortest path toward the gold without sensing on the way and assumes that the "
-              "observations at its end (no stench, no breeze) clear the last cells; when they do not, it "
-              "walks back to try another route. LW1's encoding senses stench and breeze with every move, "
-              "so it finds a blocked diagonal as it walks; here each observation is an action the planner "
-              "puts only where its assumption needs it. Assumption weights help wumpus05 but not wumpus07; "
-              "*wastar* trades walking for sensing here (on wumpus07 fewer physical actions but more sensing, "
-              "wrong guesses and replans, and more actions in all), which is why it is not the default. "
-              "What would close the gap: sensing on the way where the belief says the observation bears on "
-              "the plan's later assumptions (a value-of-information rule over the possible worlds), then "
-              "replanning with likelihood costs when it lowers the plan's odds.",
+    "wumpus": "the largest detours, and the family sensing on the way is for. The optimistic planner walks "
+              "the shortest path toward the gold and assumes that the observations at its end (no stench, no "
+              "breeze) clear the last cells; without sensing on the way, when they do not it walks back to "
+              "try another route. Played forward over the belief's worlds, the first plan fails in most of "
+              "them, and a smell or a feel on the way shows it in some: the agent now "
+              "senses there (wumpus07 over all 32 hidden worlds: 27.1 -> 23.4 physical actions, below LW1's "
+              "published 23.8, with more replans). On wumpus05 the gap to LW1 is 2 physical actions on the "
+              "first 10 worlds (17.0 vs 15.0): LW1 senses stench and breeze with every move at no cost, so "
+              "every observation that shows a cell safe is there to plan a shorter route with; here an "
+              "observation costs an action, and the rule senses only where an outcome shows the current plan "
+              "lost, not where it would open a shorter one. Sensing every unknown cell on arrival, as LW1 "
+              "does, was tried while choosing the rule: it walks less on wumpus05 but executes more "
+              "actions in all on wumpus07. What would close it: value of information over the plans an outcome makes possible "
+              "(plan under each outcome, compare), which costs a planner call per candidate and outcome.",
 }
 
 
@@ -303,9 +314,17 @@ def all_worlds_note(name: str, all_worlds: dict) -> str:
             "planner calls")
 
 
-def targets(results: list[dict], labels: list[str], all_worlds: dict) -> list[str]:
-    """The issue's targets, each read off the runs above."""
+def targets(results: list[dict], labels: list[str], all_worlds: dict, causes: dict | None = None) -> list[str]:
+    """The issue's targets, each read off the runs above (``causes``: ``benchmarks/hidden_causes.py``'s JSON)."""
     out = []
+    if causes:
+        worst = max(max(r["modes"]["together"]["actions"]) for r in causes["results"])
+        apart = max(sum(r["modes"]["apart"]["actions"]) / len(r["modes"]["apart"]["actions"]) for r in causes["results"])
+        sizes = ", ".join(str(r["size"]) for r in causes["results"])
+        out.append(f"- One observation identifying which of N hidden causes holds (`docs/hidden-causes.md`, "
+                   f"`{causes['meta']['command']}`): at most {worst} actions in any run at N = {sizes} "
+                   f"(target about 2: {'met' if worst <= 2 else 'missed'}); sensing the N models one action each "
+                   f"takes up to {apart:.1f} actions per run.")
     if all_worlds:
         runs = sum(a["runs"] for _, a in all_worlds.values())
         solved = sum(a["solved"] for _, a in all_worlds.values())
@@ -313,6 +332,18 @@ def targets(results: list[dict], labels: list[str], all_worlds: dict) -> list[st
         more = [f"{n} ({b['mean_executed']:.1f} -> {a['mean_executed']:.1f})" for n, (b, a) in all_worlds.items()
                 if a["mean_executed"] > b["mean_executed"] + 1e-9]
         out.append("- Instances whose mean actions grew (all hidden worlds): " + (", ".join(more) or "none") + ".")
+        fewer = [f"{n} ({b['mean_executed']:.1f} -> {a['mean_executed']:.1f})" for n, (b, a) in all_worlds.items()
+                 if a["mean_executed"] < b["mean_executed"] - 1e-9]
+        same = [n for n, (b, a) in all_worlds.items() if abs(a["mean_executed"] - b["mean_executed"]) <= 1e-9]
+        out.append("- Instances with fewer actions per run than before (all hidden worlds): " + (", ".join(fewer) or "none")
+                   + "; the same on: " + (", ".join(same) or "none") + " (why, family by family below).")
+        pm, px = [], []
+        for n, (b, a) in all_worlds.items():
+            if n in LW1_PUBLISHED:
+                phys = a["mean_executed"] - a["mean_sensing"]
+                (pm if phys <= LW1_PUBLISHED[n] + 1e-9 else px).append(f"{n} ({phys:.1f} vs {LW1_PUBLISHED[n]:.2f})")
+        out.append("- Physical actions (all hidden worlds) at most LW1's published means: met on " + (", ".join(pm) or "none")
+                   + "; missed on " + (", ".join(px) or "none") + ".")
         calls = [f"{n} ({b['mean_planner_calls']:.3f} -> {a['mean_planner_calls']:.3f})"
                  for n, (b, a) in all_worlds.items() if a["mean_planner_calls"] > b["mean_planner_calls"] + 1e-9]
         out.append("- Instances whose mean planner calls grew (all hidden worlds): " + (", ".join(calls) or "none") + ".")
@@ -373,7 +404,8 @@ def lw1_table(clg_before: dict | None, clg_after: dict | None) -> list[str]:
     return lines
 
 
-def markdown(results: list[dict], meta: dict, clg_before, clg_after) -> str:
+def markdown(results: list[dict], meta: dict, clg_before, clg_after, causes: dict | None = None,
+             page_from: str | None = None) -> str:
     labels = list(meta["configs"])
     lines = [
         "# Plan quality: where the executed actions go",
@@ -403,6 +435,8 @@ def markdown(results: list[dict], meta: dict, clg_before, clg_after) -> str:
         f"- Worlds: the first {meta['runs']} hidden worlds of each instance (sampled from the initial belief, "
         "seed 0, where an instance has none)",
         f"- Machine: {meta['machine']}, shared with other work (2 shared cores, loaded): seconds are noisy",
+        *([f"- This page was written again from the run's recorded results (`python benchmarks/plan_quality.py "
+           f"--page-from {page_from} ...`): the numbers are the run's"] if page_from else []),
         "",
     ]
     if clg_after is not None or clg_before is not None:
@@ -447,7 +481,7 @@ def markdown(results: list[dict], meta: dict, clg_before, clg_after) -> str:
             worse = [w + all_worlds_note(w.split(" ")[0], all_worlds) for w in worse]
         lines.append(f"- *{lab}* executes more actions than *{labels[0]}* on: " + ("; ".join(worse) if worse else "none"))
     lines.append("")
-    lines += ["## Targets (issue 17)", "", *targets(results, labels, all_worlds), ""]
+    lines += ["## Targets (issue 17)", "", *targets(results, labels, all_worlds, causes), ""]
     for lab in labels:
         lines += [f"## Diagnosis: {lab}", "", *diagnosis_table(results, lab), ""]
     lines += ["## Where the actions go, family by family", ""]
@@ -484,6 +518,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--clg-after", metavar="FILE", type=Path, help="benchmarks/clg.py --json from now")
     p.add_argument("--page-from", metavar="FILE", type=Path,
                    help="write the page from an earlier --json instead of running")
+    p.add_argument("--hidden-causes", metavar="FILE", type=Path, default=REPO / "docs" / "data" / "hidden-causes.json",
+                   help="benchmarks/hidden_causes.py's JSON, for its target line (default: docs/data/hidden-causes.json "
+                        "where it exists)")
     args = p.parse_args(argv)
     if args.runs < 1:
         p.error("--runs must be at least 1")
@@ -531,7 +568,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.json and not args.page_from:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"meta": meta, "results": results}, indent=1) + "\n")
-    text = markdown(results, meta, clg_before, clg_after)
+    causes = load_json(args.hidden_causes, "--hidden-causes") if args.hidden_causes.exists() else None
+    text = markdown(results, meta, clg_before, clg_after, causes,
+                    shown_path(args.page_from) if args.page_from else None)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_name(f".{args.out.name}.tmp")
     tmp.write_text(text)

@@ -12,7 +12,7 @@ from bklva.pddl.ground import ground
 from bklva.pddl.model import Atom
 from bklva.pddl.reader import load_task
 from bklva.planners.fast_downward import FastDownward
-from conftest import write
+from conftest import needs_clg, write
 
 # The item is in exactly one room; taking it changes where it is, so the oneof is a clause over
 # changed atoms: true at the start, broken once the item is taken.
@@ -166,3 +166,32 @@ def test_the_weighted_a_star_search_plans(find):
     result = FastDownward(FastDownwardConfig(alias=None, search=WASTAR_SEARCH)).plan(ct)
     assert result.solved, result.status
     assert ct.action_named(result.plan[-1]).origin.action.schema == "take"
+
+
+@needs_clg
+def test_plan_quality_script_writes_the_page_with_its_targets(tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).parent.parent / "benchmarks" / "plan_quality.py"
+    out, js = tmp_path / "pq.md", tmp_path / "pq.json"
+    proc = subprocess.run([sys.executable, str(script), "--only", "unix1", "--runs", "2", "--no-variants",
+                           "--weights", "", "--out", str(out), "--json", str(js)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(js.read_text())
+    assert list(doc["meta"]["configs"]) == ["before", "sense early", "after"]
+    (unix1,) = doc["results"]
+    for runs in unix1["variants"].values():
+        assert [r["solved"] for r in runs] == [True, True]
+        assert all(r["physical"] + r["sensing"] == r["actions"] for r in runs)
+    page = out.read_text()
+    assert "## Targets (issue 17)" in page and "unix/unix1" in page
+    # the page again from the recorded runs, unchanged in its tables
+    again = tmp_path / "again.md"
+    proc = subprocess.run([sys.executable, str(script), "--page-from", str(js), "--out", str(again)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert page.split("## Configurations")[1] == again.read_text().split("## Configurations")[1]
