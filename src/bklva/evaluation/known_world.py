@@ -143,3 +143,167 @@ def known_world_task(g: GroundTask, world_atoms: frozenset[Atom], sensed: frozen
         b.add_action("finish", (), ((acting, True),), (CEffect((), acting, False),), 0, Origin("infer"))
     init = {acting} | {i for key, i in b.fluent_index.items() if isinstance(key, Atom) and key in world_atoms}
     return b.build(init, tuple(dict.fromkeys(target)))
+
+
+HUB_NEIGHBOURS = 24  # a fluent that shares operators with more fluents than this joins no pattern
+MAX_PATTERN = 16  # fluents per pattern: its database has 2**16 entries at most
+
+
+def disjoint_patterns(task: ClassicalTask, max_vars: int = MAX_PATTERN,
+                      hub_neighbours: int = HUB_NEIGHBOURS) -> list[tuple[int, ...]]:
+    """Disjoint groups of the task's relevant fluents for a canonical pattern database heuristic.
+
+    The robot tasks are nearly independent sub-tasks (a drawer and what is in it, a cup) joined
+    by a few fluents that nearly every operator reads or writes: ``acting``, the hand being
+    empty, where the robot can reach (a look from above makes everything out of reach). Those
+    *hubs* are found as the fluents that share an operator with the most other fluents, taken
+    out one by one while one still shares an operator with more than ``hub_neighbours``
+    others; the rest falls apart into groups of fluents joined by operators (connected
+    components). Each group that holds a goal fluent is one pattern, cut to the ``max_vars``
+    fluents closest to the goal where it is larger (regression distance: a goal fluent 0, a
+    precondition of an operator that writes a fluent at distance d at d + 1, first counting only
+    preconditions the initial state does not meet; ties to the fluents more operators read).
+
+    Any collection of patterns gives an admissible heuristic (a projection's distance is a
+    lower bound on the task's, and Fast Downward's canonical heuristic adds only projections
+    no operator affects together), so these choices make the bound stronger or weaker, never
+    wrong. What they buy on drawer-cleaning: a drawer's projection sees that a drawer opened
+    to look inside or to take a block out must be closed again, which LM-cut, a
+    delete-relaxation bound, does not.
+    """
+    from bklva.planners.sas import relevant_fluents  # a planner module: imported where used
+
+    rel = relevant_fluents(task)
+    touched = [frozenset(({f for f, _ in a.precondition} | {e.fluent for e in a.effects}) & rel)
+               for a in task.actions]
+    hubs: set[int] = set()
+    while True:
+        neighbours: dict[int, set[int]] = {f: set() for f in rel - hubs}
+        for fs in touched:
+            live = fs - hubs
+            for f in live:
+                neighbours[f] |= live
+        if not neighbours:
+            return []
+        top = max(neighbours, key=lambda f: (len(neighbours[f]), -f))
+        if len(neighbours[top]) - 1 <= hub_neighbours:
+            break
+        hubs.add(top)
+    parent = {f: f for f in rel - hubs}
+
+    def find(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for fs in touched:
+        live = sorted(fs - hubs)
+        for f in live[1:]:
+            parent[find(f)] = find(live[0])
+    groups: dict[int, set[int]] = {}
+    for f in parent:
+        groups.setdefault(find(f), set()).add(f)
+    goal = {f for f, _ in task.goal}
+    init = task.init
+    writers: dict[int, list] = {}
+    for a in task.actions:
+        for e in a.effects:
+            writers.setdefault(e.fluent, []).append(a)
+    reads: dict[int, int] = {}
+    for a in task.actions:
+        for f, _ in a.precondition:
+            reads[f] = reads.get(f, 0) + 1
+    far = len(rel) + 1
+
+    def regression(unmet_only: bool) -> dict[int, int]:
+        distance = {f: 0 for f in goal}
+        layer = sorted(goal)
+        while layer:
+            nxt = []
+            for f in layer:
+                for a in writers.get(f, ()):
+                    for p, v in a.precondition:
+                        if p not in distance and not (unmet_only and (p in init) == v):
+                            distance[p] = distance[f] + 1
+                            nxt.append(p)
+            layer = nxt
+        return distance
+
+    # closest first through preconditions the initial state does not meet (those cost actions), then
+    # the fluents more operators read, then closest through any precondition
+    unmet, any_pre = regression(True), regression(False)
+    out = []
+    for group in groups.values():
+        if group & goal:
+            ranked = sorted(group, key=lambda f: (unmet.get(f, far), -reads.get(f, 0), any_pre.get(f, far), f))
+            out.append(tuple(sorted(ranked[:max_vars])))
+    return sorted(out)
+
+
+def sas_variables(task: ClassicalTask) -> dict[int, int]:
+    """The SAS+ variable of each fluent in the file ``bklva.planners.sas.write_sas`` writes for ``task``
+    (relevant fluents only, in fluent order), which a search option naming variables must use."""
+    from bklva.planners.sas import relevant_fluents
+
+    return {f: i for i, f in enumerate(sorted(relevant_fluents(task)))}
+
+
+def pattern_option(task: ClassicalTask) -> str:
+    """Fast Downward's ``manual_patterns(...)`` for ``disjoint_patterns(task)`` in SAS+ variables."""
+    var = sas_variables(task)
+    pats = ",".join("[" + ",".join(str(var[f]) for f in p) + "]" for p in disjoint_patterns(task))
+    return f"manual_patterns([{pats}])"
+
+
+def _replay(task: ClassicalTask, plan: list) -> list | None:
+    """``plan``'s actions that apply when executed in order from ``task``'s initial state, skipping
+    those that do not; None unless the goal then holds. Only for tasks without conditional effects
+    or axioms, as ``known_world_task`` writes them."""
+    state = set(task.init)
+    kept = []
+    for a in plan:
+        if all((f in state) == v for f, v in a.precondition):
+            for e in a.effects:
+                (state.add if e.value else state.discard)(e.fluent)
+            kept.append(a)
+    return kept if all((f in state) == v for f, v in task.goal) else None
+
+
+def shorten_plan(task: ClassicalTask, plan: list, budget: float = 10.0) -> list:
+    """A plan of ``task`` no costlier than ``plan`` (a list of its actions), by local search; an upper
+    bound on the optimum only, never a proof of one.
+
+    Moves one action to an earlier place and replays the result, leaving out actions that no
+    longer apply; the move is kept if the goal still holds and the plan costs less, or the same
+    with no action left out (so that actions drift earlier until a later move pays). On the cup
+    task this finds what a satisficing planner misses: looking at every cup from above before
+    walking to the bin saves a walk to the bin per cup, since a look from above leaves the bin out
+    of reach. Stops after a pass without gain or after ``budget`` seconds. Every plan it returns
+    has been replayed from the initial state to the goal.
+    """
+    import time
+
+    if task.axioms or any(e.condition for a in task.actions for e in a.effects):
+        raise ValueError("shorten_plan replays tasks without conditional effects or axioms only")
+    start = time.perf_counter()
+    best = _replay(task, plan)
+    if best is None:
+        raise ValueError("not a plan of the task")
+    cost = sum(a.cost for a in best)
+    gained = True
+    while gained and time.perf_counter() - start < budget:
+        gained = False
+        j = 1
+        while j < len(best) and time.perf_counter() - start < budget:
+            for i in range(j):
+                kept = _replay(task, best[:i] + [best[j]] + best[i:j] + best[j + 1:])
+                if kept is None:
+                    continue
+                c = sum(a.cost for a in kept)
+                if c < cost or (c == cost and len(kept) == len(best)):
+                    gained = gained or c < cost
+                    best, cost = kept, c
+                    break
+            j += 1
+    return best
