@@ -27,7 +27,8 @@ planning (``StepRecord.seconds``: environment step with rendering, perception an
 update); bklva's own Python per planner call (the call less the planner process); and, for
 sizes up to ``--optimal-up-to``, the optimal plan length on the world made known
 (``bklva.evaluation.metrics.optimal_length``, ``--optimal-limit`` seconds, 300 by default)
-and SPL, n/a where it is unknown.
+and SPL, n/a where it is unknown. ``--optima-only`` with ``--page-from`` searches those optima
+again for a recorded run's episodes (no episodes are run) and rewrites its JSON and the page.
 ``--before`` also runs 16 drawers and 32 cups on two earlier planning paths (the one before
 issue 13's work, and the one before a discovered object's grounding and K-translation were
 extended instead of redone), and every run starts with the fixed cost of a planner call on a
@@ -54,6 +55,7 @@ in the world, not only claimed by the agent), 1 otherwise, 2 on a usage error.
     python benchmarks/scaling.py --no-render --before --large-seeds 1 --json docs/data/scaling.json
     python benchmarks/scaling.py --compare-only --json docs/data/scaling-compare.json
     python benchmarks/scaling.py --page-from docs/data/scaling.json --compare-from docs/data/scaling-compare.json
+    python benchmarks/scaling.py --page-from docs/data/scaling.json --compare-from docs/data/scaling-compare.json --optima-only
 """
 
 from __future__ import annotations
@@ -466,6 +468,9 @@ def summarize(records: list[dict]) -> dict:
         "optimal": mean(r["optimal"] for r in found) if found else None,
         "spl": mean(r["spl"] for r in found if r["spl"] is not None) if any(r["spl"] is not None for r in found) else None,
         "size_seconds": sum(r["run_seconds"] for r in records),
+        "optimal_by": {how: sum(1 for r in found if r.get("optimal_how") == how) for how in ("search", "bounds")},
+        "optimal_search_seconds": mean(r["optimal_seconds"] for r in computed if "optimal_seconds" in r)
+        if any("optimal_seconds" in r for r in computed) else None,
     }
 
 
@@ -483,6 +488,15 @@ def optimal_cells(s: dict) -> tuple[str, str]:
     return f"{s['optimal']:.1f}{note}", f"{spl_cell}{note}"
 
 
+def optimum_how_cell(s: dict) -> str:
+    """How the optima of a size were found (``--optima-only`` records): by an optimal search that
+    finished, or by matching bounds, counted, with the mean seconds per search."""
+    by = [f"{k} {v}" for k, v in s.get("optimal_by", {}).items() if v]
+    if s.get("optimal_search_seconds") is None:
+        return "-"
+    return f"{', '.join(by) or 'none'}; {s['optimal_search_seconds']:.1f} s"
+
+
 def task_table(sweep: Sweep, records: list[dict]) -> list[str]:
     by_size = [(n, [r for r in records if r["task"] == sweep.task and r["size"] == n]) for n in sweep.sizes]
     by_size = [(n, rs) for n, rs in by_size if rs]
@@ -498,7 +512,10 @@ def task_table(sweep: Sweep, records: list[dict]) -> list[str]:
         head.append("mean ground+translate s/call")
     if show_py:
         head += ["mean bklva Python s/replan", "... with grounding"]
-    head += ["camera", "mean step s", "mean episode wall s", "mean optimal", "mean SPL", "size total s"]
+    show_how = any(s.get("optimal_search_seconds") is not None for _, s in summaries)
+    head += ["camera", "mean step s", "mean episode wall s", "mean optimal", "mean SPL"]
+    head += ["optimum found by; s per search"] if show_how else []
+    head += ["size total s"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---:|" * len(head)]
     for n, s in summaries:
         row = [str(n), str(s["runs"]), str(s["agent_success"]), str(s["solved"]), f"{s['actions']:.1f}",
@@ -509,7 +526,9 @@ def task_table(sweep: Sweep, records: list[dict]) -> list[str]:
             row.append(fmt(s["ground_translate_per_call"]))
         if show_py:
             row += [fmt(s["python_per_call"], 4), fmt(s["python_ground_per_call"], 4)]
-        row += [s["camera"], fmt(s["step_seconds"], 4), fmt(s["wall_seconds"], 2), *optimal_cells(s), f"{s['size_seconds']:.1f}"]
+        row += [s["camera"], fmt(s["step_seconds"], 4), fmt(s["wall_seconds"], 2), *optimal_cells(s)]
+        row += [optimum_how_cell(s)] if show_how else []
+        row += [f"{s['size_seconds']:.1f}"]
         lines.append("| " + " | ".join(row) + " |")
     return lines
 
@@ -721,15 +740,45 @@ def target_lines(records: list[dict]) -> list[str]:
                      f"{fmt(sm['python_per_call'], 4)} s of bklva's Python per replan "
                      f"({fmt(sm['python_ground_per_call'], 4)} s with grounding), {sm['planner_calls']:.0f} planner calls.")
         lines.append(text)
-    lines += ["", ("Why the optimum stops there: it is a classical task (`bklva.evaluation.known_world`), searched "
-                   "with A* and LM-cut, then SymK. The drawers (cups) are nearly independent sub-tasks joined by the "
-                   "robot's hand, and A* expands every interleaving of them whose estimate is below the optimum. "
-                   "LM-cut, a delete-relaxation bound, does not see what must be undone: a drawer is closed at the "
-                   "start, so closing it after opening it costs nothing in the estimate, nor does walking back to the "
-                   "bin after each look from above (the look makes every object out of reach). The error grows with "
-                   "the size and the states below the optimum grow exponentially with it; symbolic search (SymK) "
-                   "does no better within the limit. Heuristics that would add the sub-tasks' costs exactly "
-                   "(operator counting) need an LP solver, which the Fast Downward wheel is built without."), ""]
+    if not any("optimal_how" in r for r in records):
+        lines += ["", ("Why the optimum stops there: it is a classical task (`bklva.evaluation.known_world`), searched "
+                       "with A* and LM-cut, then SymK. The drawers (cups) are nearly independent sub-tasks joined by the "
+                       "robot's hand, and A* expands every interleaving of them whose estimate is below the optimum. "
+                       "LM-cut, a delete-relaxation bound, does not see what must be undone: a drawer is closed at the "
+                       "start, so closing it after opening it costs nothing in the estimate, nor does walking back to the "
+                       "bin after each look from above (the look makes every object out of reach). The error grows with "
+                       "the size and the states below the optimum grow exponentially with it; symbolic search (SymK) "
+                       "does no better within the limit. Heuristics that would add the sub-tasks' costs exactly "
+                       "(operator counting) need an LP solver, which the Fast Downward wheel is built without."), ""]
+        return lines
+    lines += ["", ("How the optima are found: on the known-world task (`bklva.evaluation.known_world`, a classical "
+                   "task), `optimal_length`'s default first runs A* with the larger of LM-cut and canonical pattern "
+                   "databases over the task's nearly independent parts (`known_world.disjoint_patterns`: a drawer with "
+                   "the blocks in it, a cup), which see what LM-cut, a delete-relaxation bound, does not: a drawer "
+                   "opened must be closed again. Where A* finishes, its plan is optimal (*search*). Where it does not "
+                   "(the cups: A* expands the orders in which cups are looked at, all of them below the optimum), the "
+                   "optimum is proven by matching bounds (*bounds*): a satisficing plan (Fast Downward's `lama-first`) "
+                   "shortened by moving actions earlier (`known_world.shorten_plan`, which finds that looking at every "
+                   "cup from above before walking to the bin saves a walk per cup) costs exactly the largest f-value "
+                   "A* reached, a lower bound on every plan, so it is optimal. SymK's symbolic search gets the last "
+                   "third of the limit where neither settles it.")]
+    missed = [r for r in records if r["optimal_computed"] and r["optimal"] is None and not r.get("optimal_skipped")]
+    skipped = [r for r in records if r.get("optimal_skipped")]
+    seen = set()
+    for r in missed:
+        key = (r["task"], r["size"], r["seed"])
+        if key in seen:
+            continue
+        seen.add(key)
+        label = next(sw.label for sw in SWEEPS if sw.task == r["task"])
+        lines += ["", (f"Still unknown: {r['task']} {label} = {r['size']} seed {r['seed']}: no search settled it within "
+                       f"{r.get('optimal_limit', OPTIMAL_TIME_LIMIT):.0f} s (lower bound "
+                       f"{r.get('optimal_lower', '-')}, best plan found {r.get('optimal_upper', '-')}).")]
+    if skipped:
+        sizes = sorted({(r["task"], r["size"]) for r in skipped})
+        lines += ["", "Not searched, since a smaller size of the task stayed unknown: "
+                  + ", ".join(f"{t} {n}" for t, n in sizes) + "."]
+    lines.append("")
     return lines
 
 
@@ -756,8 +805,12 @@ def write_report(path: Path, args, header: dict, records: list[dict], profiles: 
         f"empty-cup-removal with cups = {', '.join(map(str, SWEEPS[1].sizes))} and tables = 2"),
         (f"- Optimal length and SPL: computed for sizes up to {args.optimal_up_to} on the world made known "
          "(`bklva.evaluation.metrics.optimal_length`: the known-world task written without conditional effects "
-         "or axioms, `bklva.evaluation.known_world`; A* with LM-cut on it for two thirds of the limit, then SymK's "
-         f"bidirectional symbolic search for the rest, {args.optimal_limit:.0f} s in all per search); once a search "
+         "or axioms, `bklva.evaluation.known_world`; "
+         + ("A* with LM-cut and pattern databases on it, or a plan whose cost meets A*'s lower bound, for two "
+            "thirds of the limit, then SymK's bidirectional symbolic search for the rest"
+            if header.get("optima") else
+            "A* with LM-cut on it for two thirds of the limit, then SymK's bidirectional symbolic search for the rest")
+         + f", {args.optimal_limit:.0f} s in all per search); once a search "
          "times out, the other seeds of that size and the larger sizes of "
          "that task are not searched; SPL is n/a (never 0) where the optimum is unknown, \"-\" where not computed"),
         "- Runs one at a time in one process (no parallel workers), so the timings do not compete with each other",
@@ -792,7 +845,10 @@ def write_report(path: Path, args, header: dict, records: list[dict], profiles: 
         "K-translating it, which the planning seconds do not count; *bklva Python s/replan* is each call's time outside the planner process (translation, writing the SAS task, reading the plan) and *... with grounding* adds the groundings of the belief task (one per object set, outside the call), spread over the calls; *camera* is the resolution of the run's cameras (`framing_resolution`); *mean step s* is the mean over executed actions "
         "of the time outside planning (environment step with rendering, perception, belief update); *mean episode "
         "wall s* is the whole episode; *size total s* is the time of all runs of the size including the optimal "
-        "searches. SPL = optimal / max(executed, optimal) for a solved run, 0 otherwise."), "",
+        "searches. SPL = optimal / max(executed, optimal) for a solved run, 0 otherwise."
+        + (" *optimum found by; s per search* counts the runs whose optimum an optimal search proved by finishing "
+           "(*search*) and those proven by matching bounds (*bounds*), with the mean seconds of a size's searches."
+           if any("optimal_seconds" in r for r in records) else "")), "",
     ]
     several = len(modes) > 1
     top, sub = ("##", "###") if several else ("", "##")
@@ -853,6 +909,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="with --page-from: run the profiled episodes again and keep them in that JSON")
     p.add_argument("--page-from", type=Path, default=None, metavar="JSON",
                    help="write the page again from an earlier run's --json file (no runs)")
+    p.add_argument("--optima-only", action="store_true",
+                   help="with --page-from: search the optimum of every recorded run up to --optimal-up-to again "
+                        "(no episodes), keep it and SPL in that JSON, and write the page")
     p.add_argument("--max-size", type=int, default=None, metavar="N", help="skip sizes above N (quick checks)")
     p.add_argument("--tasks", nargs="+", choices=[s.task for s in SWEEPS], default=None,
                    help="only these tasks (default both)")
@@ -922,6 +981,62 @@ def compare_only(args) -> int:
     return 0 if all(r["success"] for r in after + before) else 1
 
 
+def recompute_optima(doc: dict, args) -> None:
+    """``--optima-only``: the optimum of every recorded run up to ``--optimal-up-to`` searched again
+    (``bklva.evaluation.metrics.optimum``, ``--optimal-limit`` seconds each), its SPL from the run's
+    recorded success and actions; once a search finds nothing, the larger sizes of that task are
+    not searched (as in the sweep). Each record keeps how the optimum was found and its bounds."""
+    from bklva.evaluation.contingent import machine
+    from bklva.evaluation.metrics import optimum, spl
+    from bklva.tasks import make_world
+
+    load_before = loadavg()
+    start = time.perf_counter()
+    cache: dict = {}  # (task, size, seed) -> record fields, shared by rendered and plain records
+    timed_out: set[str] = set()
+    runs = sorted(doc["runs"], key=lambda r: (r["task"], r["size"], r["seed"], r["render"]))
+    for rec in runs:
+        sweep = next(s for s in SWEEPS if s.task == rec["task"])
+        key = (rec["task"], rec["size"], rec["seed"])
+        if rec["size"] > args.optimal_up_to:
+            continue
+        if key not in cache:
+            if rec["task"] in timed_out:
+                cache[key] = {"optimal": None, "optimal_skipped": True, "optimal_computed": True}
+            else:
+                t = time.perf_counter()
+                found = optimum(make_world(rec["task"], rec["seed"], sweep.params(rec["size"])),
+                                time_limit=args.optimal_limit)
+                cache[key] = {"optimal": found.length, "optimal_how": found.how, "optimal_lower": found.lower,
+                              "optimal_upper": found.upper, "optimal_planner": found.planner,
+                              "optimal_seconds": time.perf_counter() - t, "optimal_skipped": False,
+                              "optimal_computed": True}
+                if found.length is None:
+                    timed_out.add(rec["task"])
+                print(f"optimum {rec['task']} {sweep.label}={rec['size']} seed {rec['seed']}: "
+                      f"{found.length if found.length is not None else 'unknown'} ({found.how}, bounds "
+                      f"{found.lower}..{found.upper}, {cache[key]['optimal_seconds']:.1f} s)", file=sys.stderr,
+                      flush=True)
+        rec.update(cache[key])
+        rec["optimal_reused"] = False
+        rec["optimal_limit"] = args.optimal_limit
+        rec["spl"] = spl(rec["success"], rec["optimal"], rec["executed"]) if rec["optimal"] is not None else None
+    total = time.perf_counter() - start
+    load_after = loadavg()
+    load = (f"1-minute load average {load_before[0]:.2f} before, {load_after[0]:.2f} after"
+            if load_before and load_after else "load not measured")
+    doc["optima"] = {"command": command_line(), "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+                     "revision": git_revision(), "machine": machine(), "total_seconds": total,
+                     "searches": sum(1 for v in cache.values() if not v.get("optimal_skipped")),
+                     "load_text": load, "optimal_limit": args.optimal_limit}
+    doc["optimal_limit"] = args.optimal_limit
+    modes = doc.get("modes", [False])
+    doc["summary"] = {f"{'render' if m else 'no-render'}/{s.task}/{n}":
+                      summarize([r for r in doc["runs"] if r["task"] == s.task and r["size"] == n and r["render"] == m])
+                      for m in modes for s in SWEEPS for n in s.sizes
+                      if any(r["task"] == s.task and r["size"] == n and r["render"] == m for r in doc["runs"])}
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     from bklva.evaluation.contingent import machine
@@ -954,6 +1069,16 @@ def main(argv: list[str] | None = None) -> int:
                     doc["profiles"].append(profile_one(sweep, n, plain, render=False, max_steps=args.max_steps))
             doc["reprofiled"] = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
             args.page_from.write_text(json.dumps(doc, indent=1, default=str) + "\n")
+        if args.optima_only:
+            recompute_optima(doc, args)
+            args.page_from.write_text(json.dumps(doc, indent=1, default=str) + "\n")
+        if doc.get("optima"):
+            o = doc["optima"]
+            notes.append(f"The optimum and SPL columns (and \"Optima and large scenes\") come from searching every "
+                         f"recorded run's optimum again on {o['date']} (`{o['command']}`, bklva {o['revision']}, "
+                         f"{o['machine']}; {o['total_seconds']:.0f} s for {o['searches']} searches; {o['load_text']}) "
+                         "with the episodes' records kept as they were; *size total s* is still the original "
+                         "run's, with its own optimal searches.")
         if doc.get("reprofiled"):
             notes.append(f"The profiled episodes (\"Where the time goes\") were run again on {doc['reprofiled']} "
                          "(`--reprofile`), after the K-translation's profile entry was corrected.")
