@@ -86,7 +86,11 @@ def test_literal_belief_propagates_invariant_clauses(fetch_paths):
 
     task, _ = load_task(*fetch_paths)
     g = ground(task)
-    assert isinstance(initial_belief(g, max_worlds=5), LiteralBelief)
+    from bklva.belief.factored import FactoredBelief
+
+    # past 5 worlds, the lights and the cup are tracked part by part; past 1, as known literals
+    assert isinstance(initial_belief(g, max_worlds=5), FactoredBelief)
+    assert isinstance(initial_belief(g, max_worlds=1), LiteralBelief)
     b = LiteralBelief.initial(g)
     assert b.value(A("at", "hall")) is True and b.value(A("light-on", "office")) is False
     assert b.value(A("light-on", "kitchen")) is None

@@ -36,7 +36,8 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
                    help="auto: K-translation, world-tagged when it finds no plan (default)")
     p.add_argument("--max-steps", type=int, default=500, metavar="N", help="executed-action limit per run (default 500)")
     p.add_argument("--max-worlds", type=int, default=100_000, metavar="N",
-                   help="track the belief exactly up to N possible worlds, as known literals beyond (default 100000)")
+                   help="track the belief exactly up to N possible worlds, past that part by part where the "
+                        "problem's clauses split it into parts of at most N, as known literals beyond (default 100000)")
     p.add_argument("--sensing-cost", type=float, default=1.0, metavar="C",
                    help="what a sensing action costs the planner, one real action costing 1 (default 1)")
     p.add_argument("--assumption-weight", type=float, default=DEFAULT_ASSUMPTION_WEIGHT, metavar="W",

@@ -7,8 +7,9 @@ rest unknown. An observation only removes worlds, so a known value never
 reverts to unknown by observation; only an action's modelled effect can make
 a fact uncertain again (a conditional effect whose condition is unknown).
 
-Where the worlds are too many to enumerate, ``LiteralBelief`` keeps known
-literals only; ``initial_belief`` picks between the two.
+Where the worlds are too many to enumerate, ``FactoredBelief`` (``bklva.belief.factored``)
+keeps them exactly as a product of independent parts when each part is small enough, and
+``LiteralBelief`` keeps known literals only; ``initial_belief`` picks among the three.
 """
 
 from __future__ import annotations
@@ -186,11 +187,20 @@ class LiteralBelief(_Knowledge):
         return 0  # worlds are not enumerated
 
 
-def initial_belief(task: GroundTask, max_worlds: int = DEFAULT_MAX_WORLDS) -> Belief | LiteralBelief:
-    """The exact belief when at most ``max_worlds`` worlds are possible, else the literal one."""
+def initial_belief(task: GroundTask, max_worlds: int = DEFAULT_MAX_WORLDS):
+    """The exact belief when at most ``max_worlds`` worlds are possible; else the exact
+    factored one (``bklva.belief.factored``) when each independent part of it has at most
+    that many; else the literal one."""
+    from bklva.belief.factored import FactoredBelief
+
     try:
         return Belief.initial(task, max_worlds)
     except BeliefError as exc:
         if "more than" not in exc.message:
             raise
-        return LiteralBelief.initial(task)
+    try:
+        return FactoredBelief.initial(task, max_worlds)
+    except BeliefError as exc:
+        if "more than" not in exc.message:
+            raise
+    return LiteralBelief.initial(task)
