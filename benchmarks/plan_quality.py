@@ -484,7 +484,11 @@ def markdown(results: list[dict], meta: dict, clg_before, clg_after, causes: dic
     lines += ["## Targets (issue 17)", "", *targets(results, labels, all_worlds, causes), ""]
     for lab in labels:
         lines += [f"## Diagnosis: {lab}", "", *diagnosis_table(results, lab), ""]
-    lines += ["## Where the actions go, family by family", ""]
+    lines += ["## Where the actions go, family by family", "",
+              "Every bundled instance's belief is enumerated here (at most 6,048 worlds). Past the limit on worlds "
+              "the agent keeps it exactly part by part, or as known literals: what each costs is on "
+              "[docs/belief-tracking.md](belief-tracking.md); sensing together as LW1 does, on "
+              "[docs/hidden-causes.md](hidden-causes.md).", ""]
     for family in dict.fromkeys(r["instance"].split("/")[0] for r in results):
         if family in FAMILY_NOTES:
             lines += [f"- **{family}**: {FAMILY_NOTES[family]}", ""]
