@@ -189,21 +189,20 @@ def disjoint_patterns(task: ClassicalTask, max_vars: int = MAX_PATTERN,
         if len(neighbours[top]) - 1 <= hub_neighbours:
             break
         hubs.add(top)
-    parent = {f: f for f in rel - hubs}
-
-    def find(x: int) -> int:
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
-
-    for fs in touched:
-        live = sorted(fs - hubs)
-        for f in live[1:]:
-            parent[find(f)] = find(live[0])
-    groups: dict[int, set[int]] = {}
-    for f in parent:
-        groups.setdefault(find(f), set()).add(f)
+    # the groups: connected components of the fluents left, ``neighbours`` computed without the hubs
+    groups: list[set[int]] = []
+    seen: set[int] = set()
+    for f in sorted(neighbours):
+        if f in seen:
+            continue
+        group, todo = set(), [f]
+        while todo:
+            x = todo.pop()
+            if x not in group:
+                group.add(x)
+                todo.extend(neighbours[x] - group)
+        seen |= group
+        groups.append(group)
     goal = {f for f, _ in task.goal}
     init = task.init
     writers: dict[int, list] = {}
@@ -234,7 +233,7 @@ def disjoint_patterns(task: ClassicalTask, max_vars: int = MAX_PATTERN,
     # the fluents more operators read, then closest through any precondition
     unmet, any_pre = regression(True), regression(False)
     out = []
-    for group in groups.values():
+    for group in groups:
         if group & goal:
             ranked = sorted(group, key=lambda f: (unmet.get(f, far), -reads.get(f, 0), any_pre.get(f, far), f))
             out.append(tuple(sorted(ranked[:max_vars])))
