@@ -27,6 +27,12 @@ task, real actions counted the same (finish and goal steps execute nothing), so 
 optimum is the same number. ``None`` where the task falls outside these cases (a
 condition on a sensed atom, an action that changes a sensed atom, too many conditions
 to split).
+
+Two helpers for the optimum of such a task (``bklva.evaluation.metrics.optimum``):
+``disjoint_patterns`` groups the fluents into the task's nearly independent parts for a
+pattern database heuristic (an admissible lower bound that sees what must be undone), and
+``shorten_plan`` shortens a satisficing plan by local search (an upper bound); where the two
+bounds meet, the plan is optimal.
 """
 
 from __future__ import annotations

@@ -32,7 +32,13 @@ OPTIMAL_SEARCH = "astar(hmax())"  # admissible and, unlike LM-cut, handles condi
 # the largest f-value A* reached, h(initial state) the first of them - is optimal. The lower
 # bound is A* with the larger of LM-cut and canonical pattern databases over the task's nearly
 # independent parts (``known_world.disjoint_patterns``), which see what LM-cut does not (a drawer
-# opened must be closed again): at 16 drawers it is the optimum at the initial state.
+# opened must be closed again): with it A* finishes at 8 and 16 drawers in seconds.
+# Measured on the known-world task of 8 drawers, seed 0 (optimum 48; Fast Downward's search binary,
+# 30-40 s each): h of the initial state 40 with LM-cut and with additive Cartesian abstractions
+# (cegar), 30 with iPDB, 32 with merge-and-shrink (bisimulation, 50k states), none within 40 s
+# with canonical PDBs over all interesting pairs; partial-order reduction (atom-centric or
+# simple stubborn sets) prunes nothing, since nearly every action reads the hand; none of these
+# finishes. With the disjoint patterns A* finishes in 0.4 s.
 # So the default, "auto", runs "known-bounds" on the known-world task for two thirds of the
 # limit, then SymK on it for the rest (SymK's own lower bound is compared with the plan too);
 # where the task cannot be written without conditional effects, A* with h_max on the
