@@ -247,7 +247,11 @@ def test_benchmark_script_runs_a_folder_of_lw1_files(tmp_path):
     assert "| lock/p04 | 1 hidden | 1/1 | 1/1 |" in page
     assert "| bad | - | not read |" in page
     line = next(i for i, ln in enumerate((bad / "d.pddl").read_text().splitlines(), 1) if ":state-variable" in ln)
-    assert f"- bad: {bad / 'd.pddl'}:{line}: ':state-variable'" in page
+    # the file as the page shows paths: relative where it lies beside the repository (a clone in /tmp, say)
+    sys.path.insert(0, str(root / "benchmarks"))
+    from _page import shown_path
+
+    assert f"- bad: {shown_path(bad / 'd.pddl')}:{line}: ':state-variable'" in page
     assert "bonetblai/cp2fsc-and-replanner" in page
 
 

@@ -222,7 +222,9 @@ def test_ctrl_c_stops_a_ray_sweep_with_one_line_and_keeps_what_finished(cluster,
         time.sleep(0.1)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err[-2000:]
+    # Once, in a CI run on a loaded machine, this exited 1 with a Ray stack trace after the first
+    # 2000 characters; the message keeps the start of the output, where bklva's own line is.
+    assert proc.returncode == 130, err[:1500] + "\n[...]\n" + err[-500:]
     assert [line for line in err.splitlines() if line.strip()] == ["bklva: interrupted"]
     rows = _lines(results)
     assert 1 <= len(rows) < 20 and len({r["key"] for r in rows}) == len(rows)
