@@ -102,9 +102,14 @@ FAMILY_NOTES = {
              "and 15.5 for n = 30 - exactly bklva's means over all hidden worlds. Each wrong guess is also a "
              "replan.",
     "localize": "the agent does not know where it is and senses walls; physical actions are close to the "
-                "hindsight optimum. The world-tagged translation plans these.",
+                "hindsight optimum (within 0.3 on the first 10 worlds). The world-tagged translation plans "
+                "these; its plans already sense the walls at every step where the outcome matters, so nothing on "
+                "this page changes them.",
     "unix": "the file is in one unknown directory; the hindsight optimum goes straight to it, any agent has "
-            "to look. The detour is that search (bklva is below LW1's published means here).",
+            "to look. The detour is that search (bklva is below LW1's published means here). The only "
+            "observation is whether the file is in the directory the agent stands in, and the plan already "
+            "makes it in every directory it enters, so there is nothing more to sense on the way; the order of "
+            "the search is the planner's, the same under both searches.",
     "wumpus": "the largest detours, and the family sensing on the way is for. The optimistic planner walks "
               "the shortest path toward the gold and assumes that the observations at its end (no stench, no "
               "breeze) clear the last cells; without sensing on the way, when they do not it walks back to "
