@@ -912,6 +912,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--optima-only", action="store_true",
                    help="with --page-from: search the optimum of every recorded run up to --optimal-up-to again "
                         "(no episodes), keep it and SPL in that JSON, and write the page")
+    p.add_argument("--fixed-cost-only", action="store_true",
+                   help="with --page-from: measure the fixed cost of a planner call again, keep it in that JSON, "
+                        "and write the page")
     p.add_argument("--max-size", type=int, default=None, metavar="N", help="skip sizes above N (quick checks)")
     p.add_argument("--tasks", nargs="+", choices=[s.task for s in SWEEPS], default=None,
                    help="only these tasks (default both)")
@@ -929,6 +932,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--seeds must be at least 1")
     if args.max_steps < 1:
         p.error("--max-steps must be at least 1")
+    for flag, given in (("--optima-only", args.optima_only), ("--fixed-cost-only", args.fixed_cost_only),
+                        ("--reprofile", args.reprofile)):
+        if given and args.page_from is None:
+            p.error(f"{flag} needs --page-from (the run whose page it rewrites)")
     return args
 
 
@@ -1072,6 +1079,22 @@ def main(argv: list[str] | None = None) -> int:
         if args.optima_only:
             recompute_optima(doc, args)
             args.page_from.write_text(json.dumps(doc, indent=1, default=str) + "\n")
+        if args.fixed_cost_only:
+            # the fixed cost of a planner call measured again (the sweep's was taken under load)
+            load_before = loadavg()
+            doc["fixed_cost"] = measure_fixed_cost(args.fixed_cost_calls)
+            load_after = loadavg()
+            doc["fixed_cost_rerun"] = {
+                "command": command_line(), "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+                "revision": git_revision(), "machine": machine(),
+                "load_text": (f"1-minute load average {load_before[0]:.2f} before, {load_after[0]:.2f} after"
+                              if load_before and load_after else "load not measured")}
+            args.page_from.write_text(json.dumps(doc, indent=1, default=str) + "\n")
+        if doc.get("fixed_cost_rerun"):
+            f = doc["fixed_cost_rerun"]
+            notes.append(f"The fixed cost of a planner call (\"Fixed cost of a planner call\") was measured again on "
+                         f"{f['date']} (`{f['command']}`, bklva {f['revision']}, {f['machine']}; {f['load_text']}); "
+                         "the sweep's own measurement was taken while other work ran.")
         if doc.get("optima"):
             o = doc["optima"]
             notes.append(f"The optimum and SPL columns (and \"Optima and large scenes\") come from searching every "
