@@ -61,12 +61,12 @@ def run_instance(name: str, folder: str, runs: int | None, planner_input: str, b
     from bklva.compile.incremental import set_incremental_default
     from bklva.evaluation.contingent import run_contingent, summarize
     from bklva.pddl.reader import load_task
-    from bklva.planners.fast_downward import FastDownwardConfig
 
     set_incremental_default(not before)
     from bklva.agent.contingent import default_planner
 
-    planner = (FastDownwardConfig(via="sas-driver", relevant_only=False) if before
+    # the same search on both paths, so that only the planning path differs
+    planner = (default_planner(via="sas-driver", relevant_only=False) if before
                else default_planner(via=planner_input))
 
     start = time.perf_counter()
