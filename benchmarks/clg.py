@@ -190,6 +190,27 @@ def table(results: list[dict]) -> list[str]:
     return lines
 
 
+def _summed_lines(before: list[dict], after: list[dict]) -> list[str]:
+    """Planning and run seconds summed over every run of both passes (the total wall time also holds
+    the workers' start, grounding, and the time one worker waits for the other at the end)."""
+    by_name = {r["instance"]: r for r in before if not r.get("error")}
+    sums = {"planning": [0.0, 0.0], "run": [0.0, 0.0]}
+    for r in after:
+        b = by_name.get(r["instance"])
+        if r.get("error") or b is None:
+            continue
+        for i, s in enumerate((b["summary"], r["summary"])):
+            sums["planning"][i] += s["mean_planning_seconds"] * s["runs"]
+            sums["run"][i] += s["mean_wall_seconds"] * s["runs"]
+    (pb, pa), (wb, wa) = sums["planning"], sums["run"]
+    if not (pb and wb):
+        return []
+    return [f"- Planner calls' seconds summed over every run: before {pb:.1f} s, after {pa:.1f} s ({pa / pb:.3f} of before)",
+            f"- Runs' wall seconds summed (each run from its first plan to its end): before {wb:.1f} s, after "
+            f"{wa:.1f} s ({wa / wb:.3f} of before); the rest of a pass's wall time is the workers' start, grounding "
+            "each instance, the replay checks and the time one worker waits for the other at the end"]
+
+
 def comparison(before: list[dict], after: list[dict], meta: dict) -> list[str]:
     """Before/after table: the same instances and worlds, the previous planning path and the current one."""
     b_total, a_total = meta["before_seconds"], meta["total_seconds"]
@@ -206,6 +227,7 @@ def comparison(before: list[dict], after: list[dict], meta: dict) -> list[str]:
         "",
         f"- Total wall time: before {b_total:.1f} s, after {a_total:.1f} s "
         f"({a_total / b_total:.2f} of before; target at most 1/3)" if b_total else "- Total wall time: n/a",
+        *_summed_lines(before, after),
         "",
         "| instance | solved before | solved after | mean actions before | after | mean calls before | after "
         "| worlds same | worse | planning s/run before | after | instance s before | after |",
@@ -260,6 +282,8 @@ def markdown(results: list[dict], meta: dict) -> str:
         "",
         f"- Command (from the repository root): `{meta['command']}`" if not meta["command"].startswith("cd ")
         else f"- Command: `{meta['command']}`",
+        *([f"- Written again from the run's recorded results: `python benchmarks/clg.py --page-from {meta['page_from']}`"]
+          if meta.get("page_from") else []),
         f"- Date: {meta['date']}",
         f"- Machine: {meta['machine']}",
         f"- Code: bklva {meta['revision']}" if meta.get("revision") else "- Code: bklva (revision unknown)",
@@ -321,6 +345,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         "incremental translation) and report both passes side by side")
     p.add_argument("--json", metavar="FILE", type=Path,
                    help="also write per-instance summaries and every unsolved run's reason as JSON")
+    p.add_argument("--page-from", metavar="FILE", type=Path,
+                   help="write the report again from an earlier --json file (no runs)")
     args = p.parse_args(argv)
     if args.workers < 1:
         p.error("--workers must be at least 1")
@@ -362,6 +388,16 @@ def fail(msg: str) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if args.page_from is not None:
+        try:
+            doc = json.loads(args.page_from.read_text())
+            meta, ordered = doc["meta"], doc["instances"]
+        except (OSError, ValueError, KeyError) as exc:
+            return fail(f"cannot read {args.page_from}: {exc}")
+        meta["page_from"] = shown_path(args.page_from)
+        write_text(args.out, markdown(ordered, meta))
+        print(f"clg.py: report {shown_path(args.out)} written from {shown_path(args.page_from)}", file=sys.stderr)
+        return EXIT_OK
     if not args.clg.is_dir():
         return fail(f"CLG benchmark folder not found: {args.clg} (pass --clg DIR)")
     instances = find_instances(args.clg, args.only)

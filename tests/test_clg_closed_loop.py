@@ -34,3 +34,27 @@ def test_k_translation_alone_cannot_localize():
     assert not k_only.solved and "unsolvable" in k_only.reason
     (auto,) = run_contingent(task)
     assert auto.solved and any(c["translation"] == "tagged" for c in auto.calls)
+
+
+@needs_clg
+def test_benchmark_script_before_after_and_page_from(tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).parent.parent / "benchmarks" / "clg.py"
+    out, js = tmp_path / "b.md", tmp_path / "b.json"
+    proc = subprocess.run([sys.executable, str(script), "--only", "unix1", "--runs", "2", "--workers", "1", "--before",
+                           "--out", str(out), "--json", str(js)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(js.read_text())
+    (after,), (before,) = doc["instances"], doc["meta"]["before"]
+    assert after["summary"]["solved"] == before["summary"]["solved"] == 2
+    page = out.read_text()
+    assert "## Before and after" in page and "Runs' wall seconds summed" in page
+    again = tmp_path / "again.md"
+    proc = subprocess.run([sys.executable, str(script), "--page-from", str(js), "--out", str(again)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert again.read_text().split("## Before and after")[1] == page.split("## Before and after")[1]
