@@ -25,11 +25,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from datetime import datetime
 from pathlib import Path
+
+from bklva.outputs import write_atomic
 
 from _page import command_line, shown_path
 from clg import DEFAULT_CLG, find_instances, git_revision
@@ -167,12 +168,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name}: " + ", ".join(f"{k} {v['solved']}/{v['runs']} {v['actions']:.1f}" for k, v in r["modes"].items()),
               file=sys.stderr, flush=True)
     meta["seconds"] = round(time.perf_counter() - start, 1)
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps({"meta": meta, "results": results}, indent=1) + "\n")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(f".{args.out.name}.tmp")
-    tmp.write_text(markdown(results, meta))
-    os.replace(tmp, args.out)
+    for path in (args.json, args.out):
+        path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(args.json, json.dumps({"meta": meta, "results": results}, indent=1) + "\n", "the runs (--json)")
+    write_atomic(args.out, markdown(results, meta), "the page (--out)")
     print(f"belief_tracking.py: page {shown_path(args.out)}", file=sys.stderr)
     ok = all(r["modes"][k]["solved"] == r["modes"][k]["runs"] for r in results for k in ("enumerated", "factored"))
     return EXIT_OK if ok else EXIT_UNSOLVED

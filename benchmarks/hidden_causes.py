@@ -27,13 +27,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import tempfile
 import time
 from dataclasses import replace
 from datetime import datetime
 from pathlib import Path
+
+from bklva.outputs import write_atomic
 
 from _page import command_line, shown_path
 from clg import git_revision
@@ -166,12 +167,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"N={n}: together {_mean(t['actions']):.1f} actions/run ({t['solved']}/{t['runs']} solved), "
                   f"apart {_mean(a['actions']):.1f} ({a['solved']}/{a['runs']})", file=sys.stderr, flush=True)
     meta["seconds"] = round(time.perf_counter() - start, 1)
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps({"meta": meta, "results": results}, indent=1) + "\n")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp_out = args.out.with_name(f".{args.out.name}.tmp")
-    tmp_out.write_text(markdown(results, meta))
-    os.replace(tmp_out, args.out)
+    for path in (args.json, args.out):
+        path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(args.json, json.dumps({"meta": meta, "results": results}, indent=1) + "\n", "the runs (--json)")
+    write_atomic(args.out, markdown(results, meta), "the page (--out)")
     print(f"hidden_causes.py: page {shown_path(args.out)}", file=sys.stderr)
     ok = all(m["solved"] == m["runs"] for r in results for m in r["modes"].values())
     return EXIT_OK if ok else EXIT_UNSOLVED

@@ -268,16 +268,29 @@ class ContingentAgent:
         for s in self._together.get(action.name, ()):
             if s is action or belief.value(s.observe) is not None or not belief.knows(s.precondition):
                 continue
-            outcome = env.step(s)
-            if not outcome.legal:  # the belief knew its precondition, so the world must allow it
+            sensed = self._observe(env, belief, steps, s, None, free=True)
+            if sensed is None:  # the belief knew its precondition, so the world must allow it
                 raise BeliefError(f"{s.name} senses together with {action.name} but is illegal in the world")
-            value = bool(outcome.observation)
-            steps.append(ExecutedStep(s.name, str(s.observe), value, None, free=True))
-            belief = belief.observe(s.observe, value)
+            belief, _ = sensed
         return belief
+
+    @staticmethod
+    def _observe(env: ContingentSimulator, belief, steps: list, action: GroundAction, expected: bool | None,
+                 free: bool = False):
+        """Execute the sensing ``action``, record it in ``steps`` and take its outcome into ``belief``:
+        ``(belief, value)``, or None (nothing recorded) where the world does not allow it. A
+        contradicting outcome raises ``BeliefError`` after it is recorded."""
+        outcome = env.step(action)
+        if not outcome.legal:
+            return None
+        value = bool(outcome.observation)
+        steps.append(ExecutedStep(action.name, str(action.observe), value, expected, free=free))
+        return belief.observe(action.observe, value), value
 
     def _on_the_way(self, origin: Origin, plan: list[Origin], belief: Belief) -> GroundAction | None:
         """A sensing action worth making before ``origin`` (``bklva.agent.lookahead``), or None."""
+        if not any(o.kind == "sense" for o in plan):
+            return None  # no assumption left that an observation could show wrong
         candidates = [s for s in self._sensing
                       if belief.value(s.observe) is None and belief.knows(s.precondition)]
         best = worth_sensing([origin, *plan], belief.worlds, candidates, self.config.sensing_cost)
@@ -287,8 +300,7 @@ class ContingentAgent:
     def _contradicted(plan: list[Origin], belief) -> Origin | None:
         """The first sensing outcome the rest of ``plan`` assumes that the belief knows to be otherwise."""
         for o in plan:
-            if o.kind == "sense" and belief.value(o.action.observe) is not None \
-                    and belief.value(o.action.observe) != o.value:
+            if o.kind == "sense" and belief.value(o.action.observe) == (not o.value):
                 return o
         return None
 
@@ -368,6 +380,10 @@ class ContingentAgent:
         def done(solved: bool, why: str) -> Episode:
             return Episode(solved, why, tuple(steps), tuple(calls), time.perf_counter() - start)
 
+        def illegal(a: GroundAction) -> Episode:
+            steps.append(ExecutedStep(a.name))
+            return done(False, f"illegal step: {a.name} is not applicable in the true world")
+
         while True:
             if belief.knows(self.task.goal):
                 return done(True, "goal known to hold")
@@ -396,16 +412,13 @@ class ContingentAgent:
             stuck = 0
             if (origin.kind == "act" and self.config.sense_on_the_way and belief.worlds is not None
                     and (extra := self._on_the_way(origin, plan, belief)) is not None):
-                outcome = env.step(extra)
-                if not outcome.legal:
-                    steps.append(ExecutedStep(extra.name))
-                    return done(False, f"illegal step: {extra.name} is not applicable in the true world")
-                value = bool(outcome.observation)
-                steps.append(ExecutedStep(extra.name, str(extra.observe), value, None))
                 try:
-                    belief = belief.observe(extra.observe, value)
+                    sensed = self._observe(env, belief, steps, extra, None)
                 except BeliefError as exc:
                     return done(False, f"observation contradicts the belief: {exc}")
+                if sensed is None:
+                    return illegal(extra)
+                belief, value = sensed
                 fails = failure_points([origin, *plan], belief.worlds)
                 if sum(f is not None for f in fails) >= DECISIVE * len(fails):
                     plan, reason = None, f"{extra.observe} observed {str(value).lower()} on the way: the plan fails in every world left"
@@ -417,20 +430,19 @@ class ContingentAgent:
                 if belief.value(action.observe) != origin.value:
                     plan, reason = None, f"{action.observe} known {str(not origin.value).lower()}, plan assumed {str(origin.value).lower()}"
                 continue
-            outcome = env.step(action)
-            if not outcome.legal:
-                steps.append(ExecutedStep(action.name))
-                return done(False, f"illegal step: {action.name} is not applicable in the true world")
             if action.observe is None:
+                if not env.step(action).legal:
+                    return illegal(action)
                 steps.append(ExecutedStep(action.name))
                 belief = belief.progress(action)
             else:
-                value = bool(outcome.observation)
-                steps.append(ExecutedStep(action.name, str(action.observe), value, origin.value))
                 try:
-                    belief = belief.observe(action.observe, value)
+                    sensed = self._observe(env, belief, steps, action, origin.value)
                 except BeliefError as exc:
                     return done(False, f"observation contradicts the belief: {exc}")
+                if sensed is None:
+                    return illegal(action)
+                belief, value = sensed
                 if value != origin.value:
                     plan, reason = None, f"{action.observe} observed {str(value).lower()}, plan assumed {str(origin.value).lower()}"
             if self._together:

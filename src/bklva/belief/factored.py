@@ -34,6 +34,7 @@ from functools import cached_property
 from itertools import product
 from math import prod
 
+from bklva.belief.state import _Knowledge
 from bklva.belief.worlds import enumerate_worlds
 from bklva.errors import BeliefError
 from bklva.pddl.ground import GroundAction, GroundTask
@@ -79,7 +80,7 @@ class _FallBack(Exception):
 
 
 @dataclass(frozen=True)
-class FactoredBelief:
+class FactoredBelief(_Knowledge):
     fluents: tuple[Atom, ...]
     fixed: frozenset[Atom]  # the atoms known true that lie in no factor
     factors: tuple[Factor, ...]
@@ -121,20 +122,6 @@ class FactoredBelief:
         for f in self.factors:
             possible |= frozenset.union(*f.worlds)
         return frozenset(p for p in self.fluents if p not in possible)
-
-    def value(self, atom: Atom) -> bool | None:
-        i = self._factor_of.get(atom)
-        if i is None:
-            return atom in self.fixed
-        f = self.factors[i]
-        n = sum(1 for w in f.worlds if atom in w)
-        return True if n == len(f.worlds) else False if n == 0 else None
-
-    def knows(self, formula) -> bool:
-        from bklva.belief.state import knows_k
-        from bklva.pddl.ground import simplify
-
-        return knows_k(simplify(formula), self.known_true, self.known_false)
 
     def __len__(self) -> int:
         return prod(len(f.worlds) for f in self.factors)
