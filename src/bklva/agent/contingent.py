@@ -421,7 +421,7 @@ class ContingentAgent:
                 belief, value = sensed
                 fails = failure_points([origin, *plan], belief.worlds)
                 if sum(f is not None for f in fails) >= DECISIVE * len(fails):
-                    plan, reason = None, f"{extra.observe} observed {str(value).lower()} on the way: the plan fails in every world left"
+                    plan, reason = None, f"{extra.observe} observed {str(value).lower()} on the way: the plan fails in most worlds left"
                 else:
                     plan.insert(0, origin)
                 continue
