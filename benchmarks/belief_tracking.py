@@ -33,7 +33,7 @@ from pathlib import Path
 from bklva.outputs import write_atomic
 
 from _page import command_line, shown_path
-from clg import DEFAULT_CLG, find_instances, git_revision
+from clg import DEFAULT_CLG, git_revision, instances_or_why
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = REPO / "docs" / "belief-tracking.md"
@@ -149,12 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.runs < 1:
         p.error("--runs must be at least 1")
-    if not args.clg.is_dir():
-        print(f"belief_tracking.py: error: CLG benchmark folder not found: {args.clg}", file=sys.stderr)
-        return EXIT_USAGE
-    instances = find_instances(args.clg, args.only)
-    if not instances:
-        print("belief_tracking.py: error: no instances found", file=sys.stderr)
+    instances, why = instances_or_why(args.clg, args.only)
+    if why:
+        print(f"belief_tracking.py: error: {why}", file=sys.stderr)
         return EXIT_USAGE
     from bklva.evaluation.contingent import machine
 

@@ -110,6 +110,17 @@ def find_instances(clg: Path, only: str | None) -> list[tuple[str, Path]]:
     return found
 
 
+def instances_or_why(clg: Path, only: str | None) -> tuple[list[tuple[str, Path]], str | None]:
+    """The instances under ``clg`` (``find_instances``), or why there are none, for a one-line error."""
+    if not clg.is_dir():
+        return [], f"CLG benchmark folder not found: {clg} (pass --clg DIR)"
+    instances = find_instances(clg, only)
+    if not instances:
+        what = f"matching --only {only!r} " if only else ""
+        return [], f"no instances {what}under {clg} (expected <family>/<instance>/p.pddl and d.pddl)"
+    return instances, None
+
+
 def cpu_busy_seconds() -> float | None:
     """Seconds of CPU time the whole machine has spent busy since boot (Linux only)."""
     try:
@@ -398,12 +409,9 @@ def main(argv: list[str] | None = None) -> int:
         write_text(args.out, markdown(ordered, meta))
         print(f"clg.py: report {shown_path(args.out)} written from {shown_path(args.page_from)}", file=sys.stderr)
         return EXIT_OK
-    if not args.clg.is_dir():
-        return fail(f"CLG benchmark folder not found: {args.clg} (pass --clg DIR)")
-    instances = find_instances(args.clg, args.only)
-    if not instances:
-        what = f"matching --only {args.only!r} " if args.only else ""
-        return fail(f"no instances {what}under {args.clg} (expected <family>/<instance>/p.pddl and d.pddl)")
+    instances, why = instances_or_why(args.clg, args.only)
+    if why:
+        return fail(why)
 
     from bklva.agent.contingent import AgentConfig, default_planner
     from bklva.evaluation.contingent import machine

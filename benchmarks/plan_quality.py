@@ -45,7 +45,7 @@ from datetime import datetime
 from pathlib import Path
 
 from _page import command_line, shown_path
-from clg import DEFAULT_CLG, find_instances, git_revision  # the same instances and revision line as clg.py
+from clg import DEFAULT_CLG, git_revision, instances_or_why  # the same instances and revision line as clg.py
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = REPO / "docs" / "plan-quality.md"
@@ -544,12 +544,9 @@ def main(argv: list[str] | None = None) -> int:
         doc = load_json(args.page_from, "--page-from")
         results, meta = doc["results"], doc["meta"]
     else:
-        if not args.clg.is_dir():
-            print(f"plan_quality.py: error: CLG benchmark folder not found: {args.clg}", file=sys.stderr)
-            return EXIT_USAGE
-        instances = find_instances(args.clg, args.only)
-        if not instances:
-            print("plan_quality.py: error: no instances found", file=sys.stderr)
+        instances, why = instances_or_why(args.clg, args.only)
+        if why:
+            print(f"plan_quality.py: error: {why}", file=sys.stderr)
             return EXIT_USAGE
         from bklva.evaluation.contingent import machine
 
