@@ -40,3 +40,25 @@ def write(tmp_path: Path, name: str, text: str) -> Path:
     p = tmp_path / name
     p.write_text(text)
     return p
+
+
+# Property-based fuzzing of bklva's readers (Hypothesis). The default profile ("ci") is seeded
+# and small so the suite's time stays fixed; `pytest --hypothesis-profile=long` runs more.
+# Hypothesis' own deadline is off: a wall-clock deadline per example flakes on a loaded machine.
+# A hang is caught instead by tests/fuzz.py's `no_hang`, a limit far above any honest example.
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+settings.register_profile(
+    "ci",
+    max_examples=200,
+    derandomize=True,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
+settings.register_profile(
+    "long",
+    max_examples=5000,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
+settings.load_profile("ci")
