@@ -1,6 +1,7 @@
 """The exact belief as a product of small independent parts, for beliefs too large to enumerate.
 
-The initial belief is the set of worlds that satisfy the problem's clauses. Clauses that
+The initial belief is the set of worlds that satisfy the problem's clauses (counted and
+enumerated per component by the BDDs of ``bklva.belief.worlds.WorldSpace``). Clauses that
 share no atom constrain their atoms independently, so the worlds are the product of the
 worlds of each *component* (the atoms tied together by clauses, directly or through
 others): a problem with twenty packages, each in one of two offices, has 2**20 worlds but
@@ -35,7 +36,8 @@ from itertools import product
 from math import prod
 
 from bklva.belief.knowledge import Knowledge, LiteralBelief
-from bklva.belief.worlds import enumerate_worlds
+# components is read from here by benchmarks and tests.
+from bklva.belief.worlds import components, world_space  # noqa: F401
 from bklva.errors import BeliefError
 from bklva.pddl.ground import GroundAction, GroundTask
 from bklva.pddl.model import Atom, Clause
@@ -47,32 +49,6 @@ class Factor:
 
     atoms: frozenset[Atom]
     worlds: tuple[frozenset[Atom], ...]
-
-
-def components(atoms, clauses) -> list[tuple[list[Atom], list[Clause]]]:
-    """``atoms`` grouped by the clauses that tie them (each group with its clauses)."""
-    parent = {a: a for a in atoms}
-
-    def find(x: Atom) -> Atom:
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
-
-    for c in clauses:
-        inside = [l.atom for l in c.literals if l.atom in parent]
-        for a in inside[1:]:
-            ra, rb = find(a), find(inside[0])
-            if ra != rb:
-                parent[ra] = rb
-    groups: dict[Atom, list[Atom]] = {}
-    for a in atoms:
-        groups.setdefault(find(a), []).append(a)
-    out = []
-    for members in groups.values():
-        s = set(members)
-        out.append((members, [c for c in clauses if any(l.atom in s for l in c.literals)]))
-    return out
 
 
 class _FallBack(Exception):
@@ -91,15 +67,15 @@ class FactoredBelief(Knowledge):
     @classmethod
     def initial(cls, task: GroundTask, max_worlds: int) -> "FactoredBelief":
         """One factor per component of the initial clauses; BeliefError where one has more than ``max_worlds`` worlds."""
+        space = world_space(task.uncertain, task.clauses)  # shared with the enumerated belief
         factors = []
-        for atoms, clauses in components(task.uncertain, task.clauses):
-            worlds = enumerate_worlds(atoms, clauses, max_worlds)
-            if worlds is None:
+        for i, part in enumerate(space.parts):
+            if part.count > max_worlds:
                 raise BeliefError(f"a part of the initial belief allows more than {max_worlds} worlds "
-                                  f"({len(atoms)} atoms tied by {len(clauses)} clauses)")
-            if not worlds:
+                                  f"({len(part.atoms)} atoms tied by {part.n_clauses} clauses)")
+            if not part.count:
                 raise BeliefError("the initial belief allows no world: its clauses cannot all hold")
-            factors.append(Factor(frozenset(atoms), tuple(dict.fromkeys(worlds))))
+            factors.append(Factor(frozenset(part.atoms), tuple(dict.fromkeys(space.part_worlds(i)))))
         return cls(task.fluents, frozenset(task.facts), tuple(factors), max_worlds,
                    task.invariant_clauses)._shrunk()
 

@@ -10,18 +10,20 @@ a fact uncertain again (a conditional effect whose condition is unknown).
 Where the worlds are too many to enumerate, ``FactoredBelief`` (``bklva.belief.factored``)
 keeps them exactly as a product of independent parts when each part is small enough, and
 ``LiteralBelief`` (``bklva.belief.knowledge``) keeps known literals only; ``initial_belief``
-picks among the three.
+picks among the three, once per task (the worlds are counted before any is enumerated).
 """
 
 from __future__ import annotations
 
+import threading
+import weakref
 from dataclasses import dataclass
 from functools import cached_property
 
 from bklva.belief.factored import FactoredBelief
 # knows_k is read from here by bklva.belief.robot.
 from bklva.belief.knowledge import Knowledge, LiteralBelief, knows_k  # noqa: F401
-from bklva.belief.worlds import enumerate_worlds
+from bklva.belief.worlds import world_space
 from bklva.errors import BeliefError
 from bklva.pddl.ground import GroundAction, GroundTask, apply
 from bklva.pddl.model import Atom, Clause
@@ -36,15 +38,20 @@ class Belief(Knowledge):
 
     @classmethod
     def initial(cls, task: GroundTask, max_worlds: int = DEFAULT_MAX_WORLDS) -> "Belief":
-        """Every world the initial belief of ``task`` allows."""
-        hidden = enumerate_worlds(task.uncertain, task.clauses, max_worlds)
+        """Every world the initial belief of ``task`` allows (counted first: none is enumerated past the limit)."""
+        hidden = world_space(task.uncertain, task.clauses).worlds(max_worlds)
         if hidden is None:
             raise BeliefError(
                 f"the initial belief allows more than {max_worlds} worlds; raise the limit (--max-worlds) to track it exactly"
             )
         if not hidden:
             raise BeliefError("the initial belief allows no world: its clauses cannot all hold")
-        return cls(task.fluents, tuple(sorted({task.initial_state(h) for h in hidden}, key=sorted)))
+        # The states in the order of their sorted atoms, compared through each atom's rank in
+        # the order of all atoms (the same order, without Atom's Python-level comparison).
+        facts = task.facts
+        states = {facts | h for h in hidden}  # a world's uncertain atoms over the known ones
+        rank = {a: i for i, a in enumerate(sorted(set(facts).union(*hidden)))}
+        return cls(task.fluents, tuple(sorted(states, key=lambda w: sorted(rank[a] for a in w))))
 
     @cached_property
     def known_true(self) -> frozenset[Atom]:
@@ -85,7 +92,36 @@ class Belief(Knowledge):
 def initial_belief(task: GroundTask, max_worlds: int = DEFAULT_MAX_WORLDS):
     """The exact belief when at most ``max_worlds`` worlds are possible; else the exact
     factored one (``bklva.belief.factored``) when each independent part of it has at most
-    that many; else the literal one."""
+    that many; else the literal one.
+
+    Kept per task and limit while the task lives: the agent and the independent check of
+    a run start from the same belief, and the worlds are counted and enumerated once.
+    """
+    with _KEPT_LOCK:
+        entry = _KEPT.get(id(task))
+        if entry is not None and entry[0]() is task and max_worlds in entry[1]:
+            return entry[1][max_worlds]
+    belief = _initial_belief(task, max_worlds)
+    with _KEPT_LOCK:
+        entry = _KEPT.get(id(task))
+        if entry is None or entry[0]() is not task:
+            key = id(task)
+
+            def forget(ref, key=key):
+                with _KEPT_LOCK:
+                    if key in _KEPT and _KEPT[key][0] is ref:
+                        del _KEPT[key]
+
+            entry = _KEPT[key] = (weakref.ref(task, forget), {})
+        entry[1][max_worlds] = belief
+    return belief
+
+
+_KEPT: dict[int, tuple[weakref.ref, dict[int, Knowledge]]] = {}
+_KEPT_LOCK = threading.Lock()
+
+
+def _initial_belief(task: GroundTask, max_worlds: int):
     try:
         return Belief.initial(task, max_worlds)
     except BeliefError as exc:

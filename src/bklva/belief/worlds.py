@@ -1,20 +1,289 @@
-"""The worlds an initial belief allows: enumeration and seeded sampling.
+"""The worlds an initial belief allows: counted, enumerated and projected by a BDD; seeded sampling.
 
 A world assigns every uncertain atom true or false so that every initial
 clause holds (``oneof``: exactly one literal true; ``or``: at least one).
-Enumeration is a small DPLL search with unit propagation, written here
-because it needs the full model set (not one model) with a cap, and because
-clause sets are tiny next to what SAT libraries are built for.
+
+``WorldSpace`` compiles the clauses into binary decision diagrams (the ``dd`` package,
+with CUDD where its wheel has it), one per *component* (the atoms tied together by
+clauses, directly or through others). A BDD counts its models without enumerating them,
+so "more than the limit" is answered at once even for millions of worlds, and each
+component's worlds are read off it in the order a depth-first search over the atoms
+(true before false) would find them, the order the beliefs have always used. The space
+of a clause set is built once and kept (``world_space``), so the agent, the check and
+the sampler of a problem share it. A SAT solver was measured too (``docs/startup.md``):
+it finds the worlds one by one, and a count needs every one of them.
+
+``sample_world`` stays a small randomised search with unit propagation: it draws one
+world where there are too many to enumerate, and its draws for a seed are kept as they
+were.
 """
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict, deque
 from collections.abc import Iterator, Sequence
+from functools import cached_property
+from itertools import product
+from math import prod
 
 import numpy as np
 
 from bklva.errors import BeliefError
 from bklva.pddl.model import Atom, Clause
+
+try:  # CUDD through dd's compiled wheel; dd's pure-Python BDD where that is missing
+    from dd import cudd as _bdd
+except ImportError:  # pragma: no cover - depends on the platform's wheel
+    from dd import autoref as _bdd
+def components(atoms: Sequence[Atom], clauses: Sequence[Clause]) -> list[tuple[list[Atom], list[Clause]]]:
+    """``atoms`` grouped by the clauses that tie them (each group with its clauses), in the order of ``atoms``."""
+    parent = {a: a for a in atoms}
+
+    def find(x: Atom) -> Atom:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for c in clauses:
+        inside = [l.atom for l in c.literals if l.atom in parent]
+        for a in inside[1:]:
+            ra, rb = find(a), find(inside[0])
+            if ra != rb:
+                parent[ra] = rb
+    groups: dict[Atom, list[Atom]] = {}
+    for a in atoms:
+        groups.setdefault(find(a), []).append(a)
+    out = []
+    for members in groups.values():
+        s = set(members)
+        out.append((members, [c for c in clauses if any(l.atom in s for l in c.literals)]))
+    return out
+
+
+def _local_order(atoms: Sequence[Atom], clauses: Sequence[Clause]) -> list[int]:
+    """The atoms' positions in breadth-first order over "shares a clause with".
+
+    Atoms that constrain each other then sit close in the BDD's variable order, which keeps
+    it small on grid-like clause sets (a wumpus world's cells and their sensors) where the
+    order atoms are listed in (by predicate) would make it blow up.
+    """
+    index = {a: i for i, a in enumerate(atoms)}
+    near: list[set[int]] = [set() for _ in atoms]
+    for c in clauses:
+        vs = [index[l.atom] for l in c.literals]
+        for v in vs:
+            near[v].update(vs)
+    seen = [False] * len(atoms)
+    order: list[int] = []
+    for s in range(len(atoms)):
+        if seen[s]:
+            continue
+        seen[s] = True
+        queue = deque([s])
+        while queue:
+            v = queue.popleft()
+            order.append(v)
+            for w in sorted(near[v]):
+                if not seen[w]:
+                    seen[w] = True
+                    queue.append(w)
+    return order
+
+
+class _Part:
+    """One component: its atoms (in the given order), their BDD and its number of models."""
+
+    def __init__(self, bdd, atoms: list[Atom], clauses: list[Clause], offset: int):
+        self.atoms = atoms
+        self.n_clauses = len(clauses)
+        self.names = [f"v{offset + i}" for i in range(len(atoms))]
+        bdd.declare(*(self.names[i] for i in _local_order(atoms, clauses)))
+        var = {a: bdd.var(n) for a, n in zip(atoms, self.names)}
+        level = {a: bdd.level_of_var(n) for a, n in zip(atoms, self.names)}
+        # Conjoin each clause once every atom it reads has been met in the order: the
+        # partial BDDs then stay close to the final one.
+        u = bdd.true
+        for c in sorted(clauses, key=lambda c: max((level[l.atom] for l in c.literals), default=-1)):
+            u &= _clause_bdd(bdd, c, var)
+        self.bdd, self.function = bdd, u
+        self.count = self._fold(count=True)
+
+    def masks(self, places: Sequence[int] | None = None) -> list[int]:
+        """The worlds as bit masks of true atoms, in depth-first order (true before false).
+
+        ``places``: each atom's bit, decreasing (the first atom the highest bit); by default
+        the part's own places, ``len(atoms) - 1`` down to 0.
+        """
+        n = len(self.atoms)
+        places = [1 << (n - 1 - i) for i in range(n)] if places is None else places
+        return sorted(self._fold(count=False, places=places), reverse=True)
+
+    def worlds(self) -> list[frozenset[Atom]]:
+        return _as_sets(self.masks(), self.atoms)
+
+    def _fold(self, count: bool, places: Sequence[int] = ()):
+        """The number of models (``count``), or their bit masks, read off the BDD in its level order.
+
+        Levels are read afresh: CUDD may have reordered the variables since the BDD was built.
+        A node's value is kept per node; the atoms a path skips are free (true or false).
+        """
+        n = len(self.atoms)
+        bdd = self.bdd
+        levels = [bdd.level_of_var(name) for name in self.names]
+        by_level = sorted(range(n), key=lambda i: levels[i])
+        pos = {levels[i]: k for k, i in enumerate(by_level)}
+        bits = [places[i] for i in by_level] if not count else []  # the bit of the atom at each position
+        false, true = bdd.false, bdd.true
+        memo: dict[int, object] = {}
+
+        def spread(x, k: int, j: int):
+            # x, over the atoms from position j on, widened over the free atoms k ... j-1.
+            if count:
+                return x << (j - k)
+            for b in reversed(bits[k:j]):
+                x = [m | b for m in x] + x
+            return x
+
+        def at(u, k: int):
+            # The value of u over the atoms at positions k ... n-1.
+            if u == false:
+                return 0 if count else []
+            if u == true:
+                return spread(1 if count else [0], k, n)
+            key = int(u)
+            x = memo.get(key)
+            if x is None:
+                j = pos[u.level]
+                hi, lo = (~u.high, ~u.low) if u.negated else (u.high, u.low)
+                x_hi, x_lo = at(hi, j + 1), at(lo, j + 1)
+                x = x_hi + x_lo if count else [m | bits[j] for m in x_hi] + x_lo
+                memo[key] = x
+            return spread(x, k, pos[u.level])
+
+        return at(self.function, 0)
+
+
+def _clause_bdd(bdd, c: Clause, var: dict[Atom, object]):
+    lits = [var[l.atom] if l.positive else ~var[l.atom] for l in dict.fromkeys(c.literals)]
+    if c.kind != "oneof":
+        u = bdd.false
+        for x in lits:
+            u |= x
+        return u
+    none, one = bdd.true, bdd.false  # no literal true so far; exactly one so far
+    for x in lits:
+        none, one = none & ~x, (one & ~x) | (none & x)
+    return one
+
+
+def _as_sets(masks: list[int], atoms: Sequence[Atom]) -> list[frozenset[Atom]]:
+    """Bit masks (the first atom the highest bit) as sets of atoms, eight bits at a time.
+
+    Each eight bits' atoms are a set made once; a world is the union of its sets, which
+    reuses their atoms' hashes instead of hashing every atom of every world again.
+    """
+    n = len(atoms)
+    chunks = []
+    for start in range(0, n, 8):
+        width = min(8, n - start)
+        names = atoms[start:start + width]
+        table = [frozenset(names[width - 1 - b] for b in range(width) if v >> b & 1) for v in range(1 << width)]
+        chunks.append((n - start - width, (1 << width) - 1, table))
+    empty = frozenset()
+    return [empty.union(*[table[m >> shift & low] for shift, low, table in chunks]) for m in masks]
+
+
+def _new_bdd():
+    """A BDD manager with a small start-up cache (CUDD grows it as needed; its default costs 50 ms to set up)."""
+    try:
+        return _bdd.BDD(memory_estimate=_BDD_MEMORY, initial_cache_size=_BDD_CACHE)
+    except TypeError:  # dd's pure-Python BDD takes no sizes
+        return _bdd.BDD()
+
+
+_BDD_MEMORY = 1 << 30  # CUDD's limit on its own memory, bytes
+_BDD_CACHE = 1 << 12
+
+
+class WorldSpace:
+    """The worlds a clause set allows over ``atoms``, as one BDD per component."""
+
+    def __init__(self, atoms: Sequence[Atom], clauses: Sequence[Clause]):
+        self.atoms = tuple(atoms)
+        known = set(self.atoms)
+        for c in clauses:
+            for l in c.literals:
+                if l.atom not in known:
+                    raise BeliefError(f"the initial clause {c} reads {l.atom}, which is not uncertain")
+        self.bdd = _new_bdd()
+        self.parts: list[_Part] = []
+        for atoms_, clauses_ in components(self.atoms, clauses):
+            self.parts.append(_Part(self.bdd, atoms_, clauses_, sum(len(p.atoms) for p in self.parts)))
+        self._lock = threading.Lock()
+        self._parts_read: dict[int, list[frozenset[Atom]]] = {}
+
+    @cached_property
+    def count(self) -> int:
+        """How many worlds (every part's number multiplied)."""
+        return prod(p.count for p in self.parts)
+
+    def part_worlds(self, i: int) -> list[frozenset[Atom]]:
+        """The worlds of part ``i`` over its atoms, in depth-first order (true before false); kept."""
+        with self._lock:
+            got = self._parts_read.get(i)
+            if got is None:
+                got = self._parts_read[i] = self.parts[i].worlds()
+            return list(got)
+
+    def worlds(self, limit: int) -> list[frozenset[Atom]] | None:
+        """Every world (as the set of its true atoms) in depth-first order; None if more than ``limit``."""
+        if self.count > limit:
+            return None
+        with self._lock:
+            return list(self._worlds)
+
+    @cached_property
+    def _worlds(self) -> tuple[frozenset[Atom], ...]:
+        if self.count == 0:
+            return ()
+        index = {a: i for i, a in enumerate(self.atoms)}
+        n = len(self.atoms)
+        # Each part's masks with its atoms at their places among all atoms: a world's mask is
+        # then the sum of its parts' masks, and sorting them gives the depth-first order.
+        per_part = [p.masks([1 << (n - 1 - index[a]) for a in p.atoms]) for p in self.parts]
+        masks = per_part[0] if len(per_part) == 1 else sorted(map(sum, product(*per_part)), reverse=True)
+        return tuple(_as_sets(masks, self.atoms))
+
+
+_SPACES: OrderedDict[tuple, WorldSpace] = OrderedDict()
+_SPACES_KEPT = 8
+_SPACES_LOCK = threading.Lock()
+
+
+def world_space(atoms: Sequence[Atom], clauses: Sequence[Clause]) -> WorldSpace:
+    """The ``WorldSpace`` of ``clauses`` over ``atoms``, built once and kept for the last few clause sets."""
+    key = (tuple(atoms), tuple(clauses))
+    with _SPACES_LOCK:
+        space = _SPACES.get(key)
+        if space is not None:
+            _SPACES.move_to_end(key)
+            return space
+    space = WorldSpace(atoms, clauses)
+    with _SPACES_LOCK:
+        _SPACES[key] = space
+        while len(_SPACES) > _SPACES_KEPT:
+            _SPACES.popitem(last=False)
+    return space
+
+
+def enumerate_worlds(atoms: Sequence[Atom], clauses: Sequence[Clause], limit: int) -> list[frozenset[Atom]] | None:
+    """All assignments (as sets of true atoms) that satisfy ``clauses``; None if more than ``limit``.
+
+    In depth-first order over ``atoms``, true before false.
+    """
+    return world_space(atoms, clauses).worlds(limit)
 
 
 class _Clauses:
@@ -63,48 +332,6 @@ class _Clauses:
                     elif (assign[var] == 1) != val:
                         return False
         return True
-
-
-def enumerate_worlds(atoms: Sequence[Atom], clauses: Sequence[Clause], limit: int) -> list[frozenset[Atom]] | None:
-    """All assignments (as sets of true atoms) that satisfy ``clauses``; None if more than ``limit``."""
-    cs = _Clauses(atoms, clauses)
-    n = len(cs.atoms)
-    assign: list[int | None] = [None] * n
-    out: list[frozenset[Atom]] = []
-    # Initial propagation: clauses with a single literal.
-    trail: list[int] = []
-    for lits, _ in cs.constraints:
-        if len(lits) == 1:
-            var, val = lits[0]
-            if assign[var] is None:
-                assign[var] = 1 if val else 0
-                trail.append(var)
-            elif (assign[var] == 1) != val:
-                return []
-    if not cs.propagate(assign, trail, 0):
-        return []
-
-    def search(next_var: int) -> bool:
-        while next_var < n and assign[next_var] is not None:
-            next_var += 1
-        if next_var == n:
-            out.append(frozenset(cs.atoms[i] for i in range(n) if assign[i] == 1))
-            return len(out) <= limit
-        for val in (1, 0):
-            trail2 = [next_var]
-            assign[next_var] = val
-            if cs.propagate(assign, trail2, 0):
-                if not search(next_var + 1):
-                    for v in trail2:
-                        assign[v] = None
-                    return False
-            for v in trail2:
-                assign[v] = None
-        return True
-
-    if not search(0):
-        return None
-    return out
 
 
 def sample_world(atoms: Sequence[Atom], clauses: Sequence[Clause], rng: np.random.Generator) -> frozenset[Atom]:
