@@ -25,7 +25,7 @@ import numpy as np
 
 from bklva.agent import core
 from bklva.agent.core import Absorbed, Act, Episode, Limits, PlannerCall, StepRecord, Stop, Turn
-from bklva.agent.lookahead import DECISIVE, failure_points, worth_sensing
+from bklva.agent.lookahead import DECISIVE, failure_points, most_informative, worth_sensing
 from bklva.belief.state import Belief, LiteralBelief, initial_belief
 from bklva.compile.classical import CAction, ClassicalTask, Origin
 from bklva.compile.incremental import Translator
@@ -151,6 +151,11 @@ class AgentConfig:
     belief's possible worlds left with it (``bklva.agent.lookahead``) and the physical
     actions that saves, expected over the worlds, exceed its cost (``sensing_cost``).
 
+    ``choose_tests``: before a planned observation, another one applicable now is made
+    instead where it serves the plan (one of its outcomes settles the planned one) and
+    splits the belief's worlds more evenly (``bklva.agent.lookahead.most_informative``):
+    a test chosen by expected information rather than by the outcome the plan hopes for.
+
     Costs the planner sees (they matter only to a cost-aware search, see
     ``COST_AWARE_SEARCH``): every real action costs 1, a sensing action ``sensing_cost``;
     assuming a sensing outcome ``v`` that holds in a fraction ``P`` of the belief's
@@ -171,6 +176,7 @@ class AgentConfig:
     track_clauses: bool = False
     sense_early: bool = True
     sense_on_the_way: bool = True
+    choose_tests: bool = True
 
     @property
     def sets_costs(self) -> bool:
@@ -319,18 +325,29 @@ class ContingentAgent:
         return turn.belief.value(atom)
 
     def on_the_way(self, turn: Turn, origin: Origin, rest: tuple) -> GroundAction | None:
-        """A sensing action worth making before ``origin`` (``bklva.agent.lookahead``), or None."""
+        """A sensing action worth making before ``origin`` (``bklva.agent.lookahead``), or None:
+        before a physical action, one that can show the plan lost (``sense_on_the_way``);
+        before a planned observation, a more informative one that serves it (``choose_tests``)."""
         belief = turn.belief
-        if not self.config.sense_on_the_way or belief.worlds is None:
+        if belief.worlds is None:
             return None
-        if not any(o.kind == "sense" for o in rest):
+        if origin.kind == "sense":
+            if not self.config.choose_tests:
+                return None
+            best = most_informative(origin.action, belief.worlds, self._open_sensing(belief))
+            return None if best is None else best[0]
+        if not self.config.sense_on_the_way or not any(o.kind == "sense" for o in rest):
             return None  # no assumption left that an observation could show wrong
-        candidates = [s for s in self._sensing
-                      if belief.value(s.observe) is None and belief.knows(s.precondition)]
-        best = worth_sensing([origin, *rest], belief.worlds, candidates, self.config.sensing_cost)
+        best = worth_sensing([origin, *rest], belief.worlds, self._open_sensing(belief), self.config.sensing_cost)
         return None if best is None else best[0]
 
+    def _open_sensing(self, belief) -> list[GroundAction]:
+        """The sensing actions applicable now whose outcome the belief does not know."""
+        return [s for s in self._sensing if belief.value(s.observe) is None and belief.knows(s.precondition)]
+
     def after_the_way(self, turn: Turn, observed: GroundAction, value, origin: Origin, rest: tuple) -> str | None:
+        if origin.kind == "sense":
+            return None  # the loop replans where the planned outcome became known otherwise
         fails = failure_points([origin, *rest], turn.belief.worlds)
         if sum(f is not None for f in fails) >= DECISIVE * len(fails):
             return f"{observed.observe} observed {str(value).lower()} on the way: the plan fails in most worlds left"

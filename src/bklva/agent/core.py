@@ -323,7 +323,7 @@ def decide(mind: Mind, turn: Turn, limits: Limits) -> tuple[Turn, Act | Stop]:
             turn = replace(_replan(turn, f"precondition of {action.name} not known"), stuck=turn.stuck + 1)
             continue
         turn = replace(turn, stuck=0, plan=rest)
-        if origin.kind == "act" and (extra := mind.on_the_way(turn, origin, rest)) is not None:
+        if origin.kind in ("act", "sense") and (extra := mind.on_the_way(turn, origin, rest)) is not None:
             return replace(turn, resume=origin), Act(Look(extra), "extra", in_force)
         return turn, Act(origin, "look" if origin.kind == "look" else "plan", in_force)
 

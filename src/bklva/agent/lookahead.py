@@ -22,10 +22,27 @@ Only decisive outcomes count: an outcome that leaves the plan as likely to work 
 would leave the optimistic planner choosing the same plan again, and the action spent on
 the observation would buy nothing. Where the belief is not enumerated (literal beliefs),
 nothing is sensed on the way.
+
+Tests chosen by information (``most_informative``): the optimistic plan asks for the
+observation whose assumed outcome it needs, as if that outcome were known to come; among
+several observations that could settle the same question it takes whichever its search met
+first (LW1's binary search tests the points one by one, as many tests as there are points).
+Before a planned observation the agent may make another one instead, where that one
+
+* *serves the plan*: one of its outcomes settles what the planned observation would show
+  (in every world with that outcome, the planned atom has the same value), and
+* splits the belief's worlds more evenly: its expected information (the entropy of its
+  outcome over the worlds, every world weighing the same) exceeds the planned one's.
+
+The planned observation stays in the plan: where the other one settled it, it is not made
+(the loop goes on, or replans where it is settled against the plan's assumption); where it
+did not, the choice is made again. On the binary search this halves the points left with
+each test: about log2(N) tests instead of N.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 from bklva.compile.classical import Origin
@@ -38,6 +55,9 @@ MAX_WORLDS = 512  # worlds played forward at most (an even stride through the be
 # among 1 (every world), 0.9, 0.8, 0.7 and 0.5: 0.7 saved the most actions with no instance
 # worse (docs/plan-quality.md).
 DECISIVE = 0.7
+# Worlds weighed at most by ``most_informative`` (an even stride beyond it): a count per
+# candidate, so more than ``MAX_WORLDS`` stay cheap.
+MAX_SPLIT_WORLDS = 4096
 
 
 def failure_points(plan: Sequence[Origin], worlds: Sequence[frozenset[Atom]]) -> list[int | None]:
@@ -101,4 +121,44 @@ def worth_sensing(plan: Sequence[Origin], worlds: Sequence[frozenset[Atom]], can
                 saving += sum(failing) / n
         if saving > cost and (best is None or saving > best[1]):
             best = (s, saving)
+    return best
+
+
+def entropy(p: float) -> float:
+    """The information, in bits, of an outcome that comes true with probability ``p``."""
+    return 0.0 if p <= 0.0 or p >= 1.0 else -(p * math.log2(p) + (1 - p) * math.log2(1 - p))
+
+
+def most_informative(planned: GroundAction, worlds: Sequence[frozenset[Atom]],
+                     candidates: Sequence[GroundAction]) -> tuple[GroundAction, float] | None:
+    """The observation to make instead of ``planned``, and its expected information in bits;
+    None where ``planned`` is the most informative of those that serve it.
+
+    ``candidates``: sensing actions applicable now whose outcome is unknown. One serves
+    ``planned`` where, among the worlds of one of its outcomes, the atom ``planned``
+    observes always has the same value; of those, the one with the most even split of
+    ``worlds`` is chosen where it splits them more evenly than ``planned`` does (ties keep
+    ``planned``)."""
+    worlds = sample(worlds, MAX_SPLIT_WORLDS)
+    n = len(worlds)
+    target = planned.observe
+    if n < 2 or target is None:
+        return None
+    marks = [target in w for w in worlds]
+    own = entropy(sum(marks) / n)
+    best: tuple[GroundAction, float] | None = None
+    for c in candidates:
+        if c.observe is None or c.observe == target:
+            continue
+        # (outcome of c, value of the planned atom) -> worlds
+        table = {(True, True): 0, (True, False): 0, (False, True): 0, (False, False): 0}
+        for w, m in zip(worlds, marks):
+            table[(c.observe in w, m)] += 1
+        yes, no = table[(True, True)] + table[(True, False)], table[(False, True)] + table[(False, False)]
+        if not yes or not no:
+            continue  # its outcome is known in these worlds: it tells nothing
+        settles = any(table[(o, True)] == 0 or table[(o, False)] == 0 for o in (True, False))
+        gain = entropy(yes / n)
+        if settles and gain > own + 1e-9 and (best is None or gain > best[1] + 1e-9):
+            best = (c, gain)
     return best
