@@ -29,6 +29,11 @@ several observations that could settle the same question it takes whichever its 
 first (LW1's binary search tests the points one by one, as many tests as there are points).
 Before a planned observation the agent may make another one instead, where that one
 
+* asks the same kind of question: an instance of the same action schema (``test ?p`` at
+  another point). Among the instances of the schema it chose the plan's pick is arbitrary,
+  the order its search met them in; another schema asks another question, which the plan
+  may not need answered (on CLG's localize3, sensing down before the planned sensing right
+  split the positions more evenly but cost that run an action);
 * *serves the plan*: one of its outcomes settles what the planned observation would show
   (in every world with that outcome, the planned atom has the same value), and
 * splits the belief's worlds more evenly: its expected information (the entropy of its
@@ -130,11 +135,12 @@ def entropy(p: float) -> float:
 
 
 def most_informative(planned: GroundAction, worlds: Sequence[frozenset[Atom]],
-                     candidates: Sequence[GroundAction]) -> tuple[GroundAction, float] | None:
+                     candidates: Sequence[GroundAction], same_schema: bool = True) -> tuple[GroundAction, float] | None:
     """The observation to make instead of ``planned``, and its expected information in bits;
     None where ``planned`` is the most informative of those that serve it.
 
-    ``candidates``: sensing actions applicable now whose outcome is unknown. One serves
+    ``candidates``: sensing actions applicable now whose outcome is unknown; only those of
+    ``planned``'s schema count (all of them with ``same_schema`` false). One serves
     ``planned`` where, among the worlds of one of its outcomes, the atom ``planned``
     observes always has the same value; of those, the one with the most even split of
     ``worlds`` is chosen where it splits them more evenly than ``planned`` does (ties keep
@@ -148,7 +154,7 @@ def most_informative(planned: GroundAction, worlds: Sequence[frozenset[Atom]],
     own = entropy(sum(marks) / n)
     best: tuple[GroundAction, float] | None = None
     for c in candidates:
-        if c.observe is None or c.observe == target:
+        if c.observe is None or c.observe == target or (same_schema and c.schema != planned.schema):
             continue
         # (outcome of c, value of the planned atom) -> worlds
         table = {(True, True): 0, (True, False): 0, (False, True): 0, (False, False): 0}
