@@ -3,10 +3,12 @@ where it can show that the plan is lost, and not where it cannot."""
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from bklva.agent.contingent import AgentConfig, ContingentAgent
-from bklva.agent.lookahead import failure_points, worth_sensing
+from bklva.agent.lookahead import failure_points, most_informative, worth_sensing
 from bklva.belief.state import Belief
 from bklva.compile.classical import Origin
 from bklva.envs.contingent import ContingentSimulator
@@ -86,3 +88,75 @@ def test_the_agent_reads_the_sign_before_walking_to_the_door(tmp_path, blocked):
     else:  # the door is known open from the sign: no look at it
         assert ahead.executed == plain.executed == 5
         assert not any(s.action.startswith("(try-door") for s in ahead.steps)
+
+
+# -- tests chosen by information (most_informative) ------------------------------------------
+
+# A secret among N points in a row, in LW1's dialect; a test tells whether it lies below a point,
+# one guess must name it. A binary search needs ceil(log2 N) tests.
+ROW = """(define (domain row)
+  (:types point)
+  (:predicates (secret ?p - point) (before ?p ?q - point) (below) (may-guess) (found) (lamp) (sign ?p - point))
+  (:variable where (forall (?p - point) (secret ?p)))
+  (:obs-variable answer (below))
+  (:action test :parameters (?p - point)
+    :sensing (model-for answer (below) (exists (?q - point) (and (secret ?q) (before ?q ?p))))
+             (model-for answer (not (below)) (or (secret ?p) (exists (?q - point) (and (secret ?q) (before ?p ?q))))))
+  (:action look-lamp :observe (lamp))
+  (:action guess :parameters (?p - point) :precondition (may-guess)
+    :effect (and (not (may-guess)) (when (secret ?p) (found)))))
+"""
+
+
+def row(tmp_path, n: int, secrets=()):
+    points = " ".join(f"p{i}" for i in range(n))
+    order = " ".join(f"(before p{i} p{j})" for i in range(n) for j in range(i + 1, n))
+    problem = (f"(define (problem row-{n}) (:domain row) (:objects {points} - point)\n"
+               f"  (:init (may-guess) (unknown (lamp)) {order}) (:goal (found)))")
+    hidden = "".join(f"(:hidden (secret p{i}))" for i in secrets)
+    files = [write(tmp_path, "d.pddl", ROW), write(tmp_path, "p.pddl", problem)]
+    if hidden:
+        files.append(write(tmp_path, "h.pddl", f"(define (problem row-{n}) {hidden})"))
+    task, _ = load_task(*files)
+    return task
+
+
+def row_tests(g):
+    return {a.args[0]: a for a in g.actions if a.observe is not None and a.schema == g.by_name["(test p1)"].schema}
+
+
+def test_the_middle_test_is_chosen_over_the_one_the_plan_hopes_for(tmp_path):
+    g = ground(row(tmp_path, 8))
+    worlds = Belief.initial(g).worlds
+    tests = row_tests(g)
+    lamp = next(a for a in g.actions if a.observe == Atom("lamp", ()))
+    best = most_informative(tests["p1"], worlds, [*tests.values(), lamp])
+    assert best is not None and best[0] is tests["p4"] and best[1] == pytest.approx(1.0)  # 4 points below, 4 not
+    # the lamp splits the worlds evenly too, but says nothing about the secret: never chosen
+    assert most_informative(tests["p1"], worlds, [lamp]) is None
+    assert most_informative(tests["p1"], worlds, [lamp], same_schema=False) is None
+    # the planned test is kept where no other splits the worlds more evenly
+    assert most_informative(tests["p4"], worlds, list(tests.values())) is None
+
+
+def test_a_test_that_settles_nothing_the_plan_asks_is_not_chosen(tmp_path):
+    g = ground(row(tmp_path, 8))
+    tests = row_tests(g)
+    # the secret lies in p4..p7: testing p2 (below p2?) is known false, and p1 alike
+    worlds = [w for w in Belief.initial(g).worlds if not any(Atom("secret", (f"p{i}",)) in w for i in range(4))]
+    assert most_informative(tests["p5"], worlds, [tests["p2"]]) is None  # its outcome is known there
+    best = most_informative(tests["p5"], worlds, list(tests.values()))
+    assert best is not None and best[0] is tests["p6"]  # p4 p5 below p6, p6 p7 not
+
+
+@pytest.mark.parametrize("n", [8, 16])
+def test_the_agent_searches_the_row_by_halves(tmp_path, n):
+    from bklva.evaluation.contingent import run_contingent
+
+    task = row(tmp_path, n, secrets=range(n))
+    chosen = run_contingent(task)
+    hoped = run_contingent(task, agent=AgentConfig(choose_tests=False))
+    assert all(r.solved and r.verified == "ok" for r in chosen + hoped)
+    bound = math.ceil(math.log2(n))
+    assert max(r.sensing for r in chosen) <= bound
+    assert sum(r.sensing for r in chosen) < sum(r.sensing for r in hoped)  # the plan's own tests: one point at a time
