@@ -29,7 +29,7 @@ from bklva.compile.tagged import tagged_translate
 from bklva.envs import rise
 from bklva.envs.spot import load_site
 from bklva.errors import BklvaError, ModelError
-from bklva.evaluation.contingent import ROW_HEADER, JsonRecorder, format_row, machine, row, run_contingent, summarize
+from bklva.evaluation.contingent import ROW_HEADER, JsonRecorder, format_row, machine, row, run_contingent, runs_warning, summarize
 from bklva.evaluation.metrics import OPTIMAL_TIME_LIMIT
 from bklva.evaluation.records import check_episode_dir
 from bklva.language.goal import GoalTranslationError, translate_goal
@@ -384,7 +384,7 @@ def _run(args, domain: str, problem: str, hidden: str | None) -> int:
         if not (math.isfinite(value) and value >= 0):
             raise BklvaError(f"{name} must be a finite number of at least 0, got {value}")
     task, warnings = load_task(domain, problem, hidden)
-    for w in warnings:
+    for w in warnings + [x for x in (runs_warning(task, args.runs),) if x]:
         _print_err(f"bklva: warning: {w}")
     limits = dict(time_limit=args.planner_timeout, memory_limit_mb=args.planner_memory, via=args.planner_input)
     planner = default_planner(**limits) if args.alias is None else FastDownwardConfig(alias=args.alias, **limits)

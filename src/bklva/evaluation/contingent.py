@@ -19,7 +19,7 @@ from bklva.errors import BeliefError
 from bklva.evaluation.verify import verify_run
 from bklva.outputs import write_atomic
 from bklva.pddl.ground import GroundTask, ground
-from bklva.pddl.model import Atom, ContingentTask
+from bklva.pddl.model import Atom, ContingentTask, Domain
 from bklva.planners.fast_downward import FastDownward, FastDownwardConfig
 
 
@@ -66,7 +66,7 @@ def hidden_worlds(
     if task.problem.hidden:
         check_hidden_worlds(task, gtask)
         worlds = [frozenset(hw.atoms & set(gtask.uncertain)) for hw in task.problem.hidden]
-        return worlds if runs is None else worlds[:runs]
+        return worlds if runs is None else worlds[:runs]  # see runs_warning: fewer worlds than asked run once each
     n = 10 if runs is None else runs
     rng = np.random.default_rng(seed)
     uncertain = frozenset(gtask.uncertain)
@@ -79,6 +79,16 @@ def hidden_worlds(
     options = sorted({w & uncertain for w in options}, key=sorted)
     idx = rng.choice(len(options), size=n, replace=n > len(options))
     return [options[int(i)] for i in idx]
+
+
+def runs_warning(task: ContingentTask, runs: int | None) -> str | None:
+    """The warning for ``--runs N`` over more runs than the problem has hidden worlds (each runs once)."""
+    n = len(task.problem.hidden)
+    if runs is None or not n or runs <= n:
+        return None
+    where = task.problem.hidden[0].path or task.problem.path or "the problem"
+    return (f"{where}: --runs {runs} asks for more runs than the {n} hidden world(s) given; "
+            f"running each hidden world once ({n} run(s))")
 
 
 def run_contingent(
@@ -116,10 +126,35 @@ def run_contingent(
     return records
 
 
+def source_call(domain: Domain, name: str) -> str:
+    """The ground action ``name`` as the source domain writes it.
+
+    A domain in LW1's dialect is read into sensing actions of bklva's own (``move-sense-coin-at``,
+    with the sensing model's quantified variables as arguments); each is named here by the action
+    of the domain it came from, with that action's own arguments, so that a plan validator given
+    the source files can replay the record. Other domains' names are their own."""
+    if domain.dialect != "lw1" or not name.startswith("("):
+        return name
+    parts = name[1:-1].split()
+    group = domain.sensing_group(parts[0]) if parts else None
+    if group is None:
+        return name
+    origin, n = group
+    return "(" + " ".join((origin, *parts[1:1 + n])) + ")"
+
+
 def _record(gtask: GroundTask, i: int, world: frozenset[Atom], ep: Episode, reference) -> RunRecord:
     verdict = verify_run(gtask, world, ep.steps, initial=reference)
+    domain = gtask.source.domain
+
+    def named(action: str) -> dict:
+        source = source_call(domain, action)
+        return {"action": source} if source == action else {"action": source, "bklva_action": action}
+
+    # An entry marked free is an observation that came with the action before it (LW1 senses
+    # as part of an action), not an action of its own to replay.
     actions = tuple(
-        {"action": s.action, **({"observe": s.observed, "value": s.value, "expected": s.expected} if s.observed else {}),
+        {**named(s.action), **({"observe": s.observed, "value": s.value, "expected": s.expected} if s.observed else {}),
          **({"free": True} if s.free else {})}
         for s in ep.steps
     )

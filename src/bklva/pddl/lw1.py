@@ -81,12 +81,12 @@ from bklva.pddl.model import (
 from bklva.pddl.forms import objects_table, read_atom, read_formula, read_quantified
 from bklva.pddl.sexpr import SExpr, SList, Token
 
-_DIALECT_SECTIONS = {":variable", ":obs-variable"}
+_DIALECT_SECTIONS = {":variable", ":obs-variable", ":default-sensing", ":default-sensing-model", ":var-group"}
 _REFUSED_SECTIONS = {
     ":state-variable": "':state-variable' (an older form of LW1's ':variable') is not supported; write ':variable'",
-    ":default-sensing-model": "':default-sensing-model' is not supported; give each action its ':sensing'",
     ":sensing-model": "a domain-level ':sensing-model' section is not supported; give each action its ':sensing'",
 }
+SUCH_THAT = "such-that"
 _LOGIC = {"and", "or", "not", "imply", "exists", "forall", "when"}
 
 
@@ -132,6 +132,17 @@ def _variable_name(r, sec: SList, what: str) -> tuple[str, tuple[SExpr, ...]]:
     return header.items[0].text, header.items[1:]
 
 
+def _variable_parts(r, sec: SList) -> tuple[SExpr | None, tuple[SExpr, ...]]:
+    """A variable's ``such-that`` condition (None if none) and its value forms:
+    ``(:variable HEADER [such-that CONDITION] VALUE...)``."""
+    rest = sec.items[2:]
+    if rest and isinstance(rest[0], Token) and rest[0].text == SUCH_THAT:
+        if len(rest) < 2:
+            raise r.syntax("'such-that' takes a condition", rest[0].line)
+        return rest[1], rest[2:]
+    return None, rest
+
+
 def rewrite_domain(r, form: SList) -> tuple[SList, list[SList]]:
     """The domain form with its variables taken out and its sensing turned into ``:observe`` actions.
 
@@ -141,18 +152,30 @@ def rewrite_domain(r, form: SList) -> tuple[SList, list[SList]]:
     obs_vars: dict[str, int] = {}
     obs_preds: set[str] = set()  # the predicates of observable variables' values
     actions: list[SList] = []
+    default_sensing: list[SList] = []
     for node in form.items[2:]:
         if not isinstance(node, SList):
             items.append(node)  # refused by the ordinary reader, with its line
             continue
         head = node.head()
-        if head == ":variable":
+        if head in (":default-sensing", ":default-sensing-model"):
+            # an abbreviation (LW1's own encodings say so): the same sensing written at every action
+            if len(node) < 2:
+                raise r.syntax(f"'{head}' needs a sensing model", node.line)
+            default_sensing.extend(r.slist(x, "a sensing model") for x in node.items[1:])
+        elif head == ":var-group":
+            # LW1's inference tracks a group's variables jointly (a precision hint for its
+            # approximate belief); bklva's belief is exact, so a group changes nothing.
+            _variable_name(r, node, "variable group")
+            if len(node) < 3:
+                raise r.syntax("':var-group' names a group and its state variables", node.line)
+        elif head == ":variable":
             _variable_name(r, node, "variable")
             variables.append(node)
         elif head == ":obs-variable":
             name, _ = _variable_name(r, node, "observable variable")
             obs_vars[name] = node.line
-            for value in node.items[2:]:
+            for value in _variable_parts(r, node)[1]:
                 obs_preds |= _value_heads(value)
         elif head in _REFUSED_SECTIONS:
             raise r.unsupported(_REFUSED_SECTIONS[head], node.line)
@@ -171,7 +194,7 @@ def rewrite_domain(r, form: SList) -> tuple[SList, list[SList]]:
     conditions: list[tuple[str, SList, SExpr, int, str]] = []
     groups: list[tuple[str, str, int]] = []
     for sec in actions:
-        items.extend(_split_action(r, sec, obs_vars, obs_preds, var_decls, conditions, groups))
+        items.extend(_split_action(r, sec, obs_vars, obs_preds, var_decls, conditions, groups, default_sensing))
     if conditions:
         # the atoms that stand for sensed conditions are predicates of the domain
         declared = tuple(SList((_tok(aux, line), *plist.items), line) for aux, plist, _, line, _ in conditions)
@@ -188,8 +211,9 @@ def finish_domain(r, parts, domain: Domain) -> Domain:
     """The domain with its state variables and sensed conditions, checked against it."""
 
     variables, conditions, groups = parts
-    return replace(domain, variables=read_variables(r, variables, domain),
-                   conditions=_read_conditions(r, conditions, domain), sensing_groups=groups)
+    conds, actions = _read_conditions(r, conditions, domain)
+    return replace(domain, actions=actions, variables=read_variables(r, variables, domain),
+                   conditions=conds, sensing_groups=groups, dialect="lw1")
 
 
 def _effect_predicates(effects) -> set[str]:
@@ -202,22 +226,127 @@ def _effect_predicates(effects) -> set[str]:
     return out
 
 
-def _read_conditions(r, conditions, domain: Domain) -> tuple[SensedCondition, ...]:
-
-    changed = set()
-    for a in domain.actions:
-        changed |= _effect_predicates(a.effects)
+def _read_conditions(r, conditions, domain: Domain) -> tuple[tuple[SensedCondition, ...], tuple]:
+    """The sensed conditions, and the actions with the effects that keep each condition's atom
+    equal to its condition where they change atoms it depends on (LW1 evaluates a sensing
+    model's condition in the state where it senses)."""
     out = []
     for aux, plist, cond, line, action in conditions:
         params = read_quantified(r, plist, domain)
         f = read_formula(r, cond, domain, dict(params), objects_table(domain, {}))
-        moved = sorted({x.pred for x in subformulas(f) if isinstance(x, Atom)} & changed)
-        if moved:
-            raise r.unsupported(f"action {action!r}: the sensing condition {_render(cond)} is not one literal and depends on "
-                                f"{moved[0]!r}, which actions change; bklva senses one atom per sensing action, "
-                                "and reads a larger condition only over atoms no action changes", cond.line)
         out.append(SensedCondition(aux, params, f, line))
-    return tuple(out)
+    actions = []
+    for a in domain.actions:
+        changed = _effect_predicates(a.effects)
+        extra = []
+        for c in out:
+            if {x.pred for x in subformulas(c.condition) if isinstance(x, Atom)} & changed:
+                extra.append(_update_effect(c, a))
+        actions.append(replace(a, effects=a.effects + tuple(extra)) if extra else a)
+    return tuple(out), tuple(actions)
+
+
+class _Fresh:
+    """Variable names no domain uses (a domain's own start with a letter after '?')."""
+
+    def __init__(self):
+        self.n = 0
+
+    def __call__(self) -> str:
+        self.n += 1
+        return f"?-lw1-{self.n}"
+
+
+def _update_effect(c: SensedCondition, action) -> ForallEffect:
+    """``(forall (X) (and (not (aux X)) (when R (aux X))))``, R the condition regressed through the
+    action's effects (what it is in the state the action leads to, over the state it starts in);
+    adds win over deletes, so the atom ends up equal to the condition."""
+    fresh = _Fresh()
+    names = {v: fresh() for v, _ in c.params}
+    params = tuple((names[v], t) for v, t in c.params)
+    cond = _rename_bound(_subst_formula(c.condition, names), fresh)
+    paths = list(_effect_paths(action.effects, (), ()))
+    regressed = _regress(cond, paths, fresh)
+    aux = Atom(c.pred, tuple(names[v] for v, _ in c.params))
+    return ForallEffect(params, (Literal(aux, False), When(regressed, (Literal(aux, True),))))
+
+
+def _subst_formula(f, b: dict[str, str]):
+    if isinstance(f, Atom):
+        return f.substitute(b)
+    if isinstance(f, Not):
+        return Not(_subst_formula(f.arg, b))
+    if isinstance(f, (And, Or)):
+        return type(f)(tuple(_subst_formula(x, b) for x in f.args))
+    if isinstance(f, Imply):
+        return Imply(_subst_formula(f.lhs, b), _subst_formula(f.rhs, b))
+    inner = {k: v for k, v in b.items() if k not in {n for n, _ in f.params}}
+    return type(f)(f.params, _subst_formula(f.body, inner))
+
+
+def _rename_bound(f, fresh):
+    """``f`` with every quantified variable renamed to a fresh one (no capture by what is substituted in)."""
+    if isinstance(f, Atom):
+        return f
+    if isinstance(f, Not):
+        return Not(_rename_bound(f.arg, fresh))
+    if isinstance(f, (And, Or)):
+        return type(f)(tuple(_rename_bound(x, fresh) for x in f.args))
+    if isinstance(f, Imply):
+        return Imply(_rename_bound(f.lhs, fresh), _rename_bound(f.rhs, fresh))
+    names = {v: fresh() for v, _ in f.params}
+    return type(f)(tuple((names[v], t) for v, t in f.params), _rename_bound(_subst_formula(f.body, names), fresh))
+
+
+def _effect_paths(effects, params, conds):
+    """``(forall variables, conditions, literal)`` for every literal an effect may set."""
+    for e in effects:
+        if isinstance(e, Literal):
+            yield params, conds, e
+        elif isinstance(e, When):
+            yield from _effect_paths(e.effects, params, conds + (e.condition,))
+        elif isinstance(e, ForallEffect):
+            yield from _effect_paths(e.effects, params + e.params, conds)
+
+
+def _sets(paths, atom: Atom, positive: bool, fresh):
+    """The condition (over the state before) under which the effects set ``atom`` to ``positive``."""
+    options = []
+    for params, conds, lit in paths:
+        if lit.positive != positive or lit.atom.pred != atom.pred or len(lit.atom.args) != len(atom.args):
+            continue
+        rename = {v: fresh() for v, _ in params}
+        qparams = [(rename[v], t) for v, t in params]
+        bind: dict[str, str] = {}
+        eqs = []
+        for t, u in zip(atom.args, lit.atom.args):
+            u = rename.get(u, u)
+            if u in bind:
+                u = bind[u]
+            if any(u == q for q, _ in qparams) and u not in bind:
+                bind[u] = t  # the effect's forall variable takes the atom's argument
+            elif u != t:
+                eqs.append(Atom("=", (t, u)))
+        body = And(tuple(eqs) + tuple(_subst_formula(_subst_formula(c, rename), bind) for c in conds))
+        left = tuple((q, t) for q, t in qparams if q not in bind)
+        options.append(Exists(left, body) if left else body)
+    return Or(tuple(options))
+
+
+def _regress(f, paths, fresh):
+    if isinstance(f, Atom):
+        if f.pred == "=" or not any(lit.atom.pred == f.pred for _, _, lit in paths):
+            return f
+        added, deleted = _sets(paths, f, True, fresh), _sets(paths, f, False, fresh)
+        kept = And((f, Not(deleted))) if deleted.args else f
+        return Or((added, kept)) if added.args else kept
+    if isinstance(f, Not):
+        return Not(_regress(f.arg, paths, fresh))
+    if isinstance(f, (And, Or)):
+        return type(f)(tuple(_regress(x, paths, fresh) for x in f.args))
+    if isinstance(f, Imply):
+        return Imply(_regress(f.lhs, paths, fresh), _regress(f.rhs, paths, fresh))
+    return type(f)(f.params, _regress(f.body, paths, fresh))
 
 
 def _fields(r, sec: SList) -> tuple[list[SExpr], dict[str, SExpr], tuple[Token, list[SList]] | None]:
@@ -276,27 +405,41 @@ def _unconditional(effect: SExpr) -> list[SExpr]:
     return out
 
 
-def _models(r, node: SList, quantified: tuple[SExpr, ...], out: list) -> None:
-    """Collect ``(quantified variables, kind, payload, line)`` from a sensing form."""
+def _forall_parts(r, node: SList, what: str) -> tuple[SList, SExpr | None, tuple[SExpr, ...]]:
+    """``(forall (VARS) [such-that FILTER] BODY...)``: the variable list, the filter (or None), the bodies."""
+    if len(node) < 3:
+        raise r.syntax(f"'forall' in {what} takes a variable list and {what}s", node.line)
+    vl = r.slist(node[1], "the variable list of 'forall'")
+    rest = node.items[2:]
+    filt = None
+    if isinstance(rest[0], Token) and rest[0].text == SUCH_THAT:
+        if len(rest) < 3:
+            raise r.syntax(f"'forall ... such-that' takes a condition and then {what}s", rest[0].line)
+        filt, rest = rest[1], rest[2:]
+    return vl, filt, rest
+
+
+def _models(r, node: SList, quantified: tuple[SExpr, ...], out: list, filters: tuple[SExpr, ...] = ()) -> None:
+    """Collect ``(quantified variables, kind, payload, line, filters)`` from a sensing form; ``filters``
+    are the ``such-that`` conditions of the enclosing ``forall`` forms (the bindings the models hold for)."""
     head = node.head()
     if head == "and":
         for x in node.items[1:]:
-            _models(r, r.slist(x, "a sensing model"), quantified, out)
+            _models(r, r.slist(x, "a sensing model"), quantified, out, filters)
     elif head == "forall":
-        if len(node) < 3:
-            raise r.syntax("'forall' in ':sensing' takes a variable list and sensing models", node.line)
-        vl = r.slist(node[1], "the variable list of 'forall'")
-        for x in node.items[2:]:
-            _models(r, r.slist(x, "a sensing model"), quantified + vl.items, out)
+        vl, filt, bodies = _forall_parts(r, node, "a sensing model")
+        for x in bodies:
+            _models(r, r.slist(x, "a sensing model"), quantified + vl.items, out,
+                    filters + (() if filt is None else (filt,)))
     elif head in ("model-for", ":model-for"):
         if len(node) != 4:
             raise r.syntax(f"'({head} OBS-VARIABLE OBS-LITERAL CONDITION)' takes three parts, found {len(node) - 1}",
                            node.line)
-        out.append((quantified, "model", node, node.line))
+        out.append((quantified, "model", node, node.line, filters))
     elif head == ":variable":
         if len(node) != 2:
             raise r.syntax("'(:variable (NAME ARGS...))' names one state variable", node.line)
-        out.append((quantified, "variable", node[1], node.line))
+        out.append((quantified, "variable", node[1], node.line, filters))
     else:
         raise r.unsupported(f"sensing form '({head} ...)' is not supported; bklva reads '(model-for ...)', "
                             "'(:variable ...)', 'forall' and 'and' in ':sensing'", node.line)
@@ -330,12 +473,12 @@ def _when_models(r, node: SList, quantified: tuple[SExpr, ...], out: list) -> No
         if len(node) != 3:
             raise r.syntax("'when' takes a condition and the literals observed", node.line)
         for lit in _conjuncts(r.slist(node[2], "an observed literal")):
-            out.append((quantified, "when", (node[1], r.slist(lit, "an observed literal")), node.line))
+            out.append((quantified, "when", (node[1], r.slist(lit, "an observed literal")), node.line, ()))
     elif head is None or head in _LOGIC or head in ("model-for", ":model-for", ":variable"):
         raise r.unsupported(f"sensing model '({head} ...)' is not supported in ':sensing-model'; bklva reads "
                             "'when', 'forall' and 'and' there", node.line)
     else:
-        out.append((quantified, "when", (None, node), node.line))
+        out.append((quantified, "when", (None, node), node.line, ()))
 
 
 def _split_quantified(r, quantified: tuple[SExpr, ...], atom: SList) -> tuple[tuple[SExpr, ...], tuple[SExpr, ...]]:
@@ -377,97 +520,32 @@ def _param_names(plist: SExpr | None) -> set[str]:
 
 def _split_action(r, sec: SList, obs_vars: dict[str, int], obs_preds: set[str], var_decls: dict[str, SList],
                   conditions: list[tuple[str, SList, SExpr, int, str]],
-                  groups: list[tuple[str, str, int]]) -> list[SList]:
+                  groups: list[tuple[str, str, int]], default_sensing: list[SList] = ()) -> list[SList]:
     """The action's sensing split into sensing actions (module docstring); ``groups`` hears
     which of them (and the action itself, where it acts) sense together."""
     out, fields, sensing = _fields(r, sec)
-    if sensing is None:
+    if sensing is not None and ":observe" in fields:
+        raise r.unsupported("an action with ':sensing' senses through its sensing models; its ':observe' would be "
+                            "ignored: write the observation as a '(model-for ...)' of ':sensing'",
+                            fields[":observe"].line)
+    if sensing is None and not default_sensing:
         return [sec]
     if len(sec) < 2 or not isinstance(sec[1], Token):
         raise r.syntax("':action' without a name", sec.line)
     name = sec[1].text
-    keyword, forms = sensing
+    keyword, forms = sensing if sensing is not None else (_tok(":sensing", sec.line), [])
     models: list = []
     for f in forms:
         if keyword.text == ":sensing-model":
             _when_models(r, f, (), models)
         else:
             _models(r, f, (), models)
-    # (quantified variable items, observed atom form, line, condition[, extra precondition]), one
-    # per observed atom schema; the atom is None where the condition is more than one literal
-    observed: list[tuple] = []
-    when_positive: dict[tuple[str, str], list] = {}
-    when_negative: dict[tuple[str, str], list] = {}
-    positive: dict[tuple[str, str], SList | None] = {}
-    pending_negative = []
-    for quantified, kind, payload, line in models:
-        if kind == "variable":
-            observed.extend((q, a, ln, a, pre) for q, a, ln, pre in _variable_values(r, name, payload, var_decls,
-                                                                                      quantified))
-            continue
-        if kind == "when":
-            cond, lit = payload
-            negative = lit.head() == "not"
-            atom = r.slist(lit[1], "an atom") if negative else lit
-            if atom.head() in _LOGIC or atom.head() is None:
-                raise r.unsupported(f"action {name!r}: a sensing model's effect must be literals, found "
-                                    f"{_render(lit)}", lit.line)
-            if atom.head() not in obs_preds:
-                # '(when C (p ...))' over a state atom: where C holds, the atom is observed
-                observed.append((quantified, atom, line, atom, cond))
-                continue
-            # over an observable atom: its value tells whether C holds (for some value of the
-            # variables it does not mention)
-            kept, extra = _split_quantified(r, quantified, atom)
-            c = cond if cond is not None else SList((_tok("and", line),), line)
-            if extra:
-                c = SList((_tok("exists", line), SList(extra, line), c), line)
-            group = when_negative if negative else when_positive
-            group.setdefault((_render(atom), _render(SList(kept, 0))), []).append((kept, c, line))
-            continue
-        ref, obs, cond = payload.items[1:]
-        ref_name = ref.text if isinstance(ref, Token) else (ref.head() or "")
-        if ref_name not in obs_vars:
-            raise r.semantic(f"action {name!r}: sensing model for undeclared observable variable {ref_name!r}"
-                             + did_you_mean(ref_name, obs_vars), payload.line)
-        obs_node = r.slist(obs, "an observation literal")
-        key = (_render(SList(quantified, 0)), _render(ref))
-        if obs_node.head() == "not":
-            pending_negative.append((key, quantified, cond, line))
-        else:
-            atom = _literal_atom(r, name, cond) if _is_literal(cond) else None
-            positive[key] = atom
-            observed.append((quantified, atom, line, cond))
-    for key, entries in list(when_positive.items()) + [(k, v) for k, v in when_negative.items()
-                                                       if k not in when_positive]:
-        kept, line = entries[0][0], entries[0][2]
-        conds = [c for _, c, _ in entries]
-        cond = conds[0] if len(conds) == 1 else SList((_tok("or", line), *conds), line)
-        observed.append((kept, _literal_atom(r, name, cond) if _is_literal(cond) else None, line, cond))
-    for key, quantified, cond, line in pending_negative:
-        if key not in positive:  # only the negative model given: it still tells the atom's value
-            atom = _literal_atom(r, name, cond) if _is_literal(cond) else None
-            positive[key] = atom
-            observed.append((quantified, atom, line, cond))
-        elif (_is_literal(cond) and positive[key] is not None
-              and _render(_literal_atom(r, name, cond)) != _render(positive[key])):
-            # a negative model over another atom than the positive one's is no complement
-            raise r.unsupported(f"action {name!r}: the models of {key[1]} sense "
-                                f"{_render(positive[key])} and {_render(_literal_atom(r, name, cond))}; bklva reads "
-                                "the negative model as the complement of the positive one", cond.line)
-    # one sensing action per distinct observed schema
-    seen, unique = set(), []
-    for quantified, atom, line, cond, *extra in observed:
-        extra_pre = extra[0] if extra else None
-        k = (_render(SList(quantified, 0)), _render(atom if atom is not None else cond),
-             _render(extra_pre) if extra_pre is not None else "")
-        if k not in seen:
-            seen.add(k)
-            unique.append((quantified, atom, line, cond, extra_pre))
+    for f in default_sensing:
+        _models(r, f, (), models)
+    unique = _observed_schemas(r, name, models, obs_vars, obs_preds, var_decls)
     effect = fields.get(":effect")
     acts = effect is not None and _conjuncts(effect) != []
     params = fields.get(":parameters")
-    taken = _param_names(params)
     pre = fields.get(":precondition")
     if acts:
         touched = set().union(*(_predicates_in(x) for x in _conjuncts(effect)))
@@ -482,23 +560,9 @@ def _split_action(r, sec: SList, obs_vars: dict[str, int], obs_preds: set[str], 
         groups.append((name, name, own))
     used_names: set[str] = set()
     for quantified, atom, line, cond, extra_pre in unique:
-        # quantified variables become parameters; renamed where they clash with the action's own
-        binding, qitems = {}, []
-        for x in quantified:
-            if isinstance(x, Token) and x.text.startswith("?") and x.text in taken:
-                k = 1
-                while f"{x.text}-{k}" in taken:
-                    k += 1
-                binding[x.text] = f"{x.text}-{k}"
-            qitems.append(x)
-        qitems = [_subst(x, binding) for x in qitems]
-        plist = SList(tuple(params.items if isinstance(params, SList) else ()) + tuple(qitems), line)
+        binding, plist = _sensing_parameters(params, quantified, line)
         if atom is None:
-            # a condition of more than one literal: sensed as an atom of its own, defined by it
-            aux = f"lw1-{name}-{len(conditions) + 1}"
-            pvars = [x for x in plist.items if isinstance(x, Token) and x.text.startswith("?")]
-            atom = SList((_tok(aux, line), *pvars), line)
-            conditions.append((aux, plist, _subst(cond, binding), line, name))
+            atom = _condition_atom(name, plist, _subst(cond, binding), line, conditions)
         else:
             atom = _subst(atom, binding)
         if not acts and len(unique) == 1:
@@ -522,6 +586,150 @@ def _split_action(r, sec: SList, obs_vars: dict[str, int], obs_preds: set[str], 
     return result
 
 
+def _sensing_parameters(params: SExpr | None, quantified: tuple[SExpr, ...], line: int) -> tuple[dict, SList]:
+    """The sensing action's parameters: the action's, then the quantified variables of its model
+    (renamed where they clash with the action's own); returns the renaming and the list."""
+    taken = _param_names(params)
+    binding = {}
+    for x in quantified:
+        if isinstance(x, Token) and x.text.startswith("?") and x.text in taken:
+            k = 1
+            while f"{x.text}-{k}" in taken:
+                k += 1
+            binding[x.text] = f"{x.text}-{k}"
+    qitems = [_subst(x, binding) for x in quantified]
+    return binding, SList(tuple(params.items if isinstance(params, SList) else ()) + tuple(qitems), line)
+
+
+def _variables_in(node: SExpr) -> set[str]:
+    if isinstance(node, Token):
+        return {node.text} if node.text.startswith("?") else set()
+    return set().union(*(_variables_in(x) for x in node.items)) if node.items else set()
+
+
+def _typed_subset(plist: SList, keep: set[str]) -> SList:
+    """The typed parameter list ``plist`` cut to the variables in ``keep`` (each with its type)."""
+    items = list(plist.items)
+    out: list[SExpr] = []
+    pending: list[SExpr] = []
+    i = 0
+    while i < len(items):
+        x = items[i]
+        if isinstance(x, Token) and x.text == "-" and i + 1 < len(items):
+            if pending:
+                out.extend(pending)
+                out.extend((x, items[i + 1]))
+            pending = []
+            i += 2
+            continue
+        if isinstance(x, Token) and x.text in keep:
+            pending.append(x)
+        i += 1
+    out.extend(pending)
+    return SList(tuple(out), plist.line)
+
+
+def _condition_atom(name: str, plist: SList, cond: SExpr, line: int, conditions: list) -> SList:
+    """The atom that stands for a sensed condition of more than one literal: over the parameters the
+    condition mentions only (one atom per ground condition, not per ground action), shared by every
+    model that senses the same condition."""
+    used = _variables_in(cond)
+    sub = _typed_subset(plist, used)
+    pvars = [x for x in sub.items if isinstance(x, Token) and x.text.startswith("?")]
+    key = (_render(sub), _render(cond))
+    for aux, p, c, _, _ in conditions:
+        if (_render(p), _render(c)) == key:
+            return SList((_tok(aux, line), *pvars), line)
+    aux = f"lw1-{name}-{len(conditions) + 1}"
+    conditions.append((aux, sub, cond, line, name))
+    return SList((_tok(aux, line), *pvars), line)
+
+
+def _observed_schemas(r, name: str, models: list, obs_vars, obs_preds, var_decls) -> list[tuple]:
+    """``(quantified, atom, line, condition, extra precondition)``, one per distinct observed atom
+    schema; the atom is None where the condition is more than one literal."""
+    observed: list[tuple] = []
+    when_positive: dict[tuple[str, str], list] = {}
+    when_negative: dict[tuple[str, str], list] = {}
+    positive: dict[tuple[str, str], SList | None] = {}
+    pending_negative = []
+    for quantified, kind, payload, line, filters in models:
+        filt = _conjoin(filters, line)
+        if kind == "variable":
+            for q, a, ln, pre in _variable_values(r, name, payload, var_decls, quantified):
+                observed.append((q, a, ln, a, _conjoin([x for x in (filt, pre) if x is not None], ln)))
+            continue
+        if kind == "when":
+            _when_model(r, name, quantified, payload, line, obs_preds, observed, when_positive, when_negative)
+            continue
+        ref, obs, cond = payload.items[1:]
+        ref_name = ref.text if isinstance(ref, Token) else (ref.head() or "")
+        if ref_name not in obs_vars:
+            raise r.semantic(f"action {name!r}: sensing model for undeclared observable variable {ref_name!r}"
+                             + did_you_mean(ref_name, obs_vars), payload.line)
+        obs_node = r.slist(obs, "an observation literal")
+        key = (_render(SList(quantified, 0)), _render(ref), _render(filt) if filt is not None else "")
+        if obs_node.head() == "not":
+            pending_negative.append((key, quantified, cond, line, filt))
+        else:
+            atom = _literal_atom(r, name, cond) if _is_literal(cond) else None
+            positive[key] = atom
+            observed.append((quantified, atom, line, cond, filt))
+    for key, entries in list(when_positive.items()) + [(k, v) for k, v in when_negative.items()
+                                                       if k not in when_positive]:
+        kept, line = entries[0][0], entries[0][2]
+        conds = [c for _, c, _ in entries]
+        cond = conds[0] if len(conds) == 1 else SList((_tok("or", line), *conds), line)
+        observed.append((kept, _literal_atom(r, name, cond) if _is_literal(cond) else None, line, cond, None))
+    for key, quantified, cond, line, filt in pending_negative:
+        if key not in positive:  # only the negative model given: it still tells the atom's value
+            atom = _literal_atom(r, name, cond) if _is_literal(cond) else None
+            positive[key] = atom
+            observed.append((quantified, atom, line, cond, filt))
+        elif (_is_literal(cond) and positive[key] is not None
+              and _render(_literal_atom(r, name, cond)) != _render(positive[key])):
+            # a negative model over another atom than the positive one's is no complement
+            raise r.unsupported(f"action {name!r}: the models of {key[1]} sense "
+                                f"{_render(positive[key])} and {_render(_literal_atom(r, name, cond))}; bklva reads "
+                                "the negative model as the complement of the positive one", cond.line)
+    seen, unique = set(), []
+    for quantified, atom, line, cond, extra_pre in observed:
+        k = (_render(SList(quantified, 0)), _render(atom if atom is not None else cond),
+             _render(extra_pre) if extra_pre is not None else "")
+        if k not in seen:
+            seen.add(k)
+            unique.append((quantified, atom, line, cond, extra_pre))
+    return unique
+
+
+def _conjoin(parts, line: int) -> SExpr | None:
+    parts = [p for p in parts if p is not None]
+    if not parts:
+        return None
+    return parts[0] if len(parts) == 1 else SList((_tok("and", line), *parts), line)
+
+
+def _when_model(r, name, quantified, payload, line, obs_preds, observed, when_positive, when_negative) -> None:
+    cond, lit = payload
+    negative = lit.head() == "not"
+    atom = r.slist(lit[1], "an atom") if negative else lit
+    if atom.head() in _LOGIC or atom.head() is None:
+        raise r.unsupported(f"action {name!r}: a sensing model's effect must be literals, found "
+                            f"{_render(lit)}", lit.line)
+    if atom.head() not in obs_preds:
+        # '(when C (p ...))' over a state atom: where C holds, the atom is observed
+        observed.append((quantified, atom, line, atom, cond))
+        return
+    # over an observable atom: its value tells whether C holds (for some value of the
+    # variables it does not mention)
+    kept, extra = _split_quantified(r, quantified, atom)
+    c = cond if cond is not None else SList((_tok("and", line),), line)
+    if extra:
+        c = SList((_tok("exists", line), SList(extra, line), c), line)
+    group = when_negative if negative else when_positive
+    group.setdefault((_render(atom), _render(SList(kept, 0))), []).append((kept, c, line))
+
+
 def _variable_values(r, action: str, ref: SExpr, var_decls: dict[str, SList], quantified):
     """Sensing ``(:variable (v args))``: one observed atom schema per value of the variable."""
     ref = r.slist(ref, "'(NAME ARGS...)' of a state variable")
@@ -538,7 +746,12 @@ def _variable_values(r, action: str, ref: SExpr, var_decls: dict[str, SList], qu
                          f"found {len(args)}", ref.line)
     binding = dict(zip(pnames, args))
     out = []
-    for value in decl.items[2:]:
+    such_that, values = _variable_parts(r, decl)
+    if such_that is not None:
+        quantified_filter = _subst(such_that, binding)
+    else:
+        quantified_filter = None
+    for value in values:
         value = r.slist(value, "a value atom")
         qitems: tuple[SExpr, ...] = ()
         if value.head() == "forall":
@@ -550,7 +763,8 @@ def _variable_values(r, action: str, ref: SExpr, var_decls: dict[str, SList], qu
         if value.head() == "when" and len(value) == 3:
             filt, value = _subst(value[1], binding), r.slist(value[2], "a value atom")
         _value_atom(r, vname, value)
-        out.append((tuple(quantified) + qitems, _subst(value, binding), ref.line, filt))
+        out.append((tuple(quantified) + qitems, _subst(value, binding), ref.line,
+                    _conjoin([x for x in (quantified_filter, filt) if x is not None], ref.line)))
     return out
 
 
@@ -575,9 +789,11 @@ def read_variables(r, sections: list[SList], domain: Domain) -> tuple[StateVaria
         params = read_quantified(r, SList(pitems, sec.line), domain)
         scope = dict(params)
         values, filters = [], []
-        if len(sec) < 3:
+        such_that, value_forms = _variable_parts(r, sec)
+        if not value_forms:
             raise r.semantic(f"state variable {name!r} has no values", sec.line)
-        for value in sec.items[2:]:
+        condition = None if such_that is None else read_formula(r, such_that, domain, scope, constants)
+        for value in value_forms:
             if isinstance(value, Token):
                 raise r.unsupported(f"state variable {name!r}: {value.text!r} is not supported among the values",
                                     value.line)
@@ -602,50 +818,51 @@ def read_variables(r, sections: list[SList], domain: Domain) -> tuple[StateVaria
             values.append((qparams, atom))
             filters.append(filt)
         out.append(StateVariable(name, params, tuple(values), sec.line,
-                                 tuple(filters) if any(f is not None for f in filters) else ()))
+                                 tuple(filters) if any(f is not None for f in filters) else (), condition))
     return tuple(out)
 
 
 def complete_problem(r, problem: Problem, domain: Domain, table: dict[str, str], negated: set[Atom],
                      init_line: int | None) -> Problem:
-    """``problem`` with a ``oneof`` clause (or a fact) for each ground state variable ``:init`` leaves open."""
+    """``problem`` with each ground state variable that ``:init`` leaves open made uncertain.
+
+    As in LW1: a variable whose grounded domain has one value is binary (its atom true or false:
+    unknown unless ``:init`` states it); one of more values takes exactly one of those ``:init``
+    does not state false (a ``oneof`` clause; a fact when one is left). Atoms that are no value
+    of a variable keep the closed-world reading: false unless ``:init`` states them."""
 
     def objects_of(t: str) -> list[str]:
         return sorted(o for o, ot in table.items() if domain.is_subtype(ot, t))
 
     facts = set(problem.facts)
+    unknown = set(problem.unknown)
     uncertain = problem.uncertain_atoms()
     clauses = list(problem.clauses)
     for var in domain.variables:
         names = [v for v, _ in var.params]
         for binding in product(*(objects_of(t) for _, t in var.params)):
             b = dict(zip(names, binding))
-            values: list[Atom] = []
-            for k, (qparams, atom) in enumerate(var.values):
-                qnames = [v for v, _ in qparams]
-                filt = var.filters[k] if var.filters else None
-                for qb in product(*(objects_of(t) for _, t in qparams)):
-                    full = dict(b)
-                    full.update(zip(qnames, qb))
-                    if filt is not None:
-                        keep = _ground_value(filt, full, facts, uncertain, objects_of)
-                        if not isinstance(keep, bool):
-                            raise r.unsupported(f"state variable {var.name!r}: the condition of a value (line "
-                                                f"{var.line} of the domain) depends on atoms the initial state "
-                                                "leaves open; bklva reads conditions over what :init states",
-                                                init_line)
-                        if not keep:
-                            continue
-                    values.append(atom.substitute(full))
-            values = list(dict.fromkeys(values))
+            label = "(" + " ".join((var.name, *binding)) + ")"
+            if var.condition is not None:
+                keep = _ground_value(var.condition, b, facts, uncertain, objects_of)
+                if not isinstance(keep, bool):
+                    raise r.unsupported(f"state variable {var.name!r}: its 'such-that' condition (line {var.line} of "
+                                        f"the domain) depends, for {label}, on atoms the initial state leaves open; "
+                                        "bklva reads it over what :init states", init_line)
+                if not keep:
+                    continue
+            values = _ground_values(r, var, b, facts, uncertain, objects_of, init_line)
             if not values or any(v in uncertain for v in values):
                 continue  # the problem states this variable's uncertainty itself
-            label = "(" + " ".join((var.name, *binding)) + ")"
             true = [v for v in values if v in facts]
             if len(true) > 1:
                 raise r.semantic(f"state variable {label} has two values true in ':init', {true[0]} and {true[1]}",
                                  init_line)
             if true:
+                continue
+            if len(values) == 1:
+                if values[0] not in negated:
+                    unknown.add(values[0])  # a binary variable: true or false
                 continue
             left = [v for v in values if v not in negated]
             if not left:
@@ -654,9 +871,10 @@ def complete_problem(r, problem: Problem, domain: Domain, table: dict[str, str],
                 facts.add(left[0])
             else:
                 clauses.append(Clause("oneof", tuple(Literal(v) for v in left), init_line))
-    uncertain = set(uncertain)
+    uncertain = set(unknown)
     for c in clauses:
         uncertain.update(lit.atom for lit in c.literals)
+    derived: list = []
     for cond in domain.conditions:
         names = [v for v, _ in cond.params]
         for binding in product(*(objects_of(t) for _, t in cond.params)):
@@ -665,8 +883,31 @@ def complete_problem(r, problem: Problem, domain: Domain, table: dict[str, str],
             if value is True:
                 facts.add(atom)
             elif value is not False:
-                clauses.extend(_definition(r, atom, value, cond, init_line))
-    return replace(problem, facts=frozenset(facts), clauses=tuple(clauses))
+                clauses.extend(_definition(atom, value, init_line, derived))
+    return replace(problem, facts=frozenset(facts), unknown=frozenset(unknown), clauses=tuple(clauses),
+                   derived=tuple(derived))
+
+
+def _ground_values(r, var: StateVariable, b: dict[str, str], facts, uncertain, objects_of, init_line) -> list[Atom]:
+    """The value atoms of one ground variable (those whose ``when`` condition holds)."""
+    values: list[Atom] = []
+    for k, (qparams, atom) in enumerate(var.values):
+        qnames = [v for v, _ in qparams]
+        filt = var.filters[k] if var.filters else None
+        for qb in product(*(objects_of(t) for _, t in qparams)):
+            full = dict(b)
+            full.update(zip(qnames, qb))
+            if filt is not None:
+                keep = _ground_value(filt, full, facts, uncertain, objects_of)
+                if not isinstance(keep, bool):
+                    raise r.unsupported(f"state variable {var.name!r}: the condition of a value (line "
+                                        f"{var.line} of the domain) depends on atoms the initial state "
+                                        "leaves open; bklva reads conditions over what :init states",
+                                        init_line)
+                if not keep:
+                    continue
+            values.append(atom.substitute(full))
+    return list(dict.fromkeys(values))
 
 
 def _neg(v):
@@ -723,40 +964,52 @@ def _ground_value(f, b: dict[str, str], facts, uncertain, objects_of):
     raise TypeError(f"not a formula: {f!r}")
 
 
-def _definition(r, atom: Atom, value, cond: SensedCondition, init_line) -> list[Clause]:
-    """Clauses for ``atom <-> value``, value a literal or an and/or of literals."""
+def _definition(atom: Atom, value, init_line, derived: list) -> list[Clause]:
+    """Clauses for ``atom <-> value`` (a literal or an and/or of values); ``derived`` hears
+    ``(atom, value)``, for hidden worlds to evaluate. A nested and/or gets an atom of its own per
+    inner part (``lw1-part-N``, defined first), so the clauses stay linear in the condition's size."""
     a = Literal(atom)
     if isinstance(value, Literal):
+        derived.append((atom, value))
         return [Clause("or", (a.negate(), value), init_line), Clause("or", (a, value.negate()), init_line)]
     kind, items = value
-    if not all(isinstance(x, Literal) for x in items):
-        raise r.unsupported(f"the sensing condition of line {cond.line} of the domain is, for {atom}, a nested "
-                            "and/or over atoms the initial state leaves open; bklva reads a disjunction or a "
-                            "conjunction of such literals there", init_line)
+    out: list[Clause] = []
+    lits = []
+    for x in items:
+        if isinstance(x, Literal):
+            lits.append(x)
+            continue
+        part = Atom(f"lw1-part-{sum(1 for d, _ in derived if d.pred.startswith('lw1-part-')) + 1}")
+        out.extend(_definition(part, x, init_line, derived))
+        lits.append(Literal(part))
+    derived.append((atom, value))
     if kind == "or":
-        return ([Clause("or", (a.negate(), *items), init_line)]
-                + [Clause("or", (a, x.negate()), init_line) for x in items])
-    return ([Clause("or", (a.negate(), x), init_line) for x in items]
-            + [Clause("or", (a, *(x.negate() for x in items)), init_line)])
+        return out + ([Clause("or", (a.negate(), *lits), init_line)]
+                      + [Clause("or", (a, x.negate()), init_line) for x in lits])
+    return out + ([Clause("or", (a.negate(), x), init_line) for x in lits]
+                  + [Clause("or", (a, *(x.negate() for x in lits)), init_line)])
+
+
+def _evaluate(value, world: set[Atom]) -> bool:
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, Literal):
+        return (value.atom in world) == value.positive
+    kind, items = value
+    return (any if kind == "or" else all)(_evaluate(x, world) for x in items)
 
 
 def complete_hidden(domain: Domain, problem: Problem, hidden: tuple[HiddenWorld, ...]) -> tuple[HiddenWorld, ...]:
-    """Hidden worlds with the atoms of sensed conditions that hold in them (the clauses tie each to its condition)."""
-
-    preds = {c.pred for c in domain.conditions}
-    if not preds or not hidden:
+    """Hidden worlds with the atoms of sensed conditions (and their parts) that hold in them."""
+    if not problem.derived or not hidden:
         return hidden
-    defining: dict[Atom, list[Clause]] = {}
-    for c in problem.clauses:
-        for lit in c.literals:
-            if lit.atom.pred in preds:
-                defining.setdefault(lit.atom, []).append(c)
     out = []
     for hw in hidden:
         world = set(hw.atoms)
-        for atom, cs in defining.items():
-            with_it = world | {atom}
-            if all(any((l.atom in with_it) == l.positive for l in c.literals) for c in cs):
+        for atom, value in problem.derived:  # parts come before the atoms they define
+            if _evaluate(value, world):
                 world.add(atom)
+            else:
+                world.discard(atom)
         out.append(replace(hw, atoms=frozenset(world)))
     return tuple(out)

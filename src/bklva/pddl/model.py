@@ -146,6 +146,8 @@ class StateVariable:
     line: int | None = None
     # per value, a condition over what a problem states that limits it ('(when C atom)'); () if none
     filters: tuple["Formula | None", ...] = ()
+    # 'such-that C': the variable exists only for the bindings of its parameters where C holds
+    condition: "Formula | None" = None
 
 
 @dataclass(frozen=True)
@@ -181,6 +183,8 @@ class Domain:
     # arguments agree belong to one execution of the LW1 action ``origin`` (its sensing
     # actions, and the action itself where it also acts), so they observe together.
     sensing_groups: tuple[tuple[str, str, int], ...] = ()
+    # "lw1" for a domain written in LW1's dialect (read by bklva.pddl.lw1), else "pddl"
+    dialect: str = "pddl"
 
     def sensing_group(self, schema: str) -> tuple[str, int] | None:
         """``(origin, n)`` of an action schema that senses together with others (see ``sensing_groups``)."""
@@ -248,6 +252,9 @@ class Problem:
     hidden: tuple[HiddenWorld, ...] = ()
     path: str | None = None
     goal_line: int | None = None
+    # LW1's sensed conditions: (atom, ground value) in the order to evaluate them in a hidden
+    # world, the value a Literal, a bool or ("and" | "or", [values]) (bklva.pddl.lw1)
+    derived: tuple = ()
 
     def uncertain_atoms(self) -> frozenset[Atom]:
         """Atoms whose initial value is not known: declared unknown or named by a clause."""

@@ -150,6 +150,15 @@ def parse_domain(text: str, path: str | None = None, warnings: list[str] | None 
     for tname, parent in types.items():
         if parent != OBJECT and parent not in types:
             raise r.semantic(f"type {tname!r} has undeclared parent type {parent!r}" + did_you_mean(parent, types), type_lines.get(tname))
+    for tname in types:
+        seen_types, t = [tname], types[tname]
+        while t != OBJECT and t in types:
+            if t in seen_types:
+                cycle = " - ".join(seen_types[seen_types.index(t):] + [t])
+                raise r.semantic(f"the type hierarchy has a cycle ({cycle}): a type cannot be its own ancestor",
+                                 type_lines.get(tname))
+            seen_types.append(t)
+            t = types[t]
     declared_types = set(types) | {OBJECT}
     for cname, ctype in constants.items():
         if ctype not in declared_types:
@@ -310,6 +319,7 @@ def parse_problem(text: str, domain: Domain, path: str | None = None) -> tuple[P
     objects: dict[str, str] = {}
     init_node: SList | None = None
     goal_node: SExpr | None = None
+    goal_line: int | None = None
     hidden_nodes: list[SList] = []
     object_lines: dict[str, int] = {}
     declared_types = set(domain.types) | {OBJECT}
@@ -326,7 +336,8 @@ def parse_problem(text: str, domain: Domain, path: str | None = None) -> tuple[P
                 )
         elif head == ":requirements":
             continue
-        elif head == ":objects":
+        elif head == ":objects" or (head == ":constants" and domain.dialect == "lw1"):
+            # LW1's problems may declare their objects as ':constants' (its reader takes both)
             if len(objects) + len(sec.items) - 1 > MAX_OBJECTS:
                 raise r.unsupported(f"the problem declares more than {MAX_OBJECTS:,} objects; bklva grounds every "
                                     f"action over them and reads at most {MAX_OBJECTS:,}", sec.line)
@@ -345,8 +356,15 @@ def parse_problem(text: str, domain: Domain, path: str | None = None) -> tuple[P
                 objects[oname] = otype
                 object_lines[oname] = line
         elif head == ":init":
+            if init_node is not None:
+                raise r.syntax(f"a second ':init' section (the first is on line {init_node.line}); a problem has one",
+                               sec.line)
             init_node = sec
         elif head == ":goal":
+            if goal_node is not None:
+                raise r.syntax(f"a second ':goal' section (the first is on line {goal_line}); a problem has one",
+                               sec.line)
+            goal_line = sec.line
             if len(sec) != 2:
                 raise r.syntax("expected '(:goal FORMULA)'", sec.line)
             goal_node = sec[1]

@@ -1,0 +1,5 @@
+(define (problem corridor-4)
+  (:hidden (treasure-at c3))
+  (:hidden (treasure-at c4) (trap-at c2))
+  (:hidden (treasure-at c4) (trap-at c3))
+)

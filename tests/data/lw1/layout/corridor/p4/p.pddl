@@ -1,0 +1,8 @@
+(define (problem corridor-4)
+  (:domain corridor)
+  (:constants c1 c2 c3 c4 - cell)
+  (:init (robot-at c1)
+         (adj c1 c2) (adj c2 c1) (adj c1 c3) (adj c3 c1) (adj c2 c4) (adj c4 c2) (adj c3 c4) (adj c4 c3)
+         (possible c3) (possible c4)
+         (risky c2) (risky c3))
+  (:goal (have-treasure)))
