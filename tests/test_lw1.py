@@ -88,7 +88,9 @@ def test_cli_contingent_on_lw1_files(tmp_path):
     g = ground(coins()[0])
     for run in doc["runs"]:
         world = frozenset(Atom(s[1:-1].split()[0], tuple(s[1:-1].split()[1:])) for s in run["hidden"])
-        steps = [SimpleNamespace(action=a["action"], value=a.get("value")) for a in run["actions"]]
+        # the record names the source action; bklva's own sensing action beside it where they differ
+        steps = [SimpleNamespace(action=a.get("bklva_action", a["action"]), value=a.get("value"))
+                 for a in run["actions"]]
         assert verify_run(g, world, steps).ok
 
 
@@ -116,10 +118,9 @@ def test_problem_stating_the_value_keeps_it_and_a_lone_value_is_a_fact(tmp_path)
 
 
 BAD_DOMAIN = [
-    # a condition LW1 reads but bklva's one-atom sensing cannot
-    ("(model-for (coin-seen ?k ?a) (seen ?k ?a) (coin-at ?k ?a))",
-     "(model-for (coin-seen ?k ?a) (seen ?k ?a) (or (coin-at ?k ?a) (holding ?k)))",
-     UnsupportedFeatureError, "is not one literal"),
+    # an ':observe' beside ':sensing' would be dropped: refused instead
+    ("    :sensing (:variable (coin-col ?k))", "    :observe (holding ?k)\n    :sensing (:variable (coin-col ?k))",
+     UnsupportedFeatureError, "its ':observe' would be ignored"),
     # a negative model over another atom is no complement of the positive one
     ("(not (seen ?k ?b)) (not (coin-at ?k ?b))", "(not (seen ?k ?b)) (not (holding ?k))",
      UnsupportedFeatureError, "sense (coin-at ?k ?b) and (holding ?k)"),
@@ -165,15 +166,32 @@ def test_bad_dialect_problem_is_one_clear_error(tmp_path):
 
 
 def test_cli_bad_dialect_input_exits_2_with_one_line(tmp_path):
-    bad = write(tmp_path, "d.pddl", DOMAIN.replace("(seen ?k ?b) (coin-at ?k ?b))",
-                                                   "(seen ?k ?b) (exists (?c - cell) (coin-at ?k ?c)))"))
+    bad = write(tmp_path, "d.pddl", DOMAIN.replace("(not (seen ?k ?b)) (not (coin-at ?k ?b))",
+                                                   "(not (seen ?k ?b)) (not (holding ?k))"))
     r = subprocess.run([sys.executable, "-m", "bklva.cli", "contingent", bad, COINS / "p.pddl"],
                        capture_output=True, text=True)
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     lines = r.stderr.strip().splitlines()
-    line = next(i for i, ln in enumerate(DOMAIN.splitlines(), 1) if "(:model-for (coin-seen ?k ?b) (seen ?k ?b)" in ln)
-    assert len(lines) == 1 and lines[0].startswith(f"bklva: error: {bad}:{line}: action 'move': the sensing condition")
+    line = next(i for i, ln in enumerate(DOMAIN.splitlines(), 1) if "(not (seen ?k ?b)) (not (coin-at ?k ?b))" in ln)
+    assert len(lines) == 1 and lines[0].startswith(f"bklva: error: {bad}:{line}: action 'move': the models of")
+
+
+def test_a_condition_over_atoms_actions_change_is_kept_current():
+    """LW1 evaluates a model's condition in the state where it senses: the condition's atom is set by
+    every action that changes what it depends on (here pick, which takes the coin off its cell)."""
+    from bklva.pddl.model import ForallEffect, When
+
+    text = DOMAIN.replace("(model-for (coin-seen ?k ?a) (seen ?k ?a) (coin-at ?k ?a))",
+                          "(model-for (coin-seen ?k ?a) (seen ?k ?a) (or (coin-at ?k ?a) (holding ?k)))")
+    d = parse_domain(text)
+    (cond,) = d.conditions
+    assert d.action("look").observe == Atom(cond.pred, tuple(v for v, _ in cond.params))
+    assert {v for v, _ in cond.params} == {"?k", "?a"}
+    updates = [e for e in d.action("pick").effects if isinstance(e, ForallEffect)]
+    assert [u.effects[0] for u in updates] == [Literal(Atom(cond.pred, tuple(v for v, _ in updates[0].params)), False)]
+    assert isinstance(updates[0].effects[1], When)
+    assert not any(isinstance(e, ForallEffect) for e in d.action("move").effects)  # move changes neither
 
 
 
@@ -211,48 +229,68 @@ def test_sensed_formula_closed_loop_one_attempt_each_world():
     assert all(r.solved and r.verified == "ok" for r in run_contingent(task, runs=3, seed=2))
 
 
-def test_sensed_formula_the_reader_cannot_tie_to_clauses(tmp_path):
+def test_sensed_formula_of_nested_and_or_is_tied_through_parts(tmp_path):
     text = (LOCK / "d.pddl").read_text().replace(
         "(exists (?d - code) (and (right ?d) (below ?d ?c)))",
         "(exists (?d - code) (and (right ?d) (below ?d ?c) (not (right ?c))))")
     d = write(tmp_path, "d.pddl", text)
-    with pytest.raises(UnsupportedFeatureError, match=r"p.pddl:4: the sensing condition of line 1[0-9] of the domain "
-                                                      r"is, for \(lw1-probe-1 k[2-4]\), a nested and/or"):
-        load_task(d, LOCK / "p.pddl")
+    task, _ = load_task(d, LOCK / "p.pddl", LOCK / "hidden.pddl")
+    assert any(a.pred.startswith("lw1-part-") for a, _ in task.problem.derived)
+    records = run_contingent(task)
+    assert [r.solved and r.verified == "ok" for r in records] == [True] * 4
 
 
-def test_benchmark_script_runs_a_folder_of_lw1_files(tmp_path):
-    """benchmarks/lw1_files.py --lw1-dir: folders with p.pddl, p*.pddl beside d.pddl with h*.pddl, and bad files."""
+def test_benchmark_script_follows_lw1s_layout(tmp_path):
+    """benchmarks/lw1_files.py --lw1-dir: FAMILY/d*.pddl with FAMILY/PROBLEM/{p*.pddl,h.pddl}, the pair LW1's
+    scripts use, LW1's published numbers beside bklva's, and a file bklva cannot read."""
     import shutil
 
     top = tmp_path / "lw1"
-    shutil.copytree(COINS, top / "coins")
-    lock = top / "lock"
-    lock.mkdir(parents=True)
-    shutil.copy(LOCK / "d.pddl", lock / "d.pddl")
-    shutil.copy(LOCK / "p.pddl", lock / "p04.pddl")
-    (lock / "h1.pddl").write_text("(define (problem lock-4) (:hidden (right k3)))\n")
-    (lock / "h2.pddl").write_text("(define (problem other) (:hidden (right k9)))\n")  # another problem's
-    bad = top / "bad"
-    shutil.copytree(COINS, bad)
-    (bad / "d.pddl").write_text(DOMAIN.replace("(:variable robot-pos", "(:state-variable robot-pos"))
-    out = tmp_path / "page.md"
+    coins = top / "coins" / "p1"
+    coins.mkdir(parents=True)
+    shutil.copy(COINS / "d.pddl", top / "coins" / "d.pddl")
+    shutil.copy(COINS / "p.pddl", coins / "p.pddl")
+    shutil.copy(COINS / "hidden.pddl", coins / "h.pddl")
+    # colorballs pairs d2.pddl with p1.pddl: the other files beside them are not read
+    balls = top / "colorballs" / "p02-1"
+    balls.mkdir(parents=True)
+    shutil.copy(LOCK / "d.pddl", top / "colorballs" / "d2.pddl")
+    (top / "colorballs" / "d.pddl").write_text("(define (domain broken)")
+    shutil.copy(LOCK / "p.pddl", balls / "p1.pddl")
+    (balls / "p.pddl").write_text("(define (problem broken)")
+    (balls / "h.pddl").write_text("(define (problem lock-4) (:hidden (right k3)) (:hidden (right k1)))\n")
+    bad = top / "bad" / "p1"
+    shutil.copytree(coins, bad)
+    (top / "bad" / "d.pddl").write_text(DOMAIN.replace("(:variable robot-pos", "(:state-variable robot-pos"))
+    (top / "results").mkdir()
+    (top / "results" / "lw1-published.csv").write_text(
+        "folder,family,domain.file,problem,planner,plan.size\n"
+        + "".join(f"x,coins,d.pddl,p1,ff,{n}\n" for n in (4, 5, 6, -1))
+        + "x,colorballs,d2.pddl,p02-1,ff,1\n")
+    out, js = tmp_path / "page.md", tmp_path / "page.json"
     root = Path(__file__).parent.parent
-    r = subprocess.run([sys.executable, "benchmarks/lw1_files.py", "--lw1-dir", top, "--out", out],
+    r = subprocess.run([sys.executable, "benchmarks/lw1_files.py", "--lw1-dir", top, "--out", out, "--json", js],
                        capture_output=True, text=True, cwd=root)
     assert r.returncode == 1, r.stderr  # the file it cannot read
     assert "Traceback" not in r.stderr
     page = out.read_text()
-    assert "| coins | 4 hidden | 4/4 | 4/4 |" in page
-    assert "| lock/p04 | 1 hidden | 1/1 | 1/1 |" in page
-    assert "| bad | - | not read |" in page
-    line = next(i for i, ln in enumerate((bad / "d.pddl").read_text().splitlines(), 1) if ":state-variable" in ln)
-    # the file as the page shows paths: relative where it lies beside the repository (a clone in /tmp, say)
+    doc = json.loads(js.read_text())
+    rows = {x["name"]: x for x in doc["rows"]}
+    assert rows["coins/p1"]["lw1"] == {"runs": 4, "solved": 3, "mean_actions": 5.0}
+    assert rows["coins/p1"]["solved"] == 4 and rows["coins/p1"]["worlds"] == "4 hidden"
+    assert (rows["colorballs/p02-1"]["domain"], rows["colorballs/p02-1"]["problem"]) == ("d2.pddl", "p1.pddl")
+    assert rows["colorballs/p02-1"]["solved"] == 2
+    assert "| coins/p1 | d.pddl, p.pddl | 4 hidden | 4/4 | 4/4 |" in page
+    assert "| 5.00 | 3/4 |" in page
+    # bklva takes more actions than LW1's (made-up) 1 on the lock: the page says so
+    assert "- colorballs/p02-1:" in page.split("## Where bklva takes more actions than LW1")[1]
+    assert "| bad/p1 | d.pddl, p.pddl | - | not read |" in page
+    line = next(i for i, ln in enumerate((top / "bad" / "d.pddl").read_text().splitlines(), 1) if ":state-variable" in ln)
     sys.path.insert(0, str(root / "benchmarks"))
     from _page import shown_path
 
-    assert f"- bad: {shown_path(bad / 'd.pddl')}:{line}: ':state-variable'" in page
-    assert "bonetblai/cp2fsc-and-replanner" in page
+    assert f"- bad/p1: {shown_path(top / 'bad' / 'd.pddl')}:{line}: ':state-variable'" in page
+    assert "bonetblai/cp2fsc-and-replanner" in page and doc["revision"]
 
 
 def test_an_empty_list_where_an_atom_belongs_is_an_error_not_a_crash(tmp_path):
@@ -342,3 +380,71 @@ def test_hidden_causes_benchmark_writes_its_page(tmp_path):
     assert all(max(m["together"]["actions"]) == 2 for m in sizes.values())
     assert max(sizes[6]["apart"]["actions"]) > 2
     assert "About 2 actions per run at every size: met" in out.read_text()
+
+
+CORRIDOR = Path(__file__).parent / "data" / "lw1" / "layout" / "corridor"
+
+
+def corridor():
+    return load_task(CORRIDOR / "d.pddl", CORRIDOR / "p4" / "p.pddl", CORRIDOR / "p4" / "h.pddl")
+
+
+def test_lw1_features_read_with_lw1_meaning():
+    """such-that, a binary variable, :default-sensing, :var-group and problem :constants."""
+    task, warnings = corridor()
+    assert warnings == []
+    p = task.problem
+    assert set(p.objects) == {"c1", "c2", "c3", "c4"}  # declared as ':constants' in the problem
+    # (trap ?c) exists only where (risky ?c): one value, so the atom is true or false, not a fact
+    assert p.unknown == {Atom("trap-at", ("c2",)), Atom("trap-at", ("c3",))}
+    assert not any(a.pred == "trap-at" for a in p.facts)
+    assert [str(c) for c in p.clauses if c.kind == "oneof"] == ["(oneof (treasure-at c3) (treasure-at c4))"]
+    # the default sensing is every action's: the glint is sensed where a move lands, and by listen and dig
+    names = {a.name for a in task.domain.actions}
+    assert {"move-sense-lw1-move-1", "listen-sense-lw1-move-1", "dig-sense-lw1-move-1"} <= names
+    # listen's forall ... such-that (adj ?a ?b): the filter joins the sensing action's precondition
+    listen = task.domain.action("listen-sense-trap-at")
+    assert listen.params == (("?a", "cell"), ("?b", "cell"))
+    assert "(adj ?a ?b)" in {str(x) for x in listen.precondition.args}
+
+
+def test_a_sensed_condition_atom_takes_only_the_parameters_it_uses():
+    task, _ = corridor()
+    (cond,) = task.domain.conditions  # one atom, shared by the models of every action
+    assert cond.params == ()  # the glint condition mentions none of move's two parameters
+    assert task.domain.action("move-sense-lw1-move-1").observe == Atom(cond.pred, ())
+
+
+def test_a_binary_variable_stated_false_is_known_false(tmp_path):
+    d = parse_domain((CORRIDOR / "d.pddl").read_text())
+    text = (CORRIDOR / "p4" / "p.pddl").read_text().replace("(risky c2) (risky c3)", "(risky c2) (risky c3) "
+                                                            "(not (trap-at c2))")
+    p, _ = parse_problem(text, d)
+    assert p.unknown == {Atom("trap-at", ("c3",))}
+
+
+def test_corridor_closed_loop_with_source_names_in_the_records():
+    task, _ = corridor()
+    records = run_contingent(task)
+    assert [r.solved and r.verified == "ok" for r in records] == [True] * 3
+    source = {a.name: a for a in load_task(CORRIDOR / "d.pddl", CORRIDOR / "p4" / "p.pddl")[0].domain.actions}
+    for r in records:
+        for a in r.actions:
+            name, *args = a["action"][1:-1].split()
+            # every action named as the source domain writes it: its name and its own arguments
+            assert name in ("move", "listen", "dig"), a
+            assert len(args) == {"move": 2, "listen": 1, "dig": 1}[name], a
+            if "bklva_action" in a:
+                assert a["bklva_action"].startswith(f"({name}-sense-")
+        # the glint where the robot lands was observed with the move, at no action of its own
+        assert any(a.get("free") and a["action"].startswith("(move") for a in r.actions)
+    assert source["move"].effects  # the move's own effects, with the update of the glint's atom
+
+
+def test_cli_warns_when_runs_exceed_the_hidden_worlds(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "bklva.cli", "contingent", CORRIDOR / "d.pddl", CORRIDOR / "p4" / "p.pddl",
+                        "--hidden", CORRIDOR / "p4" / "h.pddl", "--runs", "1000"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert (f"bklva: warning: {CORRIDOR / 'p4' / 'h.pddl'}: --runs 1000 asks for more runs than the 3 hidden world(s) "
+            "given; running each hidden world once (3 run(s))") in r.stderr
+    assert r.stdout.splitlines()[-1].split()[:2] == ["all", "3/3"]

@@ -154,3 +154,25 @@ def test_domain_name_mismatch_is_a_warning_not_silence(tmp_path):
     domain = parse_domain(DOMAIN, "d.pddl")
     _, warnings = parse_problem(PROBLEM.replace("(:domain d)", "(:domain other)"), domain, "p.pddl")
     assert len(warnings) == 1 and "'other'" in warnings[0]
+
+
+def test_a_type_cycle_is_refused_with_its_line(tmp_path):
+    text = DOMAIN.replace("(:types room)", "(:types room item - thing\n           thing - item)")
+    with pytest.raises(PDDLSemanticError, match=r"d.pddl:[45]: the type hierarchy has a cycle \((thing - item - thing|"
+                                                r"item - thing - item)\)"):
+        parse_domain(text, "d.pddl")
+    with pytest.raises(PDDLSemanticError, match=r"cycle \(room - room\)"):
+        parse_domain(DOMAIN.replace("(:types room)", "(:types room - room)"), "d.pddl")
+
+
+@pytest.mark.parametrize("section,again", [
+    (":init", "(:init (at r2) (adj r1 r2) (open r2))"),
+    (":goal", "(:goal (at r2))"),
+])
+def test_a_second_init_or_goal_is_refused_not_silently_used(section, again):
+    d = parse_domain(DOMAIN)
+    text = PROBLEM.replace("  (:goal (at r3)))", f"  (:goal (at r3))\n  {again})")
+    line = text.splitlines().index(f"  {again})") + 1
+    with pytest.raises(PDDLSyntaxError, match=rf"p.pddl:{line}: a second '{section}' section \(the first is on line "
+                                              r"\d+\); a problem has one"):
+        parse_problem(text, d, "p.pddl")
