@@ -11,6 +11,7 @@ frames), predicate questions through ``WorldVLM`` (answers from the fake world's
 from __future__ import annotations
 
 import json
+import os
 import re
 import pytest
 
@@ -542,3 +543,54 @@ def test_feedback_states_read_as_done_in_progress_or_the_failure():
     arm.status = basic_command_pb2.RobotCommandFeedbackStatus.STATUS_PROCESSING
     arm.arm_cartesian_feedback.status = arm_command_pb2.ArmCartesianCommand.Feedback.STATUS_TRAJECTORY_STALLED
     assert arm_pose_done(fb) == "the robot reports STATUS_TRAJECTORY_STALLED"
+
+
+ALIAS_BOMB = "a: &a [" + ",".join(['"lol"'] * 9) + "]\n" + "".join(
+    f"{n}: &{n} [" + ",".join([f"*{p}"] * 9) + "]\n" for p, n in zip("abcdefgh", "bcdefghi"))
+
+
+@pytest.mark.parametrize("content, why", [
+    (b"places: [1, 2]\n", r"\$\.places: \[1, 2\] is not of type"),
+    (b"cameras: 5\n", r"\$\.cameras: 5 is not of type"),
+    (b"objects: {t: [1]}\n", r"\$\.objects\.t: \[1\] is not of type 'object'"),
+    (b"limits: {walk: [1]}\n", r"\$\.limits\.walk"),
+    (b"places: {p: [1.0e+400, 0, 0]}\n", "finite"),
+    (bytes(range(256)), "not UTF-8 text"),
+    (b"\x00\x01\x02places: {}\n", "not valid YAML"),
+    (ALIAS_BOMB.encode(), "expands to more than"),
+    (b"a: &a [*a]\n", "recursive alias"),
+    (b"[" * 5000 + b"]" * 5000, "not valid YAML|nested too deeply"),
+    (b"places: {" + b"p: [0, 0, 0], " * 1 + b"}\n" + b"#" * (2 * 1024 * 1024), "larger than"),
+])
+def test_bad_site_files_are_one_clear_line(tmp_path, content, why):
+    f = tmp_path / "site.yaml"
+    f.write_bytes(content)
+    with pytest.raises(SpotError, match=why) as e:
+        load_site(f)
+    assert len(str(e.value).splitlines()) == 1 and len(str(e.value)) < 400
+
+
+def test_alias_bomb_is_refused_fast(tmp_path):
+    f = tmp_path / "site.yaml"
+    f.write_text(ALIAS_BOMB)
+    assert len(ALIAS_BOMB) < 500
+    with pytest.raises(SpotError, match="expands to more than"):
+        load_site(f)  # refused on the node graph, before anything is built (the 9**9 expansion never is)
+
+
+def test_a_fifo_as_site_file_is_refused_not_read(tmp_path):
+    fifo = tmp_path / "site.yaml"
+    os.mkfifo(fifo)
+    with pytest.raises(SpotError, match="not a regular file"):
+        load_site(fifo)
+
+
+def test_non_utf8_credentials_file(tmp_path, monkeypatch):
+    f = tmp_path / "creds"
+    f.write_bytes(b"\xff\xfeoperator\ns3cret\n")
+    for var in ("BKLVA_SPOT_USERNAME", "BKLVA_SPOT_PASSWORD"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("BKLVA_SPOT_CREDENTIALS", str(f))
+    with pytest.raises(SpotError, match="not UTF-8 text") as e:
+        credentials()
+    assert "s3cret" not in str(e.value)

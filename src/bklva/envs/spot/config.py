@@ -17,6 +17,9 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import jsonschema
+
+from bklva.envs.yaml_io import load_yaml, read_bounded
 from bklva.errors import BklvaError
 from bklva.tasks import robot_domain
 
@@ -52,9 +55,14 @@ def credentials(environ: dict | None = None) -> Credentials:
         p = Path(path).expanduser()
         _outside_repository(p)
         try:
-            lines = p.read_text(encoding="utf-8").splitlines()
-        except OSError as exc:
-            raise SpotError(f"cannot read the credentials file: {exc.strerror}", path=str(p)) from None
+            lines = read_bounded(p, "the credentials file", 64 * 1024).decode("utf-8").splitlines()
+        except UnicodeDecodeError as exc:
+            raise SpotError(f"the credentials file is not UTF-8 text (byte {exc.start}); write the user name "
+                            "and the password on two lines of UTF-8 text", path=str(p)) from None
+        except SpotError:
+            raise
+        except BklvaError as exc:
+            raise SpotError(exc.message, path=exc.path) from None
         lines = [x.strip() for x in lines if x.strip()]
         if len(lines) < 2:
             raise SpotError("the credentials file must hold two lines: the user name, then the password", path=str(p))
@@ -150,40 +158,92 @@ def _numbers(value, n: int, what: str, where: str) -> tuple[float, ...]:
         raise SpotError(f"{what} must be a list of {n} numbers, got {value!r}", path=where)
     try:
         out = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise SpotError(f"{what} must be a list of {n} numbers, got {value!r}", path=where) from None
     if not all(math.isfinite(v) for v in out):
         raise SpotError(f"{what} must be finite numbers, got {value!r}", path=where)
     return out
 
 
+SITE_MAX_BYTES = 1024 * 1024  # a site file names a few places and objects
+_NUMBER = {"type": "number"}
+_TRIPLE = {"type": "array", "items": _NUMBER, "minItems": 3, "maxItems": 3}
+_NAME = {"type": "string", "minLength": 1, "maxLength": 200}
+# The site file's schema (JSON Schema, checked with jsonschema on the loaded YAML): each wrong
+# shape is one line naming its key, before any value is used.
+SITE_SCHEMA = {
+    "type": "object",
+    "additionalProperties": False,
+    "properties": {
+        "places": {"type": ["object", "null"], "propertyNames": _NAME, "additionalProperties": {"oneOf": [
+            _TRIPLE,
+            {"type": "object", "required": ["x", "y"], "additionalProperties": False,
+             "properties": {"x": _NUMBER, "y": _NUMBER, "yaw": _NUMBER}}]}},
+        "objects": {"type": ["object", "null"], "propertyNames": _NAME, "additionalProperties": {
+            "type": "object", "required": ["type", "position", "size"], "additionalProperties": False,
+            "properties": {"type": {"type": "string"}, "position": _TRIPLE, "size": _TRIPLE,
+                           "description": {"type": "string", "maxLength": 2000}}}},
+        "cameras": {"type": ["array", "null"], "minItems": 1, "items": {
+            "type": "object", "required": ["name", "color"], "additionalProperties": False,
+            "properties": {"name": _NAME, "color": _NAME, "depth": {"type": ["string", "null"]}}}},
+        "limits": {"type": ["object", "null"], "propertyNames": {"enum": sorted(DEFAULT_LIMITS)},
+                   "additionalProperties": _NUMBER},
+        "standoff": _NUMBER,
+        "start": {"type": ["string", "null"]},
+        "frame": {"enum": ["start", "vision"]},
+    },
+}
+
+
+def check_site_schema(doc, where: str) -> None:
+    """Raise ``SpotError`` (one line: the key's path and what is wrong) unless ``doc`` fits ``SITE_SCHEMA``."""
+    validator = jsonschema.Draft202012Validator(SITE_SCHEMA)
+    error = jsonschema.exceptions.best_match(validator.iter_errors(doc))
+    if error is None:
+        return
+    key = "$" + "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in error.absolute_path)
+    if error.validator == "additionalProperties" and not error.absolute_path:
+        message = ("unknown key(s): expected places, objects, cameras, limits, standoff, start, frame; "
+                   + _short(error.message))
+    elif error.validator == "oneOf" or (len(error.absolute_path) >= 2 and error.absolute_path[0] == "places"):
+        key = "$" + "".join(f".{p}" for p in list(error.absolute_path)[:2])
+        place = doc["places"][error.absolute_path[1]]
+        message = (f"a place must be a list of 3 numbers [x, y, yaw] or a mapping {{x: ..., y: ..., yaw: ...}}, "
+                   f"got {_short(repr(place))}")
+    elif error.validator == "enum" and error.absolute_path:
+        message = (f"{error.absolute_path[-1]} must be {' or '.join(map(str, error.validator_value))}, "
+                   f"got {_short(repr(error.instance))}")
+    else:
+        message = _short(error.message)
+    raise SpotError(f"{key}: {message}", path=where)
+
+
+def _short(text: str, limit: int = 160) -> str:
+    text = " ".join(str(text).split())
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
 def load_site(path: str | Path | None) -> Site:
-    """Read a site file (YAML): ``places``, ``objects``, optional ``cameras``, ``limits``, ``standoff``, ``start``, ``frame``."""
+    """Read a site file (YAML): ``places``, ``objects``, optional ``cameras``, ``limits``, ``standoff``, ``start``, ``frame``.
+
+    The file is read with ``bklva.envs.yaml_io.load_yaml`` (at most ``SITE_MAX_BYTES``, UTF-8,
+    aliases bounded) and checked against ``SITE_SCHEMA`` before any value is used.
+    """
     if path is None:
         return Site()
-    try:
-        import yaml
-    except ImportError:
-        raise SpotError("reading a site file needs PyYAML: pip install 'bklva[spot]'") from None
     where = str(path)
     try:
-        doc = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise SpotError(f"cannot read the site file: {exc.strerror}", path=where) from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        raise SpotError(f"not valid YAML: {getattr(exc, 'problem', exc)}", path=where,
-                        line=None if mark is None else mark.line + 1) from None
-    doc = doc or {}
+        doc = load_yaml(path, "the site file", max_bytes=SITE_MAX_BYTES, max_nodes=100_000)
+    except SpotError:
+        raise
+    except BklvaError as exc:
+        raise SpotError(exc.message, path=exc.path, line=exc.line) from None
+    doc = {} if doc is None else doc
     if not isinstance(doc, dict):
-        raise SpotError("a site file is a mapping with places, objects, cameras, limits", path=where)
-    unknown = set(doc) - {"places", "objects", "cameras", "limits", "standoff", "start", "frame"}
-    if unknown:
-        raise SpotError(f"unknown key(s) {', '.join(sorted(unknown))}; expected places, objects, cameras, limits, "
-                        "standoff, start, frame", path=where)
+        raise SpotError(f"a site file is a mapping with places, objects, cameras, limits; got {type(doc).__name__}",
+                        path=where)
+    check_site_schema(doc, where)
     frame = str(doc.get("frame", "start"))
-    if frame not in ("start", "vision"):
-        raise SpotError(f"frame must be start or vision, got {frame!r}", path=where)
     places = {}
     for name, p in (doc.get("places") or {}).items():
         if isinstance(p, dict):
@@ -194,27 +254,19 @@ def load_site(path: str | Path | None) -> Site:
     domain = robot_domain()
     objects = {}
     for name, o in (doc.get("objects") or {}).items():
-        if not isinstance(o, dict):
-            raise SpotError(f"object {name} must be a mapping with type, position, size", path=where)
         typ = str(o.get("type", ""))
         if typ not in domain.types or not domain.is_subtype(typ, "immovable"):
-            raise SpotError(f"object {name}: type {typ!r} is not a fixed type of the robot domain "
+            raise SpotError(f"object {name}: type {_short(repr(typ))} is not a fixed type of the robot domain "
                             "(surface, drawer, receptacle, scale)", path=where)
         objects[str(name)] = FixedObject(str(name), typ, _numbers(o.get("position"), 3, f"object {name} position", where),
                                          _numbers(o.get("size"), 3, f"object {name} size", where),
                                          str(o.get("description", "")))
     cameras = DEFAULT_CAMERAS
     if doc.get("cameras") is not None:
-        cams = []
-        for c in doc["cameras"]:
-            if not isinstance(c, dict) or "name" not in c or "color" not in c:
-                raise SpotError("each camera is a mapping with name, color and (optionally) depth", path=where)
-            cams.append(Camera(str(c["name"]), str(c["color"]), None if c.get("depth") is None else str(c["depth"])))
-        cameras = tuple(cams)
+        cameras = tuple(Camera(str(c["name"]), str(c["color"]), None if c.get("depth") is None else str(c["depth"]))
+                        for c in doc["cameras"])
     limits = dict(DEFAULT_LIMITS)
     for k, v in (doc.get("limits") or {}).items():
-        if k not in DEFAULT_LIMITS:
-            raise SpotError(f"unknown limit {k!r}; limits: {', '.join(DEFAULT_LIMITS)}", path=where)
         (sec,) = _numbers([v], 1, f"limit {k}", where)
         if sec <= 0:
             raise SpotError(f"limit {k} must be a number of seconds above 0, got {v!r}", path=where)
@@ -222,5 +274,6 @@ def load_site(path: str | Path | None) -> Site:
     (standoff,) = _numbers([doc.get("standoff", 0.9)], 1, "standoff", where)
     start = doc.get("start")
     if start is not None and str(start) not in places:
-        raise SpotError(f"start {start!r} is not one of the places ({', '.join(places) or 'none'})", path=where)
+        raise SpotError(f"start {_short(repr(start))} is not one of the places ({', '.join(places) or 'none'})",
+                        path=where)
     return Site(places, objects, cameras, limits, standoff, None if start is None else str(start), where, frame)
