@@ -439,3 +439,69 @@ def test_a_goal_no_branch_can_reach_is_unsolvable_incompletely():
     assert res.status == PlanGenerationResultStatus.UNSOLVABLE_INCOMPLETELY and res.plan is None
     assert res.metrics["bklva_status"] == "no-plan"
     assert any("no plan from the current belief" in m.message for m in res.log_messages)
+
+
+# -- UP's conventions, as its own engines follow them ---------------------------------------------
+
+def test_satisficing_guarantee_and_selection_by_kind_find_bklva():
+    from unified_planning.engines import OptimalityGuarantee
+
+    from bklva.up import BklvaEngine
+
+    assert BklvaEngine.satisfies(OptimalityGuarantee.SATISFICING)
+    assert not BklvaEngine.satisfies(OptimalityGuarantee.SOLVED_OPTIMALLY)
+    p = key_problem()
+    with OneshotPlanner(problem_kind=p.kind, optimality_guarantee=OptimalityGuarantee.SATISFICING) as planner:
+        assert planner.name == "bklva"
+        assert planner.solve(p).status.name == "SOLVED_SATISFICING"
+    with OneshotPlanner(problem_kind=p.kind, optimality_guarantee="SATISFICING") as planner:
+        assert planner.name == "bklva"
+    import unified_planning.exceptions as upx
+
+    with pytest.raises(upx.UPNoSuitableEngineAvailableException):
+        OneshotPlanner(problem_kind=p.kind, optimality_guarantee=OptimalityGuarantee.SOLVED_OPTIMALLY)
+
+
+def test_credits_are_given():
+    import io
+
+    from unified_planning.engines import Credits
+
+    from bklva.up import BklvaEngine
+
+    c = BklvaEngine.get_credits()
+    assert isinstance(c, Credits) and c.name == "bklva" and c.license == "MIT"
+    out = io.StringIO()
+    c.write_credits(out)
+    assert "bklva" in out.getvalue()
+
+
+@pytest.mark.parametrize("make", [_with_numeric, _with_durative, _with_costs])
+def test_unsupported_problems_raise_ups_exception_types(make):
+    import warnings
+
+    import unified_planning.exceptions as upx
+
+    from bklva.errors import BklvaError
+
+    p = make()
+    with OneshotPlanner(name="bklva") as planner:
+        planner.error_on_failed_checks = True  # UP's default for an engine it selects by kind
+        # UP's engines raise UPUsageError from their kind check; a feature the kind does not show
+        # (a numeric fluent no condition reads) is met by the conversion instead
+        with pytest.raises((upx.UPUsageError, upx.UPUnsupportedProblemTypeError)) as e:
+            planner.solve(p)
+        assert isinstance(e.value, BklvaError) and "not supported by bklva" in str(e.value) or \
+            isinstance(e.value, upx.UPUsageError) and "bklva cannot plan" in str(e.value)
+    with OneshotPlanner(name="bklva") as planner:
+        planner.skip_checks = True
+        with pytest.raises(upx.UPUnsupportedProblemTypeError) as e:
+            planner.solve(p)
+        assert isinstance(e.value, BklvaError)
+    with OneshotPlanner(name="bklva") as planner:
+        assert not planner.error_on_failed_checks  # UP's default for an engine named: a warning, then the engine
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            with pytest.raises(upx.UPUnsupportedProblemTypeError):
+                planner.solve(p)
+        assert make is _with_numeric or any("cannot establish" in str(w.message) for w in caught)

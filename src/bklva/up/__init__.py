@@ -15,7 +15,7 @@ except ImportError as exc:  # the optional extra is missing: say how to get it
     raise ImportError("bklva.up needs unified-planning 1.3: pip install 'bklva[up]'") from exc
 
 from bklva.up.closed_loop import UPClosedLoop
-from bklva.up.convert import UnsupportedUPFeature, from_up, to_up
+from bklva.up.convert import UnsupportedUPFeature, UnsupportedUPKind, from_up, to_up
 from bklva.up.engine import BklvaEngine, to_contingent_plan
 from bklva.up.policy import ClosedLoop, PolicyConfig, PolicyTree, expand_policy
 
@@ -30,4 +30,4 @@ def register(environment=None) -> None:
 register()
 
 __all__ = ["BklvaEngine", "ClosedLoop", "PolicyConfig", "PolicyTree", "UPClosedLoop", "UnsupportedUPFeature",
-           "expand_policy", "from_up", "register", "to_contingent_plan", "to_up"]
+           "UnsupportedUPKind", "expand_policy", "from_up", "register", "to_contingent_plan", "to_up"]

@@ -24,6 +24,7 @@ from collections import OrderedDict
 
 import unified_planning.model as upm
 from unified_planning.environment import Environment, get_environment
+from unified_planning.exceptions import UPUnsupportedProblemTypeError, UPUsageError
 
 from bklva.errors import UnsupportedFeatureError
 from bklva.pddl.model import (
@@ -32,8 +33,18 @@ from bklva.pddl.model import (
 )
 
 
-class UnsupportedUPFeature(UnsupportedFeatureError):
-    """A unified-planning problem uses something bklva's contingent model does not have."""
+class UnsupportedUPFeature(UnsupportedFeatureError, UPUnsupportedProblemTypeError):
+    """A unified-planning problem uses something bklva's contingent model does not have.
+
+    Both a bklva error and UP's own ``UPUnsupportedProblemTypeError`` (a ``UPException``), so
+    code written for UP's engines catches it as it catches theirs.
+    """
+
+
+class UnsupportedUPKind(UnsupportedUPFeature, UPUsageError):
+    """The problem's kind is not one bklva supports, found by the engine's check before solving:
+    UP's engines raise ``UPUsageError`` there ("We cannot establish whether ... can solve this
+    problem!"); bklva raises this subclass of it, naming the features."""
 
 
 # Problem-kind features bklva handles; every other feature set on a problem's kind is refused.
@@ -77,10 +88,10 @@ def unsupported_features(problem) -> list[str]:
     return out
 
 
-def check_supported(problem) -> None:
+def check_supported(problem, error: type[UnsupportedUPFeature] = UnsupportedUPFeature) -> None:
     bad = unsupported_features(problem)
     if bad:
-        raise UnsupportedUPFeature(f"bklva cannot plan for UP problem {problem.name!r}: it uses {', '.join(bad)}")
+        raise error(f"bklva cannot plan for UP problem {problem.name!r}: it uses {', '.join(bad)}")
 
 
 # -- UP -> bklva ---------------------------------------------------------------------------

@@ -14,8 +14,17 @@ branch has no plan (bklva's translations are incomplete, so this proves nothing)
 ``MEMOUT`` when the tree outgrows ``max_nodes`` or the planner-call limit (no plan, and
 ``log_messages`` and ``metrics["bklva_status"]`` say which limit); ``TIMEOUT`` past
 ``timeout`` (seconds, checked before each planner call; each Fast Downward call keeps its
-own limit). A problem with a feature bklva does not support raises
-``UnsupportedUPFeature`` naming it, before any planning.
+own limit).
+
+As UP's own engines do: ``satisfies(OptimalityGuarantee.SATISFICING)`` is True (and
+``SOLVED_OPTIMALLY`` False), so ``OneshotPlanner(problem_kind=kind,
+optimality_guarantee=SATISFICING)`` selects bklva for a contingent problem; ``get_credits()``
+returns the engine's ``Credits``. A problem whose kind bklva does not support raises
+``UnsupportedUPKind`` (a ``UPUsageError``, what UP's engines raise there, naming the
+features) before any planning, or - with ``error_on_failed_checks=False`` UP's warning and
+then, as with ``skip_checks=True``, ``UnsupportedUPFeature`` (a
+``UPUnsupportedProblemTypeError``) once the conversion meets the feature. Both are bklva
+errors too (``BklvaError``).
 
 Engine parameters (``OneshotPlanner(name="bklva", params={...})``): ``max_nodes``
 (default 20,000), ``max_planner_calls`` (5,000), ``translation`` (``auto``, ``k`` or
@@ -28,7 +37,7 @@ from typing import IO, Callable, Optional
 
 import unified_planning as up
 import unified_planning.model as upm
-from unified_planning.engines import Engine, PlanGenerationResult, PlanGenerationResultStatus
+from unified_planning.engines import Credits, Engine, OptimalityGuarantee, PlanGenerationResult, PlanGenerationResultStatus
 from unified_planning.engines.mixins import OneshotPlannerMixin
 from unified_planning.model import ProblemKind
 from unified_planning.model.problem_kind_versioning import LATEST_PROBLEM_KIND_VERSION
@@ -37,8 +46,21 @@ from unified_planning.plans import ActionInstance, ContingentPlan, ContingentPla
 from bklva.errors import BklvaError, did_you_mean
 from bklva.pddl.ground import GroundAction, ground
 from bklva.planners.fast_downward import FastDownwardConfig
-from bklva.up.convert import SUPPORTED_FEATURES, check_supported, from_up
+from bklva.up.convert import SUPPORTED_FEATURES, UnsupportedUPKind, check_supported, from_up
 from bklva.up.policy import CALL_LIMIT, NODE_LIMIT, SOLVED, TIMEOUT, PolicyConfig, PolicyTree, expand_policy
+
+CREDITS = Credits(
+    name="bklva",
+    author="the bklva authors",
+    contact="the bklva maintainers (see the package's README.md)",
+    website="none published yet: the package's README.md and docs/unified-planning.md",
+    license="MIT",
+    short_description="Contingent planning by belief tracking and replanning with K-fluents and Fast Downward.",
+    long_description=("bklva plans for a contingent problem by translating the belief into a classical problem "
+                      "over K-fluents (what is known), solving it with Fast Downward, and replanning at each "
+                      "observation; the engine returns the closed-loop policy expanded over every possible "
+                      "sensing outcome as a ContingentPlan. Satisficing, not optimal."),
+)
 
 _FEATURE_GROUPS = {
     "ACTION_BASED": "problem_class", "CONTINGENT": "problem_class",
@@ -123,11 +145,19 @@ class BklvaEngine(Engine, OneshotPlannerMixin):
 
     @staticmethod
     def satisfies(optimality_guarantee) -> bool:
-        return False  # satisficing only (a satisficing search inside, and a policy, not an optimum)
+        # Satisficing, as up-fast-downward's satisficing engine: a satisficing search inside, and a
+        # policy, not an optimum.
+        return optimality_guarantee == OptimalityGuarantee.SATISFICING
+
+    @staticmethod
+    def get_credits(**kwargs) -> Credits:
+        return CREDITS
 
     def solve(self, problem, heuristic=None, timeout=None, output_stream=None, warm_start_plan=None, **kwargs):
-        # Name each unsupported feature before UP's generic "cannot establish" message.
-        check_supported(problem)
+        # UP's check, with each unsupported feature named instead of UP's generic "cannot establish"
+        # message; skip_checks and error_on_failed_checks=False leave it to UP (and the conversion).
+        if not self.skip_checks and self.error_on_failed_checks:
+            check_supported(problem, UnsupportedUPKind)
         return super().solve(problem, heuristic, timeout, output_stream, warm_start_plan, **kwargs)
 
     def _solve(self, problem: "up.model.AbstractProblem",
