@@ -47,7 +47,7 @@ def test_spaces_and_the_action_mapping(env_id):
     assert set(obs) == {"body", "hand", "robot"}
     assert set(obs["body"]) == {"rgb", "depth", "segmentation", "intrinsics", "pose"}
     assert len(base.action_names) == len(set(base.action_names)) <= env.action_space.n
-    assert list(info["action_mask"]) == [1] * len(base.action_names) + [0] * (env.action_space.n - len(base.action_names))
+    assert list(info["named_mask"]) == [1] * len(base.action_names) + [0] * (env.action_space.n - len(base.action_names))
     for i, name in enumerate(base.action_names):
         assert base.action_index(name) == i and base.action_name(i) == name
         assert name.startswith("(") and name.split()[0][1:] in {a.name for a in robot_domain().actions}
@@ -76,7 +76,7 @@ def test_action_list_grows_with_discovered_objects_and_keeps_its_indices():
     assert info["legal"]
     after = base.action_names
     assert after[:len(before)] == before and any("block1" in a for a in after[len(before):])
-    assert sum(info["action_mask"]) == len(after) <= env.action_space.n
+    assert sum(info["named_mask"]) == len(after) <= env.action_space.n
     with pytest.raises(BklvaError, match="outside 0"):
         env.step(env.action_space.n)
 
@@ -220,3 +220,93 @@ def test_bklva_agent_runs_through_wrappers(tmp_path):
     env.close()
     assert ep.success, ep.reason
     assert list(tmp_path.glob("*.mp4"))
+
+
+# -- Gymnasium's conventions: vector envs, the action space, the legality mask ----------------------
+
+@pytest.mark.parametrize("env_id", sorted(TASK_IDS))
+def test_async_vector_env_with_rendering(env_id):
+    import pickle
+
+    venv = gymnasium.vector.AsyncVectorEnv(
+        [lambda: gymnasium.make(env_id, render_mode="rgb_array", width=64, height=48)] * 2)
+    try:
+        obs, info = venv.reset(seed=[0, 1])
+        assert obs["body"]["rgb"].shape == (2, 48, 64, 3)
+        for _ in range(3):
+            obs, reward, terminated, truncated, info = venv.step(venv.action_space.sample())
+        assert info["action_mask"].shape == (2, venv.single_action_space.n)
+        frames = venv.render()
+        assert frames is not None and len(frames) == 2 and frames[0].shape == (48, 64, 3)
+    finally:
+        venv.close()
+    env = gymnasium.make(env_id, render_mode="rgb_array", width=64, height=48)
+    _, info = env.reset(seed=0)
+    assert pickle.loads(pickle.dumps(info)).keys() == info.keys()  # what a worker sends back
+
+
+def test_async_vector_env_with_spawned_workers():
+    # A spawned worker imports nothing of the parent: Gymnasium's "module:id" form imports bklva.envs.
+    venv = gymnasium.vector.AsyncVectorEnv(
+        [lambda: gymnasium.make("bklva.envs:bklva/CupPickPlace-v0", render_mode="rgb_array", width=32, height=24)] * 2,
+        context="spawn")
+    try:
+        venv.reset(seed=0)
+        venv.step(np.array([0, 1]))
+    finally:
+        venv.close()
+
+
+@pytest.mark.parametrize("action", [None, 1.7, 1.0, np.float64(2.0), np.array([3]), [1, 2], (1,), "", b"3",
+                                    np.array([[1]]), np.uint64(2**63), 10**30, -1, 10_000, object()])
+def test_step_accepts_exactly_what_discrete_contains(action):
+    env = gymnasium.make("bklva/CupPickPlace-v0", render=False)
+    base = env.unwrapped
+    base.reset(seed=0)
+    if isinstance(action, str):
+        _, _, _, _, info = base.step(action)  # PDDL text: bklva's own extension, judged as an action
+        assert not info["legal"]
+        return
+    assert not base.action_space.contains(action)
+    with pytest.raises(ValueError) as e:
+        base.step(action)
+    assert isinstance(e.value, BklvaError) and len(str(e.value).splitlines()) == 1
+
+
+@pytest.mark.parametrize("action", [0, True, np.int64(2), np.int8(1), np.array(2), np.array(3, dtype=np.uint8)])
+def test_step_takes_every_integer_form_discrete_takes(action):
+    base = gymnasium.make("bklva/CupPickPlace-v0", render=False).unwrapped
+    base.reset(seed=0)
+    assert base.action_space.contains(action)
+    _, _, _, _, info = base.step(action)
+    assert info["action"] == base.action_names[int(action)]
+
+
+@pytest.mark.parametrize("value", [True, False, 1.0, "2", None, np.float32(2)])
+def test_sizes_that_are_not_integers_are_refused(value):
+    with pytest.raises(BklvaError, match="must be an integer"):
+        gymnasium.make("bklva/DrawerCleaning-v0", drawers=value)
+    assert gymnasium.make("bklva/DrawerCleaning-v0", drawers=np.int64(2), render=False).unwrapped.task
+
+
+@pytest.mark.parametrize("env_id", sorted(TASK_IDS))
+@pytest.mark.parametrize("perceiver", ["oracle", "model"])
+def test_action_mask_is_the_legality_of_each_index(env_id, perceiver):
+    env = gymnasium.make(env_id, render=False, perceiver=perceiver)
+    rng = np.random.default_rng(0)
+    obs, info = env.reset(seed=3)
+    checked = legal_seen = 0
+    for t in range(40):
+        mask, named = info["action_mask"], info["named_mask"]
+        assert mask.dtype == np.int8 and mask.shape == (env.action_space.n,) and not np.any(mask & ~named)
+        # A masked-random step (as a MaskablePPO would take) half the time, any named index otherwise.
+        pool = np.flatnonzero(mask) if t % 2 == 0 and mask.any() else np.flatnonzero(named)
+        a = int(rng.choice(pool))
+        obs, _, terminated, truncated, after = env.step(a)
+        assert bool(after["legal"]) == bool(mask[a]), (a, after["reason"])
+        checked += 1
+        legal_seen += bool(mask[a])
+        info = after
+        if terminated or truncated:
+            obs, info = env.reset(seed=t)
+    assert checked == 40 and (legal_seen > 0 or perceiver == "model")

@@ -15,10 +15,20 @@
   of the *current object set* - the objects the robot has seen so far (and itself) - so
   that no index names an object before the robot has seen it. The list grows as objects are
   discovered, new actions appended (sorted among themselves), so an index keeps its action
-  for the whole episode; ``info["action_names"]`` is the list and ``info["action_mask"]``
-  marks its indices (1) among the N; an index past the list is an illegal no-op.
-  ``env.action_index(text)`` maps back. ``step`` also takes the PDDL text itself
-  (``"(opendrawer robot drawer1)"``), the agent's own object names included.
+  for the whole episode; ``info["action_names"]`` is the list; an index past it is an illegal
+  no-op. ``env.action_index(text)`` maps back. ``step`` also takes the PDDL text itself
+  (``"(opendrawer robot drawer1)"``), the agent's own object names included. Any other action
+  is accepted or refused exactly as ``action_space.contains`` (Gymnasium's ``Discrete``)
+  decides: a Python or NumPy integer, or a 0-d integer array, in range; ``None``, ``1.7``,
+  ``np.array([3])`` or ``[1, 2]`` raise ``InvalidAction`` (a ``BklvaError`` and a
+  ``ValueError``), never a truncation.
+- ``info["action_mask"]`` (int8, N) is the **legality mask**: 1 exactly where ``step(i)`` would
+  be legal now (``info["legal"]`` True) - the index names an action and its precondition holds
+  in the world. It is computed from the simulator's true state, as a game's legal-move mask
+  is, so it can reveal what the robot does not know (picking a cup is legal only when the cup
+  is empty): use it for masked RL, not for a belief-space agent. ``info["named_mask"]`` marks
+  the indices that name an action (over the objects seen so far), legal or not; it reveals
+  nothing hidden.
 - ``reward`` is 1.0 on the step that reaches the goal; ``terminated`` is True when the goal
   holds in the world (Gymnasium's terminal state); ``truncated`` comes from the ``TimeLimit``
   wrapper that registration adds (``max_episode_steps``, default 200, the CLI's step limit).
@@ -97,6 +107,10 @@ def robot_atom_table(types: Mapping[str, str]) -> tuple[Atom, ...]:
     return tuple(sorted(out))
 
 
+class InvalidAction(BklvaError, ValueError):
+    """``step`` was given something that is not an element of ``action_space`` (nor PDDL text)."""
+
+
 class BklvaGymEnv(gymnasium.Env):
     """One bklva robot task as a ``gymnasium.Env`` (see the module docstring for the spaces)."""
 
@@ -115,6 +129,11 @@ class BklvaGymEnv(gymnasium.Env):
             raise BklvaError(f"bklva/{task}: unknown keyword {unknown[0]!r}{did_you_mean(unknown[0], spec.params)}; "
                              f"sizes: {', '.join(spec.params)}; options: width, height, render, perceiver, "
                              f"noise_wrong, noise_abstain, render_mode")
+        for key, value in sizes.items():
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+                lo, hi = spec.limits[key]
+                raise BklvaError(f"bklva/{task}: size {key}={value!r} must be an integer from {lo} to {hi}")
+        sizes = {k: int(v) for k, v in sizes.items()}
         for name, p in (("noise_wrong", noise_wrong), ("noise_abstain", noise_abstain)):
             if not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0:
                 raise BklvaError(f"{name} must be a probability in [0, 1], got {p!r}")
@@ -185,9 +204,7 @@ class BklvaGymEnv(gymnasium.Env):
         if isinstance(action, str):
             text = action
         else:
-            idx = int(action)
-            if not 0 <= idx < self._max_actions:
-                raise BklvaError(f"action index {idx} outside 0..{self._max_actions - 1}")
+            idx = self._index_of(action)
             if idx >= len(self.action_names):
                 obs = self._last
                 why = (f"index {idx} names no action yet: the {len(self.action_names)} actions over the objects "
@@ -201,6 +218,21 @@ class BklvaGymEnv(gymnasium.Env):
         terminated = bool(self.robot_env.goal_reached())
         reward = 1.0 if terminated and step.legal else 0.0
         return self._encode(obs), reward, terminated, False, self._info(obs, text, step, None)
+
+    def _index_of(self, action) -> int:
+        """``action`` as an index, accepted exactly when ``action_space.contains`` accepts it."""
+        n = self._max_actions
+        if self.action_space.contains(action):
+            return int(action)
+        if isinstance(action, (int, np.integer)) and not isinstance(action, (bool, np.bool_)):
+            raise InvalidAction(f"action index {action} outside 0..{n - 1} (action_space is Discrete({n}))")
+        shown = repr(action)
+        shown = shown if len(shown) <= 80 else shown[:80] + "..."
+        kind = type(action).__name__ + (f" of shape {action.shape} and dtype {action.dtype}"
+                                        if isinstance(action, np.ndarray) else "")
+        raise InvalidAction(f"action {shown} ({kind}) is not in Discrete({n}): give one integer from 0 to "
+                            f"{n - 1} (a Python int, a NumPy integer or a 0-d integer array) or a ground "
+                            f"action's PDDL text")
 
     def render(self):
         if self.render_mode != "rgb_array" or self._last is None or not self._last.cameras:
@@ -255,9 +287,17 @@ class BklvaGymEnv(gymnasium.Env):
         out["robot"] = robot
         return out
 
-    def _mask(self) -> np.ndarray:
+    def _named_mask(self) -> np.ndarray:
         mask = np.zeros(self._max_actions, dtype=np.int8)
         mask[:len(self.action_names)] = 1
+        return mask
+
+    def _legal_mask(self) -> np.ndarray:
+        """1 where stepping the index now would be legal (the simulator's true state decides)."""
+        mask = np.zeros(self._max_actions, dtype=np.int8)
+        legal = self.robot_env.legal
+        for i, name in enumerate(self.action_names):
+            mask[i] = legal(name)
         return mask
 
     def _info(self, obs: Observation, action: str | None, step: StepInfo, seed: int | None) -> dict:
@@ -266,7 +306,8 @@ class BklvaGymEnv(gymnasium.Env):
             "legal": step.legal,
             "reason": step.reason,
             "action_names": self.action_names,
-            "action_mask": self._mask(),
+            "action_mask": self._legal_mask(),  # legality (true state); see the module docstring
+            "named_mask": self._named_mask(),
             "facts": obs.facts,  # the robot's self-knowledge, also over the agent's own names
             "sensed": obs.sensed,
             "shows_contents": obs.shows_contents,

@@ -124,6 +124,19 @@ class RobotEnv:
         self._view = next_view(ga, self._view)
         return self._observe(ga.observe, back), StepInfo(True)
 
+    def legal(self, action: str) -> bool:
+        """Whether ``step(action)`` would be legal now (the same decision, without acting); it reads the
+        true state (for evaluation and the Gymnasium legality mask, never for the agent)."""
+        if self.world is None:
+            return False
+        action = self._names.action(action)[0]
+        if action is None:
+            return False
+        if _look(action, self.world.types) is not None:
+            return True
+        ga = self._g.by_name.get(action)
+        return ga is not None and applicable(ga, self._state)
+
     def resolve(self, referents: Mapping[str, Referent]) -> frozenset[Atom]:
         """Bind the agent's names to bodies by the positions it holds; the robot's self-knowledge over them."""
         if self.world is None:

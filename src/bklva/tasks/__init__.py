@@ -29,7 +29,7 @@ def resolve_sizes(spec: TaskSpec, sizes: dict[str, int] | None) -> dict[str, int
             raise BklvaError(f"task {spec.name!r} has no size {key!r}{did_you_mean(key, spec.params)}; "
                              f"its sizes: {', '.join(spec.params)}")
         lo, hi = spec.limits[key]
-        if not isinstance(value, int) or not lo <= value <= hi:
+        if not isinstance(value, int) or isinstance(value, bool) or not lo <= value <= hi:  # True is no size
             raise BklvaError(f"size {key}={value} of task {spec.name!r} must be an integer from {lo} to {hi}")
         params[key] = value
     return params
