@@ -239,7 +239,8 @@ def _add_rise_parser(sub) -> None:
     q.add_argument("folder", metavar="DIR")
     q = rsub.add_parser("check", help="validate a RISE dataset folder and list every problem and warning")
     q.add_argument("folder", metavar="DIR")
-    q = rsub.add_parser("import", help="convert a reference-implementation folder (graph.json, images/) to RISE")
+    q = rsub.add_parser("import", help="convert a reference-implementation folder (transition_system.yaml and "
+                                       "state_info/, or graph.json and images/) to RISE")
     q.add_argument("source", metavar="SRC")
     q.add_argument("folder", metavar="DIR")
     q.add_argument("--goal", metavar="PDDL", help="the goal formula (or --task to take a task's goal)")
@@ -619,6 +620,11 @@ def _rise(args) -> int:
                                   overwrite=args.overwrite)
         dropped = f"; left out (belief or derived): {', '.join(r.dropped_predicates)}" if r.dropped_predicates else ""
         print(f"wrote {r.path}: {r.states} states, {r.transitions} transitions{dropped}")
+        for note in r.notes:
+            print(f"  note: {note}")
+        if r.reference_optimal is not None:
+            print(f"  the dataset's optimal_path: {r.reference_optimal} steps; bklva's optimum: "
+                  f"{rise.rise_optimum(rise.load_rise(args.folder))}")
         return EXIT_OK
 
     sizes = _parse_sizes(args.size)

@@ -15,7 +15,8 @@ Layout::
 Parts: ``dataset`` (reading and checking), ``graph`` (goal, reachability, the optimum),
 ``env`` (``RiseEnv``), ``export`` (from a generated task), ``author`` (``write_new_rise``,
 ``fill_rise``; ``bklva.app.rise.new_rise`` runs the agent for a starter dataset), ``reference``
-(import of the reference implementation's ``graph.json``).
+(import of the reference implementation's datasets: ``mockspot`` reads the layout it publishes,
+``transition_system.yaml`` and ``state_info/``; its earlier ``graph.json`` is read too).
 """
 
 from bklva.envs.rise.author import FillResult, fill_rise, write_new_rise
