@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import threading
@@ -29,6 +28,7 @@ from bklva.compile.tagged import tagged_translate
 from bklva.envs import rise
 from bklva.envs.spot import load_site
 from bklva.errors import BklvaError, ModelError
+from bklva.limits import RANGES, check_value, option_name
 from bklva.evaluation.contingent import ROW_HEADER, JsonRecorder, format_row, machine, row, run_contingent, summarize
 from bklva.evaluation.metrics import OPTIMAL_TIME_LIMIT
 from bklva.evaluation.records import check_episode_dir
@@ -294,41 +294,78 @@ def _print_err(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-# Every numeric option of every command, checked here before any command starts (argparse
-# takes "nan", "inf" and negative numbers as numbers): option dest -> (kind, least value,
-# most value for counts that size lists held in memory). An option a command does not have
-# is skipped. Add new numeric options here.
-NUMERIC_OPTIONS: dict[str, tuple] = {
-    "seed": ("int", 0), "runs": ("int", 1, 1_000_000), "max_steps": ("int", 1), "max_worlds": ("int", 1),
-    "planner_memory": ("int", 1), "samples": ("int", 1, 1000), "seeds": ("int", 1, 1_000_000),
-    "workers": ("int", 1, 1024), "attempts": ("int", 1, 1000), "max_states": ("int", 1),
-    "planner_timeout": ("seconds", 0), "model_timeout": ("seconds", 0), "episode_timeout": ("seconds", 0),
-    "noise_wrong": ("probability", 0), "noise_abstain": ("probability", 0),
-}
+# Options whose empty value means something ('' for exact pointing); every other option given
+# as '' (or blanks) is refused: an empty --json, --out or --goal-text is a slip, never a request.
+EMPTY_ALLOWED = frozenset({"scripted_pointing"})
 
 
-def check_number(option: str, value, kind: str, least: float = 0, most: float | None = None) -> None:
-    """Raise a BklvaError unless ``value`` is a valid value of ``--option`` (see NUMERIC_OPTIONS)."""
-    name = "--" + option.replace("_", "-")
-    if kind == "int":
-        if value < least:
-            raise BklvaError(f"{name} must be at least {int(least)}, got {value}")
-        if most is not None and value > most:
-            raise BklvaError(f"{name} must be at most {int(most):,}, got {value:,}")
-    elif kind == "seconds":
-        if not (math.isfinite(value) and value > least):
-            raise BklvaError(f"{name} must be a finite number of seconds above {least:g}, got {value}")
-    elif kind == "probability":
-        if not 0.0 <= value <= 1.0:  # NaN fails this too
-            raise BklvaError(f"{name} must be a probability in [0, 1], got {value}")
+def _command_actions(parser: argparse.ArgumentParser, args=None) -> list[argparse.Action]:
+    """The options of the command ``args`` ran (every command's, without ``args``), subcommands followed."""
+    out = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            chosen = getattr(args, action.dest, None) if args is not None else None
+            for name, sub in action.choices.items():
+                if args is None or name == chosen:
+                    out += _command_actions(sub, args)
+        else:
+            out.append(action)
+    return out
 
 
-def check_options(args) -> None:
-    for dest, (kind, least, *most) in NUMERIC_OPTIONS.items():
-        value = getattr(args, dest, None)
-        if value is None or isinstance(value, str):
-            continue  # not this command's option, left at None, or a list parsed by its command
-        check_number(dest, value, kind, least, *most)
+def _shown(action: argparse.Action) -> str:
+    return max(action.option_strings, key=len) if action.option_strings else (action.metavar or action.dest)
+
+
+def numeric_options(parser: argparse.ArgumentParser) -> dict[str, str]:
+    """Every option of every command whose argparse type is int or float: dest -> option string."""
+    return {a.dest: _shown(a) for a in _command_actions(parser) if a.type in (int, float)}
+
+
+def split_list(option: str, text: str, what: str) -> tuple[str, ...]:
+    """``a,b`` -> ``('a', 'b')``; an empty list, an empty item or an item given twice is one clear error."""
+    items = tuple(x.strip() for x in text.split(","))
+    if not any(items):
+        raise BklvaError(f"{option} names no {what}: give one or more, separated by commas")
+    if "" in items:
+        raise BklvaError(f"{option} has an empty item in {text!r}: give {what}s separated by single commas")
+    seen = set()
+    for x in items:
+        if x in seen:
+            raise BklvaError(f"{option} names {x!r} twice; each {what} runs once")
+        seen.add(x)
+    return items
+
+
+def parse_rates(option: str, text: str) -> tuple[float, ...]:
+    """``0,0.1`` -> ``(0.0, 0.1)``, each a probability, no rate twice (``0`` and ``0.0`` are one rate)."""
+    items = split_list(option, text, "rate")
+    try:
+        rates = tuple(float(x) for x in items)
+    except ValueError:
+        raise BklvaError(f"{option} expects numbers separated by commas, got {text!r}") from None
+    for x, v in zip(items, rates):
+        check_value("noise_wrong", v, option)
+        if rates.count(v) > 1:
+            raise BklvaError(f"{option} names the rate {v:g} twice ({', '.join(i for i, r in zip(items, rates) if r == v)}); "
+                             "each rate runs once")
+    return rates
+
+
+def check_options(args, parser: argparse.ArgumentParser | None = None) -> None:
+    """Every option of the command given, checked before any work: numbers against bklva.limits.RANGES
+    (an int or float option without a range there is a bug, refused here), strings non-empty."""
+    names = {a.dest: _shown(a) for a in _command_actions(parser or build_parser(), args)}
+    for dest, value in vars(args).items():
+        name = names.get(dest, option_name(dest))
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if dest not in RANGES:
+                raise BklvaError(f"internal error: option {name} has no stated range in bklva.limits.RANGES")
+            check_value(dest, value, name)
+        elif isinstance(value, str) and not value.strip() and dest not in EMPTY_ALLOWED:
+            raise BklvaError(f"{name} needs a value, got {value!r}")
+        elif isinstance(value, list) and any(isinstance(v, str) and not v.strip() for v in value):
+            raise BklvaError(f"{name} needs a value, got ''")
 
 
 class _GroundingProgress:
@@ -380,9 +417,6 @@ def _run(args, domain: str, problem: str, hidden: str | None) -> int:
                 raise BklvaError(f"--json would replace the input file {given}", path=args.json)
     if args.alias is not None:
         search_options(FastDownwardConfig(alias=args.alias))  # an unknown alias is bad input, not an unsolved world
-    for name, value in (("--sensing-cost", args.sensing_cost), ("--assumption-weight", args.assumption_weight)):
-        if not (math.isfinite(value) and value >= 0):
-            raise BklvaError(f"{name} must be a finite number of at least 0, got {value}")
     task, warnings = load_task(domain, problem, hidden)
     for w in warnings:
         _print_err(f"bklva: warning: {w}")
@@ -535,19 +569,11 @@ class _Console:
 
 
 def _eval(args) -> int:
-    def split(text: str) -> tuple[str, ...]:
-        return tuple(x.strip() for x in text.split(",") if x.strip())
-
-    try:
-        noise = tuple(float(x) for x in split(args.noise_wrong))
-    except ValueError:
-        raise BklvaError(f"--noise-wrong expects numbers separated by commas, got {args.noise_wrong!r}") from None
-    for p in noise:
-        check_number("noise_wrong", p, "probability")
+    noise = parse_rates("--noise-wrong", args.noise_wrong)
+    tasks, methods = split_list("--tasks", args.tasks, "task"), split_list("--methods", args.methods, "method")
     if args.backend == "local" and (args.ray_shared_out or args.ray_address is not None):
         raise BklvaError(f"{'--ray-address' if args.ray_address is not None else '--ray-shared-out'} needs --backend ray")
-    tasks = split(args.tasks)
-    cfg = EvalConfig(tasks=tasks, methods=split(args.methods), seeds=args.seeds, noise_wrong=noise or (0.0,),
+    cfg = EvalConfig(tasks=tasks, methods=methods, seeds=args.seeds, noise_wrong=noise,
                      workers=2 if args.workers is None else args.workers, out=args.out, max_steps=args.max_steps, render=not args.no_render,
                      model=args.model, llm_model=args.llm_model, base_url=args.base_url, samples=args.samples,
                      cache_dir=args.cache_dir, model_timeout=args.model_timeout, send_images=not args.no_images,
@@ -798,9 +824,10 @@ def _run_task(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     try:
-        check_options(args)
+        check_options(args, parser)
         if args.command == "contingent":
             return _run(args, args.domain, args.problem, args.hidden)
         if args.command == "demo":

@@ -12,18 +12,46 @@ Folders that receive a record (``run --out DIR``) go through
 :func:`prepare_output_dir`: a folder that already holds something is refused unless
 the caller says to overwrite, and then only an earlier record's own files are removed,
 after every check has passed.
+
+Inside an output folder nothing is written through a link: :func:`inside` gives the
+path of a file in the folder, refusing a name that is not one plain file name
+(:func:`check_name`: no ``..``, no ``/``, not too long) and any symlink on the way, so
+a link planted in ``eval --out`` or ``compile --out`` cannot send a write elsewhere.
+:func:`folder_lock` takes a lock on an output folder (``flock`` on the folder itself,
+so no lock file is left behind): a second bklva writing into the same folder is
+refused with one line instead of both writing. :func:`staged_folder` builds a whole
+folder beside its target and moves it into place at the end, so a full disk or an
+error leaves the old folder (or none), never half a new one.
+
+Reading: every file bklva did not just write itself is read through
+:func:`read_bytes` / :func:`read_text` (only regular files: a FIFO would block
+forever, a device never end; at most ``max_bytes``) and its JSON through
+:func:`parse_json` / :func:`read_json` (nesting at most ``MAX_JSON_DEPTH`` deep,
+checked before parsing), YAML through :func:`parse_yaml` (size, nesting and alias
+limits). Every failure is one BklvaError with the file (and line).
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import fcntl
+import json
 import os
+import re
 import shutil
 import stat
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import Any
 
 from bklva.errors import BklvaError
+
+
+MAX_NAME_BYTES = 255  # what Linux, macOS and Windows file systems allow in one name
+MAX_JSON_DEPTH = 100  # as for PDDL's parentheses; bklva's own records nest at most 6 deep
+MAX_INPUT_BYTES = 2**30  # no record, index or cache file of bklva comes near 1 GiB
 
 
 def _umask() -> int:
@@ -42,28 +70,42 @@ def output_file(path: str | os.PathLike, what: str = "the output", *, follow_sym
     raw = os.fspath(path)
     if not raw or raw.endswith(os.sep) or Path(raw).name in ("", ".", ".."):
         raise BklvaError(f"cannot write {what}: {raw!r} names a folder, not a file", path=raw or None)
+    try:
+        return _output_file(raw, what, follow_symlinks)
+    except OSError as exc:  # a name too long for the file system, a loop of links, ...
+        raise BklvaError(f"cannot write {what}: {exc.strerror or exc}", path=_short(raw)) from None
+
+
+def _short(raw: str, most: int = 200) -> str:
+    """A path as an error line shows it: a name of thousands of characters is cut in the middle."""
+    return raw if len(raw) <= most else f"{raw[:most // 2]}...{raw[-most // 2:]} ({len(raw):,} characters)"
+
+
+def _output_file(raw: str, what: str, follow_symlinks: bool) -> Path:
     p = Path(raw)
+    for part in p.parts:
+        if len(os.fsencode(part)) > MAX_NAME_BYTES:
+            raise BklvaError(f"cannot write {what}: a name in the path is {len(os.fsencode(part)):,} bytes long, "
+                             f"more than a file system allows ({MAX_NAME_BYTES})", path=_short(raw))
     if p.is_symlink() and follow_symlinks:
         p = Path(os.path.realpath(p))
     try:
         st = os.stat(p, follow_symlinks=follow_symlinks)
     except FileNotFoundError:
         st = None
-    except OSError as exc:
-        raise BklvaError(f"cannot write {what}: {exc.strerror}", path=raw) from None
     if st is not None:
         if stat.S_ISDIR(st.st_mode):
-            raise BklvaError(f"cannot write {what}: it is a folder", path=raw)
+            raise BklvaError(f"cannot write {what}: it is a folder", path=_short(raw))
         if not stat.S_ISREG(st.st_mode) and not stat.S_ISLNK(st.st_mode):
             raise BklvaError(f"cannot write {what}: not a regular file (a device, pipe or socket); "
-                             "refusing to replace it", path=raw)
+                             "refusing to replace it", path=_short(raw))
     parent = p.parent
     if not parent.exists():
-        raise BklvaError(f"cannot write {what}: folder {str(parent)!r} does not exist", path=raw)
+        raise BklvaError(f"cannot write {what}: folder {str(parent)!r} does not exist", path=_short(raw))
     if not parent.is_dir():
-        raise BklvaError(f"cannot write {what}: {str(parent)!r} is not a folder", path=raw)
+        raise BklvaError(f"cannot write {what}: {str(parent)!r} is not a folder", path=_short(raw))
     if not os.access(parent, os.W_OK | os.X_OK):
-        raise BklvaError(f"cannot write {what}: no permission to write in folder {str(parent)!r}", path=raw)
+        raise BklvaError(f"cannot write {what}: no permission to write in folder {str(parent)!r}", path=_short(raw))
     return p
 
 
@@ -77,9 +119,9 @@ def write_atomic(path: str | os.PathLike, data: str | bytes, what: str = "the ou
     target = output_file(path, what, follow_symlinks=follow_symlinks)
     payload = data.encode("utf-8") if isinstance(data, str) else data
     try:
-        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name[:80]}.", suffix=".tmp")
     except OSError as exc:
-        raise BklvaError(f"cannot write {what}: {exc.strerror}", path=os.fspath(path)) from None
+        raise BklvaError(f"cannot write {what}: {exc.strerror}", path=_short(os.fspath(path))) from None
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(payload)
@@ -158,3 +200,294 @@ def prepare_output_dir(folder: str | os.PathLike, *, overwrite: bool, owned: Ite
     except OSError as exc:
         raise BklvaError(f"cannot prepare {what}: {exc.strerror or exc}", path=str(d)) from None
     return d
+
+
+# ---------------------------------------------------------------- names and paths inside an output folder
+
+_CONTROL = re.compile(r"[\x00-\x1f\x7f]")
+
+
+def check_name(name, what: str = "a name") -> str:
+    """``name`` if it can be one file or folder name inside an output folder, else a BklvaError.
+
+    For every id read from a file and used as a path part (a RISE state id, an episode key,
+    an object name): not empty, not ``.`` or ``..``, no ``/``, ``\\``, NUL or control
+    character, at most ``MAX_NAME_BYTES`` bytes.
+    """
+    if not isinstance(name, str) or not name:
+        raise BklvaError(f"{what} {name!r} cannot name a file: it is empty or not text")
+    if name in (".", "..") or "/" in name or "\\" in name or _CONTROL.search(name):
+        raise BklvaError(f"{what} {name!r} cannot name a file: it must be one plain name "
+                         "(no '/', '\\', '..' or control characters)")
+    if len(os.fsencode(name)) > MAX_NAME_BYTES:
+        raise BklvaError(f"{what} {_short(name, 60)!r} cannot name a file: longer than {MAX_NAME_BYTES} bytes")
+    return name
+
+
+def inside(folder: str | os.PathLike, rel: str | os.PathLike, what: str = "the output") -> Path:
+    """``folder/rel`` for a write that must stay in ``folder``; a BklvaError if it would not.
+
+    Every part of ``rel`` must be a plain name (:func:`check_name`) and no existing part
+    below ``folder`` may be a symbolic link (a link planted there could send the write
+    anywhere). ``folder`` itself may be a link: that is where the user put it.
+    """
+    rel_path = Path(rel)
+    if rel_path.is_absolute():
+        raise BklvaError(f"cannot write {what}: {str(rel)!r} is not a path inside the folder", path=str(folder))
+    p = Path(folder)
+    for part in rel_path.parts:
+        check_name(part, "a path part")
+        p = p / part
+        if p.is_symlink():
+            raise BklvaError(f"cannot write {what}: it is a symbolic link, and bklva writes nothing through a link "
+                             "inside its output folder; remove the link", path=str(p))
+    return p
+
+
+def write_inside(folder: str | os.PathLike, rel: str | os.PathLike, data: str | bytes, what: str = "the output") -> Path:
+    """:func:`write_atomic` of ``folder/rel``, checked by :func:`inside` (no link followed, no '..')."""
+    return write_atomic(inside(folder, rel, what), data, what, follow_symlinks=False)
+
+
+def open_append(folder: str | os.PathLike, rel: str, what: str = "the output"):
+    """``folder/rel`` opened to append text (created if missing), never through a link; a BklvaError otherwise."""
+    p = inside(folder, rel, what)
+    try:
+        fd = os.open(p, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o666)
+    except OSError as exc:
+        raise BklvaError(f"cannot write {what}: {exc.strerror}", path=str(p)) from None
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise BklvaError(f"cannot write {what}: not a regular file", path=str(p))
+    return os.fdopen(fd, "a", encoding="utf-8")
+
+
+# ---------------------------------------------------------------- one writer per folder; whole folders at once
+
+@contextlib.contextmanager
+def folder_lock(folder: str | os.PathLike, what: str = "this folder") -> Iterator[Path]:
+    """Hold an exclusive lock on an existing output folder while the block runs.
+
+    The lock is ``flock`` on the folder itself (no lock file to leave behind; released when
+    the process ends, however it ends). A second bklva writing into the same folder is
+    refused at once with one line, never left to write beside the first.
+    """
+    d = Path(folder)
+    try:
+        fd = os.open(d, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    except OSError as exc:
+        raise BklvaError(f"cannot use {what}: {exc.strerror}", path=str(d)) from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise BklvaError("another bklva is writing into this folder now; wait for it to end, "
+                             "or choose another folder", path=str(d)) from None
+        except OSError as exc:
+            if exc.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.EINVAL):
+                raise BklvaError(f"cannot lock {what}: {exc.strerror}", path=str(d)) from None
+            # A file system without locks (some network mounts): nothing more can be done here.
+        yield d
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def staged_folder(target: str | os.PathLike, what: str = "the folder") -> Iterator[Path]:
+    """Build a folder in a temporary folder beside ``target``; it becomes ``target`` when the block ends.
+
+    Whatever ``target`` held before (the caller has checked that it may be replaced) is
+    replaced in one step at the end; an error in the block, or a full disk, removes the
+    temporary folder and leaves ``target`` as it was. OSErrors become one BklvaError.
+    Use it for outputs that are a whole folder (``rise export``, ``rise new``).
+    """
+    target = Path(target)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name[:80]}.", suffix=".partial", dir=target.parent))
+        os.chmod(tmp, 0o777 & ~_umask())
+    except OSError as exc:
+        raise BklvaError(f"cannot write {what}: {exc.strerror or exc}", path=_short(str(target))) from None
+    try:
+        yield tmp
+        if target.is_symlink():
+            raise BklvaError(f"cannot write {what}: it is a symbolic link; refusing to replace it", path=str(target))
+        if target.exists():
+            old = target.parent / f"{tmp.name[:-len('.partial')]}.old"
+            os.rename(target, old)
+            os.rename(tmp, target)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(tmp, target)
+    except BaseException as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(exc, OSError):
+            raise BklvaError(f"cannot write {what}: {exc.strerror or exc}", path=str(target)) from None
+        raise
+
+
+# ---------------------------------------------------------------- reading what bklva did not just write
+
+def _open_regular(path: str | os.PathLike, what: str) -> int:
+    """A descriptor of ``path`` opened for reading, if it is a regular file (never blocks on a FIFO)."""
+    raw = os.fspath(path)
+    try:
+        fd = os.open(raw, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except FileNotFoundError:
+        raise BklvaError(f"cannot read {what}: no such file", path=_short(raw)) from None
+    except OSError as exc:
+        raise BklvaError(f"cannot read {what}: {exc.strerror or exc}", path=_short(raw)) from None
+    mode = os.fstat(fd).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        kind = "a folder" if stat.S_ISDIR(mode) else "not a regular file (a device, pipe or socket)"
+        raise BklvaError(f"cannot read {what}: it is {kind}", path=_short(raw))
+    fcntl.fcntl(fd, fcntl.F_SETFL, fcntl.fcntl(fd, fcntl.F_GETFL) & ~os.O_NONBLOCK)
+    return fd
+
+
+def read_bytes(path: str | os.PathLike, what: str = "the file", *, max_bytes: int = MAX_INPUT_BYTES) -> bytes:
+    """The bytes of a regular file of at most ``max_bytes``; a BklvaError for anything else."""
+    fd = _open_regular(path, what)
+    try:
+        with os.fdopen(fd, "rb") as fh:
+            data = fh.read(max_bytes + 1)
+    except OSError as exc:
+        raise BklvaError(f"cannot read {what}: {exc.strerror or exc}", path=_short(os.fspath(path))) from None
+    if len(data) > max_bytes:
+        raise BklvaError(f"cannot read {what}: larger than {max_bytes:,} bytes", path=_short(os.fspath(path)))
+    return data
+
+
+def decode_text(data: bytes, path: str | None = None) -> str:
+    """UTF-8 text, or a BklvaError with the line of the first byte that is not."""
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise BklvaError("not UTF-8 text", path=path, line=data.count(b"\n", 0, exc.start) + 1) from None
+
+
+def read_text(path: str | os.PathLike, what: str = "the file", *, max_bytes: int = MAX_INPUT_BYTES) -> str:
+    """:func:`read_bytes`, decoded as UTF-8."""
+    return decode_text(read_bytes(path, what, max_bytes=max_bytes), _short(os.fspath(path)))
+
+
+# A JSON string (escapes included), found by the regular-expression engine in C: what is left
+# has brackets only where they nest. Written here because the json module has no depth limit
+# of its own (it raises RecursionError, or worse, deep inside).
+_JSON_STRING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"', re.S)
+# ASCII other than brackets deleted, braces made brackets (what is left outside strings in valid
+# JSON is ASCII; anything else makes the parser fail at once).
+_BRACKETS_ONLY = {c: None for c in range(128) if chr(c) not in "[]{}"} | {ord("{"): "[", ord("}"): "]"}
+
+
+def json_depth(text: str, limit: int = MAX_JSON_DEPTH) -> int:
+    """How deep the arrays and objects of a JSON text nest, counted up to ``limit + 1`` (a text
+    with at most ``limit`` brackets is not scanned: its bracket count, a bound, is returned).
+
+    Strings are cut out, then the innermost empty pairs removed pass by pass (each pass
+    in C): the passes are the depth, at most ``limit + 1`` of them, whatever the text.
+    """
+    if text.count("[") + text.count("{") <= limit:
+        return min(limit, text.count("[") + text.count("{"))  # cannot nest deeper than that
+    brackets = _JSON_STRING.sub("", text).translate(_BRACKETS_ONLY)
+    depth = 0
+    while brackets and depth <= limit:
+        fewer = brackets.replace("[]", "")
+        if fewer == brackets:
+            break  # unbalanced: the parser says where
+        brackets, depth = fewer, depth + 1
+    return depth
+
+
+def parse_json(text: str | bytes, *, path: str | None = None, line: int | None = None,
+               max_depth: int = MAX_JSON_DEPTH, problem: str = "not valid JSON") -> Any:
+    """``json.loads`` with nesting bounded by ``max_depth``; every failure one BklvaError (``problem: why``)."""
+    if isinstance(text, bytes):
+        text = decode_text(text, path)
+    if json_depth(text, max_depth) > max_depth:
+        raise BklvaError(f"{problem}: arrays and objects nested more than {max_depth} deep", path=path, line=line)
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise BklvaError(f"{problem}: {exc.msg}", path=path, line=line if line is not None else exc.lineno) from None
+    except (ValueError, RecursionError) as exc:  # an integer of more than 4300 digits, say
+        raise BklvaError(f"{problem}: {_short(str(exc), 120)}", path=path, line=line) from None
+
+
+def read_json(path: str | os.PathLike, what: str = "the file", *, max_bytes: int = MAX_INPUT_BYTES,
+              max_depth: int = MAX_JSON_DEPTH) -> Any:
+    """A JSON file bklva did not just write: :func:`read_text`, then :func:`parse_json`."""
+    return parse_json(read_text(path, what, max_bytes=max_bytes), path=_short(os.fspath(path)), max_depth=max_depth)
+
+
+def read_json_lines(path: str | os.PathLike, what: str = "the file", *,
+                    max_bytes: int = MAX_INPUT_BYTES) -> Iterator[tuple[int, str, Any]]:
+    """``(line number, line, value or BklvaError)`` for every non-blank line of a JSON-lines file.
+
+    A line that does not parse is given as its BklvaError (with file and line), for the
+    caller to decide: a line cut by a kill is skipped, a bad line elsewhere refused.
+    """
+    shown = _short(os.fspath(path))
+    text = read_text(path, what, max_bytes=max_bytes)
+    for i, line in enumerate(text.splitlines(keepends=True), 1):
+        if not line.strip():
+            continue
+        try:
+            yield i, line, parse_json(line, path=shown, line=i, problem="not a JSON line")
+        except BklvaError as exc:
+            yield i, line, exc
+
+
+def parse_yaml(text: str, *, path: str | None = None, max_bytes: int = 1_000_000, max_depth: int = MAX_JSON_DEPTH,
+               max_nodes: int = 100_000) -> Any:
+    """YAML (safe tags only) with stated limits; every failure one BklvaError with file and line.
+
+    Aliases are counted as what they expand to, so an alias bomb (a few hundred bytes that
+    stand for a billion nodes) is refused before anything is built from it.
+    """
+    import yaml  # an optional extra (the 'spot' one), loaded only when a YAML file is read
+
+    if len(text) > max_bytes:
+        raise BklvaError(f"YAML larger than {max_bytes:,} characters", path=path)
+    loader = yaml.SafeLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _yaml_size(node, {}, set(), 1, max_depth, max_nodes, path)
+        return loader.construct_document(node)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        why = getattr(exc, "problem", None) or str(exc)
+        raise BklvaError(f"not valid YAML: {_short(str(why), 160)}", path=path,
+                         line=None if mark is None else mark.line + 1) from None
+    except RecursionError:
+        raise BklvaError(f"YAML nested more than {max_depth} deep", path=path) from None
+    finally:
+        loader.dispose()
+
+
+def _yaml_size(node, sizes: dict, open_nodes: set, depth: int, max_depth: int, max_nodes: int, path) -> int:
+    """The nodes ``node`` stands for, aliases expanded (memoised by node, so it costs one walk)."""
+    key = id(node)
+    if key in sizes:
+        return sizes[key]
+    line = node.start_mark.line + 1 if node.start_mark is not None else None
+    if depth > max_depth:
+        raise BklvaError(f"YAML nested more than {max_depth} deep", path=path, line=line)
+    if key in open_nodes:
+        raise BklvaError("YAML with an alias inside its own anchor (a recursive structure)", path=path, line=line)
+    open_nodes.add(key)
+    children = []
+    if isinstance(node.value, list):
+        for item in node.value:
+            children.extend(item if isinstance(item, tuple) else (item,))
+    total = 1
+    for child in children:
+        total += _yaml_size(child, sizes, open_nodes, depth + 1, max_depth, max_nodes, path)
+        if total > max_nodes:
+            raise BklvaError(f"YAML stands for more than {max_nodes:,} values (aliases expanded)", path=path, line=line)
+    open_nodes.discard(key)
+    sizes[key] = total
+    return total

@@ -31,6 +31,7 @@ from bklva.compile.classical import CAction, ClassicalTask, Origin
 from bklva.compile.incremental import Translator
 from bklva.compile.ktranslate import changing_clauses
 from bklva.errors import BeliefError
+from bklva.limits import check_fields
 from bklva.pddl.ground import GroundAction, GroundTask
 from bklva.pddl.model import Atom
 from bklva.planners.fast_downward import FastDownward, FastDownwardConfig, PlanResult, PlanStatus
@@ -178,10 +179,8 @@ class AgentConfig:
         return self.sensing_cost != 1.0 or self.assumption_weight != 0.0
 
     def __post_init__(self):
-        if not (self.sensing_cost >= 0 and math.isfinite(self.sensing_cost)):
-            raise ValueError(f"sensing cost must be a finite number >= 0, not {self.sensing_cost}")
-        if not (self.assumption_weight >= 0 and math.isfinite(self.assumption_weight)):
-            raise ValueError(f"assumption weight must be a finite number >= 0, not {self.assumption_weight}")
+        check_fields(self, {name: name for name in ("max_steps", "max_planner_calls", "tagged_max_worlds", "max_worlds",
+                                                    "seed", "sensing_cost", "assumption_weight")})
 
 
 class ContingentAgent:

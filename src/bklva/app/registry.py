@@ -17,6 +17,7 @@ from dataclasses import dataclass, replace
 
 from bklva.baselines.policies import CaptionLLM, LabelLLM, RandomPolicy, VLMEndToEnd
 from bklva.errors import BklvaError
+from bklva.limits import check_fields
 from bklva.models.client import OpenAIChat
 from bklva.envs.pointing_server import ScriptedPointing, ScriptedPointingServer
 from bklva.models.types import ModelConfig
@@ -45,6 +46,9 @@ class ModelOptions:
     base_url: str | None = None
     timeout: float = 60.0
     cache_dir: str | None = None
+
+    def __post_init__(self) -> None:
+        check_fields(self, {"timeout": "model_timeout"})
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,6 @@ import contextlib
 import csv
 import io
 import json
-import math
 import os
 import shutil
 import statistics
@@ -41,13 +40,12 @@ from bklva.app.registry import (
     check_perception,
 )
 from bklva.baselines.policies import run_policy
-from bklva.belief.evidence import check_assumed_wrong, check_confidence
 from bklva.envs.robot import EnvConfig, RobotEnv
 from bklva.errors import BklvaError, ModelError, did_you_mean
 from bklva.evaluation.metrics import optimal_length, spl
 from bklva.evaluation.records import EpisodeWriter
+from bklva.limits import check_fields, option_name
 from bklva.models.client import default_cache_dir
-from bklva.models.ratelimit import check_rate
 from bklva.outputs import write_atomic
 from bklva.perception.oracle import NoiseModel
 from bklva.tasks import make_world, resolve_sizes, task_spec
@@ -95,6 +93,10 @@ class EvalConfig:
                             cache_dir=self.cache_dir)
 
 
+# EvalConfig's numbers -> their ranges in bklva.limits (the command line checks the same).
+EVAL_RANGES = {"seeds": "seeds", "workers": "workers", "max_steps": "max_steps", "samples": "samples",
+               "model_timeout": "model_timeout", "noise_wrong": "noise_wrong", "confidence": "confidence",
+               "assume_wrong": "assume_wrong", "model_rate": "model_rate"}
 MAX_EPISODES = 1_000_000  # per evaluation: the job list is held in memory
 
 
@@ -173,28 +175,20 @@ def check_config(cfg: EvalConfig) -> None:
             raise BklvaError(f"unknown method {m!r}{did_you_mean(m, METHODS)}; methods: {', '.join(METHODS)}")
     if any(m in MODEL_METHODS for m in cfg.methods) and not cfg.model:
         raise BklvaError(f"methods {', '.join(m for m in cfg.methods if m in MODEL_METHODS)} need a model: --model NAME")
-    for name in ("seeds", "workers", "max_steps", "samples"):
-        v = getattr(cfg, name)
-        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-            raise BklvaError(f"--{name.replace('_', '-')} must be a whole number of at least 1, got {v!r}")
-    if not (isinstance(cfg.model_timeout, (int, float)) and math.isfinite(cfg.model_timeout) and cfg.model_timeout > 0):
-        raise BklvaError(f"--model-timeout must be a finite number of seconds above 0, got {cfg.model_timeout!r}")
+    check_fields(cfg, EVAL_RANGES)
     total = len(cfg.tasks) * len(cfg.methods) * len(cfg.noise_wrong) * cfg.seeds
     if total > MAX_EPISODES:
         raise BklvaError(f"that is {total:,} episodes; one evaluation runs at most {MAX_EPISODES:,}")
     if "bklva-vlm" in cfg.methods and not cfg.render:
         # Its perceiver finds objects in the rendered views; without them it would see nothing.
         raise BklvaError("method bklva-vlm needs the rendered views: drop --no-render")
-    if not cfg.noise_wrong:
-        raise BklvaError("--noise-wrong needs at least one rate")
-    for p in cfg.noise_wrong:
-        if not 0.0 <= p <= 1.0:  # NaN fails this too
-            raise BklvaError(f"--noise-wrong values must be probabilities in [0, 1], got {p}")
-    check_confidence(cfg.confidence)
-    if cfg.assume_wrong is not None:
-        check_assumed_wrong(cfg.assume_wrong)
-    if cfg.model_rate is not None:
-        check_rate(cfg.model_rate)
+    for name, what in (("tasks", "task"), ("methods", "method"), ("noise_wrong", "rate")):
+        items = getattr(cfg, name)
+        if not items:
+            raise BklvaError(f"{option_name(name)} names no {what}")
+        twice = sorted({str(x) for x in items if items.count(x) > 1})
+        if twice:
+            raise BklvaError(f"{option_name(name)} names {', '.join(twice)} twice; each {what} runs once")
     for m in cfg.methods:
         if m in AGENT_METHODS:
             check_perception(cfg.perception(m))

@@ -36,6 +36,7 @@ from pathlib import Path
 from bklva.compile.classical import ClassicalTask
 from bklva.compile.writer import write_pddl
 from bklva.errors import PlannerError
+from bklva.limits import check_fields
 from bklva.planners.sas import write_sas
 
 
@@ -96,6 +97,9 @@ class FastDownwardConfig:
     via: str = "sas"
     relevant_only: bool = True
     planner: str = "fast-downward"
+
+    def __post_init__(self) -> None:
+        check_fields(self, {"time_limit": "planner_timeout", "memory_limit_mb": "planner_memory"})
 
 
 VIAS = ("sas", "sas-driver", "pddl")
