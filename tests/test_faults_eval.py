@@ -61,7 +61,7 @@ def test_resume_with_the_same_settings_runs_only_what_is_missing(box):
 
 def test_results_jsonl_that_is_a_folder(box):
     (box.root / "ev" / "results.jsonl").mkdir(parents=True)
-    box.expect_error(*BASE, "--no-render", match="not a regular file")
+    box.expect_error(*BASE, "--no-render", match="it is a folder")
 
 
 def test_damaged_rows_run_again_and_a_cut_row_is_not_glued_to_the_next(box):
@@ -70,7 +70,7 @@ def test_damaged_rows_run_again_and_a_cut_row_is_not_glued_to_the_next(box):
     good = path.read_text()
     path.write_text(good + "not json at all\n" + '{"key": "cup-pick-place__bklva__s1__n0", "ta')
     r = box.run(*BASE[:-4], "3", "--no-progress", "--out", "ev", "--no-render", allowed=("ev",))
-    assert r.code == 0 and "skipped 2 unreadable line(s)" in r.err
+    assert r.code == 0 and "skipped 2 bad line(s) (2, 3; line 2: " in r.err
     lines = path.read_text().splitlines()
     parsed = []
     for line in lines:
@@ -161,9 +161,9 @@ def test_workers_die_at_once_with_their_evaluation_mid_episode(tmp_path):
 
 OUTPUT_IN_THE_WAY = [
     ("plots-is-a-file", "ev/plots", "file", "cannot create the plots folder"),
+    ("summary-is-a-fifo", "ev/summary.md", "fifo", "not a regular file"),
     ("plot-is-a-folder", "ev/plots/tasks.png", "dir", "cannot write plot tasks.png: it is a folder"),
     ("results-json-is-a-folder", "ev/results.json", "dir", "cannot write results.json: it is a folder"),
-    ("summary-is-a-device", "ev/summary.md", "devnull", "not a regular file"),
 ]
 
 
@@ -175,6 +175,8 @@ def test_an_output_in_the_way_is_one_line_and_the_episodes_stay(box, case, where
         p.write_text("in the way")
     elif kind == "dir":
         p.mkdir()
+    elif kind == "fifo":
+        os.mkfifo(p)
     else:
         os.symlink("/dev/null", p)
     box.expect_error(*BASE, "--no-render", match=match, allowed=("ev/results.jsonl", "ev/episodes", "ev/results.json",
@@ -201,3 +203,104 @@ def test_ctrl_c_stops_the_evaluation_and_its_workers(tmp_path):
     assert workers and not [w for w in workers if _alive(w)]
     rows = _rows(results)
     assert 2 <= len(rows) < 200 and len({r["key"] for r in rows}) == len(rows)
+
+
+# ---------------------------------------------------------------- rows that are not whole results
+
+KEY0 = "cup-pick-place__bklva__s0__n0"
+WHOLE = {"key": KEY0, "task": "cup-pick-place", "method": "bklva", "seed": 0, "noise_wrong": 0.0, "success": True,
+         "reason": "goal known", "executed": 5, "spl": 1.0, "optimal": 5}
+GARBAGE_ROWS = [
+    ("success-text", {"success": "yes"}, "field 'success' should be true or false"),
+    ("spl-text", {"spl": "high"}, "field 'spl' should be a number"),
+    ("spl-above-one", {"spl": 7}, "field 'spl' should be a number in [0, 1]"),
+    ("seed-negative", {"seed": -1}, "field 'seed' should be a whole number"),
+    ("executed-missing", {"executed": None}, "field 'executed' is missing"),
+    ("rate-out-of-range", {"noise_wrong": 5}, "field 'noise_wrong' should be a probability"),
+    ("key-of-another-episode", {"seed": 3}, "is not that of its task, method, seed and rate"),
+    ("settings-not-an-object", {"settings": [1, 2]}, "field 'settings' should be an object"),
+    ("deep-nesting", {"settings": json.loads("[" * 90 + "]" * 90)}, "field 'settings' should be an object"),
+]
+
+
+@pytest.mark.parametrize("case, change, match", GARBAGE_ROWS, ids=[c[0] for c in GARBAGE_ROWS])
+def test_a_row_with_the_right_key_and_garbage_fields_is_not_done(box, case, change, match):
+    row = {**WHOLE, **change}
+    row = {k: v for k, v in row.items() if v is not None}
+    box.write("ev/results.jsonl", json.dumps(row) + "\n")
+    r = box.run(*BASE, "--no-render", allowed=("ev",))
+    assert r.code == 0, r.err
+    assert "results.jsonl: skipped 1 bad line(s) (1; line 1: " in r.err and match in r.err, r.err
+    rows = _rows(box.root / "ev" / "results.jsonl")
+    assert len(rows) == 2 and rows[1]["key"] == KEY0 and isinstance(rows[1]["success"], bool)  # it ran again
+    assert len(json.loads((box.root / "ev" / "results.json").read_text())) == 1
+
+
+def test_a_row_nested_past_the_limit_is_one_bad_line(box):
+    box.write("ev/results.jsonl", '{"key": "x", "a": ' + "[" * 100_000 + "]" * 100_000 + "}\n")
+    r = box.run(*BASE, "--no-render", allowed=("ev",))
+    assert r.code == 0 and "nested more than 100 deep" in r.err, r.err
+
+
+# ---------------------------------------------------------------- the evaluation folder: one writer, no links out
+
+def test_a_second_evaluation_into_the_same_folder_is_refused(box):
+    from bklva.outputs import folder_lock
+
+    (box.root / "ev").mkdir()
+    with folder_lock(box.root / "ev"):  # what a first 'bklva eval --out ev' holds while it runs
+        box.expect_error(*BASE, "--no-render", match="another bklva is writing into this folder")
+    assert list((box.root / "ev").iterdir()) == []
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="flock between processes")
+def test_two_evaluations_at_once_run_each_episode_once(tmp_path):
+    cmd = [sys.executable, "-m", "bklva.cli", *BASE[:-1], str(tmp_path / "ev"), "--no-render"]
+    first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (tmp_path / "ev" / "results.jsonl").exists() and first.poll() is None:
+        time.sleep(0.02)
+    second = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    first.communicate(timeout=300)
+    assert first.returncode == 0
+    if second.returncode == 2:  # it came while the first ran
+        assert second.stderr.strip().endswith("another bklva is writing into this folder now; wait for it to end, "
+                                              "or choose another folder"), second.stderr
+    else:  # the first had ended already: the second resumed, with nothing left to run
+        assert second.returncode == 0
+    assert len(_rows(tmp_path / "ev" / "results.jsonl")) == 1
+
+
+LINKS_OUT = ["results.jsonl", "summary.md", "results.json", "results.csv", "summary.json", "plots", "episodes"]
+
+
+@pytest.mark.parametrize("name", LINKS_OUT)
+def test_a_link_in_the_evaluation_folder_is_never_written_through(box, name):
+    box.write("outside/keep.txt", "the user's")
+    target = box.root / "outside" / ("dir" if name in ("plots", "episodes") else name)
+    if name in ("plots", "episodes"):
+        target.mkdir()
+    else:
+        target.write_text("not bklva's")
+    (box.root / "ev").mkdir()
+    os.symlink(target, box.root / "ev" / name)
+    box.expect_error(*BASE, "--no-render", match="symbolic link")
+    assert (target.read_text() == "not bklva's") if target.is_file() else list(target.iterdir()) == []
+
+
+def test_an_evaluation_never_writes_into_a_folder_of_other_files(box):
+    box.write("mine/summary.md", "my own notes")
+    box.write("mine/thesis.tex", "my thesis")
+    box.expect_error(*BASE[:-1], "mine", "--no-render", match="not an earlier evaluation")
+
+
+def test_rates_that_print_alike_get_keys_of_their_own(box):
+    from bklva.app.runner import episode_key
+
+    assert episode_key("t", "m", 0, 0.1) == "t__m__s0__n0.1"  # keys written before stay the same
+    assert episode_key("t", "m", 0, 0.0) == "t__m__s0__n0"
+    assert episode_key("t", "m", 0, 0.1000001) == "t__m__s0__n0.1000001"
+    r = box.run(*BASE, "--no-render", "--noise-wrong", "0.1,0.1000001", allowed=("ev",))
+    assert r.code == 0, r.err
+    keys = [x["key"] for x in _rows(box.root / "ev" / "results.jsonl")]
+    assert sorted(keys) == ["cup-pick-place__bklva__s0__n0.1", "cup-pick-place__bklva__s0__n0.1000001"]

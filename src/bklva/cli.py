@@ -33,7 +33,7 @@ from bklva.evaluation.contingent import ROW_HEADER, JsonRecorder, format_row, ma
 from bklva.evaluation.metrics import OPTIMAL_TIME_LIMIT
 from bklva.evaluation.records import check_episode_dir
 from bklva.language.goal import GoalTranslationError, translate_goal
-from bklva.outputs import output_file, same_file, write_atomic
+from bklva.outputs import folder_lock, inside, output_file, read_text, same_file, write_atomic
 from bklva.pddl.ground import ground
 from bklva.pddl.reader import load_task
 from bklva.compile.writer import write_pddl
@@ -269,6 +269,8 @@ def _add_compile_parser(sub) -> None:
     p.add_argument("--out", metavar="DIR", default="compiled",
                    help="folder that receives domain.pddl and problem.pddl (default ./compiled, created if missing); "
                         "files of an earlier compile there are replaced, the input files never")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace a domain.pddl or problem.pddl in --out that bklva did not write")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -458,18 +460,39 @@ def _run(args, domain: str, problem: str, hidden: str | None) -> int:
     return EXIT_OK if s["solved"] == s["runs"] else EXIT_UNSOLVED
 
 
-def _compile(args) -> int:
-    # Where the output goes is checked before any work: never onto an input file, never onto
-    # a folder or a device.
+# The first line of every file 'bklva compile' writes: a file without it is the user's own,
+# never replaced without --overwrite.
+COMPILED_MARK = "; written by bklva compile (a later 'bklva compile --out' into this folder replaces it)\n"
+
+
+def _compile_targets(args) -> tuple[Path, Path]:
+    """Where compile writes, checked before any work: inside --out (no link followed), never onto an
+    input file, a folder or a device, never over a file bklva did not write (unless --overwrite)."""
     out = Path(args.out)
-    targets = (out / "domain.pddl", out / "problem.pddl")
+    targets = (inside(out, "domain.pddl", "the translation"), inside(out, "problem.pddl", "the translation"))
     for t in targets:
         for given in (args.domain, args.problem):
             if same_file(t, given):
                 raise BklvaError(f"writing the translation here would replace the input file {given}; "
                                  "choose another --out folder", path=str(t))
         if out.is_dir():
-            output_file(t, "the translation")
+            output_file(t, "the translation", follow_symlinks=False)
+        if t.is_file() and not args.overwrite and not _written_by_compile(t):
+            raise BklvaError("the folder already holds this file and bklva did not write it; choose another --out "
+                             "folder, or --overwrite to replace it", path=str(t))
+    return targets
+
+
+def _written_by_compile(path: Path) -> bool:
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            return fh.readline() == COMPILED_MARK
+    except OSError:
+        return False
+
+
+def _compile(args) -> int:
+    targets = _compile_targets(args)
     task, warnings = load_task(args.domain, args.problem)
     for w in warnings:
         _print_err(f"bklva: warning: {w}")
@@ -480,12 +503,14 @@ def _compile(args) -> int:
     else:
         ctask = tagged_translate(gtask, belief.worlds)
     dom, prob = write_pddl(ctask)
+    out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise BklvaError(f"cannot create the output folder: {exc.strerror}", path=str(out)) from None
-    for t, text in zip(targets, (dom, prob)):
-        write_atomic(t, text, "the translation")
+    with folder_lock(out, "the output folder"):
+        for t, text in zip(_compile_targets(args), (dom, prob)):  # checked again: the folder may have changed
+            write_atomic(t, COMPILED_MARK + text, "the translation", follow_symlinks=False)
     print(f"{len(ctask.fluents)} fluents, {len(ctask.actions)} actions, {len(ctask.axioms)} axioms -> "
           f"{targets[0]}, {targets[1]}")
     return EXIT_OK
@@ -585,7 +610,7 @@ def _eval(args) -> int:
                            address=args.ray_address, attempts=args.attempts, timeout=args.episode_timeout,
                            shared_out=args.ray_shared_out)
     rows = run_eval(cfg, progress=not args.no_progress, backend=backend)
-    print(open(f"{args.out}/summary.md").read())
+    print(read_text(Path(args.out) / "summary.md", "summary.md"))
     print(f"{len(rows)} episodes in {args.out}: results.jsonl, results.csv, results.json, summary.md, plots/")
     return EXIT_OK
 
@@ -823,30 +848,62 @@ def _run_task(args) -> int:
     return EXIT_OK if r.success else EXIT_UNSOLVED
 
 
+def _dispatch(args) -> int:
+    if args.command == "contingent":
+        return _run(args, args.domain, args.problem, args.hidden)
+    if args.command == "demo":
+        d = _bundled("fetch")
+        return _run(args, str(d / "domain.pddl"), str(d / "problem.pddl"), None)
+    commands = {"compile": _compile, "tasks": _tasks, "run": _run_task, "rise": _rise, "goal": _goal, "eval": _eval,
+                "report": _report}
+    return commands[args.command](args)
+
+
+class _Stdout:
+    """Standard output as bklva writes it, remembering a write that failed (``> /dev/full``, a full disk)."""
+
+    def __init__(self, stream):
+        self.stream = stream
+        self.failed: OSError | None = None
+
+    def write(self, text: str) -> int:
+        try:
+            return self.stream.write(text)
+        except OSError as exc:
+            self.failed = exc
+            raise
+
+    def flush(self) -> None:
+        try:
+            self.stream.flush()
+        except OSError as exc:
+            self.failed = exc
+            raise
+
+    def __getattr__(self, name):
+        return getattr(self.stream, name)
+
+
+def _discard_stdout() -> None:
+    """What is still buffered for a standard output that failed goes nowhere, so that Python's own
+    flush at exit has nothing left to fail on (and prints no 'Exception ignored')."""
+    try:
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stdout.fileno())
+        os.close(fd)
+    except (OSError, ValueError, AttributeError):
+        pass  # not a real file (a test's capture): nothing flushes it at exit
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    out = sys.stdout = _Stdout(sys.stdout)
     try:
         check_options(args, parser)
-        if args.command == "contingent":
-            return _run(args, args.domain, args.problem, args.hidden)
-        if args.command == "demo":
-            d = _bundled("fetch")
-            return _run(args, str(d / "domain.pddl"), str(d / "problem.pddl"), None)
-        if args.command == "compile":
-            return _compile(args)
-        if args.command == "tasks":
-            return _tasks(args)
-        if args.command == "run":
-            return _run_task(args)
-        if args.command == "rise":
-            return _rise(args)
-        if args.command == "goal":
-            return _goal(args)
-        if args.command == "eval":
-            return _eval(args)
-        if args.command == "report":
-            return _report(args)
+        code = _dispatch(args)
+        sys.stdout.flush()  # a write error of the last lines is an error of this command, not of the exit
+        return code
     except BklvaError as exc:
         _print_err(f"bklva: error: {exc}")
         return EXIT_ERROR
@@ -857,7 +914,17 @@ def main(argv: list[str] | None = None) -> int:
         # The reader of our output went away (e.g. `| head`); nothing left to say.
         sys.stderr.close()
         return EXIT_OK
-    return EXIT_ERROR
+    except OSError as exc:
+        if out.failed is not None:
+            _print_err(f"bklva: error: cannot write to standard output: {exc.strerror or exc}")
+        else:  # a file error bklva did not turn into its own message: still one line, never a traceback
+            where = f"{exc.filename}: " if exc.filename else ""
+            _print_err(f"bklva: error: {where}{exc.strerror or exc}")
+        return EXIT_ERROR
+    finally:
+        sys.stdout = out.stream
+        if out.failed is not None:
+            _discard_stdout()
 
 
 if __name__ == "__main__":

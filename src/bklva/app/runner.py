@@ -43,10 +43,10 @@ from bklva.baselines.policies import run_policy
 from bklva.envs.robot import EnvConfig, RobotEnv
 from bklva.errors import BklvaError, ModelError, did_you_mean
 from bklva.evaluation.metrics import optimal_length, spl
-from bklva.evaluation.records import EpisodeWriter
+from bklva.evaluation.records import EpisodeWriter, result_row_problem
 from bklva.limits import check_fields, option_name
 from bklva.models.client import default_cache_dir
-from bklva.outputs import write_atomic
+from bklva.outputs import check_name, folder_lock, inside, open_append, read_json_lines, write_inside
 from bklva.perception.oracle import NoiseModel
 from bklva.tasks import make_world, resolve_sizes, task_spec
 from tqdm import tqdm
@@ -97,11 +97,21 @@ class EvalConfig:
 EVAL_RANGES = {"seeds": "seeds", "workers": "workers", "max_steps": "max_steps", "samples": "samples",
                "model_timeout": "model_timeout", "noise_wrong": "noise_wrong", "confidence": "confidence",
                "assume_wrong": "assume_wrong", "model_rate": "model_rate"}
+# What an evaluation writes into its folder besides results.jsonl.
+EVAL_OWNED = ("episodes", "plots", "results.json", "results.csv", "summary.md", "summary.json", "index.html",
+              "index_episodes")
 MAX_EPISODES = 1_000_000  # per evaluation: the job list is held in memory
 
 
+def _rate_text(noise: float) -> str:
+    """A rate as a key writes it: short where that is exact (``0.1``), all its digits where not
+    (``0.1000001``), so two rates never share a key (and keys written before stay the same)."""
+    short = f"{noise:g}"
+    return short if float(short) == noise else repr(float(noise))
+
+
 def episode_key(task: str, method: str, seed: int, noise: float) -> str:
-    return f"{task}__{method}__s{seed}__n{noise:g}"
+    return f"{task}__{method}__s{seed}__n{_rate_text(noise)}"
 
 
 # Fields of EvalConfig that do not change what an episode does: which episodes to run
@@ -225,6 +235,11 @@ def _models(cfg: EvalConfig):
     return vlm, llm
 
 
+def episode_dir(out, key: str) -> Path:
+    """``OUT/episodes/KEY``, never through a link planted in the evaluation folder."""
+    return inside(out, Path("episodes") / key, "the episode record")
+
+
 def run_one(cfg: EvalConfig, task: str, method: str, seed: int, noise: float) -> dict:
     """One episode, recorded under OUT/episodes/<key>/; returns its result row."""
     key = episode_key(task, method, seed, noise)
@@ -246,7 +261,7 @@ def run_one(cfg: EvalConfig, task: str, method: str, seed: int, noise: float) ->
 def _run_agent(cfg: EvalConfig, task: str, method: str, seed: int, noise: float, sizes: dict):
     """The bklva agent's episode: ``(row, model accounting, False)``, or ``(error row, None, True)``
     where the model server failed and the episode is stuck."""
-    out_dir = Path(cfg.out) / "episodes" / episode_key(task, method, seed, noise)
+    out_dir = episode_dir(cfg.out, episode_key(task, method, seed, noise))
     oracle_noise = NoiseModel(noise, 0.0, seed)
     perceiver, server = build_perception(cfg.perception(method), cfg.models(), oracle_noise)
     try:
@@ -278,7 +293,7 @@ def _run_baseline(cfg: EvalConfig, task: str, method: str, seed: int, noise: flo
     if method != "random":
         vlm, llm = _models(cfg)
     policy = build_policy(method, spec, vlm, llm, send_images=cfg.send_images)
-    writer = EpisodeWriter(Path(cfg.out) / "episodes" / episode_key(task, method, seed, noise),
+    writer = EpisodeWriter(episode_dir(cfg.out, episode_key(task, method, seed, noise)),
                            {"task": task, "seed": seed, "sizes": sizes, "goal_text": spec.goal_text,
                             "goal": spec.goal_pddl, "perceiver": method, "method": method,
                             "noise": {"wrong": noise, "abstain": 0.0}, "max_steps": cfg.max_steps},
@@ -306,34 +321,27 @@ def _run_baseline(cfg: EvalConfig, task: str, method: str, seed: int, noise: flo
 def _done(path: Path) -> dict[str, dict]:
     """The finished episodes of ``results.jsonl`` by key (the last row of a key wins).
 
-    A line cut short by a kill (or otherwise unreadable) is skipped and said so on stderr:
-    that episode simply runs again.
+    A line cut short by a kill, or a row that is not a whole result (a field missing or of
+    the wrong kind, a key that does not match its task, method, seed and rate), does not
+    count as done: it is skipped and said so on stderr with its line, and that episode
+    simply runs again.
     """
     rows: dict[str, dict] = {}
-    if not path.exists():
+    if not path.exists() and not path.is_symlink():
         return rows
-    bad = []
-    try:
-        with open(path, encoding="utf-8", errors="replace") as fh:
-            for i, line in enumerate(fh, 1):
-                line = line.strip()
-                if not line:
-                    continue
-                try:
-                    row = json.loads(line)
-                except json.JSONDecodeError:
-                    bad.append(i)
-                    continue
-                if not isinstance(row, dict) or not isinstance(row.get("key"), str):
-                    bad.append(i)
-                    continue
-                rows[row["key"]] = row
-    except OSError as exc:
-        raise BklvaError(f"cannot read: {exc.strerror}", path=str(path)) from None
+    bad: list[tuple[int, str]] = []
+    for i, _line, row in read_json_lines(path, "the results"):
+        why = str(row.message) if isinstance(row, BklvaError) else result_row_problem(row)
+        if why is None and row["key"] != episode_key(row["task"], row["method"], row["seed"], row["noise_wrong"]):
+            why = f"its key {row['key']!r} is not that of its task, method, seed and rate"
+        if why is not None:
+            bad.append((i, why))
+            continue
+        rows[row["key"]] = row
     if bad:
-        print(f"bklva: warning: {path}: skipped {len(bad)} unreadable line(s) ({', '.join(map(str, bad[:5]))}"
-              f"{', ...' if len(bad) > 5 else ''}), probably cut by a kill; those episodes run again",
-              file=sys.stderr, flush=True)
+        lines = ", ".join(str(i) for i, _ in bad[:5]) + (", ..." if len(bad) > 5 else "")
+        print(f"bklva: warning: {path}: skipped {len(bad)} bad line(s) ({lines}; line {bad[0][0]}: {bad[0][1]}); "
+              "those episodes run again", file=sys.stderr, flush=True)
     return rows
 
 
@@ -394,8 +402,8 @@ def run_shipped(cfg, task, method, seed, noise) -> tuple[dict, bytes | None]:
 
 def unpack_episode(out: Path, key: str, blob: bytes) -> None:
     """Put a shipped episode folder at ``OUT/episodes/KEY`` in one step, replacing an earlier cut one."""
-    episodes = out / "episodes"
-    target = episodes / key
+    target = episode_dir(out, check_name(key, "the episode key"))
+    episodes = target.parent
     incoming = episodes / f".incoming-{key}-{os.getpid()}"
     try:
         episodes.mkdir(parents=True, exist_ok=True)
@@ -450,7 +458,7 @@ def _run_jobs(cfg: EvalConfig, backend, jobs: list[tuple], skipped: int, done: d
                    initial=0, postfix={"skipped (done)": skipped} if skipped else None)
     _append_newline_if_cut(results_path)
     retried = 0
-    with open(results_path, "a", encoding="utf-8") as fh:
+    with open_append(out, "results.jsonl", "the results") as fh:
         def record(row: dict) -> None:
             fh.write(json.dumps(row, default=str) + "\n")
             fh.flush()
@@ -510,17 +518,39 @@ def run_eval(cfg: EvalConfig, *, progress: bool = True, backend=None) -> list[di
     check_config(cfg)
     backend = backend if backend is not None else LocalBackend(cfg.workers)
     out = Path(cfg.out)
+    _check_eval_dir(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise BklvaError(f"cannot create the output folder: {exc.strerror}", path=str(out)) from None
-    results_path = out / "results.jsonl"
-    if results_path.exists() and not results_path.is_file():
-        raise BklvaError("not a regular file", path=str(results_path))
+    with folder_lock(out, "the evaluation folder"):  # a second 'bklva eval --out' here is refused
+        return _run_eval_locked(cfg, out, backend, progress)
+
+
+def _check_eval_dir(out: Path) -> None:
+    """An evaluation folder is new, empty, or an earlier evaluation's (it has results.jsonl, or
+    only what an evaluation writes); a folder of other files is never written into."""
+    if not out.is_dir() or (out / "results.jsonl").exists() or (out / "results.jsonl").is_symlink():
+        return
+    try:
+        foreign = sorted(p.name for p in out.iterdir() if p.name not in EVAL_OWNED)
+    except OSError as exc:
+        raise BklvaError(f"cannot read the output folder: {exc.strerror}", path=str(out)) from None
+    if foreign:
+        raise BklvaError(f"the folder holds other files ({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''}) "
+                         "and no results.jsonl: it is not an earlier evaluation; choose another --out", path=str(out))
+
+
+def _run_eval_locked(cfg: EvalConfig, out: Path, backend, progress: bool) -> list[dict]:
+    results_path = inside(out, "results.jsonl", "the results")
     done = _done(results_path)
     wanted = [(t, m, s, n) for t in cfg.tasks for m in cfg.methods for n in cfg.noise_wrong for s in range(cfg.seeds)]
     check_resume(cfg, done, wanted)
     jobs = [job for job in wanted if episode_key(*job) not in done]
+    for name in EVAL_OWNED:  # a link planted in the folder is refused before any episode runs
+        inside(out, name, name)
+    for job in jobs:
+        episode_dir(out, episode_key(*job))
     ran: list[dict] = []
     with contextlib.ExitStack() as stack:
         if jobs:
@@ -613,7 +643,7 @@ def summary_markdown(cfg: EvalConfig, rows: list[dict]) -> str:
 
 def write_outputs(cfg: EvalConfig, rows: list[dict]) -> None:
     out = Path(cfg.out)
-    write_atomic(out / "results.json", json.dumps(rows, indent=1, default=str) + "\n", "results.json")
+    write_inside(out, "results.json", json.dumps(rows, indent=1, default=str) + "\n", "results.json")
     fields = ["task", "method", "noise_wrong", "seed", "success", "lucky", "spl", "executed", "optimal", "looks_again",
               "planner_calls",
               "planning_seconds", "wall_seconds", "reason", "episode_dir"]
@@ -622,20 +652,20 @@ def write_outputs(cfg: EvalConfig, rows: list[dict]) -> None:
     w.writeheader()
     for r in rows:
         w.writerow(r)
-    write_atomic(out / "results.csv", buf.getvalue(), "results.csv")
-    write_atomic(out / "summary.md", summary_markdown(cfg, rows), "summary.md")
+    write_inside(out, "results.csv", buf.getvalue(), "results.csv")
+    write_inside(out, "summary.md", summary_markdown(cfg, rows), "summary.md")
     agg = aggregate(rows)
-    write_atomic(out / "summary.json", json.dumps(
+    write_inside(out, "summary.json", json.dumps(
         {"config": asdict(cfg), "groups": [{"task": t, "method": m, "noise_wrong": n, **v} for (t, m, n), v in agg.items()],
          "model_calls": total_accounting(rows)}, indent=1, default=str) + "\n", "summary.json")
-    plot(cfg, agg, out / "plots")
+    plot(cfg, agg, inside(out, "plots", "the plots"))
 
 
 def _save(fig, path: Path) -> None:
     """A figure as PNG, written in one step like every other output (never onto a folder)."""
     buf = io.BytesIO()
     fig.savefig(buf, dpi=110, format="png")
-    write_atomic(path, buf.getvalue(), f"plot {path.name}")
+    write_inside(path.parent, path.name, buf.getvalue(), f"plot {path.name}")
 
 
 def plot(cfg: EvalConfig, agg: dict, folder: Path) -> list[Path]:

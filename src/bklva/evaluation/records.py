@@ -10,13 +10,15 @@ written, so a crash loses nothing already done. Camera images go to
 from __future__ import annotations
 
 import json
+import math
+import shutil
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
 from bklva.errors import BklvaError
-from bklva.outputs import check_output_dir, prepare_output_dir
+from bklva.outputs import check_name, check_output_dir, prepare_output_dir, read_json_lines
 
 # What an episode record consists of; ``--overwrite`` removes exactly these.
 EPISODE_FILE = "episode.jsonl"
@@ -40,26 +42,48 @@ class EpisodeWriter:
     def __init__(self, out_dir: str | Path, header: dict, *, images: bool = True, overwrite: bool = False):
         self.dir = prepare_output_dir(out_dir, overwrite=overwrite, owned=EPISODE_OWNED, marker=EPISODE_FILE,
                                       what="the episode record")
+        self._fh = None
         try:
             (self.dir / "images").mkdir(parents=True, exist_ok=True)
             self._fh = open(self.dir / EPISODE_FILE, "x", encoding="utf-8")
         except OSError as exc:
-            raise BklvaError(f"cannot write the episode record: {exc.strerror}", path=str(self.dir)) from None
+            self._fail(exc)
         self.images = images
         self._line({"type": "episode", **header})
 
+    def _fail(self, exc: OSError) -> None:
+        """A write failed (a full disk, a removed folder): remove what this record wrote, say so once."""
+        if self._fh is not None:
+            try:
+                self._fh.close()
+            except OSError:
+                pass  # the close flushes what could not be written; it is removed below anyway
+        for p in (self.dir / EPISODE_FILE, self.dir / "images"):
+            if p.is_symlink() or p.is_file():
+                p.unlink(missing_ok=True)
+            elif p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+        raise BklvaError(f"cannot write the episode record: {exc.strerror or exc}; the partial record was removed",
+                         path=str(self.dir)) from None
+
     def _line(self, doc: dict) -> None:
-        self._fh.write(json.dumps(doc, default=str) + "\n")
-        self._fh.flush()
+        try:
+            self._fh.write(json.dumps(doc, default=str) + "\n")
+            self._fh.flush()
+        except OSError as exc:
+            self._fail(exc)
 
     def _save_images(self, step: int, obs) -> list[str]:
         if not self.images:
             return []
         out = []
-        for cam in obs.cameras:
-            rel = f"images/step{step:03d}_{cam.name}.png"
-            _png(self.dir / rel, cam.rgb)
-            out.append(rel)
+        try:
+            for cam in obs.cameras:
+                rel = f"images/step{step:03d}_{check_name(cam.name, 'a camera name')}.png"
+                _png(self.dir / rel, cam.rgb)
+                out.append(rel)
+        except OSError as exc:
+            self._fail(exc)
         return out
 
     def start(self, initial: dict, obs, belief) -> None:
@@ -79,7 +103,62 @@ class EpisodeWriter:
 
     def summary(self, doc: dict) -> None:
         self._line({"type": "summary", **doc})
-        self._fh.close()
+        try:
+            self._fh.close()
+        except OSError as exc:
+            self._fail(exc)
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+# The fields of a row of results.jsonl that the tables read: name -> (what it must be, test).
+RESULT_FIELDS: dict[str, tuple[str, object]] = {
+    "key": ("a string", lambda v: isinstance(v, str) and v != ""),
+    "task": ("a string", lambda v: isinstance(v, str) and v != ""),
+    "method": ("a string", lambda v: isinstance(v, str) and v != ""),
+    "seed": ("a whole number of at least 0", lambda v: _is_int(v) and v >= 0),
+    "noise_wrong": ("a probability", lambda v: _is_number(v) and 0 <= v <= 1),
+    "success": ("true or false", lambda v: isinstance(v, bool)),
+    "reason": ("a string", lambda v: isinstance(v, str)),
+    "executed": ("a whole number of at least 0", lambda v: _is_int(v) and v >= 0),
+    "spl": ("a number in [0, 1] or null", lambda v: v is None or (_is_number(v) and 0 <= v <= 1)),
+    "optimal": ("a whole number or null", lambda v: v is None or (_is_int(v) and v >= 0)),
+}
+# Fields a row may lack (older rows), but that must have their kind where present.
+RESULT_OPTIONAL: dict[str, tuple[str, object]] = {
+    "settings": ("an object", lambda v: isinstance(v, dict)),
+    "episode_dir": ("a string or null", lambda v: v is None or isinstance(v, str)),
+    "lucky": ("true, false or null", lambda v: v is None or isinstance(v, bool)),
+    "looks_again": ("a whole number or null", lambda v: v is None or (_is_int(v) and v >= 0)),
+    "model_calls": ("an object of numbers or null", lambda v: v is None or (
+        isinstance(v, dict) and all(_is_number(x) for x in v.values()))),
+}
+
+
+def result_row_problem(row) -> str | None:
+    """Why ``row`` (one line of results.jsonl, parsed) is not a whole result row, or None if it is."""
+    if not isinstance(row, dict):
+        return f"expected a JSON object, found {type(row).__name__}"
+    for name, (want, ok) in RESULT_FIELDS.items():
+        if name not in row:
+            return f"field {name!r} is missing"
+        if not ok(row[name]):
+            return f"field {name!r} should be {want}, found {_short_value(row[name])}"
+    for name, (want, ok) in RESULT_OPTIONAL.items():
+        if name in row and not ok(row[name]):
+            return f"field {name!r} should be {want}, found {_short_value(row[name])}"
+    return None
+
+
+def _short_value(v) -> str:
+    text = json.dumps(v, default=str)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 class Tee:
@@ -107,14 +186,8 @@ def read_episode(path: str | Path) -> list[dict]:
     if p.is_dir():
         p = p / "episode.jsonl"
     out = []
-    try:
-        with open(p, encoding="utf-8") as fh:
-            for i, line in enumerate(fh, 1):
-                if line.strip():
-                    try:
-                        out.append(json.loads(line))
-                    except json.JSONDecodeError as exc:
-                        raise BklvaError(f"not a JSON line: {exc.msg}", path=str(p), line=i) from None
-    except FileNotFoundError:
-        raise BklvaError("no episode record here", path=str(p)) from None
+    for _i, _line, doc in read_json_lines(p, "the episode record"):
+        if isinstance(doc, BklvaError):
+            raise doc
+        out.append(doc)
     return out

@@ -16,7 +16,7 @@ from pathlib import Path
 import jinja2
 
 from bklva.errors import BklvaError
-from bklva.outputs import output_file, same_file, write_atomic
+from bklva.outputs import output_file, read_text, same_file, write_atomic
 from bklva.report.episode import build_view, href, image
 from bklva.report.evaluation import aggregate, parse_markdown, plots
 from bklva.report.records import load_episode, load_results
@@ -161,10 +161,7 @@ def _evaluation(env, run: Path, page: Path, embed: bool, *, separate: bool, note
             built[folder] = href(ep_page, page.parent)
         r["link"] = built[folder]
     summary_md = run / "summary.md"
-    try:
-        md = parse_markdown(summary_md.read_text(encoding="utf-8")) if summary_md.is_file() else []
-    except (OSError, UnicodeDecodeError) as exc:
-        raise BklvaError(f"cannot read: {exc}", path=str(summary_md)) from None
+    md = parse_markdown(read_text(summary_md, "summary.md")) if summary_md.is_file() else []
     plot_views = [{**image(run, str(p.relative_to(run)), page.parent, embed), "name": p.stem} for p in plots(run)]
     rows.sort(key=lambda r: tuple((v is None, isinstance(v, str), v if v is not None else 0)
                                   for v in (r.get("task"), r.get("method"), r.get("noise_wrong"), r.get("seed"))))

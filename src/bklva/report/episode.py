@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import io
 import os
 import re
 import struct
@@ -12,11 +13,14 @@ from urllib.parse import quote
 import numpy as np
 from PIL import Image, ImageDraw
 
+from bklva.errors import BklvaError
+from bklva.outputs import read_bytes, write_inside
 from bklva.perception.masks import decode_mask
 
 _CAMERA = re.compile(r"step\d+_(.+)\.[A-Za-z0-9]+$")
 _MIME = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".gif": "image/gif", ".webp": "image/webp"}
 THUMB = 160  # thumbnail width in CSS pixels
+MAX_IMAGE_BYTES = 64 * 2**20  # a camera frame is far smaller; a bigger "image" is not shown
 
 
 def href(target: Path, page_dir: Path) -> str:
@@ -40,9 +44,9 @@ def image(folder: Path, rel: str, page_dir: Path, embed: bool) -> dict:
     inside = os.path.realpath(path).startswith(os.path.realpath(folder) + os.sep)
     view = {"camera": camera, "rel": rel, "exists": False, "src": "", "full": "", "width": THUMB, "height": None}
     try:
-        # Only files inside the record's folder are read, so a record cannot pull in other files.
-        data = path.read_bytes() if inside and path.is_file() else None
-    except OSError:
+        # Only regular files inside the record's folder are read, so a record cannot pull in other files.
+        data = read_bytes(path, "an image", max_bytes=MAX_IMAGE_BYTES) if inside else None
+    except BklvaError:
         data = None
     if data is None:
         return view
@@ -70,11 +74,10 @@ def draw_detections(folder: Path, rel: str, perception: dict | None) -> str:
     if not sights and not rejected:
         return rel
     path = folder / rel
-    if not os.path.realpath(path).startswith(os.path.realpath(folder) + os.sep) or not path.is_file():
+    if not os.path.realpath(path).startswith(os.path.realpath(folder) + os.sep):
         return rel
     try:
-
-        with Image.open(path) as im:
+        with Image.open(io.BytesIO(read_bytes(path, "an image", max_bytes=MAX_IMAGE_BYTES))) as im:
             rgb = np.asarray(im.convert("RGB")).copy()
         h, w = rgb.shape[:2]
         for _, sg in sights:
@@ -91,12 +94,11 @@ def draw_detections(folder: Path, rel: str, perception: dict | None) -> str:
             pen.line((u - 4, v - 4, u + 4, v + 4), fill=(255, 40, 40), width=2)
             pen.line((u - 4, v + 4, u + 4, v - 4), fill=(255, 40, 40), width=2)
         new = str(Path(rel).with_name(Path(rel).stem + "_points.png"))
-        target = folder / new
-        if not os.path.realpath(target.parent).startswith(os.path.realpath(folder)):
-            return rel
-        out.save(target)
+        buf = io.BytesIO()
+        out.save(buf, format="png")
+        write_inside(folder, new, buf.getvalue(), "the image with detections")  # never through a link
         return new
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError, KeyError, TypeError, BklvaError):
         return rel  # an image or a record it cannot read is shown as it is
 
 

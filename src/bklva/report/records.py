@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 from bklva.errors import BklvaError
+from bklva.outputs import read_json_lines
 
 
 def read_jsonl(path: Path, notes: list[str] | None = None) -> list[tuple[int, dict]]:
@@ -14,31 +14,20 @@ def read_jsonl(path: Path, notes: list[str] | None = None) -> list[tuple[int, di
 
     Except the last line when it has no newline and does not parse: a run killed while
     writing it leaves exactly that. It is skipped, and ``notes`` (when given) says so.
+    Read through bklva.outputs' bounded reader: a regular file only, nesting bounded.
     """
     out = []
-    try:
-        with open(path, encoding="utf-8") as fh:
-            lines = fh.readlines()
-        for i, line in enumerate(lines, 1):
-            if not line.strip():
+    lines = list(read_json_lines(path, "the record"))
+    for i, line, doc in lines:
+        if isinstance(doc, BklvaError):
+            if (i, line) == lines[-1][:2] and not line.endswith("\n") and notes is not None:
+                notes.append(f"{path}:{i}: the last line is incomplete (the run was probably killed while "
+                             "writing it); the report shows everything before it")
                 continue
-            try:
-                doc = json.loads(line)
-            except json.JSONDecodeError as exc:
-                if i == len(lines) and not line.endswith("\n") and notes is not None:
-                    notes.append(f"{path}:{i}: the last line is incomplete (the run was probably killed while "
-                                 "writing it); the report shows everything before it")
-                    continue
-                raise BklvaError(f"not a JSON line: {exc.msg}", path=str(path), line=i) from None
-            if not isinstance(doc, dict):
-                raise BklvaError(f"expected a JSON object, found {type(doc).__name__}", path=str(path), line=i)
-            out.append((i, doc))
-    except FileNotFoundError:
-        raise BklvaError("no such file", path=str(path)) from None
-    except UnicodeDecodeError:
-        raise BklvaError("not UTF-8 text", path=str(path)) from None
-    except OSError as exc:
-        raise BklvaError(f"cannot read: {exc.strerror}", path=str(path)) from None
+            raise doc
+        if not isinstance(doc, dict):
+            raise BklvaError(f"expected a JSON object, found {type(doc).__name__}", path=str(path), line=i)
+        out.append((i, doc))
     return out
 
 
