@@ -462,3 +462,277 @@ def test_rise_export_into_a_non_empty_folder_names_the_flag(box):
     box.write("full/x.txt", "keep")
     r = box.expect_error("rise", "export", "cup-pick-place", "full", match="--overwrite")
     assert "overwrite=True" not in r.message_lines[0].replace("(overwrite=True in Python)", "")
+
+
+# ---------------------------------------------------------------- numbers: every numeric option, from the parser
+
+# The least arguments each command needs, so that only the option under test is wrong.
+COMMAND_BASE = {
+    "contingent": FETCH_ARGS, "demo": ("demo",), "run": ("run", "cup-pick-place", "--no-render"),
+    "eval": ("eval", "--out", "ev", "--no-progress"), "goal": ("goal", "tidy up", "--task", "cup-pick-place"),
+    "rise new": ("rise", "new", "rx", "--task", "cup-pick-place"), "rise export": ("rise", "export", "cup-pick-place", "rx"),
+}
+
+
+def _numeric_options():
+    import argparse
+
+    from bklva.cli import build_parser
+
+    def walk(parser, path):
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    yield from walk(sub, (*path, name))
+            elif action.type in (int, float) and action.option_strings:
+                yield " ".join(path), action
+    return list(walk(build_parser(), ()))
+
+
+def _bad_values(dest: str, kind) -> list[str]:
+    from bklva.limits import RANGES
+
+    r = RANGES[dest]
+    if kind is int:
+        out = [str(int(r.least) - 1), str(int(r.most) + 1), "9223372036854775808", "-9223372036854775809"]
+    else:
+        out = ["nan", "inf", "-inf", "1e300", "-1e300", "1e308"]
+        if r.open_low:
+            out.append(repr(float(r.least)))
+        if r.open_high:
+            out.append(repr(float(r.most)))
+    return out
+
+
+NUMBER_FAULTS = [(f"{cmd}-{a.option_strings[-1]}-{v}", cmd, a.option_strings[-1], v)
+                 for cmd, a in _numeric_options() for v in _bad_values(a.dest, a.type)]
+
+
+def test_every_numeric_option_has_a_stated_range():
+    from bklva.limits import RANGES
+
+    missing = sorted({f"{cmd} {a.option_strings[-1]}" for cmd, a in _numeric_options() if a.dest not in RANGES})
+    assert not missing, f"numeric options without a range in bklva.limits.RANGES: {missing}"
+    assert {cmd for cmd, _ in _numeric_options()} <= set(COMMAND_BASE)
+
+
+@pytest.mark.parametrize("case, command, option, value", NUMBER_FAULTS, ids=[c[0] for c in NUMBER_FAULTS])
+def test_a_number_out_of_its_range_is_one_line_before_any_work(box, case, command, option, value):
+    r = box.expect_error(*COMMAND_BASE[command], f"{option}={value}", match=option)
+    assert "must be" in r.message_lines[0] and r.out == ""
+
+
+CONFIG_FAULTS = [
+    ("planner-timeout", "bklva.planners.fast_downward", "FastDownwardConfig", {"time_limit": 1e300}),
+    ("planner-memory", "bklva.planners.fast_downward", "FastDownwardConfig", {"memory_limit_mb": 9223372036854775808}),
+    ("sensing-cost", "bklva.agent.contingent", "AgentConfig", {"sensing_cost": 1e308}),
+    ("assumption-weight", "bklva.agent.contingent", "AgentConfig", {"assumption_weight": float("nan")}),
+    ("max-worlds", "bklva.agent.contingent", "AgentConfig", {"max_worlds": 0}),
+    ("seed-bool", "bklva.agent.contingent", "AgentConfig", {"seed": True}),
+    ("model-timeout", "bklva.app.registry", "ModelOptions", {"timeout": float("inf")}),
+]
+
+
+@pytest.mark.parametrize("case, module, cls, fields", CONFIG_FAULTS, ids=[c[0] for c in CONFIG_FAULTS])
+def test_the_python_api_checks_the_same_ranges(case, module, cls, fields):
+    import importlib
+
+    from bklva.errors import BklvaError
+    from bklva.limits import OptionError
+
+    with pytest.raises(OptionError, match=f"--{case.split('-bool')[0]}") as info:
+        getattr(importlib.import_module(module), cls)(**fields)
+    assert isinstance(info.value, BklvaError) and isinstance(info.value, ValueError)
+
+
+def test_eval_config_checks_the_same_ranges():
+    from bklva.app.runner import EvalConfig, check_config
+    from bklva.limits import OptionError
+
+    for fields in ({"seeds": 0}, {"workers": 10**9}, {"model_timeout": 1e300}, {"noise_wrong": (0.0, float("nan"))},
+                   {"model_rate": float("inf")}, {"confidence": 1.0}):
+        with pytest.raises(OptionError):
+            check_config(EvalConfig(tasks=("cup-pick-place",), methods=("random",), **fields))
+
+
+# ---------------------------------------------------------------- empty strings, empty lists, items twice
+
+EMPTY_FAULTS = [
+    ("contingent-json", (*FETCH_ARGS, "--json", ""), "--json needs a value"),
+    ("contingent-json-blank", (*FETCH_ARGS, "--json", "  "), "--json needs a value"),
+    ("contingent-domain", ("contingent", "", "in/problem.pddl"), "DOMAIN needs a value"),
+    ("contingent-hidden", (*FETCH_ARGS, "--hidden", ""), "--hidden needs a value"),
+    ("contingent-alias", (*FETCH_ARGS, "--alias", ""), "--alias needs a value"),
+    ("run-json", ("run", "cup-pick-place", "--json", ""), "--json needs a value"),
+    ("run-out", ("run", "cup-pick-place", "--out", ""), "--out needs a value"),
+    ("run-goal-text", ("run", "cup-pick-place", "--goal-text", ""), "--goal-text needs a value"),
+    ("run-size", ("run", "cup-pick-place", "--size", ""), "--size needs a value"),
+    ("run-model", ("run", "cup-pick-place", "--model", ""), "--model needs a value"),
+    ("compile-out", ("compile", "in/domain.pddl", "in/problem.pddl", "--out", ""), "--out needs a value"),
+    ("eval-tasks", ("eval", "--tasks", ""), "--tasks needs a value"),
+    ("eval-tasks-commas", ("eval", "--tasks", ",,,"), "--tasks names no task"),
+    ("eval-tasks-gap", ("eval", "--tasks", "cup-pick-place,,sort-weight"), "--tasks has an empty item"),
+    ("eval-methods", ("eval", "--methods", ""), "--methods needs a value"),
+    ("eval-methods-comma", ("eval", "--methods", ","), "--methods names no method"),
+    ("eval-noise", ("eval", "--noise-wrong", ""), "--noise-wrong needs a value"),
+    ("eval-noise-commas", ("eval", "--noise-wrong", " , "), "--noise-wrong names no rate"),
+    ("eval-out", ("eval", "--out", ""), "--out needs a value"),
+    ("report-out", ("report", "earlier", "--out", ""), "--out needs a value"),
+    ("goal-text", ("goal", "", "--task", "cup-pick-place"), "TEXT needs a value"),
+    ("rise-folder", ("rise", "check", ""), "DIR needs a value"),
+    ("rise-import-type", ("rise", "import", "a", "b", "--type", ""), "--type needs a value"),
+]
+DUPLICATE_FAULTS = [
+    ("tasks-twice", ("eval", "--tasks", "cup-pick-place,cup-pick-place"), "names 'cup-pick-place' twice"),
+    ("tasks-twice-spaced", ("eval", "--tasks", "sort-weight, sort-weight"), "names 'sort-weight' twice"),
+    ("methods-twice", ("eval", "--methods", "bklva,random,bklva"), "names 'bklva' twice"),
+    ("rate-twice", ("eval", "--noise-wrong", "0,0"), "names '0' twice"),
+    ("rate-twice-written-otherwise", ("eval", "--noise-wrong", "0.1,0.10,1e-1"), "names the rate 0.1 twice"),
+]
+
+
+@pytest.mark.parametrize("case, args, match", EMPTY_FAULTS + DUPLICATE_FAULTS,
+                         ids=[c[0] for c in EMPTY_FAULTS + DUPLICATE_FAULTS])
+def test_empty_values_and_items_twice_are_one_line(box, case, args, match):
+    r = box.expect_error(*args, match=match)
+    assert r.out == ""
+
+
+def test_scripted_pointing_may_be_empty():
+    from bklva.cli import EMPTY_ALLOWED
+
+    assert EMPTY_ALLOWED == {"scripted_pointing"}  # '' is its exact setting; nothing else is ever empty
+
+
+# ---------------------------------------------------------------- compile: never over the user's files, never out
+
+def test_compile_never_replaces_a_file_it_did_not_write(box):
+    box.write("domain.pddl", "(define (domain mine))  ; the user's own")
+    box.expect_error("compile", "in/domain.pddl", "in/problem.pddl", "--out", ".", match="bklva did not write it")
+    assert (box.root / "domain.pddl").read_text().endswith("the user's own")
+    r = box.run("compile", "in/domain.pddl", "in/problem.pddl", "--out", ".", "--overwrite",
+                allowed=("domain.pddl", "problem.pddl"))
+    assert r.code == 0 and "(:action" in (box.root / "domain.pddl").read_text()
+    r = box.run("compile", "in/domain.pddl", "in/problem.pddl", "--out", ".", allowed=("domain.pddl", "problem.pddl"))
+    assert r.code == 0  # its own earlier output it replaces
+
+
+@pytest.mark.parametrize("name", ["domain.pddl", "problem.pddl"])
+def test_compile_never_writes_through_a_link_in_its_folder(box, name):
+    box.write("outside/target.pddl", "kept")
+    (box.root / "compiled").mkdir()
+    os.symlink(box.root / "outside" / "target.pddl", box.root / "compiled" / name)
+    box.expect_error("compile", "in/domain.pddl", "in/problem.pddl", match="symbolic link")
+    assert (box.root / "outside" / "target.pddl").read_text() == "kept"
+
+
+# ---------------------------------------------------------------- files: names, devices, FIFOs, full disks
+
+def test_a_name_longer_than_the_file_system_allows_is_one_line(box):
+    for args in ((*FETCH_ARGS, "--runs", "1"), ("run", "cup-pick-place", "--no-render", "--quiet")):
+        box.expect_error(*args, "--json", "x" * 300 + ".json", match="more than a file system allows")
+    box.expect_error("compile", "in/domain.pddl", "in/problem.pddl", "--out", "y" * 300, match="cannot")
+    box.expect_error("run", "cup-pick-place", "--no-render", "--quiet", "--out", "z" * 300, match="cannot")
+
+
+@pytest.mark.parametrize("record", ["episode.jsonl", "results.jsonl"])
+def test_a_fifo_given_as_a_record_is_refused_not_waited_on(box, record):
+    (box.root / "rec").mkdir()
+    os.mkfifo(box.root / "rec" / record)
+    box.expect_error("report", "rec", match="not a bklva record")
+
+
+def test_a_fifo_record_read_directly_is_refused(box):
+    from bklva.errors import BklvaError
+    from bklva.evaluation.records import read_episode
+
+    os.mkfifo(box.root / "episode.jsonl")
+    with pytest.raises(BklvaError, match="not a regular file"):
+        read_episode(box.root / "episode.jsonl")
+
+
+@pytest.mark.parametrize("record", ["episode.jsonl", "results.jsonl"])
+def test_deeply_nested_records_are_one_line(box, record):
+    deep = "[" * 100_000 + "]" * 100_000
+    line = '{"type": "episode", "x": ' + deep + "}\n" if record == "episode.jsonl" else '{"key": ' + deep + "}\n"
+    box.write(f"rec/{record}", line)
+    box.expect_error("report", "rec", match="nested more than 100 deep")
+
+
+def _full_after(n_writes: int):
+    """``open`` for bklva.evaluation.records whose files fail with ENOSPC after ``n_writes`` writes."""
+    import builtins
+    import errno
+
+    class Full:
+        def __init__(self, fh):
+            self.fh, self.left = fh, n_writes
+
+        def write(self, text):
+            self.left -= 1
+            if self.left < 0:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            return self.fh.write(text)
+
+        def __getattr__(self, name):
+            return getattr(self.fh, name)
+
+    return lambda *a, **k: Full(builtins.open(*a, **k))
+
+
+def test_a_full_disk_under_run_out_is_one_line_and_leaves_nothing(box, monkeypatch):
+    import bklva.evaluation.records as records
+
+    monkeypatch.setattr(records, "open", _full_after(3), raising=False)
+    box.expect_error("run", "cup-pick-place", "--no-render", "--quiet", "--out", "rec", match="no space left on device")
+    assert not (box.root / "rec").exists()
+
+
+def test_a_full_disk_under_a_file_write_leaves_the_old_file_and_no_temporary(box, monkeypatch):
+    import errno
+
+    import bklva.outputs as outputs
+    from bklva.errors import BklvaError
+
+    box.write("out.json", "old")
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(outputs.os, "fsync", full)
+    with pytest.raises(BklvaError, match="No space left on device"):
+        outputs.write_atomic(box.root / "out.json", "new", "the runs")
+    assert (box.root / "out.json").read_text() == "old"
+    assert sorted(p.name for p in box.root.iterdir()) == ["in", "out.json"]
+
+
+@pytest.mark.parametrize("command", [("tasks",), ("demo", "--runs", "1"), ("--version",)])
+def test_standard_output_that_cannot_be_written_is_one_line(tmp_path, command):
+    import subprocess
+
+    if command == ("--version",):
+        pytest.skip("argparse prints the version itself")
+    with open("/dev/full", "w") as full:
+        r = subprocess.run([sys.executable, "-m", "bklva.cli", *command], stdout=full, stderr=subprocess.PIPE,
+                           text=True, timeout=600, cwd=tmp_path)
+    assert r.returncode == 2
+    assert r.stderr.strip() == "bklva: error: cannot write to standard output: No space left on device", r.stderr
+
+
+# ---------------------------------------------------------------- ids used as path parts
+
+@pytest.mark.parametrize("name", ["../../x", "..", ".", "", "a/b", "a\\b", "nul\x00", "line\nbreak", "x" * 256,
+                                  "é" * 128])
+def test_ids_used_as_path_parts_are_plain_names(name):
+    from bklva.errors import BklvaError
+    from bklva.outputs import check_name
+
+    with pytest.raises(BklvaError, match="cannot name a file"):
+        check_name(name, "a state id")
+
+
+@pytest.mark.parametrize("name", ["s0", "state-12", "cup_1.png", "é" * 127, "x" * 255])
+def test_plain_names_pass(name):
+    from bklva.outputs import check_name
+
+    assert check_name(name) == name

@@ -36,12 +36,30 @@ class Range:
     unit: str = ""
     open_low: bool = False
     open_high: bool = False
+    noun: str = ""  # what the message calls it ("a probability"); by default "a (whole) number"
 
     def text(self) -> str:
+        """The range in words: ``a whole number in [1, 1,000]``."""
         lo, hi = _number(self.least), _number(self.most)
-        what = "a whole number" if self.kind == "int" else "a number"
+        what = self.noun or ("a whole number" if self.kind == "int" else "a number")
         unit = f" of {self.unit}" if self.unit else ""
         return f"{what}{unit} in {'(' if self.open_low else '['}{lo}, {hi}{')' if self.open_high else ']'}"
+
+    def why(self, value) -> str:
+        """What ``value`` (outside the range) should have been, said the way that fits how it is wrong."""
+        if self.noun or isinstance(value, bool) or not isinstance(value, (int, float)) or (
+                self.kind == "int" and not isinstance(value, int)):
+            return self.text()
+        unit = f" {self.unit}" if self.unit else ""
+        lo, hi = _number(self.least), _number(self.most)
+        if self.kind == "real" and not math.isfinite(value):
+            low = f"above {lo}" if self.open_low else f"of at least {lo}"
+            return f"a finite number{' of' + unit if unit else ''} {low} (and at most {hi})"
+        if value <= self.least:
+            if self.open_low:
+                return f"a finite number{' of' + unit if unit else ''} above {lo} (and at most {hi})"
+            return f"at least {lo}{unit} (and at most {hi})"
+        return f"{'below' if self.open_high else 'at most'} {hi}{unit}"
 
     def holds(self, value) -> bool:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -61,7 +79,7 @@ def _number(x: float) -> str:
 
 SECONDS_MAX = 1_000_000  # about 11.6 days; far beyond any run, far below what timers can hold
 _SECONDS = Range("real", 0, SECONDS_MAX, "seconds", open_low=True)
-_PROBABILITY = Range("real", 0.0, 1.0)
+_PROBABILITY = Range("real", 0.0, 1.0, noun="a probability")
 _COST = Range("real", 0, 1_000_000)  # costs are scaled and rounded to the planner's integers
 
 # Option destination (the CLI's ``--planner-timeout`` is ``planner_timeout``) -> its range.
@@ -85,9 +103,9 @@ RANGES: dict[str, Range] = {
     "noise_abstain": _PROBABILITY,
     "sensing_cost": _COST,
     "assumption_weight": _COST,
-    "confidence": Range("real", 0.5, 1.0, open_low=True, open_high=True),
-    "assume_wrong": Range("real", 0.0, 0.5, open_high=True),
-    "model_rate": Range("real", 0, 1_000_000, "requests a minute", open_low=True),
+    "confidence": Range("real", 0.5, 1.0, open_low=True, open_high=True, noun="a number"),
+    "assume_wrong": Range("real", 0.0, 0.5, open_high=True, noun="a number"),
+    "model_rate": Range("real", 0, 1_000_000, "requests per minute", open_low=True),
 }
 
 
@@ -102,7 +120,7 @@ def check_value(key: str, value, name: str | None = None) -> None:
     if not r.holds(value):
         shown = f"{value:,}" if isinstance(value, int) and not isinstance(value, bool) else repr(value) \
             if not isinstance(value, float) else f"{value:g}"
-        raise OptionError(f"{name or option_name(key)} must be {r.text()}, got {shown}")
+        raise OptionError(f"{name or option_name(key)} must be {r.why(value)}, got {shown}")
 
 
 def check_fields(obj, fields: dict[str, str]) -> None:

@@ -76,17 +76,23 @@ def output_file(path: str | os.PathLike, what: str = "the output", *, follow_sym
         raise BklvaError(f"cannot write {what}: {exc.strerror or exc}", path=_short(raw)) from None
 
 
+def check_path_names(path: str | os.PathLike, problem: str = "cannot use the path") -> Path:
+    """``path`` as a Path if no name in it is longer than a file system allows; else a BklvaError."""
+    raw = os.fspath(path)
+    for part in Path(raw).parts:
+        if len(os.fsencode(part)) > MAX_NAME_BYTES:
+            raise BklvaError(f"{problem}: a name in the path is {len(os.fsencode(part)):,} bytes long, "
+                             f"more than a file system allows ({MAX_NAME_BYTES})", path=_short(raw))
+    return Path(raw)
+
+
 def _short(raw: str, most: int = 200) -> str:
     """A path as an error line shows it: a name of thousands of characters is cut in the middle."""
     return raw if len(raw) <= most else f"{raw[:most // 2]}...{raw[-most // 2:]} ({len(raw):,} characters)"
 
 
 def _output_file(raw: str, what: str, follow_symlinks: bool) -> Path:
-    p = Path(raw)
-    for part in p.parts:
-        if len(os.fsencode(part)) > MAX_NAME_BYTES:
-            raise BklvaError(f"cannot write {what}: a name in the path is {len(os.fsencode(part)):,} bytes long, "
-                             f"more than a file system allows ({MAX_NAME_BYTES})", path=_short(raw))
+    p = check_path_names(raw, f"cannot write {what}")
     if p.is_symlink() and follow_symlinks:
         p = Path(os.path.realpath(p))
     try:
@@ -160,7 +166,7 @@ def check_output_dir(folder: str | os.PathLike, *, overwrite: bool, owned: Itera
     must hold ``marker`` (the earlier record's main file) or nothing but ``owned`` names,
     so a folder of other files is never cleared.
     """
-    d = Path(folder)
+    d = check_path_names(folder, f"cannot write {what}")
     if d.exists() and not d.is_dir():
         raise BklvaError(f"cannot write {what}: it exists and is not a folder", path=str(d))
     if not d.is_dir():
@@ -231,6 +237,7 @@ def inside(folder: str | os.PathLike, rel: str | os.PathLike, what: str = "the o
     below ``folder`` may be a symbolic link (a link planted there could send the write
     anywhere). ``folder`` itself may be a link: that is where the user put it.
     """
+    check_path_names(folder, f"cannot write {what}")
     rel_path = Path(rel)
     if rel_path.is_absolute():
         raise BklvaError(f"cannot write {what}: {str(rel)!r} is not a path inside the folder", path=str(folder))

@@ -9,6 +9,7 @@ written, so a crash loses nothing already done. Camera images go to
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import shutil
@@ -40,6 +41,7 @@ class EpisodeWriter:
     of an earlier episode record: its ``episode.jsonl``, ``images/`` and ``report.html``)."""
 
     def __init__(self, out_dir: str | Path, header: dict, *, images: bool = True, overwrite: bool = False):
+        self._made = not Path(out_dir).exists()
         self.dir = prepare_output_dir(out_dir, overwrite=overwrite, owned=EPISODE_OWNED, marker=EPISODE_FILE,
                                       what="the episode record")
         self._fh = None
@@ -63,6 +65,9 @@ class EpisodeWriter:
                 p.unlink(missing_ok=True)
             elif p.is_dir():
                 shutil.rmtree(p, ignore_errors=True)
+        if self._made:
+            with contextlib.suppress(OSError):
+                self.dir.rmdir()  # the folder this record made, if nothing else has come into it
         raise BklvaError(f"cannot write the episode record: {exc.strerror or exc}; the partial record was removed",
                          path=str(self.dir)) from None
 
