@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import threading
@@ -29,11 +28,12 @@ from bklva.compile.tagged import tagged_translate
 from bklva.envs import rise
 from bklva.envs.spot import load_site
 from bklva.errors import BklvaError, ModelError
+from bklva.limits import RANGES, check_value, option_name
 from bklva.evaluation.contingent import ROW_HEADER, JsonRecorder, format_row, machine, row, run_contingent, runs_warning, summarize
 from bklva.evaluation.metrics import OPTIMAL_TIME_LIMIT
 from bklva.evaluation.records import check_episode_dir
 from bklva.language.goal import GoalTranslationError, translate_goal
-from bklva.outputs import output_file, same_file, write_atomic
+from bklva.outputs import folder_lock, inside, output_file, read_text, same_file, write_atomic
 from bklva.pddl.ground import ground
 from bklva.pddl.reader import load_task
 from bklva.compile.writer import write_pddl
@@ -270,6 +270,8 @@ def _add_compile_parser(sub) -> None:
     p.add_argument("--out", metavar="DIR", default="compiled",
                    help="folder that receives domain.pddl and problem.pddl (default ./compiled, created if missing); "
                         "files of an earlier compile there are replaced, the input files never")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace a domain.pddl or problem.pddl in --out that bklva did not write")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -295,41 +297,78 @@ def _print_err(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-# Every numeric option of every command, checked here before any command starts (argparse
-# takes "nan", "inf" and negative numbers as numbers): option dest -> (kind, least value,
-# most value for counts that size lists held in memory). An option a command does not have
-# is skipped. Add new numeric options here.
-NUMERIC_OPTIONS: dict[str, tuple] = {
-    "seed": ("int", 0), "runs": ("int", 1, 1_000_000), "max_steps": ("int", 1), "max_worlds": ("int", 1),
-    "planner_memory": ("int", 1), "samples": ("int", 1, 1000), "seeds": ("int", 1, 1_000_000),
-    "workers": ("int", 1, 1024), "attempts": ("int", 1, 1000), "max_states": ("int", 1),
-    "planner_timeout": ("seconds", 0), "model_timeout": ("seconds", 0), "episode_timeout": ("seconds", 0),
-    "noise_wrong": ("probability", 0), "noise_abstain": ("probability", 0),
-}
+# Options whose empty value means something ('' for exact pointing); every other option given
+# as '' (or blanks) is refused: an empty --json, --out or --goal-text is a slip, never a request.
+EMPTY_ALLOWED = frozenset({"scripted_pointing"})
 
 
-def check_number(option: str, value, kind: str, least: float = 0, most: float | None = None) -> None:
-    """Raise a BklvaError unless ``value`` is a valid value of ``--option`` (see NUMERIC_OPTIONS)."""
-    name = "--" + option.replace("_", "-")
-    if kind == "int":
-        if value < least:
-            raise BklvaError(f"{name} must be at least {int(least)}, got {value}")
-        if most is not None and value > most:
-            raise BklvaError(f"{name} must be at most {int(most):,}, got {value:,}")
-    elif kind == "seconds":
-        if not (math.isfinite(value) and value > least):
-            raise BklvaError(f"{name} must be a finite number of seconds above {least:g}, got {value}")
-    elif kind == "probability":
-        if not 0.0 <= value <= 1.0:  # NaN fails this too
-            raise BklvaError(f"{name} must be a probability in [0, 1], got {value}")
+def _command_actions(parser: argparse.ArgumentParser, args=None) -> list[argparse.Action]:
+    """The options of the command ``args`` ran (every command's, without ``args``), subcommands followed."""
+    out = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            chosen = getattr(args, action.dest, None) if args is not None else None
+            for name, sub in action.choices.items():
+                if args is None or name == chosen:
+                    out += _command_actions(sub, args)
+        else:
+            out.append(action)
+    return out
 
 
-def check_options(args) -> None:
-    for dest, (kind, least, *most) in NUMERIC_OPTIONS.items():
-        value = getattr(args, dest, None)
-        if value is None or isinstance(value, str):
-            continue  # not this command's option, left at None, or a list parsed by its command
-        check_number(dest, value, kind, least, *most)
+def _shown(action: argparse.Action) -> str:
+    return max(action.option_strings, key=len) if action.option_strings else (action.metavar or action.dest)
+
+
+def numeric_options(parser: argparse.ArgumentParser) -> dict[str, str]:
+    """Every option of every command whose argparse type is int or float: dest -> option string."""
+    return {a.dest: _shown(a) for a in _command_actions(parser) if a.type in (int, float)}
+
+
+def split_list(option: str, text: str, what: str) -> tuple[str, ...]:
+    """``a,b`` -> ``('a', 'b')``; an empty list, an empty item or an item given twice is one clear error."""
+    items = tuple(x.strip() for x in text.split(","))
+    if not any(items):
+        raise BklvaError(f"{option} names no {what}: give one or more, separated by commas")
+    if "" in items:
+        raise BklvaError(f"{option} has an empty item in {text!r}: give {what}s separated by single commas")
+    seen = set()
+    for x in items:
+        if x in seen:
+            raise BklvaError(f"{option} names {x!r} twice; each {what} runs once")
+        seen.add(x)
+    return items
+
+
+def parse_rates(option: str, text: str) -> tuple[float, ...]:
+    """``0,0.1`` -> ``(0.0, 0.1)``, each a probability, no rate twice (``0`` and ``0.0`` are one rate)."""
+    items = split_list(option, text, "rate")
+    try:
+        rates = tuple(float(x) for x in items)
+    except ValueError:
+        raise BklvaError(f"{option} expects numbers separated by commas, got {text!r}") from None
+    for x, v in zip(items, rates):
+        check_value("noise_wrong", v, option)
+        if rates.count(v) > 1:
+            raise BklvaError(f"{option} names the rate {v:g} twice ({', '.join(i for i, r in zip(items, rates) if r == v)}); "
+                             "each rate runs once")
+    return rates
+
+
+def check_options(args, parser: argparse.ArgumentParser | None = None) -> None:
+    """Every option of the command given, checked before any work: numbers against bklva.limits.RANGES
+    (an int or float option without a range there is a bug, refused here), strings non-empty."""
+    names = {a.dest: _shown(a) for a in _command_actions(parser or build_parser(), args)}
+    for dest, value in vars(args).items():
+        name = names.get(dest, option_name(dest))
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if dest not in RANGES:
+                raise BklvaError(f"internal error: option {name} has no stated range in bklva.limits.RANGES")
+            check_value(dest, value, name)
+        elif isinstance(value, str) and not value.strip() and dest not in EMPTY_ALLOWED:
+            raise BklvaError(f"{name} needs a value, got {value!r}")
+        elif isinstance(value, list) and any(isinstance(v, str) and not v.strip() for v in value):
+            raise BklvaError(f"{name} needs a value, got ''")
 
 
 class _GroundingProgress:
@@ -381,9 +420,6 @@ def _run(args, domain: str, problem: str, hidden: str | None) -> int:
                 raise BklvaError(f"--json would replace the input file {given}", path=args.json)
     if args.alias is not None:
         search_options(FastDownwardConfig(alias=args.alias))  # an unknown alias is bad input, not an unsolved world
-    for name, value in (("--sensing-cost", args.sensing_cost), ("--assumption-weight", args.assumption_weight)):
-        if not (math.isfinite(value) and value >= 0):
-            raise BklvaError(f"{name} must be a finite number of at least 0, got {value}")
     task, warnings = load_task(domain, problem, hidden)
     for w in warnings + [x for x in (runs_warning(task, args.runs),) if x]:
         _print_err(f"bklva: warning: {w}")
@@ -425,18 +461,39 @@ def _run(args, domain: str, problem: str, hidden: str | None) -> int:
     return EXIT_OK if s["solved"] == s["runs"] else EXIT_UNSOLVED
 
 
-def _compile(args) -> int:
-    # Where the output goes is checked before any work: never onto an input file, never onto
-    # a folder or a device.
+# The first line of every file 'bklva compile' writes: a file without it is the user's own,
+# never replaced without --overwrite.
+COMPILED_MARK = "; written by bklva compile (a later 'bklva compile --out' into this folder replaces it)\n"
+
+
+def _compile_targets(args) -> tuple[Path, Path]:
+    """Where compile writes, checked before any work: inside --out (no link followed), never onto an
+    input file, a folder or a device, never over a file bklva did not write (unless --overwrite)."""
     out = Path(args.out)
-    targets = (out / "domain.pddl", out / "problem.pddl")
+    targets = (inside(out, "domain.pddl", "the translation"), inside(out, "problem.pddl", "the translation"))
     for t in targets:
         for given in (args.domain, args.problem):
             if same_file(t, given):
                 raise BklvaError(f"writing the translation here would replace the input file {given}; "
                                  "choose another --out folder", path=str(t))
         if out.is_dir():
-            output_file(t, "the translation")
+            output_file(t, "the translation", follow_symlinks=False)
+        if t.is_file() and not args.overwrite and not _written_by_compile(t):
+            raise BklvaError("the folder already holds this file and bklva did not write it; choose another --out "
+                             "folder, or --overwrite to replace it", path=str(t))
+    return targets
+
+
+def _written_by_compile(path: Path) -> bool:
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            return fh.readline() == COMPILED_MARK
+    except OSError:
+        return False
+
+
+def _compile(args) -> int:
+    targets = _compile_targets(args)
     task, warnings = load_task(args.domain, args.problem)
     for w in warnings:
         _print_err(f"bklva: warning: {w}")
@@ -447,12 +504,14 @@ def _compile(args) -> int:
     else:
         ctask = tagged_translate(gtask, belief.worlds)
     dom, prob = write_pddl(ctask)
+    out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise BklvaError(f"cannot create the output folder: {exc.strerror}", path=str(out)) from None
-    for t, text in zip(targets, (dom, prob)):
-        write_atomic(t, text, "the translation")
+    with folder_lock(out, "the output folder"):
+        for t, text in zip(_compile_targets(args), (dom, prob)):  # checked again: the folder may have changed
+            write_atomic(t, COMPILED_MARK + text, "the translation", follow_symlinks=False)
     print(f"{len(ctask.fluents)} fluents, {len(ctask.actions)} actions, {len(ctask.axioms)} axioms -> "
           f"{targets[0]}, {targets[1]}")
     return EXIT_OK
@@ -536,19 +595,11 @@ class _Console:
 
 
 def _eval(args) -> int:
-    def split(text: str) -> tuple[str, ...]:
-        return tuple(x.strip() for x in text.split(",") if x.strip())
-
-    try:
-        noise = tuple(float(x) for x in split(args.noise_wrong))
-    except ValueError:
-        raise BklvaError(f"--noise-wrong expects numbers separated by commas, got {args.noise_wrong!r}") from None
-    for p in noise:
-        check_number("noise_wrong", p, "probability")
+    noise = parse_rates("--noise-wrong", args.noise_wrong)
+    tasks, methods = split_list("--tasks", args.tasks, "task"), split_list("--methods", args.methods, "method")
     if args.backend == "local" and (args.ray_shared_out or args.ray_address is not None):
         raise BklvaError(f"{'--ray-address' if args.ray_address is not None else '--ray-shared-out'} needs --backend ray")
-    tasks = split(args.tasks)
-    cfg = EvalConfig(tasks=tasks, methods=split(args.methods), seeds=args.seeds, noise_wrong=noise or (0.0,),
+    cfg = EvalConfig(tasks=tasks, methods=methods, seeds=args.seeds, noise_wrong=noise,
                      workers=2 if args.workers is None else args.workers, out=args.out, max_steps=args.max_steps, render=not args.no_render,
                      model=args.model, llm_model=args.llm_model, base_url=args.base_url, samples=args.samples,
                      cache_dir=args.cache_dir, model_timeout=args.model_timeout, send_images=not args.no_images,
@@ -560,7 +611,7 @@ def _eval(args) -> int:
                            address=args.ray_address, attempts=args.attempts, timeout=args.episode_timeout,
                            shared_out=args.ray_shared_out)
     rows = run_eval(cfg, progress=not args.no_progress, backend=backend)
-    print(open(f"{args.out}/summary.md").read())
+    print(read_text(Path(args.out) / "summary.md", "summary.md"))
     print(f"{len(rows)} episodes in {args.out}: results.jsonl, results.csv, results.json, summary.md, plots/")
     return EXIT_OK
 
@@ -803,29 +854,62 @@ def _run_task(args) -> int:
     return EXIT_OK if r.success else EXIT_UNSOLVED
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def _dispatch(args) -> int:
+    if args.command == "contingent":
+        return _run(args, args.domain, args.problem, args.hidden)
+    if args.command == "demo":
+        d = _bundled("fetch")
+        return _run(args, str(d / "domain.pddl"), str(d / "problem.pddl"), None)
+    commands = {"compile": _compile, "tasks": _tasks, "run": _run_task, "rise": _rise, "goal": _goal, "eval": _eval,
+                "report": _report}
+    return commands[args.command](args)
+
+
+class _Stdout:
+    """Standard output as bklva writes it, remembering a write that failed (``> /dev/full``, a full disk)."""
+
+    def __init__(self, stream):
+        self.stream = stream
+        self.failed: OSError | None = None
+
+    def write(self, text: str) -> int:
+        try:
+            return self.stream.write(text)
+        except OSError as exc:
+            self.failed = exc
+            raise
+
+    def flush(self) -> None:
+        try:
+            self.stream.flush()
+        except OSError as exc:
+            self.failed = exc
+            raise
+
+    def __getattr__(self, name):
+        return getattr(self.stream, name)
+
+
+def _discard_stdout() -> None:
+    """What is still buffered for a standard output that failed goes nowhere, so that Python's own
+    flush at exit has nothing left to fail on (and prints no 'Exception ignored')."""
     try:
-        check_options(args)
-        if args.command == "contingent":
-            return _run(args, args.domain, args.problem, args.hidden)
-        if args.command == "demo":
-            d = _bundled("fetch")
-            return _run(args, str(d / "domain.pddl"), str(d / "problem.pddl"), None)
-        if args.command == "compile":
-            return _compile(args)
-        if args.command == "tasks":
-            return _tasks(args)
-        if args.command == "run":
-            return _run_task(args)
-        if args.command == "rise":
-            return _rise(args)
-        if args.command == "goal":
-            return _goal(args)
-        if args.command == "eval":
-            return _eval(args)
-        if args.command == "report":
-            return _report(args)
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stdout.fileno())
+        os.close(fd)
+    except (OSError, ValueError, AttributeError):
+        pass  # not a real file (a test's capture): nothing flushes it at exit
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    out = sys.stdout = _Stdout(sys.stdout)
+    try:
+        check_options(args, parser)
+        code = _dispatch(args)
+        sys.stdout.flush()  # a write error of the last lines is an error of this command, not of the exit
+        return code
     except BklvaError as exc:
         _print_err(f"bklva: error: {exc}")
         return EXIT_ERROR
@@ -836,7 +920,17 @@ def main(argv: list[str] | None = None) -> int:
         # The reader of our output went away (e.g. `| head`); nothing left to say.
         sys.stderr.close()
         return EXIT_OK
-    return EXIT_ERROR
+    except OSError as exc:
+        if out.failed is not None:
+            _print_err(f"bklva: error: cannot write to standard output: {exc.strerror or exc}")
+        else:  # a file error bklva did not turn into its own message: still one line, never a traceback
+            where = f"{exc.filename}: " if exc.filename else ""
+            _print_err(f"bklva: error: {where}{exc.strerror or exc}")
+        return EXIT_ERROR
+    finally:
+        sys.stdout = out.stream
+        if out.failed is not None:
+            _discard_stdout()
 
 
 if __name__ == "__main__":
