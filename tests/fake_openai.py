@@ -16,13 +16,32 @@ import threading
 import time
 
 # mode -> what the server does with every chat request
-MODES = ("ok", "500", "429", "401", "bad-json", "empty-choices", "prose", "hang", "drop")
+MODES = ("ok", "500", "429", "401", "bad-json", "empty-choices", "prose", "hang", "drop", "trickle",
+         "trickle-headers", "echo-key", "body")
+# Bodies of 200 replies that are JSON but not a chat completion, for mode "body" (``body=``).
+MALFORMED = {
+    "choices-not-a-list": b'{"choices": "1. [Yes] fine"}',
+    "choices-of-strings": b'{"choices": ["1. [Yes] fine"]}',
+    "message-not-an-object": b'{"choices": [{"message": 5}]}',
+    "content-a-number": b'{"choices": [{"message": {"content": 12}}]}',
+    "usage-strings": b'{"choices": [{"message": {"content": "1. ok [Yes]"}}], '
+                     b'"usage": {"prompt_tokens": "ten", "completion_tokens": "5"}}',
+    "usage-infinity": b'{"choices": [{"message": {"content": "1. ok [Yes]"}}], '
+                      b'"usage": {"prompt_tokens": Infinity, "completion_tokens": 5}}',
+    "usage-a-list": b'{"choices": [{"message": {"content": "1. ok [Yes]"}}], "usage": [1, 2]}',
+    "usage-negative": b'{"choices": [{"message": {"content": "1. ok [Yes]"}}], "usage": {"prompt_tokens": -3}}',
+    "a-list": b'[1, 2, 3]',
+    "deep": b'[' * 100_000 + b']' * 100_000,
+    "not-utf8": b'{"choices": "\xff\xfe"}'.replace(b"\\xff\\xfe", b"\xff\xfe"),
+    "error-in-200": b'{"error": {"message": "model overloaded"}}',
+}
 
 
-def _completion(text: str) -> bytes:
+def _completion(*texts: str) -> bytes:
     return json.dumps({
         "id": "chatcmpl-fake", "object": "chat.completion", "created": 0, "model": "fake",
-        "choices": [{"index": 0, "message": {"role": "assistant", "content": text}, "finish_reason": "stop"}],
+        "choices": [{"index": i, "message": {"role": "assistant", "content": text}, "finish_reason": "stop"}
+                    for i, text in enumerate(texts)],
         "usage": {"prompt_tokens": 10, "completion_tokens": 5, "total_tokens": 15},
     }).encode()
 
@@ -34,11 +53,14 @@ def _error(status: int, message: str, kind: str) -> bytes:
 class FakeOpenAI:
     """``FakeOpenAI(mode)``: ``.base_url``, ``.requests`` (how many chat requests arrived), ``.close()``."""
 
-    def __init__(self, mode: str = "ok", *, hang_seconds: float = 30.0, retry_after: float = 0.2):
+    def __init__(self, mode: str = "ok", *, hang_seconds: float = 30.0, retry_after: float = 0.2,
+                 body: bytes = b"", trickle_seconds: float = 0.5, honour_n: bool = True):
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; modes: {', '.join(MODES)}")
         self.mode = mode
         self.requests = 0
+        self.bodies: list[dict] = []  # the JSON of every chat request
+        self.keys: list[str] = []  # the key each chat request carried
         self._stop = threading.Event()
         fake = self
 
@@ -57,12 +79,40 @@ class FakeOpenAI:
             def do_GET(self) -> None:  # /v1/models, for clients that look first
                 self._send(200, json.dumps({"object": "list", "data": [{"id": "fake", "object": "model"}]}).encode())
 
+            def _trickle(self, head: bytes, rest: bytes) -> None:
+                """Send ``head`` now, then ``rest`` one byte every ``trickle_seconds`` until stopped."""
+                self.wfile.write(head)
+                self.wfile.flush()
+                for i in range(len(rest)):
+                    if fake._stop.wait(trickle_seconds):
+                        return
+                    self.wfile.write(rest[i:i + 1])
+                    self.wfile.flush()
+
             def do_POST(self) -> None:
-                self.rfile.read(int(self.headers.get("Content-Length", 0) or 0))
+                raw = self.rfile.read(int(self.headers.get("Content-Length", 0) or 0))
+                try:
+                    fake.bodies.append(json.loads(raw))
+                except ValueError:
+                    fake.bodies.append({})
+                key = self.headers.get("Authorization", "").removeprefix("Bearer ")
+                fake.keys.append(key)
                 fake.requests += 1
                 m = fake.mode
+                n = fake.bodies[-1].get("n", 1) if honour_n else 1
                 if m == "ok":
-                    self._send(200, _completion("1. [Yes] it looks so"))
+                    self._send(200, _completion(*["1. [Yes] it looks so"] * n))
+                elif m == "echo-key":
+                    self._send(200, _completion(f"1. The key is {key}. [Yes]"))
+                elif m == "body":
+                    self._send(200, body)
+                elif m == "trickle":
+                    out = _completion("1. [Yes] it looks so")
+                    head = (f"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\n"
+                            f"Content-Length: {len(out)}\r\n\r\n").encode()
+                    self._trickle(head, out)
+                elif m == "trickle-headers":
+                    self._trickle(b"", b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nX-Slow: " + b"x" * 500)
                 elif m == "500":
                     self._send(500, _error(500, "The server had an error while processing your request.", "server_error"))
                 elif m == "429":

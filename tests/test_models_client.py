@@ -191,7 +191,7 @@ def test_unauthorized_fails_at_once(fake: FakeServer, tmp_path: Path) -> None:
 def test_invalid_json_body(fake: FakeServer, tmp_path: Path) -> None:
     fake.default = recorded("invalid_body.txt")
     c = make(fake.base_url, tmp_path / "c")
-    with pytest.raises(ModelError, match="could not be read") as e:
+    with pytest.raises(ModelError, match="malformed chat completion: the body is not JSON") as e:
         c.chat(HELLO)
     assert fake.base_url in str(e.value) and len(fake.requests) == 1 and c.accounting.failures == 1
 

@@ -7,12 +7,14 @@ import base64
 import binascii
 import contextlib
 import copy
+import functools
 import hashlib
 import json
 import logging
-import math
 import os
 import random
+import re
+import sys
 import tempfile
 import threading
 import time
@@ -20,7 +22,9 @@ from pathlib import Path
 from typing import Any, Self
 
 from bklva.errors import ModelError
-from bklva.models.types import Accounting, ChatResult, ModelConfig
+from bklva.models.reply import MAX_REPLY_BYTES, read_completion, token_logprobs  # noqa: F401  (token_logprobs: re-exported)
+from bklva.models.secrets import redact_url, scrub, url_secrets
+from bklva.models.types import Accounting, ChatChoice, ChatResult, ModelConfig
 
 log = logging.getLogger("bklva.models")
 
@@ -39,7 +43,66 @@ class _FormatRejected(Exception):
 
 
 class _Expired(Exception):
-    """The request's deadline passed while it waited for a free slot."""
+    """The request's deadline passed while it waited for a free slot or for the reply."""
+
+
+class _Refused(ModelError):
+    """The server answered 4xx (not 429): ``detail`` is its reason, for ``_drop_refused``."""
+
+    def __init__(self, message: str, detail: str):
+        super().__init__(message)
+        self.detail = detail
+
+
+class _TooLarge(Exception):
+    """A reply body grew past MAX_REPLY_BYTES."""
+
+
+MAX_CHOICES = 128  # choices one request may ask for
+_local = threading.local()  # the deadline of the request the current worker thread sends
+
+
+def _caused_by(e: BaseException, kind: type) -> bool:
+    seen = 0
+    while e is not None and seen < 10:
+        if isinstance(e, kind):
+            return True
+        e, seen = e.__cause__ or e.__context__, seen + 1
+    return False
+
+
+@functools.lru_cache(maxsize=None)
+def _deadline_stream(http: Any) -> type:
+    """A SyncByteStream of ``http`` (the HTTP library's module) that stops at the worker's deadline
+    (with the library's own ReadTimeout, which the openai client reports as a timeout) and size limit."""
+
+    class DeadlineStream(http.SyncByteStream):
+        def __init__(self, inner: Any, deadline: float):
+            self.inner, self.deadline = inner, deadline
+
+        def __iter__(self):
+            size = 0
+            for chunk in self.inner:
+                size += len(chunk)
+                if size > MAX_REPLY_BYTES:
+                    raise _TooLarge
+                if time.monotonic() > self.deadline:
+                    raise http.ReadTimeout("the reply did not arrive within the request's timeout")
+                yield chunk
+
+        def close(self) -> None:
+            self.inner.close()
+
+    return DeadlineStream
+
+
+def _bound_body(response: Any) -> None:
+    """httpx response hook: read the body under the deadline of the request the worker sends."""
+    deadline = getattr(_local, "deadline", None)
+    if deadline is None:
+        return
+    http = sys.modules[type(response).__module__.partition(".")[0]]  # httpx or httpx2, as openai uses
+    response.stream = _deadline_stream(http)(response.stream, deadline)
 
 
 _rate_limiter = None  # one limiter for every client of this process (bklva.models.ratelimit)
@@ -117,17 +180,24 @@ class OpenAIChat:
         self.config = config
         self.accounting = Accounting()
         self._openai = openai
-        # Kept only to scrub it from server-provided error text, never printed.
+        # Kept only to scrub them from replies and server-provided error text, never printed:
+        # the key and whatever credentials the URL carries (user-info, query values).
         self.__secret = key or PLACEHOLDER_KEY
+        self.__secrets = tuple(s for s in (key, *url_secrets(base_url)) if s and s != PLACEHOLDER_KEY)
+        # Every body is read through a deadline (see _bound_body): httpx's timeouts bound each
+        # read, so a server that trickles a byte every half second would never time out.
+        http_client = openai.DefaultHttpxClient(event_hooks={"response": [_bound_body]})
         self._client = openai.OpenAI(base_url=base_url, api_key=self.__secret,
-                                     timeout=config.timeout, max_retries=0)
-        self.base_url = str(self._client.base_url).rstrip("/")
+                                     timeout=config.timeout, max_retries=0, http_client=http_client)
+        # The address as recorded and printed: without credentials (bklva.models.secrets).
+        self.base_url = redact_url(str(self._client.base_url).rstrip("/"))
         self.cache_dir = Path(config.cache_dir) if config.cache_dir else default_cache_dir()
         self.use_cache = use_cache
         self._sem = threading.BoundedSemaphore(config.concurrency)
         self._lock = threading.Lock()  # guards accounting and the remembered structured mode
         self._first_mode = 0  # index into _MODES: modes below it were rejected by this server
         self._logprobs_ok = True  # False once the server refused log-probabilities
+        self._n_ok = True  # False once the server refused n > 1 choices
 
     def __repr__(self) -> str:
         return f"OpenAIChat(model={self.config.model!r}, base_url={self.base_url!r})"
@@ -145,13 +215,19 @@ class OpenAIChat:
 
     def chat(self, messages: list[dict[str, Any]], *, temperature: float | None = None,
              max_tokens: int | None = None, json_schema: dict[str, Any] | None = None,
-             sample: int = 0, logprobs: bool = False) -> ChatResult:
+             sample: int = 0, logprobs: bool = False, n: int = 1) -> ChatResult:
         """One chat completion; see ``bklva.models.types.ChatModel.chat``."""
         temperature = self.config.temperature if temperature is None else temperature
         max_tokens = self.config.max_tokens if max_tokens is None else max_tokens
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_CHOICES:
+            raise ModelError(f"a request asks for 1 to {MAX_CHOICES} choices, not {n!r}")
+        if n > 1 and not self._n_ok:
+            n = 1  # this server refused n before: one choice, as the caller then sees
         fields = self._key_fields(messages, temperature, max_tokens, json_schema, sample)
         if logprobs:
             fields["logprobs"] = TOP_LOGPROBS  # only then: keys of calls without log-probabilities stay as they were
+        if n > 1:
+            fields["n"] = n  # likewise
         key = _digest(fields)
         if self.use_cache:
             hit = self._cache_read(key)
@@ -161,7 +237,7 @@ class OpenAIChat:
                     self.accounting.add(hit)
                 return hit
         try:
-            result = self._complete(messages, temperature, max_tokens, json_schema, logprobs)
+            result = self._complete(messages, temperature, max_tokens, json_schema, logprobs, n)
         except ModelError:
             with self._lock:
                 self.accounting.failures += 1
@@ -194,15 +270,15 @@ class OpenAIChat:
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
             r = data["result"]
-            lp = r.get("logprobs")
+            choices = tuple(ChatChoice(str(c["text"]), c.get("finish_reason"), _stored_logprobs(c.get("logprobs")))
+                            for c in r.get("choices") or ())
             return ChatResult(text=str(r["text"]), cached=True, input_tokens=int(r["input_tokens"]),
                               output_tokens=int(r["output_tokens"]), latency=0.0,
                               finish_reason=r.get("finish_reason"), structured=r.get("structured"),
-                              logprobs=None if lp is None else tuple(
-                                  (str(t), float(v), tuple((str(a), float(b)) for a, b in top)) for t, v, top in lp))
+                              logprobs=_stored_logprobs(r.get("logprobs")), choices=choices)
         except FileNotFoundError:
             return None
-        except (OSError, ValueError, KeyError, TypeError) as e:
+        except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError) as e:
             # A half-written or hand-edited file: treat as a miss; the next write replaces it.
             log.debug("ignoring unreadable cache file %s: %s", path, type(e).__name__)
             return None
@@ -213,8 +289,9 @@ class OpenAIChat:
                   "result": {"text": result.text, "input_tokens": result.input_tokens,
                              "output_tokens": result.output_tokens, "latency": result.latency,
                              "finish_reason": result.finish_reason, "structured": result.structured,
-                             "logprobs": None if result.logprobs is None else [
-                                 [t, v, [list(x) for x in top]] for t, v, top in result.logprobs]},
+                             "logprobs": _storable_logprobs(result.logprobs),
+                             "choices": [{"text": c.text, "finish_reason": c.finish_reason,
+                                          "logprobs": _storable_logprobs(c.logprobs)} for c in result.choices]},
                   "created": time.time()}
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -234,40 +311,59 @@ class OpenAIChat:
     # -- requests -------------------------------------------------------------------------
 
     def _complete(self, messages: list[dict[str, Any]], temperature: float, max_tokens: int,
-                  json_schema: dict[str, Any] | None, logprobs: bool = False) -> ChatResult:
+                  json_schema: dict[str, Any] | None, logprobs: bool = False, n: int = 1) -> ChatResult:
         start = time.monotonic()
         deadline = start + self.config.timeout  # one deadline for every mode and attempt
         if json_schema is None:
-            if logprobs and self._logprobs_ok:
+            while True:
+                lp = logprobs and self._logprobs_ok
                 try:
-                    completion = self._send(messages, temperature, max_tokens, None, None, deadline, logprobs=True)
-                    return self._result(completion, time.monotonic() - start, None)
-                except ModelError as e:
-                    if "logprob" not in e.message.lower():
+                    body = self._send(messages, temperature, max_tokens, None, None, deadline, logprobs=lp, n=n)
+                    return self._result(body, time.monotonic() - start, None, n)
+                except _Refused as e:
+                    if not self._drop_refused(e, lp, n):
                         raise
-                    # A server that refuses log-probabilities is asked without them, from now on.
-                    log.debug("server %s refused logprobs: %s", self.base_url, e.message)
-                    with self._lock:
-                        self._logprobs_ok = False
-            completion = self._send(messages, temperature, max_tokens, None, None, deadline)
-            return self._result(completion, time.monotonic() - start, None)
+                    n = 1 if not self._n_ok else n
         with self._lock:
             i = self._first_mode
         while True:
             mode = _MODES[i]
             try:
-                completion = self._send(messages, temperature, max_tokens, json_schema, mode, deadline)
-                return self._result(completion, time.monotonic() - start, _MODE_KIND[mode])
+                body = self._send(messages, temperature, max_tokens, json_schema, mode, deadline, n=n)
+                return self._result(body, time.monotonic() - start, _MODE_KIND[mode], n)
             except _FormatRejected as e:
                 log.debug("server %s rejected response_format %s: %s", self.base_url, mode, e)
                 i += 1
                 with self._lock:
                     self._first_mode = max(self._first_mode, i)  # remembered for this client
+            except _Refused as e:
+                if not self._drop_refused(e, False, n):
+                    raise
+                n = 1
+
+    def _drop_refused(self, e: _Refused, logprobs: bool, n: int) -> bool:
+        """Whether the server refused only what it may lack (log-probabilities, n > 1): then this
+        client stops asking for it, and the request is sent again without it."""
+        detail = e.detail.lower()
+        if logprobs and "logprob" in detail:
+            log.debug("server %s refused logprobs: %s", self.base_url, e.detail)
+            with self._lock:
+                self._logprobs_ok = False
+            return True
+        if n > 1 and (re.search(r"(?<![\w-])n(?![\w-])", detail) or "choices" in detail):
+            log.debug("server %s refused n=%d: %s", self.base_url, n, e.detail)
+            with self._lock:
+                self._n_ok = False
+            return True
+        return False
 
     def _request(self, messages: list[dict[str, Any]], temperature: float, max_tokens: int,
-                 schema: dict[str, Any] | None, mode: str | None, logprobs: bool = False) -> dict[str, Any]:
+                 schema: dict[str, Any] | None, mode: str | None, logprobs: bool = False,
+                 n: int = 1) -> dict[str, Any]:
         kw: dict[str, Any] = {"model": self.config.model, "messages": messages,
                               "temperature": temperature, "max_tokens": max_tokens}
+        if n > 1:
+            kw["n"] = n
         if logprobs:
             kw["logprobs"] = True
             kw["top_logprobs"] = TOP_LOGPROBS
@@ -286,9 +382,10 @@ class OpenAIChat:
         return kw
 
     def _send(self, messages: list[dict[str, Any]], temperature: float, max_tokens: int,
-              schema: dict[str, Any] | None, mode: str | None, deadline: float, *, logprobs: bool = False) -> Any:
+              schema: dict[str, Any] | None, mode: str | None, deadline: float, *, logprobs: bool = False,
+              n: int = 1) -> bytes:
         oa = self._openai
-        kw = self._request(messages, temperature, max_tokens, schema, mode, logprobs)
+        kw = self._request(messages, temperature, max_tokens, schema, mode, logprobs, n)
         attempts = self.config.max_retries + 1
         # ``timeout`` bounds the whole request: every attempt, the waits between them and the
         # wait for a free slot share one deadline, so a server that hangs costs ``timeout``
@@ -320,12 +417,15 @@ class OpenAIChat:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     raise _Expired
-                return self._client.chat.completions.create(**kw, timeout=remaining)
+                return self._post(kw, deadline)
             except _Expired:
                 failure = timed_out
             except oa.APIConnectionError as e:  # includes APITimeoutError
                 why = "timed out" if isinstance(e, oa.APITimeoutError) else "connection failed"
-                if time.monotonic() >= deadline - 0.05:
+                if _caused_by(e, _TooLarge):
+                    failure = ModelError(f"model server at {self.base_url} sent a reply of more than "
+                                         f"{MAX_REPLY_BYTES // 2**20} MiB")
+                elif time.monotonic() >= deadline - 0.05:
                     failure = timed_out
                 elif attempt + 1 == attempts:
                     failure = ModelError(f"cannot reach the model server at {self.base_url} "
@@ -336,16 +436,22 @@ class OpenAIChat:
                 if mode and mode != "text" and status in (400, 422, 500) and _mentions_format(detail):
                     failure = _FormatRejected(f"HTTP {status}: {detail}")
                 elif status != 429 and status < 500:
-                    failure = ModelError(f"model server at {self.base_url} answered HTTP {status}: {detail}")
+                    failure = _Refused(f"model server at {self.base_url} answered HTTP {status}: {detail}", detail)
                 elif attempt + 1 == attempts:
                     failure = ModelError(f"model server at {self.base_url} kept failing: HTTP {status} "
                                          f"after {attempts} attempt(s): {detail}")
                 else:
                     retry_after = _retry_after(e)
+            except _TooLarge:
+                failure = ModelError(f"model server at {self.base_url} sent a reply of more than "
+                                     f"{MAX_REPLY_BYTES // 2**20} MiB")
             except (oa.APIError, ValueError) as e:
                 # An unparseable body (the client raises JSONDecodeError) will not improve by retrying.
                 failure = ModelError(f"model server at {self.base_url} sent a response that could not "
                                      f"be read: {self._scrub(str(e))[:300]}")
+            except Exception as e:  # whatever else the HTTP stack raises: one clear error, never a traceback
+                failure = ModelError(f"the request to the model server at {self.base_url} failed: "
+                                     f"{type(e).__name__}: {self._scrub(str(e))[:300]}")
             finally:
                 self._sem.release()
             if failure is not None:
@@ -363,35 +469,52 @@ class OpenAIChat:
             time.sleep(delay)  # outside the semaphore, so other threads keep going
         raise AssertionError("unreachable")  # the last attempt returns or raises
 
-    def _result(self, completion: Any, latency: float, structured: str | None) -> ChatResult:
-        choices = getattr(completion, "choices", None)
-        if not choices:
-            # The openai client hands back a bare string when the body is not JSON.
-            shown = self._scrub(repr(completion))[:200]
-            raise ModelError(f"model server at {self.base_url} sent a malformed chat completion "
-                             f"(no choices): {shown}")
-        choice = choices[0]
-        msg = getattr(choice, "message", None)
-        refusal = getattr(msg, "refusal", None)
-        if refusal:
-            text, finish = str(refusal), "refusal"
-        else:
-            text, finish = str(getattr(msg, "content", None) or ""), getattr(choice, "finish_reason", None)
-        usage = getattr(completion, "usage", None)
-        return ChatResult(text=text, cached=False,
-                          input_tokens=int(getattr(usage, "prompt_tokens", 0) or 0),
-                          output_tokens=int(getattr(usage, "completion_tokens", 0) or 0),
-                          latency=latency, finish_reason=finish, structured=structured,
-                          logprobs=token_logprobs(getattr(choice, "logprobs", None)))
+    def _post(self, kw: dict[str, Any], deadline: float) -> bytes:
+        """The body of one request, sent from a worker thread that the caller waits for until ``deadline``.
+
+        httpx bounds each read, not the request: a server that sends headers and then a byte every
+        half second would hold the caller for as long as it likes. The worker's body reads stop at the
+        same deadline (``_bound_body``); a server that trickles its headers keeps only the worker,
+        a daemon thread, which its own read timeouts end once the server stops sending.
+        """
+        box: dict[str, Any] = {}
+        done = threading.Event()
+        create = self._client.chat.completions.with_raw_response.create
+
+        def work() -> None:
+            _local.deadline = deadline
+            try:
+                box["body"] = create(**kw, timeout=max(0.001, deadline - time.monotonic())).content
+            except BaseException as e:  # handed to the caller, which sorts it out
+                box["error"] = e
+            finally:
+                _local.deadline = None
+                done.set()
+
+        threading.Thread(target=work, daemon=True, name="bklva-model-request").start()
+        if not done.wait(max(0.0, deadline - time.monotonic()) + 0.05):
+            raise _Expired
+        if "error" in box:
+            raise box["error"]
+        return box["body"]
+
+    def _result(self, body: bytes, latency: float, structured: str | None, n: int = 1) -> ChatResult:
+        """The reply, checked in one place (``bklva.models.reply``), with every known secret scrubbed."""
+        try:
+            c = read_completion(body, self.base_url)
+        except ModelError as e:
+            raise ModelError(self._scrub(e.message)) from None
+        choices = tuple(ChatChoice(self._scrub(ch.text), ch.finish_reason, ch.logprobs) for ch in c.choices[:n])
+        first = choices[0]
+        return ChatResult(text=first.text, cached=False, input_tokens=c.input_tokens,
+                          output_tokens=c.output_tokens, latency=latency, finish_reason=first.finish_reason,
+                          structured=structured, logprobs=first.logprobs, choices=choices if n > 1 else ())
 
     # -- redaction ------------------------------------------------------------------------
 
     def _scrub(self, text: str) -> str:
-        """Servers sometimes echo the key in an error message (OpenAI's 401 does, masked)."""
-        secret = self.__secret
-        if secret and secret != PLACEHOLDER_KEY:
-            text = text.replace(secret, "[redacted]")
-        return text
+        """Servers sometimes echo the key in an error message (OpenAI's 401 does, masked) or a reply."""
+        return scrub(text, self.__secrets)
 
     def _detail(self, e: Any) -> str:
         body = getattr(e, "body", None)
@@ -403,39 +526,21 @@ class OpenAIChat:
         return self._scrub(" ".join(text.split()))[:500]
 
 
+def _storable_logprobs(lp: tuple | None) -> list | None:
+    return None if lp is None else [[t, v, [list(x) for x in top]] for t, v, top in lp]
+
+
+def _stored_logprobs(lp: Any) -> tuple | None:
+    return None if lp is None else tuple(
+        (str(t), float(v), tuple((str(a), float(b)) for a, b in top)) for t, v, top in lp)
+
+
 def _digest(fields: dict[str, Any]) -> str:
     blob = json.dumps(fields, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
 TOP_LOGPROBS = 5  # alternatives asked per output token when log-probabilities are wanted
-
-
-def token_logprobs(lp: Any) -> tuple | None:
-    """Per output token ``(token, logprob, ((alternative, logprob), ...))`` from a choice's ``logprobs``.
-
-    Reads OpenAI's chat form (``content``: tokens with ``top_logprobs`` lists) and the completion
-    form some OpenAI-compatible servers send in chat replies (``tokens``, ``token_logprobs``,
-    ``top_logprobs`` as dicts); anything else, or nothing, is None. Never raises.
-    """
-    if lp is None:
-        return None
-    try:
-        data = lp.model_dump() if hasattr(lp, "model_dump") else dict(lp)
-        content = data.get("content")
-        if content:
-            return tuple((str(t["token"]), float(t["logprob"]),
-                          tuple((str(a["token"]), float(a["logprob"])) for a in (t.get("top_logprobs") or ())))
-                         for t in content)
-        tokens, values = data.get("tokens"), data.get("token_logprobs")
-        if tokens and values and len(tokens) == len(values):
-            tops = data.get("top_logprobs") or [None] * len(tokens)
-            return tuple((str(t), float(v if v is not None else -math.inf),
-                          tuple((str(a), float(b)) for a, b in (top or {}).items()))
-                         for t, v, top in zip(tokens, values, tops))
-    except (TypeError, ValueError, KeyError, AttributeError):
-        return None
-    return None
 
 
 def _mentions_format(detail: str) -> bool:

@@ -28,6 +28,15 @@ class ModelConfig:
 
 
 @dataclass(frozen=True)
+class ChatChoice:
+    """One of the choices of a reply asked for ``n`` of them (``ChatResult.choices``)."""
+
+    text: str
+    finish_reason: str | None = None
+    logprobs: tuple | None = None
+
+
+@dataclass(frozen=True)
 class ChatResult:
     text: str
     cached: bool
@@ -39,6 +48,9 @@ class ChatResult:
     # Per output token (token, logprob, ((alternative, logprob), ...)) when asked for and the
     # server sent them; None otherwise.
     logprobs: tuple | None = None
+    # Every choice of the reply, the first being (text, finish_reason, logprobs) above; a reply
+    # asked for n > 1 may hold fewer (a server that ignores n sends one). Empty for n = 1.
+    choices: tuple[ChatChoice, ...] = ()
 
 
 @dataclass
@@ -82,6 +94,7 @@ class ChatModel(Protocol):
         json_schema: dict[str, Any] | None = None,
         sample: int = 0,
         logprobs: bool = False,
+        n: int = 1,
     ) -> ChatResult:
         """One chat completion. ``messages`` in OpenAI form (content may hold text and
         ``image_url`` parts with base64 data URLs). ``json_schema`` asks for structured output
@@ -89,5 +102,7 @@ class ChatModel(Protocol):
         ``sample`` distinguishes repeated samples of the same prompt in the cache.
         ``logprobs`` asks for the output tokens' log-probabilities (``ChatResult.logprobs``);
         a server that refuses or ignores them gives None, never an error.
+        ``n`` asks for that many choices in one request (``ChatResult.choices``); a server that
+        ignores it sends fewer, a server that refuses it is asked for one, from then on.
         Raises ``bklva.errors.ModelError`` when the server cannot be reached or keeps failing."""
         ...
