@@ -14,11 +14,24 @@ import pytest
 
 pytest.importorskip("openai", reason="the 'openai' package is not installed (pip install 'bklva[llm]')")
 
-from fake_openai import FakeOpenAI
+from fake_openai import MALFORMED, FakeOpenAI
 from fault_harness import Sandbox
 
-FAILING = ("500", "429", "401", "bad-json", "empty-choices", "hang", "drop")
+FAILING = ("500", "429", "401", "bad-json", "empty-choices", "hang", "drop", "trickle",
+           "body:choices-not-a-list", "body:usage-strings", "body:usage-infinity", "body:deep")
 TIMEOUT = 1.0  # --model-timeout of every case: a hanging server costs this per request
+# A hanging or trickling server holds a request this long (a trickle sends one byte every half
+# second: minutes per reply); the limits below only catch a request the timeout did not bound,
+# however slow the machine (they are not a measure of speed).
+HANG = 600.0
+SLACK = 90.0
+
+
+def serve(mode: str) -> FakeOpenAI:
+    """The fake server for ``mode``; ``body:NAME`` answers 200 with ``fake_openai.MALFORMED[NAME]``."""
+    if mode.startswith("body:"):
+        return FakeOpenAI("body", body=MALFORMED[mode.removeprefix("body:")])
+    return FakeOpenAI(mode, hang_seconds=HANG)
 
 
 @pytest.fixture
@@ -32,7 +45,7 @@ def _model_args(server):
 
 @pytest.mark.parametrize("mode", FAILING + ("prose",))
 def test_run_with_a_vlm_perceiver(box, mode):
-    with FakeOpenAI(mode, hang_seconds=30) as server:
+    with serve(mode) as server:
         t0 = time.monotonic()
         r = box.run("run", "cup-pick-place", "--perceiver", "vlm", *_model_args(server), "--samples", 1,
                     "--no-images", "--quiet")
@@ -48,12 +61,12 @@ def test_run_with_a_vlm_perceiver(box, mode):
         m = re.match(r"model calls 0 answered, (\d+) failed", lines[1])
         assert m, lines[1]
         # Each failed request is bounded by the timeout, retries and waits included.
-        assert took < int(m.group(1)) * (TIMEOUT + 0.5) + 10, (took, lines[1])
+        assert took < int(m.group(1)) * (TIMEOUT + 1) + SLACK, (took, lines[1])
 
 
 @pytest.mark.parametrize("mode", FAILING + ("prose",))
 def test_goal_from_words(box, mode):
-    with FakeOpenAI(mode, hang_seconds=30) as server:
+    with serve(mode) as server:
         t0 = time.monotonic()
         if mode == "prose":
             r = box.run("goal", "put the cups in the box", "--task", "cup-pick-place", *_model_args(server),
@@ -64,12 +77,12 @@ def test_goal_from_words(box, mode):
         else:
             box.expect_error("goal", "put the cups in the box", "--task", "cup-pick-place", *_model_args(server),
                              match=f"{server.base_url}")
-        assert time.monotonic() - t0 < 2 * TIMEOUT + 8
+        assert time.monotonic() - t0 < 2 * TIMEOUT + SLACK
 
 
 @pytest.mark.parametrize("mode", FAILING + ("prose",))
 def test_run_with_a_goal_in_words(box, mode):
-    with FakeOpenAI(mode, hang_seconds=30) as server:
+    with serve(mode) as server:
         match = "no valid goal from --goal-text" if mode == "prose" else server.base_url
         box.expect_error("run", "cup-pick-place", "--goal-text", "put the cups in the box", *_model_args(server),
                          "--no-render", "--quiet", match=match)
@@ -77,7 +90,7 @@ def test_run_with_a_goal_in_words(box, mode):
 
 @pytest.mark.parametrize("mode", FAILING + ("prose",))
 def test_eval_of_a_model_baseline(box, mode):
-    with FakeOpenAI(mode, hang_seconds=30) as server:
+    with serve(mode) as server:
         args = ("eval", "--tasks", "cup-pick-place", "--methods", "vlm-e2e", "--seeds", 1, *_model_args(server),
                 "--no-images", "--no-render", "--no-progress", "--out", "ev")
         if mode == "prose":
@@ -88,3 +101,56 @@ def test_eval_of_a_model_baseline(box, mode):
             r = box.expect_error(*args, match="every model call failed", allowed=("ev",))
             assert (box.root / "ev" / "results.jsonl").is_file()  # recorded, all the same
             assert server.base_url in r.message_lines[0]
+
+
+# -- credentials ----------------------------------------------------------------------------
+
+SECRET = "sk-bklva-LEAK-4b1d9e77"  # in the URL
+KEY = "sk-bklva-KEY-90c2aa13"  # the API key, which the echoing server sends back in its reply
+
+
+def _files_holding(root, secrets):
+    found = []
+    for p in root.rglob("*"):
+        if p.is_file():
+            data = p.read_bytes()
+            found += [f"{p.relative_to(root)} holds {s}" for s in secrets if s.encode() in data]
+    return found
+
+
+@pytest.mark.parametrize("where", ["userinfo", "query", "env"])
+def test_no_credential_is_stored_or_printed(box, monkeypatch, where):
+    """A key in the URL's user-info, in its query or in $OPENAI_BASE_URL, and the API key a server
+    echoes, reach no file (model cache, results.jsonl/json, summary.json, episode.jsonl) and no line."""
+    monkeypatch.setenv("OPENAI_API_KEY", KEY)
+    printed = []
+    with FakeOpenAI("echo-key") as server, FakeOpenAI("500") as failing:
+        def url(s):
+            return {"userinfo": s.base_url.replace("http://", f"http://bklva:{SECRET}@"),
+                    "query": s.base_url + f"?api-key={SECRET}", "env": s.base_url + f"?key={SECRET}"}[where]
+
+        def base(s):
+            if where == "env":
+                monkeypatch.setenv("OPENAI_BASE_URL", url(s))
+                return ()
+            return ("--base-url", url(s))
+
+        common = ("--model", "fake", "--model-timeout", 30)
+        r = box.run("eval", "--tasks", "cup-pick-place", "--methods", "vlm-e2e", "--seeds", 1, *common, *base(server),
+                    "--no-images", "--no-render", "--no-progress", "--out", "ev", allowed=("ev",))
+        printed += [r.out, r.err]
+        assert r.code == 0, r.err
+        r = box.run("run", "cup-pick-place", "--perceiver", "vlm", *common, *base(server), "--samples", 1,
+                    "--no-images", "--quiet", "--out", "ep", allowed=("ep",))
+        printed += [r.out, r.err]
+        assert server.keys and all(SECRET in k or KEY in k or k.startswith("Basic ") for k in server.keys)
+        r = box.expect_error("goal", "put the cups in the box", "--task", "cup-pick-place", *common, *base(failing),
+                             match="HTTP 500")
+        printed += [r.out, r.err]
+    for name in ("results.jsonl", "results.json", "summary.json"):
+        assert (box.root / "ev" / name).is_file(), name
+    assert (box.root / "ep" / "episode.jsonl").is_file()
+    assert any((box.root / "cache").rglob("*.json"))
+    assert "[redacted]" in (box.root / "ev" / "results.jsonl").read_text()
+    assert not _files_holding(box.root, (SECRET, KEY))
+    assert not [s for s in (SECRET, KEY) if any(s in text for text in printed)]

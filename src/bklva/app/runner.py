@@ -47,6 +47,7 @@ from bklva.errors import BklvaError, ModelError, did_you_mean
 from bklva.evaluation.metrics import optimal_length, spl
 from bklva.evaluation.records import EpisodeWriter
 from bklva.models.client import default_cache_dir
+from bklva.models.secrets import redact_url
 from bklva.models.ratelimit import check_rate
 from bklva.outputs import write_atomic
 from bklva.perception.oracle import NoiseModel
@@ -131,7 +132,9 @@ def episode_settings(cfg: EvalConfig, task: str, method: str) -> dict:
         if name == "sizes":
             value = dict(cfg.sizes.get(task) or {})
         elif name == "base_url":
-            value = value or os.environ.get("OPENAI_BASE_URL") or None
+            value = redact_url(value or os.environ.get("OPENAI_BASE_URL") or None)
+        elif name == "pointer_url":
+            value = redact_url(value)
         elif name == "llm_model":
             value = value or cfg.model
         out[name] = value
@@ -632,7 +635,8 @@ def write_outputs(cfg: EvalConfig, rows: list[dict]) -> None:
     write_atomic(out / "summary.md", summary_markdown(cfg, rows), "summary.md")
     agg = aggregate(rows)
     write_atomic(out / "summary.json", json.dumps(
-        {"config": asdict(cfg), "groups": [{"task": t, "method": m, "noise_wrong": n, **v} for (t, m, n), v in agg.items()],
+        {"config": {**asdict(cfg), "base_url": redact_url(cfg.base_url), "pointer_url": redact_url(cfg.pointer_url)},
+         "groups": [{"task": t, "method": m, "noise_wrong": n, **v} for (t, m, n), v in agg.items()],
          "model_calls": total_accounting(rows)}, indent=1, default=str) + "\n", "summary.json")
     plot(cfg, agg, out / "plots")
 

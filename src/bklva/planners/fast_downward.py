@@ -24,6 +24,7 @@ import importlib
 import importlib.util
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -212,8 +213,11 @@ class FastDownward:
                     (tmpdir / "domain.pddl").write_text(dom)
                     (tmpdir / "problem.pddl").write_text(prob)
                     inputs = ["domain.pddl", "problem.pddl"]
+                # The overall time limit (CPU time, a few seconds past the wall-clock one that bklva
+                # enforces) is a backstop that ends an orphaned driver's search.
                 cmd = [sys.executable, str(self.driver), "--plan-file", "plan",
-                       "--overall-memory-limit", f"{self.config.memory_limit_mb}M"]
+                       "--overall-memory-limit", f"{self.config.memory_limit_mb}M",
+                       "--overall-time-limit", f"{math.ceil(self.config.time_limit) + 5}s"]
                 if self.config.search:
                     cmd += inputs + ["--search", self.config.search]
                 else:
@@ -221,6 +225,7 @@ class FastDownward:
                     if self.config.alias in _driver_aliases(self.config.planner)[1]:
                         # portfolios divide a time budget among their searches; the driver needs it
                         cmd[2:2] = ["--search-time-limit", f"{max(1, math.floor(self.config.time_limit))}s"]
+            cmd = [*_dies_with_us(direct=self.direct), *cmd]
             spawned = time.perf_counter()
             try:
                 proc = subprocess.Popen(
@@ -268,6 +273,47 @@ def _limited(memory_limit_mb: int, time_limit: float) -> list[str]:
     kb = memory_limit_mb * 1024
     cpu = math.ceil(time_limit) + 5
     return ["/bin/sh", "-c", f'ulimit -v {kb} && ulimit -S -t {cpu} && exec "$0" "$@"']
+
+
+@lru_cache(maxsize=1)
+def _setpriv() -> str | None:
+    """util-linux's ``setpriv`` where it can set a parent-death signal (Linux), else None."""
+    if not sys.platform.startswith("linux"):
+        return None
+    path = shutil.which("setpriv")
+    if path is None:
+        return None
+    try:
+        ok = subprocess.run([path, "--pdeathsig", "KILL", "true"], stdin=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=30).returncode == 0
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return path if ok else None
+
+
+# The driver runs the translator and the search as its own children: a shell that stays their
+# parent kills the whole process group (``kill 0``) when it gets SIGTERM, which the kernel sends it
+# the moment bklva dies. stdin is handed on explicitly (an ``&`` job's stdin is /dev/null).
+_REAPER = 'trap "kill -KILL 0" TERM; exec 3<&0; "$0" "$@" <&3 3<&- & wait $!'
+
+
+def _dies_with_us(*, direct: bool) -> list[str]:
+    """A command prefix that makes the planner's processes die with bklva, however bklva ends.
+
+    Each planner call runs in its own session (process group), which ``plan`` kills on a timeout
+    or an exception; a SIGTERM or SIGKILL of bklva runs no code of bklva's, so the kernel must do
+    it: Linux's parent-death signal (``PR_SET_PDEATHSIG``, set by ``setpriv``, kept across
+    ``exec``). The direct search is bklva's own child and gets SIGKILL; the driver's children
+    are reached through the reaper shell above. Where ``setpriv`` is missing (not Linux), the CPU
+    time limits (``_limited``, the driver's ``--overall-time-limit``) still end an orphaned search.
+    A pre-exec function would do the same without ``setpriv``, but is unsafe in a threaded program.
+    """
+    path = _setpriv()
+    if path is None:
+        return []
+    if direct:
+        return [path, "--pdeathsig", "KILL"]
+    return [path, "--pdeathsig", "TERM", "/bin/sh", "-c", _REAPER]
 
 
 def _kill_group(proc: subprocess.Popen) -> None:
