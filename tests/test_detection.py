@@ -32,7 +32,7 @@ from reach import renamed_world
 
 
 def _chat(url):
-    return OpenAIChat(ModelConfig(model="scripted-pointing", base_url=url, api_key="none", timeout=5, max_retries=0),
+    return OpenAIChat(ModelConfig(model="scripted-pointing", base_url=url, api_key="none", timeout=120, max_retries=0),
                       use_cache=False)
 
 

@@ -118,9 +118,9 @@ def test_small_evaluation_end_to_end(tmp_path):
     for r in rows:
         assert (out / r["episode_dir"] / "episode.jsonl").exists()
     # A rerun finds everything done and runs nothing.
-    t0 = time.perf_counter()
+    recorded = (out / "results.jsonl").read_text()
     assert len(run_eval(cfg, progress=False)) == len(rows)
-    assert time.perf_counter() - t0 < 5
+    assert (out / "results.jsonl").read_text() == recorded  # no episode ran again
 
 
 def test_resume_after_a_kill(tmp_path):
@@ -129,8 +129,8 @@ def test_resume_after_a_kill(tmp_path):
            "--workers", "1", "--out", str(out), "--no-render", "--no-progress"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     results = out / "results.jsonl"
-    deadline = time.time() + 60
-    while time.time() < deadline and (not results.exists() or len(results.read_text().splitlines()) < 2):
+    deadline = time.time() + 600  # only a hang waits this long
+    while time.time() < deadline and proc.poll() is None and (not results.exists() or len(results.read_text().splitlines()) < 2):
         time.sleep(0.2)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()

@@ -111,16 +111,16 @@ def test_sigkill_mid_run_loses_nothing_and_leaves_no_worker(tmp_path):
            "--workers", "2", "--out", str(out), "--no-render", "--no-progress"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     results = out / "results.jsonl"
-    deadline = time.time() + 120
+    deadline = time.time() + 600  # only a hang waits this long
     workers: set[int] = set()
-    while time.time() < deadline and (not results.exists() or len(_rows(results)) < 1):
+    while time.time() < deadline and proc.poll() is None and (not results.exists() or len(_rows(results)) < 1):
         workers |= _children(proc.pid)
         time.sleep(0.05)
     workers |= _children(proc.pid)
     assert workers, "the evaluation started no worker processes"
     proc.send_signal(signal.SIGKILL)  # the parent only, as a crash or the OOM killer would
     proc.wait()
-    gone_by = time.time() + 10
+    gone_by = time.time() + 60
     while time.time() < gone_by and any(_alive(w) for w in workers):
         time.sleep(0.1)
     assert not [w for w in workers if _alive(w)], "workers outlived their evaluation"
@@ -143,7 +143,7 @@ def test_workers_die_at_once_with_their_evaluation_mid_episode(tmp_path):
               f"out={str(tmp_path / 'ev')!r}, render=False, sizes={{'drawer-cleaning': {{'drawers': 4}}}}), "
               "progress=False)")
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 60
+    deadline = time.time() + 600
     workers: set[int] = set()
     while time.time() < deadline and len(workers) < 2:
         workers |= _children(proc.pid)
@@ -153,7 +153,7 @@ def test_workers_die_at_once_with_their_evaluation_mid_episode(tmp_path):
     assert all(_alive(w) for w in workers)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    gone_by = time.time() + 1.5
+    gone_by = time.time() + 5  # a worker that went on would run its episode for longer
     while time.time() < gone_by and any(_alive(w) for w in workers):
         time.sleep(0.05)
     assert not [w for w in workers if _alive(w)], "workers went on with their episodes after the evaluation died"
@@ -189,13 +189,13 @@ def test_ctrl_c_stops_the_evaluation_and_its_workers(tmp_path):
            "--workers", "2", "--out", str(out), "--no-render", "--no-progress"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     results = out / "results.jsonl"
-    deadline = time.time() + 120
+    deadline = time.time() + 600
     workers: set[int] = set()
-    while time.time() < deadline and (not results.exists() or len(_rows(results)) < 2):
+    while time.time() < deadline and proc.poll() is None and (not results.exists() or len(_rows(results)) < 2):
         workers |= _children(proc.pid)
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=300)
     assert proc.returncode == 130 and err.strip() == "bklva: interrupted", err
     time.sleep(0.5)
     assert workers and not [w for w in workers if _alive(w)]

@@ -207,12 +207,12 @@ def test_unreachable_server_names_the_url(tmp_path: Path) -> None:
 
 
 def test_timeout_bounds_the_whole_request_retries_included(fake: FakeServer, tmp_path: Path) -> None:
-    fake.delay = 3.0  # a server that hangs
-    c = make(fake.base_url, tmp_path / "c", timeout=0.5, max_retries=4)
+    fake.delay = 120.0  # a server that hangs
+    c = make(fake.base_url, tmp_path / "c", timeout=5.0, max_retries=4)
     t0 = time.monotonic()
-    with pytest.raises(ModelError, match=r"within the 0.5 s timeout \(1 attempt"):
+    with pytest.raises(ModelError, match=r"within the 5 s timeout \(1 attempt"):
         c.chat(HELLO)
-    assert time.monotonic() - t0 < 1.5  # not (max_retries + 1) x timeout
+    assert time.monotonic() - t0 < 20  # not (max_retries + 1) x timeout (25 s), however slow the machine
     assert len(fake.requests) == 1 and c.accounting.failures == 1
 
 

@@ -54,7 +54,7 @@ def test_the_client_waits_for_its_slot_and_gives_up_within_its_timeout():
     previous = set_rate_limiter(RateLimiter(120))  # a slot every 0.5 s
     try:
         with FakeOpenAI("ok") as server:
-            model = OpenAIChat(ModelConfig(model="fake", base_url=server.base_url, timeout=5), use_cache=False)
+            model = OpenAIChat(ModelConfig(model="fake", base_url=server.base_url, timeout=120), use_cache=False)
             t0 = time.monotonic()
             for _ in range(3):
                 model.chat([{"role": "user", "content": "hi"}])

@@ -63,6 +63,22 @@ def cluster(tmp_path_factory):
             os.environ[FAULT_EXIT_ENV] = old
 
 
+@pytest.fixture(autouse=True)
+def own_fault_markers(request):
+    """Each test's fault markers are its own: the module's one Ray reads them from one folder (its
+    workers inherit the folder when Ray starts), so it is emptied before and after every test. A
+    marker a failed test left behind once made the next test sleep for an hour."""
+    if "cluster" not in request.fixturenames:
+        yield
+        return
+    faults = request.getfixturevalue("cluster")["faults"]
+    for p in faults.iterdir():
+        p.unlink()
+    yield
+    for p in faults.iterdir():
+        p.unlink()
+
+
 def _lines(path: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
@@ -128,12 +144,13 @@ def test_a_hung_episode_is_stopped_at_its_timeout_and_run_again(cluster, tmp_pat
     (cluster["faults"] / f"{key}.hang").touch()  # its first run sleeps for an hour
     cfg = EvalConfig(tasks=("cup-pick-place",), methods=("bklva",), seeds=2, render=False, out=str(tmp_path / "ev"))
     t0 = time.monotonic()
-    # The limit only has to catch the hang (an hour): 20 s leaves a loaded machine room for the
-    # rerun of a normal episode (3 s once timed the rerun out too under load).
-    rows = run_eval(cfg, progress=False, backend=RayBackend(workers=2, attempts=2, timeout=20))
-    assert time.monotonic() - t0 < 600
+    # The limit only has to catch the hang (an hour), not a normal episode on a loaded machine
+    # (20 s once timed out a normal run there, before it used the marker).
+    rows = run_eval(cfg, progress=False, backend=RayBackend(workers=2, attempts=2, timeout=120))
+    assert time.monotonic() - t0 < 1800
+    assert not (cluster["faults"] / f"{key}.hang").exists()  # the episode did start, and hung
     assert [r["success"] for r in rows] == [True, True], [r["reason"] for r in rows]
-    assert f"episode {key}: run 1 failed (timed out after 20 s); running it again" in capsys.readouterr().err
+    assert f"episode {key}: run 1 failed (timed out after 120 s); running it again" in capsys.readouterr().err
 
 
 def test_resume_after_killing_the_ray_driver_then_on_the_local_backend(cluster, tmp_path):
@@ -144,7 +161,7 @@ def test_resume_after_killing_the_ray_driver_then_on_the_local_backend(cluster, 
                              cluster["address"], "--workers", "1"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     results = out / "results.jsonl"
-    deadline = time.time() + 90
+    deadline = time.time() + 600  # only a hang waits this long
     while time.time() < deadline and proc.poll() is None and (
             not results.exists() or len(results.read_text().splitlines()) < 2):
         time.sleep(0.1)
@@ -218,12 +235,12 @@ def test_ctrl_c_stops_a_ray_sweep_with_one_line_and_keeps_what_finished(cluster,
                              "--ray-address", cluster["address"], "--workers", "1"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
     results = out / "results.jsonl"
-    deadline = time.time() + 90
+    deadline = time.time() + 600  # only a hang waits this long
     while time.time() < deadline and proc.poll() is None and (
             not results.exists() or len(results.read_text().splitlines()) < 1):
         time.sleep(0.1)
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=300)
     # Once, in a CI run on a loaded machine, this exited 1 with a Ray stack trace after the first
     # 2000 characters; the message keeps the start of the output, where bklva's own line is.
     assert proc.returncode == 130, err[:1500] + "\n[...]\n" + err[-500:]

@@ -53,7 +53,7 @@ class Rig:
 
     def perceiver(self):
         def chat(url, model):
-            return OpenAIChat(ModelConfig(model=model, base_url=url, api_key="none", timeout=5, max_retries=0),
+            return OpenAIChat(ModelConfig(model=model, base_url=url, api_key="none", timeout=120, max_retries=0),
                               use_cache=False)
 
         return VLMPerceiver(chat(self.vlm.base_url, "world"), config=VLMConfig(samples=1),

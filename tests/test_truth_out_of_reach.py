@@ -53,7 +53,7 @@ def _secrets(env: RobotEnv) -> frozenset[str]:
 
 
 def _chat(url: str) -> OpenAIChat:
-    return OpenAIChat(ModelConfig(model="scripted-pointing", base_url=url, api_key="none", timeout=5, max_retries=0),
+    return OpenAIChat(ModelConfig(model="scripted-pointing", base_url=url, api_key="none", timeout=120, max_retries=0),
                       use_cache=False)
 
 

@@ -31,6 +31,7 @@ import multiprocessing
 import os
 import signal
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -42,6 +43,7 @@ from dataclasses import dataclass
 from bklva.errors import BklvaError, did_you_mean
 from bklva.models.client import set_rate_limiter
 from bklva.models.ratelimit import RateLimiter, RateSchedule, SharedRateLimiter, check_rate
+from bklva.models.secrets import redact_text, redact_url
 
 BACKENDS = ("local", "ray")
 DEFAULT_ATTEMPTS = 3
@@ -284,17 +286,149 @@ def _failure_reason(ray, exc: BaseException) -> str:
     return f"{type(exc).__name__}: {first}".rstrip(": ")
 
 
+# An HTTP/2 client's connection preface and an empty SETTINGS frame: what a gRPC client sends first.
+_H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
+
+
 def _probe(address: str, timeout: float = 10.0) -> None:
-    """Fail in seconds where nothing listens at ``HOST:PORT`` (Ray itself keeps trying for minutes)."""
+    """Fail within ``timeout`` seconds unless a gRPC server (Ray's GCS, or its client server for
+    ``ray://``) answers at ``HOST:PORT``. Ray itself keeps trying for minutes where nothing
+    listens, and waits with no bound on a listener that accepts and never answers or answers junk.
+
+    A gRPC server answers a client's HTTP/2 preface with a SETTINGS frame (a 9-byte frame header
+    of type 4 on stream 0) at once; nothing else that listens on a port does.
+    """
+    shown = redact_url(address)
     rest = address.split("://", 1)[1] if "://" in address else address
     host, sep, port = rest.rstrip("/").rpartition(":")
+    host = host.rpartition("@")[2]
     if not sep or not port.isdigit():
         return  # "auto", or a form Ray resolves itself
+    hint = "is `ray start --head` running there?"
+    head = b""
     try:
-        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout) as conn:
+            conn.settimeout(timeout)
+            conn.sendall(_H2_PREFACE)
+            end = time.monotonic() + timeout
+            while len(head) < 9:
+                conn.settimeout(max(0.001, end - time.monotonic()))
+                chunk = conn.recv(9 - len(head))
+                if not chunk:
+                    break
+                head += chunk
+    except TimeoutError:
+        if not head:
+            raise BklvaError(f"the Ray cluster at {shown} accepted a connection but did not answer within "
+                             f"{timeout:g} s ({hint})") from None
     except OSError as exc:
         why = exc.strerror or type(exc).__name__
-        raise BklvaError(f"cannot reach the Ray cluster at {address}: {why} (is `ray start --head` running there?)") from None
+        raise BklvaError(f"cannot reach the Ray cluster at {shown}: {why} ({hint})") from None
+    if len(head) < 9 or head[3] != 4 or head[5:9] != b"\x00\x00\x00\x00":
+        what = "closed the connection" if not head else f"answered {head[:9]!r}"
+        raise BklvaError(f"what listens at {shown} is not a Ray cluster: it {what} where Ray's gRPC "
+                         f"would answer ({hint})")
+
+
+# Ray's own fate-sharing (a parent-death signal on the processes ray.init starts) does not reach
+# the agents its raylet starts: with Ray 2.61, a SIGKILLed driver leaves ray::DashboardAgent and
+# ray::RuntimeEnvAgent running for good (they hang reporting to the dead GCS, deaf to SIGTERM).
+# So a local Ray gets a reaper beside it: a small process that reads the (pid, start time) of
+# every process under the driver from a pipe, and when the pipe ends without "done" - the driver
+# died, however - kills those still running (the start time guards against a reused pid). Linux's
+# /proc gives the process tree; elsewhere Ray's own fate-sharing is all there is.
+_REAPER = r"""
+import os, signal, sys
+signal.signal(signal.SIGINT, signal.SIG_IGN)
+procs = {}
+for line in sys.stdin:
+    if line.strip() == "done":
+        sys.exit(0)
+    pid, start = line.split()
+    procs[int(pid)] = start
+for pid, start in procs.items():
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            if f.read().rsplit(")", 1)[1].split()[19] == start:
+                os.kill(pid, signal.SIGKILL)
+    except (OSError, IndexError, ValueError):
+        pass
+"""
+
+
+def _descendants(root: int) -> dict[int, str]:
+    """Every process under ``root``, by pid, with its start time (from Linux's /proc)."""
+    children: dict[int, list[int]] = {}
+    starts: dict[int, str] = {}
+    for entry in os.scandir("/proc"):
+        if not entry.name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry.name}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        pid = int(entry.name)
+        children.setdefault(int(fields[1]), []).append(pid)
+        starts[pid] = fields[19]
+    out, todo = {}, list(children.get(root, ()))
+    while todo:
+        pid = todo.pop()
+        if pid not in out and pid in starts:
+            out[pid] = starts[pid]
+            todo.extend(children.get(pid, ()))
+    return out
+
+
+class _Reaper:
+    """Kills the processes of the Ray this driver started if the driver dies without stopping it."""
+
+    def __init__(self):
+        self.proc = None
+        self.sent: set[int] = set()
+        self.last = 0.0
+        if not (sys.platform.startswith("linux") and os.path.isdir("/proc")):
+            return
+        try:
+            self.proc = subprocess.Popen([sys.executable, "-c", _REAPER], stdin=subprocess.PIPE,
+                                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                         start_new_session=True, text=True)
+        except OSError:
+            self.proc = None
+
+    def update(self, every: float = 0.0) -> None:
+        """Tell the reaper about processes started since the last update (at most once per ``every`` s)."""
+        now = time.monotonic()
+        if self.proc is None or now - self.last < every:
+            return
+        self.last = now
+        new = {pid: start for pid, start in _descendants(os.getpid()).items()
+               if pid not in self.sent and pid != self.proc.pid}
+        if not new:
+            return
+        try:
+            self.proc.stdin.write("".join(f"{pid} {start}\n" for pid, start in new.items()))
+            self.proc.stdin.flush()
+            self.sent.update(new)
+        except OSError:
+            pass
+
+    def done(self, kill: bool = False) -> None:
+        """Ray was stopped as it should be: the reaper ends without killing anything (``kill``: it
+        kills what it knows of, as when the driver dies)."""
+        if self.proc is None:
+            return
+        try:
+            if kill:
+                self.update()
+            else:
+                self.proc.stdin.write("done\n")
+            self.proc.stdin.close()
+            self.proc.wait(timeout=30)
+        except (OSError, subprocess.TimeoutExpired):
+            self.proc.kill()
+            self.proc.wait()
+        self.proc = None
 
 
 class RayBackend:
@@ -319,11 +453,12 @@ class RayBackend:
         self._started = False
         self._depth = 0  # entered this many times: only the outermost exit stops the Ray it started
         self._ray = None
+        self._reaper: _Reaper | None = None  # beside a local Ray this backend started
         self.slots = None
         self.startup_seconds = None  # how long starting (or reaching) Ray took
 
     def describe(self) -> str:
-        where = f"the cluster at {self.address}" if self.address else "a local Ray"
+        where = f"the cluster at {redact_url(self.address)}" if self.address else "a local Ray"
         return f"ray, {where}, {self.slots or self.workers or '?'} episode(s) at a time"
 
     def __enter__(self) -> RayBackend:
@@ -352,12 +487,17 @@ class RayBackend:
             else:
                 kw.pop("include_dashboard")
                 _probe(self.address)
+            if self.address is None:
+                self._reaper = _Reaper()
             try:
                 ray.init(address=self.address, **kw)
             except (ConnectionError, RuntimeError, ValueError, TimeoutError) as exc:
-                where = f"the Ray cluster at {self.address}" if self.address else "a local Ray"
-                msg = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:300]
+                where = f"the Ray cluster at {redact_url(self.address)}" if self.address else "a local Ray"
+                msg = redact_text((str(exc).strip().splitlines() or [type(exc).__name__])[0][:300])
                 raise BklvaError(f"cannot start or reach {where}: {msg}") from None
+            finally:
+                if self._reaper is not None:
+                    self._reaper.update()
             self._started = True
         cpus = int(ray.cluster_resources().get("CPU", 0))
         if cpus < 1:
@@ -373,6 +513,10 @@ class RayBackend:
         if self._depth == 0 and self._started and self._ray is not None:
             self._ray.shutdown()
             self._started = False
+        if self._depth == 0 and self._reaper is not None:
+            reaper, self._reaper = self._reaper, None
+            # Still up (an init that failed half-way): the reaper stops what it started.
+            reaper.done(kill=self._ray is not None and self._ray.is_initialized())
 
     def map(self, fn: Callable, calls: Sequence[tuple], *, rate_per_minute: float | None = None,
             on_retry: Callable[[Retry], None] | None = None) -> Iterator[tuple[int, object]]:
@@ -398,6 +542,8 @@ class RayBackend:
                     ref = task.remote(fn_ref, calls[i], limiter)
                     pending[ref] = (i, attempt, time.monotonic())
                 ready, _ = ray.wait(list(pending), num_returns=1, timeout=POLL_SECONDS)
+                if self._reaper is not None:
+                    self._reaper.update(every=5.0)  # workers Ray started since
                 ended = []  # (index, attempt, value, reason or None)
                 for ref in ready:
                     i, attempt, _started = pending.pop(ref)
