@@ -46,6 +46,7 @@ from bklva.evaluation.metrics import optimal_length, spl
 from bklva.evaluation.records import EpisodeWriter, result_row_problem
 from bklva.limits import check_fields, option_name
 from bklva.models.client import default_cache_dir
+from bklva.models.secrets import redact_url
 from bklva.outputs import check_name, folder_lock, inside, open_append, read_json_lines, write_inside
 from bklva.perception.oracle import NoiseModel
 from bklva.tasks import make_world, resolve_sizes, task_spec
@@ -143,7 +144,9 @@ def episode_settings(cfg: EvalConfig, task: str, method: str) -> dict:
         if name == "sizes":
             value = dict(cfg.sizes.get(task) or {})
         elif name == "base_url":
-            value = value or os.environ.get("OPENAI_BASE_URL") or None
+            value = redact_url(value or os.environ.get("OPENAI_BASE_URL") or None)
+        elif name == "pointer_url":
+            value = redact_url(value)
         elif name == "llm_model":
             value = value or cfg.model
         out[name] = value
@@ -656,7 +659,8 @@ def write_outputs(cfg: EvalConfig, rows: list[dict]) -> None:
     write_inside(out, "summary.md", summary_markdown(cfg, rows), "summary.md")
     agg = aggregate(rows)
     write_inside(out, "summary.json", json.dumps(
-        {"config": asdict(cfg), "groups": [{"task": t, "method": m, "noise_wrong": n, **v} for (t, m, n), v in agg.items()],
+        {"config": {**asdict(cfg), "base_url": redact_url(cfg.base_url), "pointer_url": redact_url(cfg.pointer_url)},
+         "groups": [{"task": t, "method": m, "noise_wrong": n, **v} for (t, m, n), v in agg.items()],
          "model_calls": total_accounting(rows)}, indent=1, default=str) + "\n", "summary.json")
     plot(cfg, agg, inside(out, "plots", "the plots"))
 
