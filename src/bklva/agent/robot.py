@@ -17,6 +17,14 @@ and visual facts - read off the cameras every step - can be looked at anew by th
 domain's Observe* actions only where some evidence exists: an atom never seen is not
 worth a look, and an exact perceiver never needs one.
 
+Objects are evidence too: an object a model detector found exists with a probability
+(``bklva.belief.objects.ExistenceModel``); until that passes the confidence threshold it
+is *tentative* - left out of the task the planner sees, so no plan acts on it and the
+lifted goal does not cover it. Where the goal is known over the objects known to exist, or
+no plan exists, the agent first looks at the position of each tentative object
+(``POSITION_LOOK``, at most ``POSITION_LOOKS`` times each): the views it brings confirm the
+object or fade it until it is dropped as a phantom.
+
 The loop is bklva's one loop (``bklva.agent.core``); ``RobotAgent`` is the mind it runs
 for the robot tasks: detection, association, the evidence belief, looks around and
 doubt levels.
@@ -29,7 +37,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 from bklva.agent import core
 from bklva.agent.core import Absorbed, Act, Episode, EpisodeObserver, Limits, Look, PlannerCall, StepRecord, Stop, Turn
-from bklva.belief.association import note_perception, referents
+from bklva.belief.association import confirm_names, note_perception, referents
 from bklva.belief.evidence import (
     DEFAULT_ASSUMED_WRONG_MODEL,
     DEFAULT_CONFIDENCE,
@@ -38,6 +46,7 @@ from bklva.belief.evidence import (
     probability,
     threshold,
 )
+from bklva.belief.objects import DEFAULT_EXISTENCE, ExistenceModel
 from bklva.belief.robot import (
     ASSOCIATION_RADIUS,
     LOCATION,
@@ -46,7 +55,9 @@ from bklva.belief.robot import (
     RobotBelief,
     associate,
     progress,
+    rename,
     take_self_state,
+    tentative_at,
     update_beliefs,
 )
 from bklva.compile.classical import ClassicalTask
@@ -54,13 +65,12 @@ from bklva.compile.incremental import Translator
 from bklva.observation import Environment, Observation
 from bklva.errors import ModelError
 from bklva.pddl.ground import GroundAction, GroundTask, atoms_of, ground
-from bklva.pddl.model import Atom, ContingentTask, Exists, Forall, Formula, Problem, subformulas
+from bklva.pddl.model import TRUE, Atom, ContingentTask, Exists, Forall, Formula, Problem, subformulas
 from bklva.perception.base import Perceiver
 from bklva.planners.fast_downward import FastDownward
 from bklva.planners.sas import with_actions
-from bklva.tasks import robot_domain
 from bklva.tasks.library import property_atoms
-from bklva.tasks.predicates import PREDICATES, kind_of
+from bklva.tasks.predicates import POSITION_LOOK, PREDICATES, kind_of, planning_domain
 from bklva.tasks.world import ROBOT
 
 __all__ = ["ASSOCIATION_RADIUS", "LOCATION", "BeliefObject", "Episode", "EpisodeObserver", "RobotAgent",
@@ -69,6 +79,7 @@ __all__ = ["ASSOCIATION_RADIUS", "LOCATION", "BeliefObject", "Episode", "Episode
 RobotEpisode = Episode  # the robot agent's episodes are the one loop's
 
 DEFAULT_MAX_STEPS = 200  # ten times the longest default-size optimum, room for many replans
+POSITION_LOOKS = 1  # looks at a tentative object's position before the agent goes on without it
 
 
 @dataclass(frozen=True)
@@ -81,6 +92,9 @@ class RobotAgentConfig:
     assume_wrong: float | None = None
     # Where no plan exists, how many times to doubt the least certain knowledge before giving up.
     doubt_levels: int = 3
+    # How detections weigh as evidence that an object exists; None: what the detector states
+    # (its ``existence``), else ``DEFAULT_EXISTENCE``. Objects of the simulator's masks are certain.
+    existence: ExistenceModel | None = None
 
     def __post_init__(self) -> None:
         check_confidence(self.confidence)
@@ -106,7 +120,7 @@ class RobotAgent:
 
     def __init__(self, goal: Formula, perceiver: Perceiver, planner: FastDownward | None = None,
                  config: RobotAgentConfig | None = None):
-        self.domain = robot_domain()
+        self.domain = planning_domain()
         self.goal = goal
         self.perceiver = perceiver
         self.planner = planner or FastDownward()
@@ -116,6 +130,8 @@ class RobotAgent:
             q = getattr(perceiver, "default_assumed_wrong", DEFAULT_ASSUMED_WRONG_MODEL)
         self.assumed_wrong = check_assumed_wrong(q)
         self.confidence = self.config.confidence  # the policy: P an atom needs to count as known
+        stated = getattr(getattr(perceiver, "detector", None), "existence", None)
+        self.existence = self.config.existence or (stated if isinstance(stated, ExistenceModel) else DEFAULT_EXISTENCE)
         # Ask only about visual predicates that some precondition or the goal reads.
         self.relevant = _predicates_read(self.domain, goal)
         self._grounded: tuple[tuple, GroundTask] | None = None  # (object set, its ground task)
@@ -133,7 +149,7 @@ class RobotAgent:
         """
         types = belief.types
         facts = frozenset(a for a in belief.facts
-                          if kind_of(a.pred) == "property")
+                          if kind_of(a.pred) == "property" and all(x in types for x in a.args))
         unknown = set()
         for pred, info in PREDICATES.items():
             if info.kind in ("visual", "sensed"):
@@ -188,6 +204,28 @@ class RobotAgent:
                 return [Look(a)], explored | {a.args[-1]}
         return None, explored
 
+    def _position_look(self, turn: Turn) -> tuple[list | None, str]:
+        """A one-look plan at the position of the tentative object most likely to exist that has looks
+        left (``POSITION_LOOKS``), and why; (None, "") when there is none.
+
+        An object the last step founded is not looked at yet: a look founds phantoms of its own
+        (a pointer that points where nothing is does so in every view), and looking at each in
+        turn would never end."""
+        belief = turn.belief
+        left = [o for o in belief.objects if o.name in belief.tentative and o.position is not None
+                and o.looked_at < POSITION_LOOKS and o.discovered_at < len(turn.steps)]
+        if not left:
+            return None, ""
+        o = max(left, key=lambda o: (o.existence, -o.looked_at, o.name))
+        action = GroundAction(POSITION_LOOK, (ROBOT, o.name), TRUE, (), None)
+        return [Look(action)], (f"looking at where {o.name} may be: not yet known to exist "
+                                f"(P={probability(o.existence):.3f}, {self.config.confidence:g} needed)")
+
+    def unconfirmed(self, belief: RobotBelief) -> str:
+        """The tentative objects, for a reason: "" when there are none."""
+        names = [f"{o.name} (P={probability(o.existence):.2f})" for o in belief.objects if o.name in belief.tentative]
+        return ", ".join(names)
+
     def update(self, belief: RobotBelief, obs: Observation, step: int, resolve=None) -> Perceived:
         """Fold an observation into the belief: detect, associate, ask, fuse, apply the place rules.
 
@@ -198,15 +236,24 @@ class RobotAgent:
         """
         found = self.perceiver.detect(obs)
         perception: dict = {}
+        notes: tuple[str, ...] = ()
         if getattr(self.perceiver, "own_names", False):
+            named = getattr(self, "named_objects", None) or {}
             assoc = associate(belief.objects, found, step, belief=belief.at(self.confidence), cameras=obs.cameras,
-                              named=getattr(self, "named_objects", None) or {})
+                              named=named, existence=self.existence)
+            assoc, renames = confirm_names(assoc, belief.tentative, named)
+            if renames:
+                belief = replace(belief, facts=frozenset(rename(a, renames) for a in belief.facts),
+                                 log_odds={rename(a, renames): l for a, l in belief.log_odds.items()},
+                                 tentative=frozenset(renames.get(n, n) for n in belief.tentative))
             declared = referents(assoc.objects, belief.facts, belief.at(self.confidence).known_true)
             observed = resolve(declared) if resolve is not None else frozenset()
             if assoc.dropped:
                 gone = set(assoc.dropped)
                 belief = replace(belief, facts=frozenset(a for a in belief.facts if not gone & set(a.args)),
                                  log_odds={a: l for a, l in belief.log_odds.items() if not gone & set(a.args)})
+                why = dict(assoc.why_dropped or {})
+                notes = tuple(f"{n} dropped: {why.get(n, 'a false detection')}" for n in assoc.dropped)
             tell = getattr(self.perceiver, "named", None)
             if tell is not None:
                 tell({o.name: o.type for o in assoc.objects})
@@ -217,16 +264,27 @@ class RobotAgent:
         new_objects = [o for o in assoc.objects if o.name in assoc.new]
         facts = take_self_state(belief.facts, observed, assoc.alias,
                                 property_atoms(new_objects, self.domain) if new_objects else ())
-        staged = replace(belief, objects=assoc.objects, facts=facts)
+        tentative = tentative_at(assoc.objects, self.confidence)
+        staged = replace(belief, objects=assoc.objects, facts=facts, tentative=tentative)
         questions = self._questions(list(assoc.visible), staged, obs)
         answers = self.perceiver.evaluate(obs, questions)
-        updated, fused, notes = update_beliefs(belief, assoc, facts, answers, assumed_wrong=self.assumed_wrong,
-                                               confidence=self.confidence)
-        return Perceived(updated, tuple(answers), assoc.new, fused.contradictions + notes, assoc.visible, fused.changed,
-                         perception)
+        updated, fused, more = update_beliefs(belief, assoc, facts, answers, assumed_wrong=self.assumed_wrong,
+                                              confidence=self.confidence)
+        # New to the planner: objects just known to exist (founded so, or tentative until now).
+        known_new = tuple(o.name for o in assoc.objects if o.name not in tentative
+                          and (o.name in assoc.new or o.name in belief.tentative))
+        if perception:
+            perception["tentative"] = {o.name: round(probability(o.existence), 4) for o in assoc.objects
+                                       if o.name in tentative}
+            perception["confirmed"] = [n for n in known_new if n in belief.tentative]
+            perception["why_dropped"] = dict(assoc.why_dropped or {})
+        return Perceived(updated, tuple(answers), known_new, fused.contradictions + more + notes, assoc.visible,
+                         fused.changed, perception)
 
     def _questions(self, visible: list[str], belief: RobotBelief, obs: Observation) -> list[Atom]:
-        types = belief.types
+        # Asked about tentative objects too: where one lies (in a drawer about to close) says
+        # where a camera should see it, and it is known the moment its existence is.
+        types = {**{o.name: o.type for o in belief.objects}, ROBOT: "robot"}
         names = sorted(set(visible) | {ROBOT})
         out = []
         for pred, info in PREDICATES.items():
@@ -311,7 +369,7 @@ class RobotAgent:
             return Turn(belief), Stop(False, f"stuck: model error: {exc.message}"), {}
         belief = seen.belief
         known = belief.at(self.confidence)
-        initial = {"visible": list(seen.visible), "objects": [asdict(o) for o in belief.objects],
+        initial = {"visible": list(seen.visible), "objects": [_object_record(o) for o in belief.objects],
                    "known_true": sorted(map(str, known.known_true)), "known_false": sorted(map(str, known.known_false)),
                    "answers": [(str(a.atom), a.value, a.explanation) for a in seen.answers if a.value is not None],
                    "posteriors": _posteriors(belief, seen.changed), "confidence": self.config.confidence,
@@ -324,30 +382,49 @@ class RobotAgent:
         return belief.at(self.confidence).knows(formula)
 
     def plan(self, turn: Turn):
+        # Before a new plan, a look at where an object seen but not known to exist may be (not
+        # twice in a row: the plan comes between two such looks).
+        if not (turn.steps and turn.steps[-1].action.startswith(f"({POSITION_LOOK} ")):
+            look, why = self._position_look(turn)
+            if look is not None:
+                return look, (), "look", replace(turn, reason=why)
         plan, _, result, confidence = self.plan_over(turn.belief)
         call = PlannerCall("k", result.status.value, result.seconds,
                            len(result.plan) if result.plan is not None else None, 0, turn.reason)
         return plan, (call,), result.status.value, replace(turn, confidence=confidence)
 
     def when_goal_known(self, turn: Turn):
+        # The goal covers the objects known to exist: look at where the others may be first.
+        look, why = self._position_look(turn)
+        if look is not None:
+            return look, why + "; the goal is known over the objects known to exist", turn
         # A goal over a kind of object none of which was ever seen holds vacuously: look first.
         missing = self.unseen_goal_types(turn.belief)
         look, explored = self._look_around(turn.belief, turn.explored, missing)
         turn = replace(turn, explored=explored)
         if look is None:
+            left = self.unconfirmed(turn.belief)
             return None, "goal known to hold" + (
                 f" over the objects found (no {', '.join(missing)} seen after {len(explored)} looks around)"
-                if missing else ""), turn
+                if missing else "") + (f"; never confirmed, left out of the goal: {left}" if left else ""), turn
         return look, f"looking for {', '.join(missing)}: the goal speaks of them, none seen yet", turn
 
     def when_no_plan(self, turn: Turn, status: str):
+        # What the plan lacks may be an object seen but not yet known to exist: look at it first.
+        look, why = self._position_look(turn)
+        if look is not None:
+            return look, why + "; no plan over the objects known to exist", turn
         # What the goal names may simply not have been in view yet: look around first.
         missing = self.unseen_goal_types(turn.belief) + self.unfound_goal_objects(turn.belief)
         look, explored = self._look_around(turn.belief, turn.explored, missing)
         turn = replace(turn, explored=explored)
         if look is None:
+            left = self.unconfirmed(turn.belief)
+            if left and len(turn.belief.types) <= 1:
+                return None, (f"stuck: no object could be confirmed to exist (seen but never confirmed: {left})"), turn
             return None, (f"stuck: no plan from the current belief ({status})"
-                          + (f"; {', '.join(missing)} not found after {len(explored)} looks around" if missing else "")), turn
+                          + (f"; {', '.join(missing)} not found after {len(explored)} looks around" if missing else "")
+                          + (f"; seen but never confirmed: {left}" if left else "")), turn
         return look, f"looking for {', '.join(missing)}: the goal needs them, none seen yet", turn
 
     def known(self, turn: Turn, atom: Atom) -> bool | None:
@@ -392,6 +469,10 @@ class RobotAgent:
         except ModelError as exc:
             return Absorbed(belief, stop=Stop(False, f"stuck: model error: {exc.message}"))
         after = seen.belief
+        if action.schema == POSITION_LOOK:
+            looked = action.args[-1]
+            after = replace(after, objects=tuple(replace(o, looked_at=o.looked_at + 1) if o.name == looked else o
+                                                 for o in after.objects))
         sensed_value = after.at(self.confidence).value(action.observe) if action.observe is not None else None
         replan = self._surprise(act, after, seen, sensed_value)
         changed = tuple(dict.fromkeys(effect_changed + seen.changed))
@@ -493,6 +574,13 @@ def _has_lean(known: Knowing) -> bool:
     """Whether some atom has evidence that is not yet knowledge (so outcomes were dropped)."""
     kt, kf = known.known_true, known.known_false
     return any(l != 0 and a not in kt and a not in kf for a, l in known.belief.log_odds.items())
+
+
+def _object_record(o: BeliefObject) -> dict:
+    """An object as a record holds it: its existence as a probability (1 for a certain one)."""
+    out = asdict(o)
+    out["existence"] = round(probability(o.existence), 4)
+    return out
 
 
 def _posteriors(belief: RobotBelief, atoms) -> list[tuple[str, float]]:

@@ -218,4 +218,11 @@ def _wrong_beliefs(agent: RobotAgent, episode: RobotEpisode, env) -> tuple[str, 
         true = seen is not None and seen in world
         if value != true:
             out.append(f"{atom}: believed {str(value).lower()}, {str(true).lower()} in the world")
+    # An object the final belief holds as existing that names no body is a phantom believed in: a
+    # success with one is luck too (objects not yet known to exist are not believed in).
+    if resolve is not None:
+        tentative = getattr(belief, "tentative", frozenset())
+        for o in belief.objects:
+            if o.name not in tentative and o.position is not None and resolve(o.name) is None:
+                out.append(f"{o.name}: believed to exist, names nothing in the world (a phantom)")
     return tuple(out)

@@ -19,6 +19,7 @@ from bklva.baselines.policies import CaptionLLM, LabelLLM, RandomPolicy, VLMEndT
 from bklva.errors import BklvaError
 from bklva.models.client import OpenAIChat
 from bklva.envs.pointing_server import ScriptedPointing, ScriptedPointingServer
+from bklva.belief.objects import ExistenceModel
 from bklva.models.types import ModelConfig
 from bklva.perception.oracle import MaskDetector, NoiseModel, OraclePerceiver
 from bklva.perception.pointing import PointingDetector, SamMasker, TransformersMolmo
@@ -128,7 +129,10 @@ def build_detector(p: Perception, models: ModelOptions, model=None):
         raise BklvaError("the model detector needs a pointing model: --pointer-url URL [--pointer-model NAME], "
                          "--pointer-path DIR, or --scripted-pointing SPEC")
     masker = SamMasker(p.sam_path) if p.sam_path else None
-    return PointingDetector(pointer, masker=masker), server
+    detector = PointingDetector(pointer, masker=masker)
+    if server is not None:  # the scripted server states its rates: the agent weighs its points by them
+        detector.existence = ExistenceModel.for_pointing(server.config.miss, server.config.false_points)
+    return detector, server
 
 
 def build_perceiver(p: Perception, model, detector, noise: NoiseModel):

@@ -20,7 +20,14 @@ rough extent) is matched to the belief's objects in one pass:
   per view (the same images again are not a second, independent miss). An
   object seen once and missed ``MISS_LIMIT`` times is dropped as a false detection (unless
   the goal names it); a movable missed more often than that loses its position (the next
-  unmatched detection of its type re-acquires it rather than making a duplicate).
+  unmatched detection of its type re-acquires it rather than making a duplicate);
+* **existence is a belief** (``bklva.belief.objects.ExistenceModel``) - a new object is
+  founded at the detector's score or the stated prior (each camera that saw it at once, after
+  the first, a hit); every later distinct view that shows it adds ``hit``, every distinct
+  view that should show it and does not adds ``against``; an object whose existence falls to
+  the floor (``floor``: known not to exist at the agent's confidence) is dropped as a
+  phantom, the reason in ``Association.why_dropped``. A new object gets the goal's name only
+  once its existence is known (a tentative one gets the agent's own name).
 
 Every decision is recorded (``Association.decisions``) for the episode record.
 """
@@ -34,7 +41,8 @@ from types import MappingProxyType
 
 import numpy as np
 
-from bklva.belief.objects import Association, BeliefObject
+from bklva.belief.evidence import probability
+from bklva.belief.objects import CERTAIN, Association, BeliefObject, ExistenceModel
 from bklva.observation import Referent
 from bklva.pddl.model import Atom, subformulas
 from bklva.perception.base import Detection
@@ -95,22 +103,37 @@ class _Pass:
     matched: dict[str, int] = field(default_factory=dict)  # object -> detection index
     used: set[int] = field(default_factory=set)  # detections accounted for
     new: list[str] = field(default_factory=list)
+    existence: ExistenceModel = CERTAIN
+    known: float = math.inf  # existence log-odds an object needs to count as known to exist
+    why_dropped: dict[str, str] = field(default_factory=dict)
 
 
 def associate_unnamed(objects: Sequence, detections: Sequence[Detection], step: int, *, belief=None, cameras=(),
-                      named: Mapping[str, str]) -> Association:
-    """Associate detections without names with the believed ``objects`` (see the module's description)."""
+                      named: Mapping[str, str], existence: ExistenceModel = CERTAIN,
+                      known: float = math.inf) -> Association:
+    """Associate detections without names with the believed ``objects`` (see the module's description).
+
+    ``existence``: how detections weigh as evidence of existence (default: every detection is
+    an object); ``known``: the existence log-odds that counts as known (``threshold(confidence)``),
+    its negation the floor below which an object is dropped as a phantom."""
     p = _start(objects, belief)
+    p.existence, p.known = existence, known
     _predict_put_down(p)
     in_hand = _held_in_hand(p, detections, cameras)
     _assign(p, _gated_pairs(p, detections, in_hand))
-    _unmatched(p, detections, step, named)
-    _refine_matched(p, detections)
+    _unmatched(p, detections, step, named, cameras)
+    _refine_matched(p, detections, cameras)
     dropped = _count_misses(p, cameras, named)
     alias = {f"#{i}": name for name, i in p.matched.items() if name in p.objs}
     visible = tuple(sorted({n for n in p.matched if n in p.objs} | {n for n in p.held if n in p.objs}))
     final = tuple(p.objs[n] for n in p.order if n in p.objs)
-    return Association(final, MappingProxyType(alias), tuple(p.new), visible, tuple(p.decisions), tuple(dropped))
+    return Association(final, MappingProxyType(alias), tuple(p.new), visible, tuple(p.decisions), tuple(dropped),
+                       MappingProxyType(dict(p.why_dropped)))
+
+
+def _view_key(frames) -> str:
+    """Which view a set of camera frames is (their poses): the same view again is no new evidence."""
+    return ";".join(f"{f.name}:" + ",".join(f"{x:.2f}" for x in np.asarray(f.pose)[:3].ravel()) for f in frames)
 
 
 def _start(objects: Sequence, belief) -> _Pass:
@@ -165,7 +188,8 @@ def _held_in_hand(p: _Pass, detections: Sequence[Detection], cameras) -> set[int
             in_hand.add(i)
             p.decisions.append({"decision": "held", "detection": i, "object": h,
                                 "note": "seen in the hand: the held object, not a new one"})
-            p.objs[h] = replace(p.objs[h], sightings=p.objs[h].sightings + 1)
+            # In the gripper: it exists (the environment let the robot pick it).
+            p.objs[h] = replace(p.objs[h], sightings=p.objs[h].sightings + 1, existence=math.inf, confirmed=True)
     p.used |= in_hand
     return in_hand
 
@@ -216,7 +240,7 @@ def _assign(p: _Pass, pairs: list[tuple[float, int, str, float]]) -> None:
                             "distance": round(float(far[(name, i)]), 3)})
 
 
-def _unmatched(p: _Pass, detections: Sequence[Detection], step: int, named: Mapping[str, str]) -> None:
+def _unmatched(p: _Pass, detections: Sequence[Detection], step: int, named: Mapping[str, str], cameras=()) -> None:
     """Each detection left over: another point on a body matched, a lost object found again, or a new one."""
     objs, matched = p.objs, p.matched
     taken = set(objs) | set(named) | {ROBOT}
@@ -250,24 +274,42 @@ def _unmatched(p: _Pass, detections: Sequence[Detection], step: int, named: Mapp
             p.decisions.append({"decision": "ignored", "detection": i,
                                 "note": "cut by the image edge in every view: not taken for a new object"})
             continue
-        goal_name = next((n for n, t in sorted(named.items()) if n not in objs and t == d.type), None)
+        views = len({s.camera for s in d.sightings}) or 1
+        existence = p.existence.founding(getattr(d, "score", None), views)
+        goal_name = None
+        if existence >= p.known:  # a tentative object gets the goal's name only once known (see ``confirm_names``)
+            goal_name = next((n for n, t in sorted(named.items()) if n not in objs and t == d.type), None)
         name = goal_name or agent_name(d.type, taken)
         taken.add(name)
-        objs[name] = BeliefObject(name, d.type, d.description, d.position, step, d.extent, 1, 0, False)
+        frames = {f.name: f for f in cameras}
+        objs[name] = BeliefObject(name, d.type, d.description, d.position, step, d.extent, 1, 0, False,
+                                  existence=existence, confirmed=existence >= p.known,
+                                  seen_view=_view_key([frames[c] for c in sorted({s.camera for s in d.sightings})
+                                                       if c in frames]))
         p.order.append(name)
         p.new.append(name)
         matched[name] = i
         p.used.add(i)
-        p.decisions.append({"decision": "new", "detection": i, "object": name,
-                            "note": "the goal's name for it" if goal_name else "a name of the agent's own"})
+        note = "the goal's name for it" if goal_name else "a name of the agent's own"
+        if existence < p.known:
+            note += f"; tentative: exists with P={probability(existence):.3f}"
+        p.decisions.append({"decision": "new", "detection": i, "object": name, "note": note})
 
 
-def _refine_matched(p: _Pass, detections: Sequence[Detection]) -> None:
-    """Each object matched again takes the detection's position (an immovable's running mean) and extent."""
+def _refine_matched(p: _Pass, detections: Sequence[Detection], cameras=()) -> None:
+    """Each object matched again takes the detection's position (an immovable's running mean) and
+    extent; a sighting from a view not counted before is evidence that it exists."""
+    frames = {f.name: f for f in cameras}
     for name, i in p.matched.items():
         o, d = p.objs[name], detections[i]
         if name in p.new:
             continue
+        if not math.isinf(o.existence):
+            view = _view_key([frames[c] for c in sorted({s.camera for s in d.sightings}) if c in frames])
+            if view != o.seen_view or not view:
+                o = replace(o, existence=o.existence + p.existence.hit, seen_view=view)
+                if o.existence >= p.known:
+                    o = replace(o, confirmed=True)
         pos = d.position
         if _kind(o.type) == "immovable" and o.type != "drawer" and o.position is not None and not o.predicted:
             # It does not move: every point on it refines one estimate (a running mean).
@@ -289,18 +331,26 @@ def _count_misses(p: _Pass, cameras, named: Mapping[str, str]) -> list[str]:
         looking = [f for f in cameras if expected_in_view(f, o.position)]
         if not looking:
             continue
-        view = ";".join(f"{f.name}:" + ",".join(f"{x:.2f}" for x in np.asarray(f.pose)[:3].ravel()) for f in looking)
+        view = _view_key(looking)
         if view == o.missed_view:
             continue  # the same view again: its images cannot miss the object a second time independently
-        o = replace(o, misses=o.misses + 1, missed_view=view)
+        o = replace(o, misses=o.misses + 1, missed_view=view, existence=o.existence + p.existence.against)
         objs[name] = o
         p.decisions.append({"decision": "missed", "object": name, "misses": o.misses,
-                            "note": "not re-seen where a camera should see it"})
+                            "note": "not re-seen where a camera should see it"
+                            + ("" if math.isinf(o.existence) else f"; exists with P={probability(o.existence):.3f}")})
+        why = None
         if o.sightings <= 1 and o.misses >= MISS_LIMIT and name not in named:
+            why = f"seen once, then missed {o.misses} times: a false detection"
+        elif o.existence <= -p.known and name not in p.held:
+            why = (f"a phantom: existence P={probability(o.existence):.3f} at or below the floor "
+                   f"{probability(-p.known):.3f} after {o.sightings} sighting(s) and {o.misses} miss(es) "
+                   "where a camera should see it")
+        if why is not None:
             del objs[name]
             dropped.append(name)
-            p.decisions.append({"decision": "dropped", "object": name,
-                                "note": f"seen once, then missed {o.misses} times: a false detection"})
+            p.why_dropped[name] = why
+            p.decisions.append({"decision": "dropped", "object": name, "note": why})
         elif _kind(o.type) == "movable" and o.misses > MISS_LIMIT:
             objs[name] = replace(o, position=None, predicted=False)
             p.decisions.append({"decision": "position given up", "object": name,
@@ -319,7 +369,7 @@ def goal_constants(goal, types: Mapping[str, str]) -> dict[str, str]:
     return out
 
 
-__all__ = ["GATE", "HAND_RADIUS", "MISS_LIMIT", "associate_unnamed", "expected_in_view", "goal_constants"]
+__all__ = ["GATE", "HAND_RADIUS", "MISS_LIMIT", "associate_unnamed", "confirm_names", "expected_in_view", "goal_constants"]
 
 
 def referents(objects, facts, known) -> dict:
@@ -343,3 +393,35 @@ def note_perception(detections: Sequence[Detection], assoc, last: Mapping) -> di
     return {"detections": dets, "decisions": list(assoc.decisions), "dropped": list(assoc.dropped),
             "rejected": list(last.get("rejected", ()))[:50], "errors": list(last.get("errors", ()))[:20],
             "calls": last.get("calls", 0)}
+
+
+def confirm_names(assoc: Association, was_tentative: frozenset[str],
+                  named: Mapping[str, str]) -> tuple[Association, dict[str, str]]:
+    """Give the goal's name to an object just known to exist that carries the agent's own name.
+
+    A tentative object is founded under the agent's name (``cup3``), so that a phantom never
+    takes the name the goal speaks of; once its existence is known (``known``), the first of
+    the goal's names for its type that no object holds becomes its name (``BeliefObject.confirmed``). Returns the
+    association renamed and the renames (old -> new)."""
+    held = {o.name for o in assoc.objects}
+    renames: dict[str, str] = {}
+    for o in assoc.objects:
+        if o.name in named or not o.confirmed or (o.name not in was_tentative and o.name not in assoc.new):
+            continue
+        goal_name = next((n for n, t in sorted(named.items()) if n not in held and t == o.type), None)
+        if goal_name is not None:
+            renames[o.name] = goal_name
+            held.add(goal_name)
+    if not renames:
+        return assoc, renames
+
+    def r(n: str) -> str:
+        return renames.get(n, n)
+
+    objects = tuple(replace(o, name=r(o.name)) for o in assoc.objects)
+    decisions = tuple(assoc.decisions) + tuple(
+        {"decision": "renamed", "object": new, "note": f"{old} is known to exist: the goal's name for it"}
+        for old, new in renames.items())
+    return replace(assoc, objects=objects, alias=MappingProxyType({k: r(v) for k, v in assoc.alias.items()}),
+                   new=tuple(r(n) for n in assoc.new), visible=tuple(sorted(r(n) for n in assoc.visible)),
+                   decisions=decisions), renames

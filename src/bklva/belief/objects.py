@@ -1,9 +1,93 @@
-"""What the robot's belief holds about each object, and what one association pass returns."""
+"""What the robot's belief holds about each object, and what one association pass returns.
+
+An object a model detector found is not certain the moment one point lands on it: each
+object carries the log-odds that it exists (``BeliefObject.existence``). A detection that
+matches nothing known founds a *tentative* object at the detector's score, or at the stated
+prior of ``ExistenceModel`` where the detector gives none; every later, distinct view that
+should show it moves that value (``ExistenceModel.hit`` where it is seen, ``miss`` where it
+is not). The planner acts only on objects whose existence passes the confidence threshold
+(``bklva.belief.robot.RobotBelief.tentative``); one whose existence falls to the floor
+(known not to exist at the same threshold) is dropped as a phantom.
+"""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+
+from bklva.belief.evidence import check_probability, logit
+from bklva.errors import BklvaError
+
+
+@dataclass(frozen=True)
+class ExistenceModel:
+    """How detections weigh as evidence that an object exists.
+
+    ``prior``: P(a first detection, with no score of its own, is a real object).
+    ``miss``: P(the detector misses a real object that a camera should see) - a miss there
+    weighs ``log(miss / (1 - false))`` against it.
+    ``false``: P(a view shows a detection at a place where nothing is) - a detection there
+    again weighs ``log((1 - miss) / false)`` for it.
+    ``prior=1`` is a detector that never points where nothing is: every detection is an
+    object at once (the simulator's masks, or a pointer stated to make no false points).
+    """
+
+    prior: float = 0.8
+    # A pointer misses more than its own rate says: the mask stage rejects a jittered point that
+    # lands off a small object, and an object in a drawer hides behind its walls from some views
+    # that the depth test still counts as showing it.
+    miss: float = 0.25
+    false: float = 0.1
+
+    def __post_init__(self) -> None:
+        check_probability(self.prior, "the existence prior")
+        for name in ("miss", "false"):
+            v = check_probability(getattr(self, name), f"the detector's {name} rate")
+            if v >= 1.0:
+                raise BklvaError(f"the detector's {name} rate must be below 1, got {v}")
+        if self.prior <= 0.0:
+            raise BklvaError("the existence prior must be above 0: a detection would never found an object")
+
+    @property
+    def certain(self) -> bool:
+        return self.prior >= 1.0
+
+    def founding(self, score: float | None = None, views: int = 1) -> float:
+        """The log-odds of an object founded by one detection (``score``: the detector's own P that
+        it is real), seen from ``views`` cameras at once (each one after the first is a hit)."""
+        if self.certain:
+            return math.inf
+        p = self.prior if score is None else min(max(float(score), 1e-6), 1.0 - 1e-6)
+        return logit(p) + max(0, views - 1) * self.hit
+
+    @property
+    def hit(self) -> float:
+        """Log-odds one more distinct view that shows the object adds."""
+        if self.false <= 0.0:
+            return math.inf
+        return math.log((1.0 - self.miss) / self.false)
+
+    @property
+    def against(self) -> float:
+        """Log-odds one distinct view that should show the object, and does not, adds (negative)."""
+        if self.miss <= 0.0:
+            return -math.inf
+        return math.log(self.miss / (1.0 - self.false))
+
+    @classmethod
+    def for_pointing(cls, miss: float, false_points: float) -> ExistenceModel:
+        """What the agent assumes of a pointer stated to miss with probability ``miss`` and to make
+        ``false_points`` false points per image: certain detections without false points; else the
+        default prior and false rate, and the pointer's miss rate, at least the default's (objects
+        are also missed for geometry: rejected masks, drawer walls, the image edge)."""
+        if false_points <= 0:
+            return CERTAIN
+        return cls(prior=cls.prior, miss=max(float(miss), cls.miss), false=cls.false)
+
+
+CERTAIN = ExistenceModel(prior=1.0)  # every detection is an object (the simulator's masks)
+DEFAULT_EXISTENCE = ExistenceModel()  # a model detector whose error rates nobody stated
 
 
 @dataclass(frozen=True)
@@ -23,6 +107,14 @@ class BeliefObject:
     misses: int = 0
     predicted: bool = False
     missed_view: str = ""  # the view of the last miss: the same images again are no new evidence
+    # The log-odds that it exists (``ExistenceModel``); infinite: certain.
+    existence: float = math.inf
+    seen_view: str = ""  # the view of the last sighting that counted as evidence
+    looked_at: int = 0  # looks at its position while it was tentative (bounded by the agent)
+    # Known to exist once (its existence passed the threshold): it stays known, and in the tasks
+    # the planner sees, until its existence falls to the floor and it is dropped (no flicker
+    # in and out of the plan between two views).
+    confirmed: bool = True
 
 
 @dataclass(frozen=True)
@@ -35,3 +127,4 @@ class Association:
     visible: tuple[str, ...]
     decisions: tuple[dict, ...] = ()  # what association did with each detection and object (own names)
     dropped: tuple[str, ...] = ()  # objects given up as false detections
+    why_dropped: Mapping[str, str] | None = None  # object -> why it was dropped

@@ -9,7 +9,10 @@ unknown.
 Every rule that changes the belief is a function here, each a stage of one update:
 
 * ``associate`` - detections join known objects (by name, or by type, description and
-  position) or become new objects;
+  position) or become new objects; an object a model detector found exists with a
+  probability of its own (``bklva.belief.objects.ExistenceModel``): until that passes the
+  confidence threshold it is *tentative* (``RobotBelief.tentative``), held and looked for but
+  outside every task the planner sees (``RobotBelief.types``), and no question is asked of it;
 * ``take_self_state`` - the robot's own state comes whole from each observation;
 * ``fuse_answers`` - each answer adds its log-odds to the atom's value (answers since the
   last modelled change of the atom); an answer that disagrees with the value held is
@@ -43,7 +46,7 @@ from bklva.belief.evidence import (
     probability,
     threshold,
 )
-from bklva.belief.objects import Association, BeliefObject
+from bklva.belief.objects import CERTAIN, Association, BeliefObject, ExistenceModel
 from bklva.belief.state import LiteralBelief, knows_k
 from bklva.errors import PerceptionError
 from bklva.pddl.ground import GroundAction, atoms_of, simplify
@@ -76,6 +79,8 @@ class RobotBelief:
     # Per drawer: answers on its emptiness while the rule withheld it (bounds the looks; see
     # ``unseen_contents``).
     looked_unseen: Mapping[str, int] = field(default_factory=dict)
+    # Objects not yet known to exist at the agent's confidence (``tentative_at``): held, not planned with.
+    tentative: frozenset[str] = frozenset()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "log_odds", MappingProxyType(dict(self.log_odds)))
@@ -96,9 +101,15 @@ class RobotBelief:
 
     @property
     def types(self) -> dict[str, str]:
-        out = {o.name: o.type for o in self.objects}
+        """Name -> type of the objects known to exist (tentative ones left out), and the robot."""
+        out = {o.name: o.type for o in self.objects if o.name not in self.tentative}
         out[ROBOT] = "robot"
         return out
+
+    def existence(self, name: str) -> float | None:
+        """P(the object ``name`` exists), None for a name the belief does not hold."""
+        o = self.object(name)
+        return None if o is None else probability(o.existence)
 
     def probability(self, atom: Atom) -> float | None:
         """P(atom) from the evidence, 1/0 for facts, None when nothing is known of it."""
@@ -180,18 +191,21 @@ class Knowing:
 
 def associate(objects: Sequence[BeliefObject], detections: Iterable[Detection], step: int,
               radius: float = ASSOCIATION_RADIUS, *, belief: Knowing | None = None, cameras=(),
-              named: Mapping[str, str] | None = None) -> Association:
+              named: Mapping[str, str] | None = None, existence: ExistenceModel = CERTAIN) -> Association:
     """Match detections to believed objects (by name, else type, description and a radius); the rest are new.
 
     Detections without names (a model's) go through ``bklva.belief.association``: gated
     3D matching, objects held or shut in a drawer not expected, misses counted, new objects
     named by the agent; ``belief`` (what is known after the action's effects: ``RobotBelief.at``),
-    the step's ``cameras`` and the goal's ``named`` objects (name -> type) inform it.
+    the step's ``cameras`` and the goal's ``named`` objects (name -> type) inform it, and
+    ``existence`` weighs its detections as evidence that the objects exist (judged at the
+    confidence of ``belief``). Named detections (the simulator's masks) are certain objects.
     """
     detections = list(detections)
     if any(not d.name for d in detections) or (belief is not None and named is not None):
+        known = threshold(belief.confidence) if belief is not None else math.inf
         return associate_unnamed(objects, [d for d in detections if not d.name], step, belief=belief,
-                                 cameras=cameras, named=named or {})
+                                 cameras=cameras, named=named or {}, existence=existence, known=known)
     objects = list(objects)
     index = {o.name: i for i, o in enumerate(objects)}
     alias: dict[str, str] = {}
@@ -364,7 +378,7 @@ def progress(belief: RobotBelief, action: GroundAction, confidence: float) -> Ro
             continue  # made false: absent from the facts is false
         log_odds[a] = 0.0 if value is None else (EFFECT_LOG_ODDS if value else -EFFECT_LOG_ODDS)
     return RobotBelief(belief.objects, frozenset(facts), log_odds, belief.holders, belief.withheld - changed,
-                       belief.looked_unseen)
+                       belief.looked_unseen, belief.tentative)
 
 
 def update_beliefs(belief: RobotBelief, association: Association, facts: frozenset[Atom],
@@ -386,5 +400,12 @@ def update_beliefs(belief: RobotBelief, association: Association, facts: frozens
         if ans.value is not None and ans.atom in belief.withheld:
             looked[ans.atom.args[0]] = looked.get(ans.atom.args[0], 0) + 1
     withheld, notes2 = unseen_contents(log_odds, types, frozenset(holders), confidence, looked)
-    new = RobotBelief(association.objects, facts, log_odds, frozenset(holders), withheld, looked)
+    new = RobotBelief(association.objects, facts, log_odds, frozenset(holders), withheld, looked,
+                      tentative_at(association.objects, confidence))
     return new, fused, notes + notes2
+
+
+def tentative_at(objects: Iterable[BeliefObject], confidence: float) -> frozenset[str]:
+    """The objects whose existence has not been known at ``confidence`` (P below it so far)."""
+    t = threshold(confidence)
+    return frozenset(o.name for o in objects if not o.confirmed and o.existence < t)

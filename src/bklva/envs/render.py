@@ -329,7 +329,10 @@ def _hand_camera(state: SceneState, viewpoint: Viewpoint, target: np.ndarray, bo
 
 
 def _target_point(state: SceneState, viewpoint: Viewpoint, origins: dict[str, np.ndarray]) -> np.ndarray:
-    """Return the centre of the target's top face, or of the scene's bounding box without a target."""
+    """Return the centre of the target's top face, the viewpoint's point, or the centre of the
+    scene's bounding box without either."""
+    if viewpoint.target is None and viewpoint.point is not None:
+        return np.array([float(x) for x in viewpoint.point])
     if viewpoint.target is not None:
         b = state.body(viewpoint.target)
         return origins[b.name] + np.array([0.0, 0.0, b.size[2]])

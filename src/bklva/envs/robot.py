@@ -24,7 +24,7 @@ from bklva.observation import Masks, Observation, OracleChannel, OracleView, Ref
 from bklva.pddl.ground import GroundAction, GroundTask, applicable, apply, ground, holds
 from bklva.pddl.model import Atom, ContingentTask, Problem
 from bklva.tasks import make_world, robot_domain
-from bklva.tasks.predicates import LOOK_SCHEMAS, PREDICATES
+from bklva.tasks.predicates import LOOK_SCHEMAS, POSITION_LOOK, PREDICATES
 from bklva.tasks.world import ROBOT, World, scene_state, sensed_atoms
 
 # Which action moves the robot's eyes where.
@@ -99,6 +99,9 @@ class RobotEnv:
     def step(self, action: str) -> tuple[Observation, StepInfo]:
         if self.world is None:
             raise BklvaError("step() before reset()")
+        at = self._position_look(action)
+        if at is not None:
+            return at
         # The agent's own names become the world's bodies, by the positions it declared.
         named, back, why = self._names.action(action)
         if named is None:
@@ -123,6 +126,31 @@ class RobotEnv:
             self._state = apply(ga, self._state)
         self._view = next_view(ga, self._view)
         return self._observe(ga.observe, back), StepInfo(True)
+
+    def _position_look(self, action: str) -> tuple[Observation, StepInfo] | None:
+        """``(lookatposition robot NAME)``: the cameras turn to the position the agent declared for NAME,
+        bound to a body or not (a phantom's position is a place like any other); None for any
+        other action."""
+        parts = action.strip().strip("()").split()
+        if not parts or parts[0] != POSITION_LOOK:
+            return None
+        if len(parts) != 3 or parts[1] != ROBOT:
+            return self._observe(None), StepInfo(False, f"{action}: wrong arguments for {POSITION_LOOK}")
+        name = parts[2]
+        ref = self._names.referents.get(name) if self._names.active else None
+        if ref is None and not self._names.active and name in self.world.types:
+            # The world's own names (the simulator's masks): the body is where the name says.
+            self._view = Viewpoint("body", name)
+            return self._observe(None), StepInfo(True)
+        if ref is None:
+            return self._observe(None), StepInfo(False, f"{action}: {name} is not an object the agent has declared")
+        if ref.position is None:
+            return self._observe(None), StepInfo(False, f"{action}: the agent holds no position for {name}")
+        # Both cameras on it: the hand's from close by and above (into a drawer or a box), where
+        # the gripper is free; else the body camera alone.
+        free = Atom("handempty", (ROBOT,)) in self._state
+        self._view = Viewpoint("hand" if free else "body", None, tuple(float(x) for x in ref.position))
+        return self._observe(None, {}), StepInfo(True)
 
     def resolve(self, referents: Mapping[str, Referent]) -> frozenset[Atom]:
         """Bind the agent's names to bodies by the positions it holds; the robot's self-knowledge over them."""
@@ -231,6 +259,8 @@ def _look(action: str, types: dict[str, str]) -> Atom | None:
         return None
     domain = robot_domain()
     schema = domain.action(parts[0])
+    if schema.observe is None:
+        return None  # a look at a position observes no atom (``RobotEnv._position_look``)
     args = parts[1:]
     if len(args) != len(schema.params) or any(
             a not in types or not domain.is_subtype(types[a], t) for a, (_, t) in zip(args, schema.params)):

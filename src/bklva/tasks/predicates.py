@@ -10,6 +10,7 @@ looking. ``property`` predicates come with an object's type.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
@@ -68,9 +69,13 @@ PREDICATES: dict[str, PredicateInfo] = {
 }
 
 
-# The domain's looks at a visual fact (bklva's agent-side "look again", not the paper's operators):
-# the baselines and RISE transition lists leave them out; environments answer them by a fresh view.
-LOOK_SCHEMAS = frozenset({"observeon", "observeinside", "observenotblocked", "observenotinsideanycontainer"})
+# The domain's looks (bklva's agent-side "look again", not the paper's operators) at a visual fact,
+# and at the position of an object not yet known to exist (``POSITION_LOOK``, which observes no
+# atom): the baselines and RISE transition lists leave them out; environments answer them by a
+# fresh view.
+POSITION_LOOK = "lookatposition"
+LOOK_SCHEMAS = frozenset({"observeon", "observeinside", "observenotblocked", "observenotinsideanycontainer",
+                          POSITION_LOOK})
 
 
 def domain_path() -> Path:
@@ -83,6 +88,14 @@ def robot_domain() -> Domain:
     """The robot domain, read once."""
     path = domain_path()
     return parse_domain(path.read_text(), str(path))
+
+
+@lru_cache(maxsize=1)
+def planning_domain() -> Domain:
+    """The robot domain the planner sees: without ``POSITION_LOOK``, which only the agent chooses
+    (a look that changes nothing would only lengthen the planner's search)."""
+    d = robot_domain()
+    return dataclasses.replace(d, actions=tuple(a for a in d.actions if a.name != POSITION_LOOK))
 
 
 def kind_of(pred: str) -> str | None:

@@ -56,8 +56,11 @@ class Viewpoint:
     ``mode``: ``"body"`` (standing back, the body camera faces ``target``),
     ``"hand"`` (the hand camera close to ``target`` from the side, about 45 degrees down)
     or ``"hand_top"`` (the hand camera straight above ``target``, looking down into it).
-    ``target=None`` faces the centre of the scene.
+    ``target=None`` faces the centre of the scene, or ``point`` where one is given: a position
+    (world frame, metres) the cameras face in the same modes, whether anything is there or
+    not (a look at where the agent believes an object may be).
     """
 
     mode: str = "body"
     target: str | None = None
+    point: tuple[float, float, float] | None = None

@@ -108,7 +108,10 @@ def scene_state(world: World, state: frozenset[Atom], view: Viewpoint) -> SceneS
         bodies[held] = Body(held, o.kind, (0.0, 0.0, 1.0), o.size, o.color,
                             filled=(o.type == "cup" and Atom("containerempty", (held,)) not in state))
     target = view.target if view.target in bodies else None
-    if target is None:
+    if target is None and view.point is not None:
+        back = 1.2 if view.mode == "body" else 0.6  # stand back, as for a view of a body
+        robot = (float(view.point[0]), float(view.point[1]) - back)
+    elif target is None:
         # Stand back far enough for the body camera (about 75 degrees across) to frame every body.
         xs = [b.position[0] for b in bodies.values()] or [0.0]
         span = max(xs) - min(xs) + 1.0

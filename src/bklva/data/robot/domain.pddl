@@ -132,4 +132,15 @@
 
   (:action ObserveNotInsideAnyContainer
     :parameters (?r - robot ?m - movable)
-    :observe (NotInsideAnyContainer ?m)))
+    :observe (NotInsideAnyContainer ?m))
+
+  ; Looking at a position. An object the agent has seen once may be a phantom (a detector
+  ; pointing where nothing is): until its existence is known, the robot may only look at
+  ; where it believes the object to be - the body camera turns to that position. It changes
+  ; nothing and observes no atom: the views it brings are the evidence. The argument names
+  ; the agent's tentative object, whose position it declared; an environment answers from
+  ; that position, bound to a body or not. bklva's agent chooses it, never the planner.
+  (:action LookAtPosition
+    :parameters (?r - robot ?o - baseobject)
+    :precondition (and)
+    :effect (and)))
