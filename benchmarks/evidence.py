@@ -201,8 +201,7 @@ def write_page(out: Path, plot_path: Path, before: dict, after: dict, args, wall
          "the domain's Observe* looks at a visual fact, which turn the body camera to the object). In the simulated "
          "scenes each look is a fresh render and a fresh, independently noisy answer; the oracle answers a fact once "
          "per camera view that shows it. In a RISE dataset, which holds one set of images per state, a second look "
-         "shows the same images again: a fresh answer of the perceiver (fresh noise for the oracle, a fresh sample "
-         "for a model), not a new viewpoint - so there the assumed error rate should allow for correlated answers.", ""]
+         "shows the same images again: what that is worth is the belief's fusion per view (below).", ""]
     L += ["| task | wrong rate | before: success / SPL | after: success / SPL | after: looks | after: lucky |",
           "|---|---:|---:|---:|---:|---:|"]
     for t in TASKS:
@@ -226,6 +225,7 @@ def write_page(out: Path, plot_path: Path, before: dict, after: dict, args, wall
           "camera that sees it, so it usually becomes known without a look. At q = 0.05 one answer reaches exactly "
           "P = 0.95 and counts as knowledge, as it did before: that column behaves like the old belief, luck "
           "included; a higher `--confidence` asks for a second look there too."]
+    L += ["", INDEPENDENCE]
     fails = {}
     for (t, w, q), a in after.items():
         for f in a["fail"]:
@@ -238,6 +238,34 @@ def write_page(out: Path, plot_path: Path, before: dict, after: dict, args, wall
     out.write_text("\n".join(L), encoding="utf-8")
     _plot(plot_path, before, after)
     print(f"wrote {out} and {plot_path}", file=sys.stderr)
+
+
+INDEPENDENCE = """## Which independence the belief assumes
+
+The belief adds log-odds, so it takes its pieces of evidence to be independent given the world. The pieces are
+*views*, not answers (`bklva.belief.evidence`, fusion per view): answers read off different images - another
+camera, another pose, or the same camera after the scene changed - are independent given the world; answers read
+off the same image (the same camera, the same pose to the millimetre, the same pixels: `CameraFrame.view`, carried
+by each `Answer.view`) are not, and are combined under a stated error model: a fraction *s* of the wrong answers
+(the assumed stickiness) repeat on that image for good, the others flip independently at the rate that keeps each
+single answer wrong with probability *q*. Why views: what a perceiver's error depends on is the image it reads; a
+vision-language model at temperature 0 gives one answer per image, and a request the model cache has seen is the
+same request.
+
+- *s = 0*: the independent sum, as before. It is the oracle's default with the independent flip alone, whose noise
+  is drawn afresh for every answer (the agent is told so, as it is told the oracle's rate). Every table above ran so.
+- *s = 1*: a second answer from the same image adds nothing. It is the default for model perceivers.
+- Between: at *q* = 0.1 and *s* = 0.1 (`--noise ...,sticky=0.1`) a second agreeing answer from the same image
+  takes P from 0.90 to 0.978, a second view to 0.988.
+
+A look that can only reproduce an image already used (a RISE dataset, or a robot that has not moved) is worth no
+new evidence at *s* = 1: the atom is *spent* at that view, the planner does not plan that look again while the
+views stay the same, the agent looks around from elsewhere first, and where nothing helps the episode ends
+"stuck: no plan ...; looking again at ATOM from here would only repeat images already used". Not assumed away:
+*per-object bias* (an object misjudged from every view, `--noise bias=P`) is correlated across views, and the
+belief has no defence against it beyond its assumed rate. Without images (`--no-render`) no answer has a view and
+every answer is an independent look. The combined grid of all the noise at once is
+[noise-grid.md](noise-grid.md)."""
 
 
 def _sr(c) -> str:

@@ -37,6 +37,7 @@ from bklva.outputs import output_file, same_file, write_atomic
 from bklva.pddl.ground import ground
 from bklva.pddl.reader import load_task
 from bklva.compile.writer import write_pddl
+from bklva.perception.noise import NoiseSpec, check_alone
 from bklva.perception.oracle import NoiseModel
 from bklva.planners.fast_downward import FastDownwardConfig, search_options
 from bklva.report import build_report
@@ -108,6 +109,10 @@ def _add_perception_options(p: argparse.ArgumentParser, vlm: str, oracle: str) -
     p.add_argument("--scripted-pointing", metavar="SPEC", default=None,
                    help="point through bklva's scripted pointing server (a stand-in for Molmo that answers from the "
                         "rendered segmentation): jitter=PX,miss=P,false=N,seed=S, each optional ('' for exact)")
+    p.add_argument("--noise", metavar="SPEC", default=None,
+                   help="all the noise at once, e.g. jitter=10,miss=0.1,false=1,wrong=0.1,sticky=0.1 (keys: "
+                        "jitter miss false wrong abstain sticky bias confident seed; see docs/evidence.md); "
+                        "instead of --noise-wrong / --noise-abstain / --scripted-pointing")
 
 
 def _model_options(args) -> ModelOptions:
@@ -544,6 +549,10 @@ def _eval(args) -> int:
         raise BklvaError(f"--noise-wrong expects numbers separated by commas, got {args.noise_wrong!r}") from None
     for p in noise:
         check_number("noise_wrong", p, "probability")
+    if args.noise is not None:  # the one noise specification: its wrong-answer rate is the sweep's
+        spec = NoiseSpec.parse(args.noise)
+        check_alone(spec, args.noise_wrong.strip() not in ("", "0"), 0, args.scripted_pointing)
+        noise = (spec.wrong,)
     if args.backend == "local" and (args.ray_shared_out or args.ray_address is not None):
         raise BklvaError(f"{'--ray-address' if args.ray_address is not None else '--ray-shared-out'} needs --backend ray")
     tasks = split(args.tasks)
@@ -554,7 +563,8 @@ def _eval(args) -> int:
                      sizes=task_sizes(tasks, _parse_sizes(args.size)) if args.size else {},
                      confidence=args.confidence, assume_wrong=args.assume_wrong, model_rate=args.model_rate,
                      detector=args.detector, pointer_url=args.pointer_url, pointer_model=args.pointer_model,
-                     pointer_path=args.pointer_path, sam_path=args.sam_path, scripted_pointing=args.scripted_pointing)
+                     pointer_path=args.pointer_path, sam_path=args.sam_path, scripted_pointing=args.scripted_pointing,
+                     noise=args.noise)
     backend = make_backend(args.backend, workers=args.workers if args.backend == "ray" else cfg.workers,
                            address=args.ray_address, attempts=args.attempts, timeout=args.episode_timeout,
                            shared_out=args.ray_shared_out)
@@ -717,8 +727,20 @@ def _run_perceiver(args):
     model = build_model(models) if args.perceiver == "vlm" or args.goal_text else None
     perception = _perception(args)
     detector, pointing_server = build_detector(perception, models, model)
-    noise = NoiseModel(args.noise_wrong, args.noise_abstain, args.seed)
-    return model, build_perceiver(perception, model, detector, noise), pointing_server
+    return model, build_perceiver(perception, model, detector, _noise_model(args)), pointing_server
+
+
+def _take_noise(args) -> None:
+    """``--noise``: the one noise specification (``bklva.perception.noise``), parsed once, in the other options' places."""
+    if args.noise is not None:
+        spec = args.noise_spec = NoiseSpec.parse(args.noise)
+        check_alone(spec, args.noise_wrong, args.noise_abstain, args.scripted_pointing)
+        args.noise_wrong, args.noise_abstain, args.scripted_pointing = spec.wrong, spec.abstain, spec.pointing_text(args.seed)
+
+
+def _noise_model(args) -> NoiseModel:
+    spec = getattr(args, "noise_spec", None)
+    return spec.oracle(args.seed) if spec is not None else NoiseModel(args.noise_wrong, args.noise_abstain, args.seed)
 
 
 def _run_goal(args, dataset, model):
@@ -745,7 +767,7 @@ def _run_episode(args, site, sizes, dataset, perceiver, goal, pointing_server, c
     if args.robot is not None:
         return run_spot(args.task, args.hostname, perceiver=perceiver, site=site, dry_run=args.dry_run,
                         allow_no_estop=args.allow_no_estop, **common)
-    return run_task(args.task, seed=args.seed, sizes=sizes, noise=NoiseModel(args.noise_wrong, args.noise_abstain, args.seed),
+    return run_task(args.task, seed=args.seed, sizes=sizes, noise=_noise_model(args),
                     render=not args.no_render, rise=dataset, perceiver=perceiver, pointing_server=pointing_server,
                     **common)
 
@@ -770,6 +792,7 @@ def _print_run_result(args, r, model) -> None:
 
 
 def _run_task(args) -> int:
+    _take_noise(args)
     check_confidence(args.confidence)  # before anything is printed
     if args.assume_wrong is not None:
         check_assumed_wrong(args.assume_wrong)

@@ -20,7 +20,8 @@ Two further channels exist, each reached only through the environment's own meth
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import hashlib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -43,6 +44,32 @@ class CameraFrame:
     depth: np.ndarray  # (H, W) float32
     intrinsics: np.ndarray  # (3, 3) float64
     pose: np.ndarray  # (4, 4) float64
+
+    @property
+    def view(self) -> str:
+        """This frame's view id: the camera, its pose (to the millimetre) and the image's pixels.
+
+        Two frames with one id are the same image from the same place: a perceiver asked about
+        both reads the same evidence twice (``bklva.belief.evidence``, fusion per view)."""
+        cached = self.__dict__.get("_view")
+        if cached is None:
+            h = hashlib.sha1(self.name.encode())
+            h.update((np.round(np.asarray(self.pose, dtype=np.float64), 3) + 0.0).tobytes())  # + 0.0: no -0.0
+            rgb = np.ascontiguousarray(np.asarray(self.rgb))
+            h.update(str(rgb.shape).encode())
+            h.update(rgb.tobytes())
+            cached = h.hexdigest()[:16]
+            object.__setattr__(self, "_view", cached)
+        return cached
+
+
+def views_of(frames: Sequence[CameraFrame]) -> str | None:
+    """One id for what several frames show together (None: no frames, so no image to tell views by)."""
+    if not frames:
+        return None
+    if len(frames) == 1:
+        return frames[0].view
+    return hashlib.sha1("+".join(f.view for f in frames).encode()).hexdigest()[:16]
 
 
 @dataclass(frozen=True, eq=False)

@@ -32,7 +32,9 @@ from bklva.agent.core import Absorbed, Act, Episode, EpisodeObserver, Limits, Lo
 from bklva.belief.association import note_perception, referents
 from bklva.belief.evidence import (
     DEFAULT_ASSUMED_WRONG_MODEL,
+    DEFAULT_ASSUMED_STICKY_MODEL,
     DEFAULT_CONFIDENCE,
+    check_assumed_sticky,
     check_assumed_wrong,
     check_confidence,
     probability,
@@ -51,7 +53,7 @@ from bklva.belief.robot import (
 )
 from bklva.compile.classical import ClassicalTask
 from bklva.compile.incremental import Translator
-from bklva.observation import Environment, Observation
+from bklva.observation import Environment, Observation, views_of
 from bklva.errors import ModelError
 from bklva.pddl.ground import GroundAction, GroundTask, atoms_of, ground
 from bklva.pddl.model import Atom, ContingentTask, Exists, Forall, Formula, Problem, subformulas
@@ -81,11 +83,16 @@ class RobotAgentConfig:
     assume_wrong: float | None = None
     # Where no plan exists, how many times to doubt the least certain knowledge before giving up.
     doubt_levels: int = 3
+    # The fraction of wrong answers assumed to repeat on the same image (fusion per view,
+    # ``bklva.belief.evidence``); None: the perceiver's own default, else 1 (a model repeats itself).
+    assume_sticky: float | None = None
 
     def __post_init__(self) -> None:
         check_confidence(self.confidence)
         if self.assume_wrong is not None:
             check_assumed_wrong(self.assume_wrong)
+        if self.assume_sticky is not None:
+            check_assumed_sticky(self.assume_sticky)
 
 
 @dataclass(frozen=True)
@@ -115,6 +122,9 @@ class RobotAgent:
         if q is None:
             q = getattr(perceiver, "default_assumed_wrong", DEFAULT_ASSUMED_WRONG_MODEL)
         self.assumed_wrong = check_assumed_wrong(q)
+        s = self.config.assume_sticky
+        self.assumed_sticky = check_assumed_sticky(
+            getattr(perceiver, "default_assumed_sticky", DEFAULT_ASSUMED_STICKY_MODEL) if s is None else s)
         self.confidence = self.config.confidence  # the policy: P an atom needs to count as known
         # Ask only about visual predicates that some precondition or the goal reads.
         self.relevant = _predicates_read(self.domain, goal)
@@ -220,8 +230,11 @@ class RobotAgent:
         staged = replace(belief, objects=assoc.objects, facts=facts)
         questions = self._questions(list(assoc.visible), staged, obs)
         answers = self.perceiver.evaluate(obs, questions)
+        whole = views_of(obs.cameras)  # an answer that names no view was read off all of them
+        answers = tuple(a if a.view is not None or whole is None else replace(a, view=whole) for a in answers)
         updated, fused, notes = update_beliefs(belief, assoc, facts, answers, assumed_wrong=self.assumed_wrong,
-                                               confidence=self.confidence)
+                                               confidence=self.confidence, sticky=self.assumed_sticky, sensed=obs.sensed,
+                                               view=whole)
         return Perceived(updated, tuple(answers), assoc.new, fused.contradictions + notes, assoc.visible, fused.changed,
                          perception)
 
@@ -343,11 +356,16 @@ class RobotAgent:
     def when_no_plan(self, turn: Turn, status: str):
         # What the goal names may simply not have been in view yet: look around first.
         missing = self.unseen_goal_types(turn.belief) + self.unfound_goal_objects(turn.belief)
-        look, explored = self._look_around(turn.belief, turn.explored, missing)
+        spent = tuple(sorted(map(str, turn.belief.spent)))  # looks that would repeat an image: look elsewhere first
+        look, explored = self._look_around(turn.belief, turn.explored, missing or spent)
         turn = replace(turn, explored=explored)
         if look is None:
             return None, (f"stuck: no plan from the current belief ({status})"
-                          + (f"; {', '.join(missing)} not found after {len(explored)} looks around" if missing else "")), turn
+                          + (f"; {', '.join(missing)} not found after {len(explored)} looks around" if missing else "")
+                          + (f"; looking again at {', '.join(spent)} from here would only repeat images already "
+                             "used" if spent else "")), turn
+        if not missing:
+            return look, f"looking from elsewhere: looking again at {', '.join(spent)} would repeat an image", turn
         return look, f"looking for {', '.join(missing)}: the goal needs them, none seen yet", turn
 
     def known(self, turn: Turn, atom: Atom) -> bool | None:
@@ -451,8 +469,8 @@ def restrict_looks(ct: ClassicalTask, belief: RobotBelief, *, hopes: frozenset[A
             atom = o.action.observe
             evidence = atom in belief.log_odds and atom not in belief.withheld
             lean = belief.lean(atom) if evidence else None
-            if kind_of(atom.pred) == "visual" and not evidence:
-                continue
+            if (kind_of(atom.pred) == "visual" and not evidence) or atom in belief.spent:
+                continue  # never seen, or just looked at again from the same image to no avail
             if lean is not None and lean != o.value and (hopes is None or atom not in hopes):
                 continue
         keep.append(a)

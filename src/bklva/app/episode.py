@@ -109,7 +109,7 @@ def run_task(
     if out_dir is not None:
         writer = EpisodeWriter(out_dir, {
             "task": task, "seed": seed, "sizes": params, "goal_text": shown_text, "goal": shown_pddl,
-            "perceiver": type(perceiver).__name__, "noise": {"wrong": noise.wrong, "abstain": noise.abstain},
+            "perceiver": type(perceiver).__name__, "noise": noise.as_dict(),
             "confidence": confidence, "assume_wrong": assume_wrong,
             "max_steps": max_steps, "environment": f"rise:{ds.folder}" if ds is not None else
             getattr(environment, "describe", "generated") if environment is not None else "generated",

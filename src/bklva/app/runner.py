@@ -40,7 +40,7 @@ from bklva.app.registry import (
     build_policy,
     check_perception,
 )
-from bklva.baselines.policies import run_policy
+from bklva.baselines.policies import ObjectListNoise, run_policy
 from bklva.belief.evidence import check_assumed_wrong, check_confidence
 from bklva.envs.robot import EnvConfig, RobotEnv
 from bklva.errors import BklvaError, ModelError, did_you_mean
@@ -49,6 +49,7 @@ from bklva.evaluation.records import EpisodeWriter
 from bklva.models.client import default_cache_dir
 from bklva.models.ratelimit import check_rate
 from bklva.outputs import write_atomic
+from bklva.perception.noise import NoiseSpec, check_alone
 from bklva.perception.oracle import NoiseModel
 from bklva.tasks import make_world, resolve_sizes, task_spec
 from tqdm import tqdm
@@ -82,12 +83,14 @@ class EvalConfig:
     pointer_path: str | None = None
     sam_path: str | None = None
     scripted_pointing: str | None = None
+    noise: str | None = None  # the one noise specification (bklva.perception.noise); its wrong rate is noise_wrong's
 
-    def perception(self, method: str) -> Perception:
-        """How the bklva agent of ``method`` (``bklva`` or ``bklva-vlm``) perceives in these episodes."""
+    def perception(self, method: str, seed: int = 0) -> Perception:
+        """How the bklva agent of ``method`` (``bklva`` or ``bklva-vlm``) perceives in episode ``seed``."""
+        pointing = self.scripted_pointing if self.noise is None else NoiseSpec.parse(self.noise).pointing_text(seed)
         return agent_perception(method, Perception(
             detector=self.detector, pointer_url=self.pointer_url, pointer_model=self.pointer_model,
-            pointer_path=self.pointer_path, sam_path=self.sam_path, scripted_pointing=self.scripted_pointing,
+            pointer_path=self.pointer_path, sam_path=self.sam_path, scripted_pointing=pointing,
             samples=self.samples, send_images=self.send_images, render=self.render))
 
     def models(self) -> ModelOptions:
@@ -126,7 +129,8 @@ def episode_settings(cfg: EvalConfig, task: str, method: str) -> dict:
     for name, value in asdict(cfg).items():
         if name in _NOT_SETTINGS or (name in _MODEL_SETTINGS and method not in _MODEL_SETTINGS[name]):
             continue
-        if name in _PERCEPTION_SETTINGS and (value is None or method not in AGENT_METHODS):
+        if (name in _PERCEPTION_SETTINGS and (value is None or method not in AGENT_METHODS)) or (
+                name == "noise" and value is None):
             continue
         if name == "sizes":
             value = dict(cfg.sizes.get(task) or {})
@@ -190,6 +194,8 @@ def check_config(cfg: EvalConfig) -> None:
     for p in cfg.noise_wrong:
         if not 0.0 <= p <= 1.0:  # NaN fails this too
             raise BklvaError(f"--noise-wrong values must be probabilities in [0, 1], got {p}")
+    if cfg.noise is not None:
+        check_alone(NoiseSpec.parse(cfg.noise), 0, 0, cfg.scripted_pointing)
     check_confidence(cfg.confidence)
     if cfg.assume_wrong is not None:
         check_assumed_wrong(cfg.assume_wrong)
@@ -253,8 +259,8 @@ def _run_agent(cfg: EvalConfig, task: str, method: str, seed: int, noise: float,
     """The bklva agent's episode: ``(row, model accounting, False)``, or ``(error row, None, True)``
     where the model server failed and the episode is stuck."""
     out_dir = Path(cfg.out) / "episodes" / episode_key(task, method, seed, noise)
-    oracle_noise = NoiseModel(noise, 0.0, seed)
-    perceiver, server = build_perception(cfg.perception(method), cfg.models(), oracle_noise)
+    oracle_noise = NoiseModel(noise, 0.0, seed) if cfg.noise is None else NoiseSpec.parse(cfg.noise).oracle(seed, noise)
+    perceiver, server = build_perception(cfg.perception(method, seed), cfg.models(), oracle_noise)
     try:
         # overwrite: an episode of this key that is not in results.jsonl was cut by a kill.
         r = run_task(task, seed=seed, sizes=sizes, noise=oracle_noise, max_steps=cfg.max_steps,
@@ -284,10 +290,14 @@ def _run_baseline(cfg: EvalConfig, task: str, method: str, seed: int, noise: flo
     if method != "random":
         vlm, llm = _models(cfg)
     policy = build_policy(method, spec, vlm, llm, send_images=cfg.send_images)
+    if cfg.noise is not None:  # the spec's misses and false points reach a baseline as its object list's
+        n = NoiseSpec.parse(cfg.noise)
+        policy.object_noise = ObjectListNoise(n.miss, n.false, n.bias, n.seed * 100_003 + seed)
     writer = EpisodeWriter(Path(cfg.out) / "episodes" / episode_key(task, method, seed, noise),
                            {"task": task, "seed": seed, "sizes": sizes, "goal_text": spec.goal_text,
                             "goal": spec.goal_pddl, "perceiver": method, "method": method,
-                            "noise": {"wrong": noise, "abstain": 0.0}, "max_steps": cfg.max_steps},
+                            "noise": {"wrong": noise, "abstain": 0.0, **({"spec": cfg.noise} if cfg.noise else {})},
+                            "max_steps": cfg.max_steps},
                            images=cfg.render, overwrite=True)
     env = RobotEnv(task, sizes, EnvConfig(render=cfg.render))
     try:

@@ -8,11 +8,14 @@ as in the reference implementation, and the first action of each plan is execute
 
 The baselines take the simulator's list of visible objects (names, types, descriptions)
 as the reference implementation does: they read it from the environment's oracle channel
-(``needs_oracle``; ``run_policy`` connects them), never from the observation.
+(``needs_oracle``; ``run_policy`` connects them), never from the observation. Under a noise
+specification (``bklva eval --noise``) that list is a detector's: ``ObjectListNoise`` leaves
+objects out of it and adds phantoms, as the pointing noise does to the bklva agent's detections.
 """
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import time
 from dataclasses import dataclass
@@ -50,12 +53,42 @@ class _Obj:
     name: str
 
 
+@dataclass(frozen=True)
+class ObjectListNoise:
+    """A baseline's object list as a noisy detector gives it, at each step (one image each):
+    an object is left out with probability ``miss`` (and in every step with probability
+    ``bias``), and ``false`` phantoms of a type in view are added. Every draw is a function
+    of ``seed``, the step and the object, so an episode is the same however often it runs."""
+
+    miss: float = 0.0
+    false: int = 0
+    bias: float = 0.0
+    seed: int = 0
+
+    def apply(self, objects: dict[str, tuple[str, str]], step: int) -> dict[str, tuple[str, str]]:
+        out = {n: v for n, v in objects.items()
+               if not (self.bias and _unit(self.seed, "bias", n) < self.bias)
+               and not (self.miss and _unit(self.seed, "miss", step, n) < self.miss)}
+        kinds = sorted({t for t, _ in objects.values()})
+        for k in range(self.false if kinds else 0):
+            typ = kinds[int(_unit(self.seed, "false", step, k) * len(kinds))]
+            out[f"phantom{step}x{k}"] = (typ, f"a {typ}")
+        return out
+
+
+def _unit(*parts) -> float:
+    """A uniform draw in [0, 1) that is a function of ``parts`` only."""
+    h = hashlib.sha256("\x1f".join(map(str, parts)).encode()).digest()
+    return int.from_bytes(h[:8], "big") / 2.0 ** 64
+
+
 class Policy:
     """``reset(obs)`` at the start, ``act()`` for the next ground action (None: stop), ``observe``."""
 
     name = "policy"
     stop_reason = "the policy stopped"
     needs_oracle = True  # the simulator's object list
+    object_noise: ObjectListNoise | None = None  # how that list errs, under a noise specification
 
     def __init__(self) -> None:
         self.types: dict[str, str] = {ROBOT: "robot"}
@@ -73,6 +106,8 @@ class Policy:
         if view is None:
             raise BklvaError("a baseline reads the simulator's object list: connect it to the environment's "
                              "oracle channel first")
+        if self.object_noise is not None:
+            return self.object_noise.apply(dict(view.objects), len(self.history))
         return dict(view.objects)
 
     def reset(self, obs, seed: int) -> None:

@@ -24,6 +24,9 @@ from bklva.errors import BklvaError
 
 DEFAULT_CONFIDENCE = 0.95
 DEFAULT_ASSUMED_WRONG_MODEL = 0.1  # for model perceivers, whose error rate nobody measured
+# For model perceivers: a model asked again about the same image (at temperature 0, or from a
+# cache) gives the same answer, so a second answer from one image adds nothing.
+DEFAULT_ASSUMED_STICKY_MODEL = 1.0
 
 # A modelled action effect is trusted like P = 0.999: above any sensible threshold, yet one
 # confident answer against it (from a perceiver that is not exact) brings it back to unknown,
@@ -109,3 +112,84 @@ def answer_probability(value: bool, wrong: float) -> float:
 def threshold(confidence: float) -> float:
     """The log-odds an atom needs to count as known true (its negation: known false)."""
     return logit(confidence)
+
+
+# -- fusion per view ------------------------------------------------------------------------
+#
+# Answers read off one image are not independent: a model at temperature 0 gives the same
+# wrong answer to the same image every time it is asked. The belief therefore fuses answers
+# per distinct view (``Answer.view``: the camera, its pose and the image's pixels) under a
+# stated error model: a fraction ``s`` (the assumed stickiness) of the wrong answers are
+# wrong for good on that image (probability ``rho = q * s`` per atom and view), the others
+# flip independently at ``q' = q (1 - s) / (1 - rho)``, so each single answer is still wrong
+# with probability ``q``. Views are independent of each other given the world; answers within
+# one view are combined exactly under that mixture (``view_log_odds``). At ``s = 0`` this is
+# the old independent sum; at ``s = 1`` a second answer from the same image adds nothing.
+
+
+def sticky_rates(q: float, s: float) -> tuple[float, float]:
+    """``(rho, q')``: the probability an (atom, view) is wrong for good, and the independent flip beside it."""
+    rho = q * s
+    return rho, (0.0 if rho >= 1.0 else (q - rho) / (1.0 - rho))
+
+
+def _log(x: float) -> float:
+    return math.log(x) if x > 0 else -INF
+
+
+def _times(n: int, x: float) -> float:
+    """``n * log(x)``, 0 where ``n`` is 0 (even at ``x = 0``)."""
+    return 0.0 if n == 0 else n * _log(x)
+
+
+def view_log_odds(n_true: int, n_false: int, q: float, s: float) -> float:
+    """``log P(answers | true) / P(answers | false)`` for ``n_true`` answers "true" and ``n_false``
+    answers "false" read off one view, under error rate ``q`` and stickiness ``s`` (see above).
+
+    Answers the model calls impossible either way (both values from one view at ``s = 1``)
+    are no evidence (0)."""
+    if n_true == n_false == 0:
+        return 0.0
+    rho, qi = sticky_rates(q, s)
+
+    def likelihood(agree: int, disagree: int) -> float:
+        # independent flips on a view that is not stuck, or a view stuck wrong (every answer disagrees)
+        free = _log(1.0 - rho) + _times(agree, 1.0 - qi) + _times(disagree, qi) if rho < 1.0 else -INF
+        stuck = _log(rho) if agree == 0 else -INF
+        if free == -INF:
+            return stuck
+        if stuck == -INF:
+            return free
+        m = max(free, stuck)
+        return m + math.log(math.exp(free - m) + math.exp(stuck - m))
+
+    lt, lf = likelihood(n_true, n_false), likelihood(n_false, n_true)
+    if lt == lf == -INF:
+        return 0.0
+    return lt - lf
+
+
+def check_assumed_sticky(s: float) -> float:
+    """An assumed stickiness (the fraction of wrong answers that repeat on the same image): in [0, 1]."""
+    return _number(s, "--assume-sticky", lambda x: 0.0 <= x <= 1.0, "[0, 1]")
+
+
+ViewRecord = tuple  # (answers "true", answers "false", log-odds of the answers with a probability of their own, how many)
+
+
+def fuse_view(record: ViewRecord | None, value: bool, w: float, own: bool, q: float, s: float) -> tuple[ViewRecord, float]:
+    """One more answer (``value``, weighing ``w`` alone; ``own``: its weight is the perceiver's
+    probability) from a view that has given ``record`` so far: the new record and how far the
+    answer moves its atom now. Answers weighed by the assumed rate combine by ``view_log_odds``;
+    an answer with a probability of its own counts fully the first time its view gives one and
+    ``1 - s`` times its weight after that."""
+    nt, nf, pw, npw = record or (0, 0, 0.0, 0)
+    before = view_log_odds(nt, nf, q, s) + pw
+    if own:
+        pw, npw = pw + (w if npw == 0 else (1.0 - s) * w), npw + 1
+    elif value:
+        nt += 1
+    else:
+        nf += 1
+    new = (nt, nf, pw, npw)
+    return new, view_log_odds(nt, nf, q, s) + pw - before

@@ -39,6 +39,7 @@ from bklva.belief.evidence import (
     EFFECT_LOG_ODDS,
     answer_probability,
     fuse,
+    fuse_view,
     logit,
     probability,
     threshold,
@@ -76,6 +77,12 @@ class RobotBelief:
     # Per drawer: answers on its emptiness while the rule withheld it (bounds the looks; see
     # ``unseen_contents``).
     looked_unseen: Mapping[str, int] = field(default_factory=dict)
+    # Per atom, what each view (``Answer.view``) has said of it since the atom last changed
+    # (``bklva.belief.evidence.fuse_view``): answers are fused per view, not per answer.
+    views: Mapping[Atom, Mapping[str, tuple]] = field(default_factory=dict)
+    # Atoms a look looked at again and learnt nothing of (the same image again), with the view it
+    # saw: their looks are not planned while the robot's views stay that one (``update_beliefs``).
+    spent: Mapping[Atom, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "log_odds", MappingProxyType(dict(self.log_odds)))
@@ -258,13 +265,18 @@ class Fused:
     log_odds: Mapping[Atom, float]
     changed: tuple[Atom, ...]  # atoms whose evidence moved, in the order first moved
     contradictions: tuple[str, ...]
+    views: Mapping[Atom, Mapping[str, tuple]] = field(default_factory=dict)
+    repeated: frozenset[Atom] = frozenset()  # atoms answered from a view already fused: no new evidence
 
 
 def fuse_answers(log_odds: Mapping[Atom, float], answers: Iterable[Answer], *, assumed_wrong: float,
-                 confidence: float) -> Fused:
-    """Add each answer's evidence; say where an answer disagreed with a known value."""
+                 confidence: float, sticky: float = 0.0, views: Mapping[Atom, Mapping[str, tuple]] | None = None) -> Fused:
+    """Add each answer's evidence, per view where the assumed stickiness is above 0
+    (``bklva.belief.evidence``); say where an answer disagreed with a known value."""
     t = threshold(confidence)
     out = dict(log_odds)
+    seen = {a: dict(v) for a, v in (views or {}).items()}
+    repeated: set[Atom] = set()
     changed: list[Atom] = []
     notes: list[str] = []
     for ans in answers:
@@ -272,6 +284,12 @@ def fuse_answers(log_odds: Mapping[Atom, float], answers: Iterable[Answer], *, a
             continue  # "cannot tell" is no evidence
         atom = ans.atom
         w = answer_log_odds(ans, assumed_wrong)
+        if sticky and ans.view is not None and not math.isinf(w):
+            per = seen.setdefault(atom, {})
+            if ans.view in per:
+                repeated.add(atom)
+            per[ans.view], w = fuse_view(per.get(ans.view), bool(ans.value), w, ans.p_true is not None,
+                                         assumed_wrong, sticky)
         old = out.get(atom, 0.0)
         new = fuse(old, w)
         out[atom] = new
@@ -287,7 +305,7 @@ def fuse_answers(log_odds: Mapping[Atom, float], answers: Iterable[Answer], *, a
                 now_s = "unknown" if now is None else str(now).lower()
                 notes.append(f"{atom}: was {str(held).lower()}, now {now_s} after an answer {said} "
                              f"(P={probability(new):.3f})")
-    return Fused(MappingProxyType(out), tuple(changed), tuple(notes))
+    return Fused(MappingProxyType(out), tuple(changed), tuple(notes), MappingProxyType(seen), frozenset(repeated))
 
 
 def one_place(log_odds: Mapping[Atom, float], confidence: float) -> tuple[dict[Atom, float], tuple[str, ...]]:
@@ -364,18 +382,23 @@ def progress(belief: RobotBelief, action: GroundAction, confidence: float) -> Ro
             continue  # made false: absent from the facts is false
         log_odds[a] = 0.0 if value is None else (EFFECT_LOG_ODDS if value else -EFFECT_LOG_ODDS)
     return RobotBelief(belief.objects, frozenset(facts), log_odds, belief.holders, belief.withheld - changed,
-                       belief.looked_unseen)
+                       belief.looked_unseen, {a: v for a, v in belief.views.items() if a not in changed},
+                       {a: v for a, v in belief.spent.items() if a not in changed})
 
 
 def update_beliefs(belief: RobotBelief, association: Association, facts: frozenset[Atom],
                    answers: Sequence[Answer], *, assumed_wrong: float,
-                   confidence: float) -> tuple[RobotBelief, Fused, tuple[str, ...]]:
+                   confidence: float, sticky: float = 0.0,
+                   sensed: Atom | None = None, view: str | None = None) -> tuple[RobotBelief, Fused, tuple[str, ...]]:
     """Fold one observation's answers into the belief and apply the place rules (whose "believed"
-    is "known at ``confidence``").
+    is "known at ``confidence``"). ``sensed``: the atom the step's look looked at; where its
+    answers came only from views already fused and moved nothing, it is ``spent`` at ``view``
+    (the observation's, ``bklva.observation.views_of``) until the views change.
 
     Returns the new belief, the fusion (changed atoms, contradictions) and the place rules' notes.
     """
-    fused = fuse_answers(belief.log_odds, answers, assumed_wrong=assumed_wrong, confidence=confidence)
+    fused = fuse_answers(belief.log_odds, answers, assumed_wrong=assumed_wrong, confidence=confidence, sticky=sticky,
+                         views=belief.views)
     log_odds, notes = one_place(fused.log_odds, confidence)
     t = threshold(confidence)
     holders = set(belief.holders) | {a.args[1] for a, l in log_odds.items() if a.pred == "inside" and l >= t}
@@ -386,5 +409,9 @@ def update_beliefs(belief: RobotBelief, association: Association, facts: frozens
         if ans.value is not None and ans.atom in belief.withheld:
             looked[ans.atom.args[0]] = looked.get(ans.atom.args[0], 0) + 1
     withheld, notes2 = unseen_contents(log_odds, types, frozenset(holders), confidence, looked)
-    new = RobotBelief(association.objects, facts, log_odds, frozenset(holders), withheld, looked)
+    spent = {a: v for a, v in belief.spent.items() if v == view}
+    if sensed is not None and sensed in fused.repeated and fused.log_odds.get(sensed) == belief.log_odds.get(sensed):
+        spent[sensed] = view
+        notes2 += (f"{sensed}: looked at again from an image already used; no new evidence from here",)
+    new = RobotBelief(association.objects, facts, log_odds, frozenset(holders), withheld, looked, fused.views, spent)
     return new, fused, notes + notes2

@@ -14,10 +14,15 @@ mask's centre) - then
 
 * ``jitter``: the point moves by an offset drawn uniformly from a disc of that radius (px);
 * ``miss``: with this probability the object gets no point at all;
-* ``false_points``: this many points per image at random pixels, each under a random label.
+* ``false_points``: this many points per image at random pixels, each under a random label;
+* ``bias``: with this probability an object is missed in every image, whatever the view (a
+  model that does not see that one object, while ``miss`` draws afresh per image).
 
 Draws are seeded by (``seed``, image, label), so a rerun gets the same points whatever
-the order of the requests. An image it was never shown gets "There are none."
+the order of the requests: the same image asked again gets the same points, the sticky
+error of a model at temperature 0 (the per-image draws are sticky by construction). An
+image it was never shown gets "There are none." ``bklva.perception.noise`` parses the one
+noise specification these come from.
 """
 
 from __future__ import annotations
@@ -44,12 +49,14 @@ MIN_PIXELS = 20  # an object covering fewer pixels gets no point (a model would 
 
 @dataclass(frozen=True)
 class ScriptedPointing:
-    """How the scripted server errs: pixel jitter (radius), miss rate, false points per image, seed."""
+    """How the scripted server errs: pixel jitter (radius), miss rate, false points per image, seed,
+    and the probability ``bias`` that an object is missed in every image."""
 
     jitter: float = 0.0
     miss: float = 0.0
     false_points: int = 0
     seed: int = 0
+    bias: float = 0.0
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.jitter) and self.jitter >= 0):
@@ -58,21 +65,25 @@ class ScriptedPointing:
             raise BklvaError(f"scripted pointing: miss must be a probability in [0, 1], got {self.miss}")
         if self.false_points < 0:
             raise BklvaError(f"scripted pointing: false points must be >= 0, got {self.false_points}")
+        if not 0.0 <= self.bias <= 1.0:
+            raise BklvaError(f"scripted pointing: bias must be a probability in [0, 1], got {self.bias}")
 
     @classmethod
     def parse(cls, spec: str) -> ScriptedPointing:
-        """``jitter=10,miss=0.1,false=1,seed=0`` (every key optional; an empty spec is exact pointing)."""
-        keys = {"jitter": float, "miss": float, "false": int, "seed": int}
+        """``jitter=10,miss=0.1,false=1,seed=0,bias=0`` (every key optional; an empty spec is exact pointing)."""
+        keys = {"jitter": float, "miss": float, "false": int, "seed": int, "bias": float}
         out: dict = {}
         for part in filter(None, (p.strip() for p in (spec or "").split(","))):
             k, eq, v = part.partition("=")
             if not eq or k.strip() not in keys:
-                raise BklvaError(f"scripted pointing: {part!r} is not KEY=VALUE with KEY one of jitter, miss, false, seed")
+                raise BklvaError(f"scripted pointing: {part!r} is not KEY=VALUE with KEY one of "
+                                 "jitter, miss, false, seed, bias")
             try:
                 out[k.strip()] = keys[k.strip()](v)
             except ValueError:
                 raise BklvaError(f"scripted pointing: {k.strip()}={v!r} is not a number") from None
-        return cls(out.get("jitter", 0.0), out.get("miss", 0.0), out.get("false", 0), out.get("seed", 0))
+        return cls(out.get("jitter", 0.0), out.get("miss", 0.0), out.get("false", 0), out.get("seed", 0),
+                   out.get("bias", 0.0))
 
 
 def _key(rgb: np.ndarray) -> str:
@@ -185,6 +196,8 @@ class ScriptedPointingServer:
                 continue
             if cfg.miss and rng.random() < cfg.miss:
                 continue
+            if cfg.bias and _unit(cfg.seed, "bias", labels[i]) < cfg.bias:
+                continue  # this object is missed in every image (drawn once per object, not per image)
             v, u = _interior(seg == i, rows, cols)
             if cfg.jitter:
                 a, r = rng.uniform(0, 2 * np.pi), cfg.jitter * np.sqrt(rng.random())
@@ -205,6 +218,12 @@ class ScriptedPointingServer:
             return f'<point x="{pct[0][0]:.1f}" y="{pct[0][1]:.1f}" alt="{label}">{label}</point>'
         attrs = " ".join(f'x{k}="{x:.1f}" y{k}="{y:.1f}"' for k, (x, y) in enumerate(pct, 1))
         return f'<points {attrs} alt="{label}">{label}</points>'
+
+
+def _unit(*parts) -> float:
+    """A uniform draw in [0, 1) that is a function of ``parts`` only (the same object, the same draw)."""
+    h = hashlib.sha256("\x1f".join(map(str, parts)).encode()).digest()
+    return int.from_bytes(h[:8], "big") / 2.0 ** 64
 
 
 def _interior(mask: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> tuple[float, float]:

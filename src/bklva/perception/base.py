@@ -51,12 +51,18 @@ class Answer:
     atom is true on the strength of this answer alone (a VLM's vote fraction or token
     probability). ``None`` means the perceiver gives no weight of its own, and the agent
     weighs the answer by the error rate it assumes for the perceiver.
+
+    ``view`` is the view id of the image the answer was read from (``CameraFrame.view``, or
+    ``bklva.observation.views_of`` the frames read together); the belief fuses answers per
+    distinct view, so a second answer from the same image is not counted as independent
+    evidence. ``None``: no image to tell it by (nothing rendered), an independent look.
     """
 
     atom: Atom
     value: bool | None
     explanation: str = ""
     p_true: float | None = None
+    view: str | None = None
 
 
 class Perceiver(Protocol):
@@ -76,7 +82,7 @@ class Perceiver(Protocol):
 
     def evaluate(self, observation: Observation, questions: Sequence[Atom]) -> tuple[Answer, ...]:
         """At least one answer per question, in question order; several answers to one question
-        (one per view that shows it, say) are independent looks, and the belief adds them up."""
+        (one per view that shows it, say) are looks the belief fuses per view (``Answer.view``)."""
 
 
 class Detector(Protocol):

@@ -10,36 +10,83 @@ found and named itself: the environment keys its truth by the agent's names. Ans
 the true values the oracle view holds for what the views show, and unknown for everything
 else.
 A seeded noise model turns it into a stand-in for an imperfect VLM: each answer
-is withheld with probability ``abstain`` and otherwise flipped with probability
-``wrong``.
+is withheld with probability ``abstain`` and otherwise wrong with probability ``wrong``.
+How the wrong answers fall is the error model (``NoiseModel``):
+
+* the independent flip (the default): every answer is wrong or not afresh;
+* *sticky* errors (``sticky``, a fraction of ``wrong``): an (atom, view) pair is wrong for good
+  with probability ``wrong * sticky`` - asked again about the same image, the oracle gives the
+  same wrong answer, as a model at temperature 0 does - and the other answers flip independently
+  at the rate that keeps each answer wrong with probability ``wrong`` overall;
+* *per-object bias* (``bias``): with this probability an object's property (a predicate and
+  the object it is about) is misjudged from every view, on top of the rest;
+* *confidence-correlated* errors (``confident``): every answer states a confidence
+  (``Answer.p_true``): right answers ``CONFIDENT``, wrong answers ``CONFIDENT`` in this fraction of
+  the cases and ``HEDGED`` in the others.
+
+The sticky and bias draws are functions of the seed, the view and the atom (``_unit``), not of
+the order of the questions, so they repeat whenever their image does.
 """
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from bklva.errors import BklvaError
-from bklva.observation import Observation, OracleChannel, OracleView
+from bklva.observation import Observation, OracleChannel, OracleView, views_of
 from bklva.pddl.model import Atom
 from bklva.perception.base import Answer, Detection, DetectsWith
 from bklva.perception.geometry import mask_position
 from bklva.tasks.world import ROBOT
 
 
+CONFIDENT = 0.97  # the confidence a right answer (and a confident wrong one) states
+HEDGED = 0.6  # the confidence a hedged wrong answer states
+
+
 @dataclass(frozen=True)
 class NoiseModel:
+    """The oracle's noise: ``wrong`` and ``abstain`` rates, the error model (``sticky``, ``bias``,
+    ``confident``: see the module), and the seed every draw derives from."""
+
     wrong: float = 0.0
     abstain: float = 0.0
     seed: int = 0
+    sticky: float = 0.0
+    bias: float = 0.0
+    confident: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("wrong", "abstain"):
+        for name in ("wrong", "abstain", "sticky", "bias", "confident"):
             p = getattr(self, name)
             if not 0.0 <= p <= 1.0:
-                raise ValueError(f"noise {name} must be a probability in [0, 1], got {p}")
+                raise BklvaError(f"noise {name} must be a probability in [0, 1], got {p}")
+
+    @property
+    def independent(self) -> bool:
+        """Only the independent flip: no answer's error is tied to another's."""
+        return not (self.sticky or self.bias)
+
+    @property
+    def flip(self) -> float:
+        """The independent flip's rate beside the sticky errors: ``wrong`` overall per answer."""
+        stuck = self.wrong * self.sticky
+        return 0.0 if stuck >= 1.0 else (self.wrong - stuck) / (1.0 - stuck)
+
+    def as_dict(self) -> dict:
+        out = {"wrong": self.wrong, "abstain": self.abstain}
+        out.update({k: getattr(self, k) for k in ("sticky", "bias", "confident") if getattr(self, k)})
+        return out
+
+
+def _unit(*parts) -> float:
+    """A uniform draw in [0, 1) that is a function of ``parts`` only: the same view and atom, the same draw."""
+    h = hashlib.sha256("\x1f".join(map(str, parts)).encode()).digest()
+    return int.from_bytes(h[:8], "big") / 2.0 ** 64
 
 
 class OracleReader:
@@ -117,6 +164,11 @@ class OraclePerceiver(OracleReader, DetectsWith):
         """The error rate the agent assumes by default: the oracle's true one (its noise is known)."""
         return self.noise.wrong
 
+    @property
+    def default_assumed_sticky(self) -> float:
+        """The fraction of wrong answers the agent assumes repeat on the same image: the oracle's true one."""
+        return self.noise.sticky
+
     def detect(self, observation: Observation) -> tuple[Detection, ...]:
         return self.detector.detect(observation)
 
@@ -131,24 +183,48 @@ class OraclePerceiver(OracleReader, DetectsWith):
         """
         view = self.oracle
         out = []
+        frames = {c.name: c for c in observation.cameras}
+        whole = views_of(observation.cameras)
         # The agent's own names are not the masks' labels: one look each, then.
-        shown = [] if self.own_names else [m.visible_objects(self.min_pixels) for m in view.masks]
+        shown = [] if self.own_names else [(m.camera, m.visible_objects(self.min_pixels)) for m in view.masks]
         for atom in questions:
             truth = view.ground_truth.get(atom)
             if truth is None:
                 out.append(Answer(atom, None, "not shown by the views"))
                 continue
-            looks = 1
+            looks = [whole]
             if atom != observation.sensed and shown:
                 objects = {a for a in atom.args if a != ROBOT}
-                looks = max(1, sum(1 for names in shown if objects <= names))
-            for _ in range(looks):
-                out.append(self._answer(atom, truth))
+                seen = [frames[c].view if c in frames else None for c, names in shown if objects <= names]
+                looks = seen or [whole]
+            for v in looks:
+                out.append(self._answer(atom, truth, v))
         return tuple(out)
 
-    def _answer(self, atom: Atom, truth: bool) -> Answer:
-        if self.noise.abstain and self._rng.random() < self.noise.abstain:
-            return Answer(atom, None, "abstained (noise)")
-        if self.noise.wrong and self._rng.random() < self.noise.wrong:
-            return Answer(atom, not truth, "wrong answer (noise)")
-        return Answer(atom, truth, "seen")
+    def _answer(self, atom: Atom, truth: bool, view: str | None = None) -> Answer:
+        noise = self.noise
+        if noise.abstain and self._rng.random() < noise.abstain:
+            return Answer(atom, None, "abstained (noise)", view=view)
+        if noise.independent and not noise.confident:
+            # The independent flip alone: the very draws of the recorded episodes.
+            if noise.wrong and self._rng.random() < noise.wrong:
+                return Answer(atom, not truth, "wrong answer (noise)", view=view)
+            return Answer(atom, truth, "seen", view=view)
+        why = None
+        if noise.bias and _unit(noise.seed, "bias", atom.pred, _subject(atom)) < noise.bias:
+            why = "wrong answer (noise: this object is misjudged from every view)"
+        elif noise.sticky and view is not None and _unit(noise.seed, "sticky", view, atom) < noise.wrong * noise.sticky:
+            why = "wrong answer (noise: sticky, the same from this image)"
+        elif noise.wrong and self._rng.random() < (noise.flip if view is not None else noise.wrong):
+            why = "wrong answer (noise)"
+        value = truth if why is None else not truth
+        p = None
+        if noise.confident:
+            c = CONFIDENT if why is None or self._rng.random() < noise.confident else HEDGED
+            p = c if value else 1.0 - c
+        return Answer(atom, value, why or "seen", p, view)
+
+
+def _subject(atom: Atom) -> str:
+    """The object an atom judges (its first argument that is not the robot)."""
+    return next((a for a in atom.args if a != ROBOT), "")
