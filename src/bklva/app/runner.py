@@ -39,7 +39,7 @@ from bklva.app.registry import (
     build_policy,
     check_perception,
 )
-from bklva.baselines.policies import run_policy
+from bklva.baselines.policies import ObjectListNoise, run_policy
 from bklva.envs.robot import EnvConfig, RobotEnv
 from bklva.errors import BklvaError, ModelError, did_you_mean
 from bklva.evaluation.metrics import optimal_length, spl
@@ -48,6 +48,7 @@ from bklva.limits import check_fields, option_name
 from bklva.models.client import default_cache_dir
 from bklva.models.secrets import redact_url
 from bklva.outputs import check_name, folder_lock, inside, open_append, read_json_lines, write_inside
+from bklva.perception.noise import NoiseSpec, check_alone
 from bklva.perception.oracle import NoiseModel
 from bklva.tasks import make_world, resolve_sizes, task_spec
 from tqdm import tqdm
@@ -81,12 +82,14 @@ class EvalConfig:
     pointer_path: str | None = None
     sam_path: str | None = None
     scripted_pointing: str | None = None
+    noise: str | None = None  # the one noise specification (bklva.perception.noise); its wrong rate is noise_wrong's
 
-    def perception(self, method: str) -> Perception:
-        """How the bklva agent of ``method`` (``bklva`` or ``bklva-vlm``) perceives in these episodes."""
+    def perception(self, method: str, seed: int = 0) -> Perception:
+        """How the bklva agent of ``method`` (``bklva`` or ``bklva-vlm``) perceives in episode ``seed``."""
+        pointing = self.scripted_pointing if self.noise is None else NoiseSpec.parse(self.noise).pointing_text(seed)
         return agent_perception(method, Perception(
             detector=self.detector, pointer_url=self.pointer_url, pointer_model=self.pointer_model,
-            pointer_path=self.pointer_path, sam_path=self.sam_path, scripted_pointing=self.scripted_pointing,
+            pointer_path=self.pointer_path, sam_path=self.sam_path, scripted_pointing=pointing,
             samples=self.samples, send_images=self.send_images, render=self.render))
 
     def models(self) -> ModelOptions:
@@ -139,7 +142,8 @@ def episode_settings(cfg: EvalConfig, task: str, method: str) -> dict:
     for name, value in asdict(cfg).items():
         if name in _NOT_SETTINGS or (name in _MODEL_SETTINGS and method not in _MODEL_SETTINGS[name]):
             continue
-        if name in _PERCEPTION_SETTINGS and (value is None or method not in AGENT_METHODS):
+        if (name in _PERCEPTION_SETTINGS and (value is None or method not in AGENT_METHODS)) or (
+                name == "noise" and value is None):
             continue
         if name == "sizes":
             value = dict(cfg.sizes.get(task) or {})
@@ -202,6 +206,8 @@ def check_config(cfg: EvalConfig) -> None:
         twice = sorted({str(x) for x in items if items.count(x) > 1})
         if twice:
             raise BklvaError(f"{option_name(name)} names {', '.join(twice)} twice; each {what} runs once")
+    if cfg.noise is not None:
+        check_alone(NoiseSpec.parse(cfg.noise), 0, 0, cfg.scripted_pointing)
     for m in cfg.methods:
         if m in AGENT_METHODS:
             check_perception(cfg.perception(m))
@@ -265,8 +271,8 @@ def _run_agent(cfg: EvalConfig, task: str, method: str, seed: int, noise: float,
     """The bklva agent's episode: ``(row, model accounting, False)``, or ``(error row, None, True)``
     where the model server failed and the episode is stuck."""
     out_dir = episode_dir(cfg.out, episode_key(task, method, seed, noise))
-    oracle_noise = NoiseModel(noise, 0.0, seed)
-    perceiver, server = build_perception(cfg.perception(method), cfg.models(), oracle_noise)
+    oracle_noise = NoiseModel(noise, 0.0, seed) if cfg.noise is None else NoiseSpec.parse(cfg.noise).oracle(seed, noise)
+    perceiver, server = build_perception(cfg.perception(method, seed), cfg.models(), oracle_noise)
     try:
         # overwrite: an episode of this key that is not in results.jsonl was cut by a kill.
         r = run_task(task, seed=seed, sizes=sizes, noise=oracle_noise, max_steps=cfg.max_steps,
@@ -296,10 +302,14 @@ def _run_baseline(cfg: EvalConfig, task: str, method: str, seed: int, noise: flo
     if method != "random":
         vlm, llm = _models(cfg)
     policy = build_policy(method, spec, vlm, llm, send_images=cfg.send_images)
+    if cfg.noise is not None:  # the spec's misses and false points reach a baseline as its object list's
+        n = NoiseSpec.parse(cfg.noise)
+        policy.object_noise = ObjectListNoise(n.miss, n.false, n.bias, n.seed * 100_003 + seed)
     writer = EpisodeWriter(episode_dir(cfg.out, episode_key(task, method, seed, noise)),
                            {"task": task, "seed": seed, "sizes": sizes, "goal_text": spec.goal_text,
                             "goal": spec.goal_pddl, "perceiver": method, "method": method,
-                            "noise": {"wrong": noise, "abstain": 0.0}, "max_steps": cfg.max_steps},
+                            "noise": {"wrong": noise, "abstain": 0.0, **({"spec": cfg.noise} if cfg.noise else {})},
+                            "max_steps": cfg.max_steps},
                            images=cfg.render, overwrite=True)
     env = RobotEnv(task, sizes, EnvConfig(render=cfg.render))
     try:
