@@ -23,12 +23,36 @@ from functools import cached_property
 from bklva.belief.factored import FactoredBelief
 # knows_k is read from here by bklva.belief.robot.
 from bklva.belief.knowledge import Knowledge, LiteralBelief, knows_k  # noqa: F401
-from bklva.belief.worlds import world_space
+from bklva.belief.worlds import as_sets, read_masks, world_space
 from bklva.errors import BeliefError
 from bklva.pddl.ground import GroundAction, GroundTask, apply
 from bklva.pddl.model import Atom, Clause
 
 DEFAULT_MAX_WORLDS = 100_000
+
+
+def _in_order(atoms: tuple[Atom, ...], masks: tuple[int, ...], facts: frozenset[Atom]) -> tuple[frozenset[Atom], ...]:
+    """The states (each world's true ``atoms``, from its bit mask, with ``facts``) sorted as their sorted atoms.
+
+    The order the belief has always had, computed without comparing atoms world by world.
+    Two states share ``facts``, so the first atom one has and the other lacks (the smallest
+    in the order of atoms) decides: where some fact comes after it, the state that has it is
+    first (that is its mask's bit: depth-first order, true first); where none does, their
+    atoms from there on compare as sorted lists, here as tuples of ranks.
+    """
+    rank = {a: i for i, a in enumerate(sorted(set(facts).union(atoms)))}
+    top = max((rank[a] for a in facts), default=-1)
+    n = len(atoms)
+    low = sum(1 << (n - 1 - i) for i, a in enumerate(atoms) if a not in facts and rank[a] < top)
+    if any(rank[a] > rank[b] for a, b in zip(atoms, atoms[1:])):  # not as ``ground`` lists them: compare lists
+        known = tuple(sorted(rank[a] for a in facts))
+        ranks = read_masks(masks, [None if a in facts else rank[a] for a in atoms])
+        low, high = 0, [sorted(known + r) for r in ranks]
+    else:  # masks compare as ranks
+        high = read_masks(masks, [rank[a] if a not in facts and rank[a] > top else None for a in atoms])
+    order = sorted(range(len(masks)), key=lambda i: (-(masks[i] & low), high[i]))
+    states = as_sets([masks[i] for i in order], atoms, facts)
+    return tuple(dict.fromkeys(states)) if facts.intersection(atoms) else tuple(states)
 
 
 @dataclass(frozen=True)
@@ -39,19 +63,15 @@ class Belief(Knowledge):
     @classmethod
     def initial(cls, task: GroundTask, max_worlds: int = DEFAULT_MAX_WORLDS) -> "Belief":
         """Every world the initial belief of ``task`` allows (counted first: none is enumerated past the limit)."""
-        hidden = world_space(task.uncertain, task.clauses).worlds(max_worlds)
-        if hidden is None:
+        space = world_space(task.uncertain, task.clauses)
+        masks = space.masks(max_worlds)
+        if masks is None:
             raise BeliefError(
                 f"the initial belief allows more than {max_worlds} worlds; raise the limit (--max-worlds) to track it exactly"
             )
-        if not hidden:
+        if not masks:
             raise BeliefError("the initial belief allows no world: its clauses cannot all hold")
-        # The states in the order of their sorted atoms, compared through each atom's rank in
-        # the order of all atoms (the same order, without Atom's Python-level comparison).
-        facts = task.facts
-        states = {facts | h for h in hidden}  # a world's uncertain atoms over the known ones
-        rank = {a: i for i, a in enumerate(sorted(set(facts).union(*hidden)))}
-        return cls(task.fluents, tuple(sorted(states, key=lambda w: sorted(rank[a] for a in w))))
+        return cls(task.fluents, _in_order(space.atoms, masks, task.facts))
 
     @cached_property
     def known_true(self) -> frozenset[Atom]:

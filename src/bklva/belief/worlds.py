@@ -20,6 +20,7 @@ were.
 
 from __future__ import annotations
 
+import sys
 import threading
 from collections import OrderedDict, deque
 from collections.abc import Iterator, Sequence
@@ -32,10 +33,36 @@ import numpy as np
 from bklva.errors import BeliefError
 from bklva.pddl.model import Atom, Clause
 
-try:  # CUDD through dd's compiled wheel; dd's pure-Python BDD where that is missing
-    from dd import cudd as _bdd
-except ImportError:  # pragma: no cover - depends on the platform's wheel
-    from dd import autoref as _bdd
+_SPACES_LOCK = threading.RLock()
+
+
+def _bdd_module():
+    """dd's CUDD binding (its compiled wheel), or dd's pure-Python BDD where that is missing.
+
+    Imported on first use, so that commands without an initial belief do not pay for it.
+    dd imports networkx, where installed, only to draw BDDs as graphs (which bklva never
+    does); that import costs about a second, so it is kept out while dd loads, unless
+    networkx is loaded already. A later ``import networkx`` elsewhere works as usual.
+    """
+    global _BDD
+    if _BDD is None:
+        with _SPACES_LOCK:
+            blocked = "networkx" not in sys.modules
+            if blocked:
+                sys.modules["networkx"] = None  # type: ignore[assignment]  # "import networkx" fails
+            try:
+                try:
+                    from dd import cudd as module
+                except ImportError:  # pragma: no cover - depends on the platform's wheel
+                    from dd import autoref as module
+            finally:
+                if blocked and sys.modules.get("networkx", 0) is None:
+                    del sys.modules["networkx"]
+            _BDD = module
+    return _BDD
+
+
+_BDD = None
 def components(atoms: Sequence[Atom], clauses: Sequence[Clause]) -> list[tuple[list[Atom], list[Clause]]]:
     """``atoms`` grouped by the clauses that tie them (each group with its clauses), in the order of ``atoms``."""
     parent = {a: a for a in atoms}
@@ -121,7 +148,7 @@ class _Part:
         return sorted(self._fold(count=False, places=places), reverse=True)
 
     def worlds(self) -> list[frozenset[Atom]]:
-        return _as_sets(self.masks(), self.atoms)
+        return as_sets(self.masks(), self.atoms)
 
     def _fold(self, count: bool, places: Sequence[int] = ()):
         """The number of models (``count``), or their bit masks, read off the BDD in its level order.
@@ -178,29 +205,48 @@ def _clause_bdd(bdd, c: Clause, var: dict[Atom, object]):
     return one
 
 
-def _as_sets(masks: list[int], atoms: Sequence[Atom]) -> list[frozenset[Atom]]:
-    """Bit masks (the first atom the highest bit) as sets of atoms, eight bits at a time.
+def _chunks(items: Sequence, make) -> list[tuple[int, int, list]]:
+    """Per eight bits of a mask (the first item the highest bit): its shift, its width's mask, and a
+    table from those bits' values to ``make`` of the items whose bits are set."""
+    n = len(items)
+    out = []
+    for start in range(0, n, 8):
+        width = min(8, n - start)
+        names = items[start:start + width]
+        table = [make([names[width - 1 - b] for b in range(width) if v >> b & 1][::-1]) for v in range(1 << width)]
+        out.append((n - start - width, (1 << width) - 1, table))
+    return out
+
+
+def as_sets(masks: Sequence[int], atoms: Sequence[Atom], base: frozenset[Atom] = frozenset()) -> list[frozenset[Atom]]:
+    """Bit masks (the first atom the highest bit) as sets of atoms (with ``base``'s), eight bits at a time.
 
     Each eight bits' atoms are a set made once; a world is the union of its sets, which
     reuses their atoms' hashes instead of hashing every atom of every world again.
     """
-    n = len(atoms)
-    chunks = []
-    for start in range(0, n, 8):
-        width = min(8, n - start)
-        names = atoms[start:start + width]
-        table = [frozenset(names[width - 1 - b] for b in range(width) if v >> b & 1) for v in range(1 << width)]
-        chunks.append((n - start - width, (1 << width) - 1, table))
-    empty = frozenset()
-    return [empty.union(*[table[m >> shift & low] for shift, low, table in chunks]) for m in masks]
+    chunks = _chunks(atoms, frozenset)
+    return [base.union(*[table[m >> shift & low] for shift, low, table in chunks]) for m in masks]
+
+
+def read_masks(masks: Sequence[int], values: Sequence) -> list[tuple]:
+    """Per mask, the ``values`` of its set bits (``values[i]`` for the i-th atom; None leaves one out)."""
+    chunks = _chunks(values, lambda vs: tuple(v for v in vs if v is not None))
+    out = []
+    for m in masks:
+        t: tuple = ()
+        for shift, low, table in chunks:
+            t += table[m >> shift & low]
+        out.append(t)
+    return out
 
 
 def _new_bdd():
     """A BDD manager with a small start-up cache (CUDD grows it as needed; its default costs 50 ms to set up)."""
+    module = _bdd_module()
     try:
-        return _bdd.BDD(memory_estimate=_BDD_MEMORY, initial_cache_size=_BDD_CACHE)
+        return module.BDD(memory_estimate=_BDD_MEMORY, initial_cache_size=_BDD_CACHE)
     except TypeError:  # dd's pure-Python BDD takes no sizes
-        return _bdd.BDD()
+        return module.BDD()
 
 
 _BDD_MEMORY = 1 << 30  # CUDD's limit on its own memory, bytes
@@ -223,6 +269,8 @@ class WorldSpace:
             self.parts.append(_Part(self.bdd, atoms_, clauses_, sum(len(p.atoms) for p in self.parts)))
         self._lock = threading.Lock()
         self._parts_read: dict[int, list[frozenset[Atom]]] = {}
+        self._all: tuple[int, ...] | None = None
+        self._sets: tuple[frozenset[Atom], ...] | None = None
 
     @cached_property
     def count(self) -> int:
@@ -242,24 +290,34 @@ class WorldSpace:
         if self.count > limit:
             return None
         with self._lock:
-            return list(self._worlds)
+            if self._sets is None:
+                self._sets = tuple(as_sets(self._masks(), self.atoms))
+            return list(self._sets)
 
-    @cached_property
-    def _worlds(self) -> tuple[frozenset[Atom], ...]:
-        if self.count == 0:
-            return ()
-        index = {a: i for i, a in enumerate(self.atoms)}
-        n = len(self.atoms)
-        # Each part's masks with its atoms at their places among all atoms: a world's mask is
-        # then the sum of its parts' masks, and sorting them gives the depth-first order.
-        per_part = [p.masks([1 << (n - 1 - index[a]) for a in p.atoms]) for p in self.parts]
-        masks = per_part[0] if len(per_part) == 1 else sorted(map(sum, product(*per_part)), reverse=True)
-        return tuple(_as_sets(masks, self.atoms))
+    def masks(self, limit: int) -> tuple[int, ...] | None:
+        """The worlds of ``worlds`` as bit masks over ``atoms`` (the first atom the highest bit)."""
+        if self.count > limit:
+            return None
+        with self._lock:
+            return self._masks()
+
+    def _masks(self) -> tuple[int, ...]:
+        if self._all is None:
+            if self.count == 0:
+                self._all = ()
+            else:
+                index = {a: i for i, a in enumerate(self.atoms)}
+                n = len(self.atoms)
+                # Each part's masks with its atoms at their places among all atoms: a world's mask
+                # is then the sum of its parts' masks, and sorting them gives the depth-first order.
+                per_part = [p.masks([1 << (n - 1 - index[a]) for a in p.atoms]) for p in self.parts]
+                self._all = tuple(per_part[0] if len(per_part) == 1
+                                  else sorted(map(sum, product(*per_part)), reverse=True))
+        return self._all
 
 
 _SPACES: OrderedDict[tuple, WorldSpace] = OrderedDict()
 _SPACES_KEPT = 8
-_SPACES_LOCK = threading.Lock()
 
 
 def world_space(atoms: Sequence[Atom], clauses: Sequence[Clause]) -> WorldSpace:
