@@ -40,8 +40,10 @@ CONTRACT = "layers"
 # loaded on first use because they are heavy and most commands never need them: matplotlib (pyplot
 # costs about 1.1 s of every start of the command line), openai (about 1 s: only where a model client
 # is made), scipy.optimize (about 0.6 s: only at the first assignment of detections to objects) and
-# pybullet (the renderer, not needed with --no-render or for contingent PDDL).
-EXTRAS = ("ray", "bosdyn", "torch", "transformers", "llama_cpp", "yaml", "matplotlib", "pybullet", "openai", "scipy")
+# pybullet (the renderer, not needed with --no-render or for contingent PDDL). And dd (the BDDs of the
+# initial worlds: only where a contingent problem's belief is built).
+EXTRAS = ("ray", "bosdyn", "torch", "transformers", "llama_cpp", "yaml", "matplotlib", "pybullet", "openai", "scipy",
+          "dd")
 LONG = 80
 LONG_WHERE = ("src/bklva/agent", "src/bklva/belief", "src/bklva/cli.py")
 

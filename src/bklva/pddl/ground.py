@@ -280,6 +280,8 @@ class _Grounder:
             self._collect_effect_preds(a.effects)
         self.uncertain = p.uncertain_atoms()
         self.facts = p.facts
+        self._indexes: dict[tuple[str, int], dict[tuple[str, ...], set[str]]] = {}
+        self._orders: dict[int, tuple[tuple[str, ...], dict[str, int]]] = {}
 
     def _collect_effect_preds(self, effects) -> None:
         for e in effects:
@@ -367,6 +369,60 @@ class _Grounder:
                     b.update(combo)
                     self.ground_effects(e.effects, b, condition, out, action)
 
+    # Rigid atoms looked up by all their arguments but one: where a precondition names such an
+    # atom over the parameter being bound (``(adj ?i ?j)`` with ?i bound), the objects that can
+    # make it hold are read from an index of the initial atoms instead of trying every object of
+    # the type (a 40 x 40 grid has 1,600 cells, so 2.56 million pairs to try for ``move``).
+
+    def _split_checks(self, lits: list[Formula], var: str) -> tuple[list[Atom], list[Formula]]:
+        """``lits`` split into rigid positive atoms naming ``var`` once (looked up) and the rest."""
+        indexed, rest = [], []
+        for lit in lits:
+            if (isinstance(lit, Atom) and lit.pred != "=" and lit.pred not in self.changed_preds
+                    and lit.args.count(var) == 1):
+                indexed.append(lit)
+            else:
+                rest.append(lit)
+        return indexed, rest
+
+    def _index(self, pred: str, k: int) -> dict[tuple[str, ...], set[str]]:
+        """For ``pred`` and argument place ``k``: the other arguments -> the objects at ``k``
+        of the atoms that are not known false (initially true, or uncertain)."""
+        key = (pred, k)
+        found = self._indexes.get(key)
+        if found is None:
+            found = self._indexes[key] = {}
+            for atoms in (self.facts, self.uncertain):
+                for at in atoms:
+                    if at.pred == pred and len(at.args) > k:
+                        found.setdefault(at.args[:k] + at.args[k + 1:], set()).add(at.args[k])
+        return found
+
+    def _lookup(self, lit: Atom, binding: dict[str, str]) -> set[str]:
+        var = next(x for x in lit.args if x.startswith("?") and x not in binding)
+        k = lit.args.index(var)
+        others = tuple(binding.get(x, x) for j, x in enumerate(lit.args) if j != k)
+        return self._index(lit.pred, k).get(others, set())
+
+    def _candidates(self, lits: list[Atom], binding: dict[str, str], domain: tuple[str, ...]) -> list[str]:
+        """The objects of ``domain`` (in its order) for which every atom of ``lits`` may hold."""
+        allowed = set.intersection(*(self._lookup(lit, binding) for lit in lits))
+        self.grow(len(domain) - len(allowed))  # the atoms not built, counted as if they had been
+        if len(allowed) * 8 < len(domain):
+            order = self._order_in(domain)
+            return sorted((o for o in allowed if o in order), key=order.__getitem__)
+        return [o for o in domain if o in allowed]
+
+    def _order_in(self, domain: tuple[str, ...]) -> dict[str, int]:
+        found = self._orders.get(id(domain))
+        if found is None or found[0] is not domain:
+            found = self._orders[id(domain)] = (domain, {o: i for i, o in enumerate(domain)})
+        return found[1]
+
+    def _may_hold(self, lit: Atom, binding: dict[str, str]) -> bool:
+        """``ground_formula(lit) != FALSE`` for an atom of ``_split_checks``, counted alike."""
+        return self.ground_formula(lit, binding) != FALSE
+
     def ground_actions(self) -> list[GroundAction]:
         out = []
         for a in self.task.domain.actions:
@@ -387,18 +443,24 @@ class _Grounder:
             # only schemas without quantifiers ground over old objects as they did before
             reuse = self.reuse if self.reuse is not None and not _quantified((a.precondition, a.effects)) else None
             old_names = self.old_names
+            indexed, checks = zip(*(self._split_checks(c, a.params[i][0]) for i, c in enumerate(checks))) \
+                if a.params else ((), ())
 
             def extend(i: int, binding: dict[str, str], old: bool):
                 if i == len(a.params):
                     yield dict(binding), old
                     return
                 var = a.params[i][0]
-                for obj in domains[i]:
+                objects = domains[i]
+                if indexed[i] and not old:
+                    objects = self._candidates(indexed[i], binding, objects)
+                for obj in objects:
                     binding[var] = obj
                     still_old = old and obj in old_names
                     # a prefix of old objects is decided by the earlier grounding once complete
                     # (the checks are conjuncts of the precondition, which the full binding reads)
-                    if still_old or all(self.ground_formula(c, binding) != FALSE for c in checks[i]):
+                    if still_old or (all(self._may_hold(c, binding) for c in indexed[i])
+                                     and all(self.ground_formula(c, binding) != FALSE for c in checks[i])):
                         yield from extend(i + 1, binding, still_old)
                     del binding[var]
 
