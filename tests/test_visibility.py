@@ -54,3 +54,11 @@ def test_an_object_outside_every_view_is_not_visible_and_the_oracle_says_nothing
     named = {arg for atom in env.oracle_channel().view.ground_truth for arg in atom.args} - {"robot"}
     assert named <= in_view, named - in_view
     env.close()
+
+
+@pytest.mark.parametrize("cups", [6, 7, 8])
+def test_a_perfect_perceiver_takes_the_shortest_way_on_wide_tables(cups):
+    # The box stands beside a table that grows with the cups: the start views frame it too, so
+    # no action is spent looking for where the cups go.
+    r = run_task("cup-pick-place", seed=0, sizes={"cups": cups}, render=False)
+    assert r.success and r.spl == pytest.approx(1.0)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from bklva.envs.names import NameBinding, Place, identity_scores, named_truth
 from bklva.envs.render import Renderer
 from bklva.tasks.scene import Viewpoint
-from bklva.envs.visibility import visible_bodies
+from bklva.envs.visibility import start_framing, visible_bodies
 from bklva.errors import BklvaError
 from bklva.observation import Masks, Observation, OracleChannel, OracleView, Referent, StepInfo
 from bklva.pddl.ground import GroundAction, GroundTask, applicable, apply, ground, holds
@@ -89,7 +89,9 @@ class RobotEnv:
         self.world = make_world(self.task, 0 if seed is None else seed, self.sizes)
         self._g = world_task(self.world)
         self._state = frozenset(self.world.atoms)
-        self._view = self.world.start_view
+        # The start views show every object the task starts with (a wider view, or sharper cameras).
+        self._view, self._camera = start_framing(self.world, width=self.config.width, height=self.config.height,
+                                                 min_pixels=self.config.min_pixels)
         self._seen: set[str] = set()
         self._sensable = frozenset(a.observe for a in self._g.actions
                                    if a.observe is not None and PREDICATES[a.observe.pred].kind == "sensed")
@@ -202,8 +204,11 @@ class RobotEnv:
         cameras: tuple = ()
         masks: tuple[Masks, ...] = ()
         if self.config.render:
+            if self._renderer is not None and (self._renderer.width, self._renderer.height) != self._camera:
+                self._renderer.close()
+                self._renderer = None
             if self._renderer is None:
-                self._renderer = Renderer(self.config.width, self.config.height)
+                self._renderer = Renderer(*self._camera)
             rendered = self._renderer.render(scene, self._view)
             cameras = tuple(v.frame for v in rendered)
             masks = tuple(v.masks for v in rendered)
@@ -213,7 +218,7 @@ class RobotEnv:
         else:
             # Without images, what is in view still follows from where the cameras point:
             # their frusta and what stands in front of what, as in the rendered masks.
-            views = visible_bodies(scene, self._view, width=self.config.width, height=self.config.height,
+            views = visible_bodies(scene, self._view, width=self._camera[0], height=self._camera[1],
                                    min_pixels=self.config.min_pixels)
             visible = set().union(*views.values())
         if scene.held:

@@ -24,6 +24,7 @@ import numpy as np
 
 from bklva.envs import render as R
 from bklva.tasks.scene import Body, SceneState, Viewpoint
+from bklva.tasks.world import World, scene_state
 
 STEP = 2  # sample every STEP-th pixel in each direction
 
@@ -176,3 +177,34 @@ def framing_resolution(state: SceneState, viewpoint: Viewpoint, *, min_pixels: i
         if wanted <= set().union(*views.values()):
             return width, height
     return None
+
+
+def _shows_all(state: SceneState, viewpoint: Viewpoint, width: int, height: int, min_pixels: int) -> bool:
+    wanted = {b.name for b in state.bodies if b.visible and b.name != state.held}
+    views = visible_bodies(state, viewpoint, width=width, height=height, min_pixels=min_pixels)
+    return wanted <= set().union(*views.values())
+
+
+def start_framing(world: World, *, width: int = 320, height: int = 240, min_pixels: int = 12,
+                  resolutions=RESOLUTIONS) -> tuple[Viewpoint, tuple[int, int]]:
+    """The view the robot starts from and its cameras' resolution, so that the start views show
+    every body the task starts with (all but those shut in a closed drawer).
+
+    The task's own start view is kept where it shows them all at ``width`` x ``height``; else
+    the robot stands back to frame the whole scene (the body camera, no target: ``scene_state``
+    places it); else the same two views are tried at the larger ``resolutions``, smallest
+    first. A task's own view can leave a body out as the task grows: cup-pick-place looks at
+    its table, and from 6 cups on the table is so wide that the box beside it falls outside
+    the body camera, so the agent starts without knowing where the cups go. Where no
+    resolution frames them all, the task's view at ``width`` x ``height`` is returned.
+    """
+    state = frozenset(world.atoms)
+    views = [world.start_view]
+    if world.start_view != Viewpoint("body", None):
+        views.append(Viewpoint("body", None))
+    sizes = [(width, height)] + [(w, h) for w, h in resolutions if w * h > width * height]
+    for w, h in sizes:
+        for view in views:
+            if _shows_all(scene_state(world, state, view), view, w, h, min_pixels):
+                return view, (w, h)
+    return world.start_view, (width, height)
