@@ -168,6 +168,26 @@ def test_the_weighted_a_star_search_plans(find):
     assert ct.action_named(result.plan[-1]).origin.action.schema == "take"
 
 
+def test_the_default_search_is_chosen_by_the_size_of_the_task(find):
+    from dataclasses import replace
+
+    from bklva.agent.contingent import LARGE_TASK, WASTAR_SEARCH, default_planner, search_for
+    from bklva.planners.fast_downward import FastDownwardConfig
+
+    assert len(find.actions) <= LARGE_TASK
+    cfg = default_planner(time_limit=7.0)
+    assert search_for(find, cfg) is cfg  # small: the weighted A*
+    big = replace(find, actions=find.actions * (LARGE_TASK // len(find.actions) + 1))
+    chosen = search_for(big, cfg)
+    assert (chosen.alias, chosen.search, chosen.time_limit) == ("lama-first", None, 7.0)  # the limits stay
+    lama = FastDownwardConfig(alias="lama-first")
+    assert search_for(big, lama) is lama  # a search the caller chose is kept
+    agent = ContingentAgent(big, FastDownward(cfg))
+    assert agent.planner.config.alias == "lama-first"
+    kept = ContingentAgent(big, FastDownward(cfg), AgentConfig(search_by_size=False))
+    assert kept.planner.config.search == WASTAR_SEARCH
+
+
 @needs_clg
 def test_plan_quality_script_writes_the_page_with_its_targets(tmp_path):
     import json

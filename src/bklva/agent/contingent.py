@@ -36,7 +36,7 @@ from bklva.pddl.model import Atom
 from bklva.planners.fast_downward import FastDownward, FastDownwardConfig, PlanResult, PlanStatus
 
 __all__ = ["AgentConfig", "ContingentAgent", "ContingentWorld", "Episode", "PlannerCall", "StepRecord",
-           "cost_aware_planner", "default_planner", "sense_early"]
+           "cost_aware_planner", "default_planner", "search_for", "sense_early"]
 
 TRANSLATIONS = ("auto", "k", "tagged")
 COST_SCALE = 10  # planner costs are integers: one real action costs this much
@@ -62,10 +62,31 @@ WASTAR_SEARCH = (
 )
 
 
+# The default search is chosen per problem by its size: ``WASTAR_SEARCH`` on tasks of at most
+# this many ground actions, lama-first's greedy search on larger ones (``search_for``). Measured
+# with the defaults (sensing on the way) on the bundled CLG instances (at most 268 ground actions)
+# and on larger ones of the same families (benchmarks/generate.py): the weighted A* executed fewer
+# actions than lama-first on clog5, clog7, colorballs-04-1 and wumpus07 (247 ground actions) and
+# as many on the others but wumpus05; on wumpus 8x8 (326 ground actions) and 10x10 (510) it
+# executed more, with more planner calls, and planned up to 8x longer (its w=2 expands more
+# states than a greedy search, and its shorter optimistic plans were found wrong more often); on
+# doors 9x9 (424) both executed the same actions.
+LARGE_TASK = 300
+
+
 def default_planner(**limits) -> FastDownwardConfig:
     """The contingent agent's planner: Fast Downward with ``WASTAR_SEARCH`` (``limits``: the other
-    ``FastDownwardConfig`` fields, time and memory limits, input)."""
+    ``FastDownwardConfig`` fields, time and memory limits, input); the agent runs lama-first in
+    its place on large tasks (``search_for``)."""
     return FastDownwardConfig(alias=None, search=WASTAR_SEARCH, **limits)
+
+
+def search_for(task: GroundTask, config: FastDownwardConfig) -> FastDownwardConfig:
+    """``config`` for ``task``: the default search (``WASTAR_SEARCH``) stays on tasks of at most
+    ``LARGE_TASK`` ground actions and becomes lama-first beyond; any other search is kept."""
+    if config.search == WASTAR_SEARCH and len(task.actions) > LARGE_TASK:
+        return replace(config, alias="lama-first", search=None)
+    return config
 
 
 def cost_aware_planner(config: FastDownwardConfig | None = None) -> FastDownward:
@@ -151,6 +172,10 @@ class AgentConfig:
     belief's possible worlds left with it (``bklva.agent.lookahead``) and the physical
     actions that saves, expected over the worlds, exceed its cost (``sensing_cost``).
 
+    ``search_by_size``: where the planner runs the default search (``WASTAR_SEARCH``), a
+    task of more than ``LARGE_TASK`` ground actions is planned by lama-first instead
+    (``search_for``).
+
     ``choose_tests``: before a planned observation, another one applicable now is made
     instead where it serves the plan (one of its outcomes settles the planned one) and
     splits the belief's worlds more evenly (``bklva.agent.lookahead.most_informative``):
@@ -177,6 +202,7 @@ class AgentConfig:
     sense_early: bool = True
     sense_on_the_way: bool = True
     choose_tests: bool = True
+    search_by_size: bool = True
 
     @property
     def sets_costs(self) -> bool:
@@ -202,8 +228,10 @@ class ContingentAgent:
         the config sets costs) plans the K-translations whose costs the config changes;
         ``planner`` plans the rest."""
         self.task = task
-        self.planner = planner
         self.config = config or AgentConfig()
+        if self.config.search_by_size and (chosen := search_for(task, planner.config)) is not planner.config:
+            planner = FastDownward(chosen)
+        self.planner = planner
         if cost_planner is None and self.config.sets_costs:
             cost_planner = cost_aware_planner(planner.config)
         self.cost_planner = cost_planner
