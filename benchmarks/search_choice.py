@@ -1,0 +1,159 @@
+"""The contingent agent's default search on larger instances: the size rule against each search alone.
+
+The default search is chosen per problem (``bklva.agent.contingent.search_for``): the lazy
+weighted A* (``WASTAR_SEARCH``) on tasks of at most ``LARGE_TASK`` ground actions, lama-first
+on larger ones. This script runs, on the same hidden worlds of each instance, three agents
+that differ only in that: *default* (the rule), *lama-first* (`--alias lama-first`) and
+*wastar* (the weighted A* on every task, `AgentConfig(search_by_size=False)`), with the
+agent's other defaults (sensing on the way, tests chosen by information). The instances are
+larger ones of the CLG families written by `benchmarks/generate.py` (wumpus 8x8 and 10x10,
+doors 9x9) and the bundled ones where the two searches differed (wumpus05, wumpus07, clog7,
+colorballs-04-1).
+
+    python benchmarks/search_choice.py                 # docs/search-choice.md
+    python benchmarks/search_choice.py --runs 2 --only wumpus-8 --out /tmp/sc.md
+
+Target (issue 26, part 2): on every instance the default executes no more actions than
+lama-first and plans at most 1.5 times its seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from datetime import datetime
+from pathlib import Path
+
+from bklva.outputs import write_atomic
+
+from _page import command_line, shown_path
+from clg import DEFAULT_CLG, git_revision
+
+REPO = Path(__file__).resolve().parent.parent
+DEFAULT_OUT = REPO / "docs" / "search-choice.md"
+DEFAULT_JSON = REPO / "docs" / "data" / "search-choice.json"
+# (name, generate.py arguments or a bundled folder, hidden worlds run)
+GENERATED = (("wumpus-8", ["wumpus", "--size", "8"], 4), ("wumpus-10", ["wumpus", "--size", "10"], 3),
+             ("doors-9", ["doors", "--size", "9"], 4))
+BUNDLED = (("wumpus05", "wumpus/wumpus05", 8), ("wumpus07", "wumpus/wumpus07", 10), ("clog7", "clog/clog7", 10),
+           ("colorballs-04-1", "colorballs/colorballs-04-1", 10))
+MODES = ("default", "lama-first", "wastar")
+EXIT_OK, EXIT_MISSED, EXIT_USAGE = 0, 1, 2
+
+
+def run_instance(name: str, folder: Path, runs: int) -> dict:
+    from bklva.agent.contingent import AgentConfig, default_planner
+    from bklva.evaluation.contingent import run_contingent
+    from bklva.pddl.ground import ground
+    from bklva.pddl.reader import load_task
+    from bklva.planners.fast_downward import FastDownwardConfig
+
+    hidden = folder / "hidden.pddl"
+    task, _ = load_task(folder / "d.pddl", folder / "p.pddl", hidden if hidden.exists() else None)
+    out = {"instance": name, "ground_actions": len(ground(task).actions), "modes": {}}
+    agents = {"default": (default_planner(), AgentConfig()),
+              "lama-first": (FastDownwardConfig(alias="lama-first"), AgentConfig()),
+              "wastar": (default_planner(), AgentConfig(search_by_size=False))}
+    for mode in MODES:
+        planner, agent = agents[mode]
+        start = time.perf_counter()
+        records = run_contingent(task, runs=runs, planner=planner, agent=agent)
+        out["modes"][mode] = {
+            "runs": len(records), "solved": sum(r.solved for r in records),
+            "actions": [r.executed for r in records], "calls": [r.planner_calls for r in records],
+            "planning_seconds": [round(r.planning_seconds, 3) for r in records],
+            "seconds": round(time.perf_counter() - start, 1)}
+        print(f"{name} {mode}: {sum(out['modes'][mode]['actions'])} actions, "
+              f"{sum(out['modes'][mode]['planning_seconds']):.1f} s planning", file=sys.stderr, flush=True)
+    return out
+
+
+def _sum(xs) -> float:
+    return float(sum(xs))
+
+
+def verdict(r: dict) -> tuple[bool, bool]:
+    """(no more actions than lama-first, at most 1.5x its planning seconds) for the default."""
+    d, lama = r["modes"]["default"], r["modes"]["lama-first"]
+    return (_sum(d["actions"]) <= _sum(lama["actions"]),
+            _sum(d["planning_seconds"]) <= 1.5 * max(_sum(lama["planning_seconds"]), 1e-9))
+
+
+def markdown(results: list[dict], meta: dict) -> str:
+    doc = __doc__.replace("``", "`").split("\n\n")
+    lines = ["# The default search on larger instances", "",
+             "Written by `benchmarks/search_choice.py` from real closed-loop runs of the bklva agent. "
+             + " ".join(d.replace("\n", " ") for d in doc[1:2]), "",
+             f"- Command (from the repository root): `{meta['command']}`",
+             f"- Date: {meta['date']}; code: bklva {meta['revision']}; {meta['seconds']} s in all",
+             f"- Machine: {meta['machine']} (shared with other work: seconds are noisy; the three agents run one "
+             "after the other on each instance)",
+             f"- Rule: the weighted A* up to {meta['large_task']} ground actions, lama-first beyond", "",
+             "| instance | ground actions | worlds run | default search | actions/run default | lama-first | wastar "
+             "| calls/run default | lama-first | wastar | planning s/run default | lama-first | wastar | solved (all) |",
+             "|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in results:
+        m = r["modes"]
+        n = m["default"]["runs"]
+        used = "lama-first" if r["ground_actions"] > meta["large_task"] else "wastar"
+        cells = [f"{_sum(m[k]['actions']) / n:.1f}" for k in MODES]
+        cells += [f"{_sum(m[k]['calls']) / n:.1f}" for k in MODES]
+        cells += [f"{_sum(m[k]['planning_seconds']) / n:.2f}" for k in MODES]
+        solved = sum(m[k]["solved"] for k in MODES)
+        lines.append(f"| {r['instance']} | {r['ground_actions']} | {n} | {used} | " + " | ".join(cells)
+                     + f" | {solved}/{3 * n} |")
+    worse = [r["instance"] for r in results if not verdict(r)[0]]
+    slow = [r["instance"] for r in results if not verdict(r)[1]]
+    lines += ["", "## Target (issue 26, part 2)", "",
+              "- The default executes no more actions than lama-first on every instance: "
+              + ("met." if not worse else "missed on " + ", ".join(worse) + "."),
+              "- The default plans at most 1.5 times lama-first's seconds on every instance: "
+              + ("met." if not slow else "missed on " + ", ".join(slow) + ".")]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="search_choice.py", description=__doc__.split("\n\n")[0])
+    p.add_argument("--clg", metavar="DIR", type=Path, default=DEFAULT_CLG)
+    p.add_argument("--only", metavar="SUBSTRING", help="run only instances whose name contains it")
+    p.add_argument("--runs", metavar="N", type=int, help="at most N hidden worlds per instance")
+    p.add_argument("--out", metavar="FILE", type=Path, default=DEFAULT_OUT)
+    p.add_argument("--json", metavar="FILE", type=Path, default=DEFAULT_JSON)
+    args = p.parse_args(argv)
+    if args.runs is not None and args.runs < 1:
+        p.error("--runs must be at least 1")
+    from bklva.agent.contingent import LARGE_TASK
+    from bklva.evaluation.contingent import machine
+
+    meta = {"command": command_line(), "date": datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
+            "machine": machine(), "revision": git_revision(), "large_task": LARGE_TASK}
+    start = time.perf_counter()
+    results = []
+    with tempfile.TemporaryDirectory(prefix="bklva-search-") as tmp:
+        todo = []
+        for name, gen, runs in GENERATED:
+            if args.only is None or args.only in name:
+                folder = Path(tmp) / name
+                subprocess.run([sys.executable, str(REPO / "benchmarks" / "generate.py"), *gen, "--out", str(folder)],
+                               check=True, stdout=subprocess.DEVNULL)
+                todo.append((name, folder, runs))
+        todo += [(name, args.clg / rel, runs) for name, rel, runs in BUNDLED if args.only is None or args.only in name]
+        if not todo:
+            p.error(f"no instance matches --only {args.only!r}")
+        for name, folder, runs in todo:
+            results.append(run_instance(name, folder, min(runs, args.runs or runs)))
+    meta["seconds"] = round(time.perf_counter() - start, 1)
+    for path in (args.json, args.out):
+        path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(args.json, json.dumps({"meta": meta, "results": results}, indent=1) + "\n", "the runs (--json)")
+    write_atomic(args.out, markdown(results, meta), "the page (--out)")
+    print(f"search_choice.py: page {shown_path(args.out)}", file=sys.stderr)
+    return EXIT_OK if all(all(verdict(r)) for r in results) else EXIT_MISSED
+
+
+if __name__ == "__main__":
+    sys.exit(main())
