@@ -396,7 +396,9 @@ def test_lw1_features_read_with_lw1_meaning():
     p = task.problem
     assert set(p.objects) == {"c1", "c2", "c3", "c4"}  # declared as ':constants' in the problem
     # (trap ?c) exists only where (risky ?c): one value, so the atom is true or false, not a fact
-    assert p.unknown == {Atom("trap-at", ("c2",)), Atom("trap-at", ("c3",))}
+    assert {a for a in p.unknown if a.pred == "trap-at"} == {Atom("trap-at", ("c2",)), Atom("trap-at", ("c3",))}
+    # LW1 completes no :init: an atom of a predicate :init says nothing about is unknown, not false
+    assert Atom("have-treasure") in p.unknown
     assert not any(a.pred == "trap-at" for a in p.facts)
     assert [str(c) for c in p.clauses if c.kind == "oneof"] == ["(oneof (treasure-at c3) (treasure-at c4))"]
     # the default sensing is every action's: the glint is sensed where a move lands, and by listen and dig
@@ -420,7 +422,7 @@ def test_a_binary_variable_stated_false_is_known_false(tmp_path):
     text = (CORRIDOR / "p4" / "p.pddl").read_text().replace("(risky c2) (risky c3)", "(risky c2) (risky c3) "
                                                             "(not (trap-at c2))")
     p, _ = parse_problem(text, d)
-    assert p.unknown == {Atom("trap-at", ("c3",))}
+    assert {a for a in p.unknown if a.pred == "trap-at"} == {Atom("trap-at", ("c3",))}
 
 
 def test_corridor_closed_loop_with_source_names_in_the_records():

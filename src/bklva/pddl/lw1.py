@@ -837,6 +837,7 @@ def complete_problem(r, problem: Problem, domain: Domain, table: dict[str, str],
     facts = set(problem.facts)
     unknown = set(problem.unknown)
     uncertain = problem.uncertain_atoms()
+    mentioned = {a.pred for a in facts | negated | uncertain}
     clauses = list(problem.clauses)
     for var in domain.variables:
         names = [v for v, _ in var.params]
@@ -874,6 +875,9 @@ def complete_problem(r, problem: Problem, domain: Domain, table: dict[str, str],
     uncertain = set(unknown)
     for c in clauses:
         uncertain.update(lit.atom for lit in c.literals)
+    opened = _open_fluents(domain, mentioned, facts, uncertain, objects_of)
+    unknown |= opened
+    uncertain |= opened
     derived: list = []
     for cond in domain.conditions:
         names = [v for v, _ in cond.params]
@@ -886,6 +890,27 @@ def complete_problem(r, problem: Problem, domain: Domain, table: dict[str, str],
                 clauses.extend(_definition(atom, value, init_line, derived))
     return replace(problem, facts=frozenset(facts), unknown=frozenset(unknown), clauses=tuple(clauses),
                    derived=tuple(derived))
+
+
+def _open_fluents(domain: Domain, mentioned: set[str], facts, uncertain, objects_of) -> set[Atom]:
+    """The atoms LW1 leaves unknown that bklva leaves unknown too: those of a predicate that some
+    action changes, that no state variable takes as a value, and that ``:init`` says nothing about
+    (LW1 completes no :init, so an unstated atom is unknown to it; wumpus' ``-1f`` problems leave
+    the gold's cell so). Where ``:init`` states atoms of a predicate, its unstated ones are false
+    (the closed world per predicate): their hidden worlds agree, and the belief stays small
+    (rocksample states the robot's cell and leaves 63 others unstated)."""
+    changed = set()
+    for a in domain.actions:
+        changed |= _effect_predicates(a.effects)
+    changed -= {c.pred for c in domain.conditions}
+    values = {atom.pred for v in domain.variables for _, atom in v.values}
+    out = set()
+    for pred in sorted(changed - values - mentioned):
+        for combo in product(*(objects_of(t) for t in domain.predicates.get(pred, ()))):
+            a = Atom(pred, combo)
+            if a not in facts and a not in uncertain:
+                out.add(a)
+    return out
 
 
 def _ground_values(r, var: StateVariable, b: dict[str, str], facts, uncertain, objects_of, init_line) -> list[Atom]:
