@@ -29,7 +29,7 @@ actions LW1 executed (-1 where it failed). LW1 senses as part of an action; so d
 these files (its sensing actions for an action's models come with the action, at no action of
 their own), so *actions* counts the same thing on both sides: actions of the source domain.
 
-    python benchmarks/lw1_files.py --lw1-dir DIR [--only SUBSTRING] [--runs N] [--published FILE]
+    python benchmarks/lw1_files.py --lw1-dir DIR [--only SUBSTRING] [--skip SUBSTRING] [--runs N] [--published FILE]
 """
 
 from __future__ import annotations
@@ -120,7 +120,7 @@ def published(path: Path | None) -> dict[tuple[str, str], dict]:
     return table
 
 
-def run_problem(entry: dict, runs: int | None) -> dict:
+def run_problem(entry: dict, runs: int | None, read_only: bool = False) -> dict:
     """One problem's runs; the reader's or the planner's error is the row's error, never a crash."""
     from bklva.errors import BklvaError
     from bklva.evaluation.contingent import run_contingent, summarize
@@ -136,6 +136,9 @@ def run_problem(entry: dict, runs: int | None) -> dict:
             worlds = parse_hidden(_read(entry["hidden"]), task.domain, task.problem, str(entry["hidden"]))
             task = replace(task, problem=replace(task.problem, hidden=worlds))
         n = len(task.problem.hidden)
+        if read_only:
+            row["skipped"] = f"read ({n} hidden worlds), not run (--skip)"
+            return row
         row["worlds"] = f"{min(n, runs or n)} of {n} hidden" if runs and runs < n else (f"{n} hidden" if n else "sampled")
         records = run_contingent(task, runs=runs if (runs or n) else SAMPLED_RUNS, seed=SEED)
     except BklvaError as exc:
@@ -185,6 +188,9 @@ def markdown(rows: list[dict], top: Path, pub_path: Path | None, argv: list[str]
             lines.append(f"| {r['name']} | {files} | - | not read | - | - | {lw1_cells} | - | - |")
             errors.append(f"- {r['name']}: {r['error']}")
             continue
+        if r.get("skipped"):
+            lines.append(f"| {r['name']} | {files} | {r['skipped']} | - | - | - | {lw1_cells} | {r['read_seconds']:.2f} | - |")
+            continue
         lines.append(f"| {r['name']} | {files} | {r['worlds']} | {r['solved']}/{r['runs']} | {r['verified']}/{r['runs']} "
                      f"| {_cell(r['mean_actions_solved'])} | {lw1_cells} | {r['read_seconds']:.2f} "
                      f"| {r['mean_planning_seconds']:.3f} |")
@@ -203,6 +209,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lw1-dir", metavar="DIR", type=Path, required=True,
                    help="LW1's benchmarks/lw1 folder (families as subfolders; see above)")
     p.add_argument("--only", metavar="SUBSTRING", help="only problems whose FAMILY/PROBLEM name contains it")
+    p.add_argument("--skip", metavar="SUBSTRING", action="append", default=[],
+                   help="read but do not run problems whose name contains it (repeatable)")
     p.add_argument("--runs", metavar="N", type=int, default=None, help="worlds per problem (default: every hidden "
                    f"world, else {SAMPLED_RUNS} sampled)")
     p.add_argument("--published", metavar="FILE", type=Path, default=None,
@@ -224,9 +232,9 @@ def main(argv: list[str] | None = None) -> int:
     table = published(pub_path)
     rows = []
     for e in entries:
-        row = run_problem(e, args.runs)
+        row = run_problem(e, args.runs, read_only=any(x in e["name"] for x in args.skip))
         row["lw1"] = table.get((e["family"], e["instance"]))
-        print(f"{row['name']}: " + (row["error"] or f"{row['solved']}/{row['runs']} solved, "
+        print(f"{row['name']}: " + (row["error"] or row.get("skipped") or f"{row['solved']}/{row['runs']} solved, "
                                     f"{_cell(row['mean_actions_solved'])} actions (LW1 "
                                     f"{_cell((row['lw1'] or {}).get('mean_actions'))})"), file=sys.stderr)
         rows.append(row)
@@ -242,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
                                     indent=1, default=str) + "\n")
     args.out.write_text(markdown(rows, args.lw1_dir, pub_path, command, revision))
     print(f"wrote {shown_path(args.out)} and {shown_path(args.json)}", file=sys.stderr)
-    return 0 if all(not r["error"] and r["solved"] == r["runs"] for r in rows) else 1
+    return 0 if all(not r["error"] and (r.get("skipped") or r["solved"] == r["runs"]) for r in rows) else 1
 
 
 if __name__ == "__main__":
