@@ -150,15 +150,7 @@ def parse_domain(text: str, path: str | None = None, warnings: list[str] | None 
     for tname, parent in types.items():
         if parent != OBJECT and parent not in types:
             raise r.semantic(f"type {tname!r} has undeclared parent type {parent!r}" + did_you_mean(parent, types), type_lines.get(tname))
-    for tname in types:
-        seen_types, t = [tname], types[tname]
-        while t != OBJECT and t in types:
-            if t in seen_types:
-                cycle = " - ".join(seen_types[seen_types.index(t):] + [t])
-                raise r.semantic(f"the type hierarchy has a cycle ({cycle}): a type cannot be its own ancestor",
-                                 type_lines.get(tname))
-            seen_types.append(t)
-            t = types[t]
+    _no_type_cycle(r, types, type_lines)
     declared_types = set(types) | {OBJECT}
     for cname, ctype in constants.items():
         if ctype not in declared_types:
@@ -181,6 +173,25 @@ def parse_domain(text: str, path: str | None = None, warnings: list[str] | None 
     if lw1_parts is not None:
         domain = lw1.finish_domain(r, lw1_parts, domain)
     return domain
+
+
+def _no_type_cycle(r: Reader, types: dict[str, str], type_lines: dict[str, int]) -> None:
+    for tname in types:
+        seen_types, t = [tname], types[tname]
+        while t != OBJECT and t in types:
+            if t in seen_types:
+                cycle = " - ".join(seen_types[seen_types.index(t):] + [t])
+                raise r.semantic(f"the type hierarchy has a cycle ({cycle}): a type cannot be its own ancestor",
+                                 type_lines.get(tname))
+            seen_types.append(t)
+            t = types[t]
+
+
+def _once(r: Reader, first_line: int | None, sec: SList) -> None:
+    """Refuse a second ':init' or ':goal' (the second would silently replace the first)."""
+    if first_line is not None:
+        raise r.syntax(f"a second '{sec.head()}' section (the first is on line {first_line}); a problem has one",
+                       sec.line)
 
 
 def _parse_action(r: Reader, sec: SList, domain: Domain) -> Action:
@@ -356,14 +367,10 @@ def parse_problem(text: str, domain: Domain, path: str | None = None) -> tuple[P
                 objects[oname] = otype
                 object_lines[oname] = line
         elif head == ":init":
-            if init_node is not None:
-                raise r.syntax(f"a second ':init' section (the first is on line {init_node.line}); a problem has one",
-                               sec.line)
+            _once(r, init_node.line if init_node is not None else None, sec)
             init_node = sec
         elif head == ":goal":
-            if goal_node is not None:
-                raise r.syntax(f"a second ':goal' section (the first is on line {goal_line}); a problem has one",
-                               sec.line)
+            _once(r, goal_line, sec)
             goal_line = sec.line
             if len(sec) != 2:
                 raise r.syntax("expected '(:goal FORMULA)'", sec.line)
