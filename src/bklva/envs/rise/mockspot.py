@@ -228,7 +228,7 @@ def _state_info(source: Source, sid: str, canonical: str | None) -> None:
         if not isinstance(value, list):
             raise BklvaError(f"{key}: must be a list of object names, got {_short(value)}", path=where)
         for i, name in enumerate(value):
-            if name != "robot" and name not in source.ref_types:
+            if not isinstance(name, str) or name != "robot" and name not in source.ref_types:
                 raise BklvaError(f"{key}[{i}]: {_short(name)} is not an object of {TS_FILE}"
                                  f"{did_you_mean(str(name), source.ref_types)}", path=where)
         lists[key] = [str(n) for n in value]
