@@ -219,3 +219,17 @@ def test_published_layout_on_the_command_line(tmp_path):
     r = subprocess.run(cmd + ["--overwrite"], capture_output=True, text=True)
     assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert "state_info/2/state_metadata.yaml: objects_in_view: must be a list" in r.stderr
+
+
+def test_cups_named_by_the_reference_get_a_hint(tmp_path):
+    # The reference's cups are containers it picks without looking inside; as bklva cups they need
+    # to be known empty first, so the import says how to type them.
+    src = write_mock_env(tmp_path / "ref")
+    for rel in [p.relative_to(src) for p in src.rglob("*.yaml")]:
+        text = (src / rel).read_text().replace("red_block", "red_cup")
+        (src / rel).write_text(text)
+    with pytest.raises(BklvaError, match=r"hint: red_cup is typed cup from the name; .* --type red_cup=block"):
+        import_reference(src, tmp_path / "out", goal_pddl="(inside red_cup target)", types=TYPES)
+    r = import_reference(src, tmp_path / "out2", goal_pddl="(inside red_cup target)",
+                         types={**TYPES, "red_cup": "block"})
+    assert r.states == 5

@@ -159,7 +159,13 @@ def import_reference(src: str | Path, out: str | Path, *, goal_pddl: str | None 
     doc.update({"objects": c.object_docs, "initial": _state_id(start), "states": c.state_docs(out, kept)})
     path = out / INDEX
     write_atomic(path, dumps_index(doc) + "\n", "the RISE index", follow_symlinks=False)
-    load_rise(out)  # the same check as 'bklva rise check'
+    try:
+        load_rise(out)  # the same check as 'bklva rise check'
+    except BklvaError as e:
+        hints = c.cup_hints()
+        if not hints:
+            raise
+        raise BklvaError(f"{e}\n  hint: {hints}") from None
     return ImportResult(path, len(kept), sum(len(s["transitions"]) for s in doc["states"]), tuple(sorted(c.dropped)),
                         tuple(source.notes + c.notes), "transition_system.yaml" if is_mock_env(src) else "graph.json",
                         source.optimal_path)
@@ -373,6 +379,18 @@ class _Conversion:
                              f"{'no' if not found else 'more than one'} call of {name} fits the two states' atoms "
                              f"({shown}); write it {op}(robot, ...)")
         return found[0]
+
+    def cup_hints(self) -> str:
+        """Cups typed from their names that the dataset never observes: bklva picks a cup only when it is
+        known to be empty, so a dataset that moves them without looking cannot be solved with that type."""
+        observed = {a.args[0] for atoms in self.atom_sets.values() for a in atoms if a.pred == "containerempty"}
+        cups = sorted(n for n, t in self.types.items() if t == "cup" and n not in observed
+                      and n.lower() not in self.given)
+        if not cups:
+            return ""
+        return (f"{', '.join(cups)} {'is' if len(cups) == 1 else 'are'} typed cup from the name; bklva picks a cup "
+                f"only when it is known to be empty, and this dataset never says whether it is; if the dataset "
+                f"moves it regardless, give --type {cups[0]}=block")
 
     def reachable(self, start: str) -> list[str]:
         """The states the kept transitions reach from ``start``, in the dataset's order (the others are
