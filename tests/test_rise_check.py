@@ -202,3 +202,26 @@ def test_a_target_state_the_domain_would_not_produce_is_a_warning(tmp_path):
     assert any(w.endswith("$.states[0].transitions[0]: (movetohandviewobject robot block1) leads to 'looked', whose "
                           "atoms are not what the robot domain's effects make of 'start' (the plan expects "
                           "+(notblocked box1) there)") for w in result.warnings), result.warnings
+
+
+@pytest.mark.parametrize("content, message", [
+    ("[" * 100_000 + "]" * 100_000, "nested more than 64 levels deep"),
+    ('{"a":' * 500 + "1" + "}" * 500, "nested more than 64 levels deep"),
+    (b"\xff\xfe{}", "not UTF-8 text"),
+])
+def test_index_that_is_too_deep_or_not_text(tmp_path, content, message):
+    from bklva.envs.rise import check_rise
+
+    (tmp_path / "rise.json").write_bytes(content.encode() if isinstance(content, str) else content)
+    result = check_rise(tmp_path)
+    assert result.dataset is None and len(result.problems) == 1 and message in result.problems[0]
+
+
+def test_index_that_is_a_fifo_is_refused_unread(tmp_path):
+    import os
+
+    from bklva.envs.rise import check_rise
+
+    os.mkfifo(tmp_path / "rise.json")
+    result = check_rise(tmp_path)  # a blocking read would hang here
+    assert "not a regular file" in result.problems[0]

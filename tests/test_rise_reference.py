@@ -141,3 +141,11 @@ def test_import_on_the_command_line(tmp_path):
     (tmp_path / "ref" / "graph.json").write_text("{")
     r = subprocess.run(cmd + ["--overwrite"], capture_output=True, text=True)
     assert r.returncode == 2 and "graph.json:1: malformed JSON" in r.stderr
+
+
+def test_deeply_nested_graph_json_is_one_error(tmp_path):
+    src = tmp_path / "ref"
+    src.mkdir()
+    (src / "graph.json").write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(BklvaError, match="nested too deeply"):
+        import_reference(src, tmp_path / "out", goal_pddl=GOAL, types=TYPES)

@@ -32,6 +32,7 @@ from jsonschema import Draft202012Validator
 from PIL import Image, UnidentifiedImageError
 
 from bklva.envs.rise.graph import check_graph
+from bklva.envs.yaml_io import MAX_BYTES, read_bounded
 from bklva.tasks.scene import Viewpoint
 from bklva.errors import BklvaError, did_you_mean
 from bklva.language.goal import GoalTranslator
@@ -193,6 +194,24 @@ def load_rise(folder: str | Path, *, files: bool = True, graph: bool = True) -> 
     return result.dataset
 
 
+MAX_DEPTH = 64  # nesting of a RISE index: bklva's own are 6 deep; deeper is refused before the schema walks it
+
+
+def _depth(doc: Any) -> int:
+    """The nesting depth of parsed JSON, iteratively (a deep document must not exhaust the stack)."""
+    deepest, stack = 0, [(doc, 1)]
+    while stack:
+        node, d = stack.pop()
+        deepest = max(deepest, d)
+        if d > MAX_DEPTH:
+            return d
+        if isinstance(node, dict):
+            stack.extend((v, d + 1) for v in node.values())
+        elif isinstance(node, list):
+            stack.extend((v, d + 1) for v in node)
+    return deepest
+
+
 def _json_path(parts: Sequence[Any]) -> str:
     out = "$"
     for p in parts:
@@ -233,19 +252,27 @@ class _Reader:
         if not self.folder.is_dir():
             self.problems.append(f"{self.folder}: no such folder")
             return self._result(None)
-        try:
-            text = self.index.read_text(encoding="utf-8")
-        except FileNotFoundError:
+        if not self.index.exists():
             self.problems.append(f"{self.index}: no such file (a RISE folder holds its index in {INDEX})")
             return self._result(None)
-        except (OSError, UnicodeDecodeError) as e:
-            self.problems.append(f"{self.index}: cannot be read: {e}")
-            return self._result(None)
         try:
+            # Bounded: a FIFO or device is refused unread, a huge file by its size.
+            text = read_bounded(self.index, f"the RISE index {INDEX}", MAX_BYTES).decode("utf-8")
             doc = json.loads(text)
+        except BklvaError as e:
+            self.problems.append(f"{self.index}: {e.message}")
+            return self._result(None)
+        except UnicodeDecodeError as e:
+            self.problems.append(f"{self.index}: cannot be read: not UTF-8 text (byte {e.start})")
+            return self._result(None)
         except json.JSONDecodeError as e:
             self.json_line = e.lineno
             self.problems.append(f"{self.index}:{e.lineno}: malformed JSON: {e.msg} (column {e.colno})")
+            return self._result(None)
+        except RecursionError:
+            doc = None
+        if doc is None or _depth(doc) > MAX_DEPTH:
+            self.problems.append(f"{self.index}: nested more than {MAX_DEPTH} levels deep (a RISE index is about 6)")
             return self._result(None)
         self._schema(doc)
         if self.problems:
