@@ -52,7 +52,7 @@ from PIL import Image
 from bklva.envs.rise.dataset import FORMAT, INDEX, VERSION, dumps_index
 from bklva.envs.rise.dataset import load_rise
 from bklva.envs.rise.export import _check_target, _clear
-from bklva.envs.rise.graph import _ground_actions, _rigid_atoms, all_calls
+from bklva.envs.rise.graph import _ground_actions, _rigid_atoms, all_calls, precondition_holds
 from bklva.envs.rise.mockspot import ImageSource, Source, is_mock_env, read_mock_env
 from bklva.envs.yaml_io import MAX_BYTES, read_bounded
 from bklva.errors import BklvaError, did_you_mean
@@ -352,6 +352,14 @@ class _Conversion:
         if untyped:
             self.notes.append(f"left out {len(untyped)} transitions whose arguments are not of the robot domain's "
                               f"parameter types (e.g. {', '.join(sorted(set(untyped))[:3])})")
+        idle = [(sid, call) for sid, out in self.edges.items() for call, dst in out.items() if dst == sid and
+                not precondition_holds(self.types, frozenset(self.atom_sets[sid]) | prop_atoms, call)]
+        if idle:
+            sid, (op, args) = idle[0]
+            self.notes.append(f"{len(idle)} transitions go nowhere and their bklva precondition does not hold "
+                              f"where they start (e.g. ({' '.join((op, *args))}) in state {sid}: the reference's "
+                              f"moves to where the robot already is); kept, and 'bklva rise check' warns of "
+                              f"each: the planner will not choose them")
 
     def _call_of(self, op: str, name: str, keep, args, sid: str, where: str) -> tuple[str, ...]:
         need = REFERENCE_ARITY.get(op, 2)
