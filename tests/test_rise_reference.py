@@ -149,3 +149,13 @@ def test_deeply_nested_graph_json_is_one_error(tmp_path):
     (src / "graph.json").write_text("[" * 100_000 + "]" * 100_000)
     with pytest.raises(BklvaError, match="nested too deeply"):
         import_reference(src, tmp_path / "out", goal_pddl=GOAL, types=TYPES)
+
+
+def test_state_ids_that_would_climb_out_of_the_dataset_are_refused(tmp_path):
+    src = _reference(tmp_path / "ref")
+    graph = json.loads((src / "graph.json").read_text())
+    graph["observations"]["../../x"] = graph["observations"]["0"]
+    (src / "graph.json").write_text(json.dumps(graph))
+    with pytest.raises(BklvaError, match=r"state id '\.\./\.\./x' is not letters, digits"):
+        import_reference(src, tmp_path / "out", goal_pddl=GOAL, types=TYPES)
+    assert not (tmp_path / "out").exists() and not (tmp_path / "x").exists()
