@@ -457,8 +457,9 @@ def parse_yaml(text: str, *, path: str | None = None, max_bytes: int = 1_000_000
 
     if len(text) > max_bytes:
         raise BklvaError(f"YAML larger than {max_bytes:,} characters", path=path)
-    loader = yaml.SafeLoader(text)
+    loader = None
     try:
+        loader = yaml.SafeLoader(text)  # it reads the text at once: a bad character is an error here already
         node = loader.get_single_node()
         if node is None:
             return None
@@ -466,13 +467,15 @@ def parse_yaml(text: str, *, path: str | None = None, max_bytes: int = 1_000_000
         return loader.construct_document(node)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
-        why = getattr(exc, "problem", None) or str(exc)
-        raise BklvaError(f"not valid YAML: {_short(str(why), 160)}", path=path,
+        why = (getattr(exc, "problem", None) or getattr(exc, "reason", None) or str(exc) or type(exc).__name__)
+        why = " ".join(str(why).split())  # one line, whatever the parser put in its message
+        raise BklvaError(f"not valid YAML: {_short(why, 160)}", path=path,
                          line=None if mark is None else mark.line + 1) from None
     except RecursionError:
         raise BklvaError(f"YAML nested more than {max_depth} deep", path=path) from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 def _yaml_size(node, sizes: dict, open_nodes: set, depth: int, max_depth: int, max_nodes: int, path) -> int:

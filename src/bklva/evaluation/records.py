@@ -19,7 +19,7 @@ import numpy as np
 from PIL import Image
 
 from bklva.errors import BklvaError
-from bklva.outputs import check_name, check_output_dir, prepare_output_dir, read_json_lines
+from bklva.outputs import check_name, check_output_dir, folder_lock, prepare_output_dir, read_json_lines
 
 # What an episode record consists of; ``--overwrite`` removes exactly these.
 EPISODE_FILE = "episode.jsonl"
@@ -42,8 +42,23 @@ class EpisodeWriter:
 
     def __init__(self, out_dir: str | Path, header: dict, *, images: bool = True, overwrite: bool = False):
         self._made = not Path(out_dir).exists()
-        self.dir = prepare_output_dir(out_dir, overwrite=overwrite, owned=EPISODE_OWNED, marker=EPISODE_FILE,
-                                      what="the episode record")
+        check_episode_dir(out_dir, overwrite=overwrite)
+        # One writer per record: the folder is locked before an earlier record in it is cleared,
+        # so a second 'bklva run --out' into it is refused rather than mixed with this one.
+        self._lock = contextlib.ExitStack()
+        try:
+            Path(out_dir).mkdir(parents=True, exist_ok=True)
+            self._lock.enter_context(folder_lock(out_dir, "the episode folder"))
+            self.dir = prepare_output_dir(out_dir, overwrite=overwrite, owned=EPISODE_OWNED, marker=EPISODE_FILE,
+                                          what="the episode record")
+        except BaseException as exc:
+            self._lock.close()
+            if self._made:
+                with contextlib.suppress(OSError):
+                    Path(out_dir).rmdir()
+            if isinstance(exc, OSError):
+                raise BklvaError(f"cannot write the episode record: {exc.strerror or exc}", path=str(out_dir)) from None
+            raise
         self._fh = None
         try:
             (self.dir / "images").mkdir(parents=True, exist_ok=True)
@@ -68,6 +83,7 @@ class EpisodeWriter:
         if self._made:
             with contextlib.suppress(OSError):
                 self.dir.rmdir()  # the folder this record made, if nothing else has come into it
+        self._lock.close()
         raise BklvaError(f"cannot write the episode record: {exc.strerror or exc}; the partial record was removed",
                          path=str(self.dir)) from None
 
@@ -112,6 +128,7 @@ class EpisodeWriter:
             self._fh.close()
         except OSError as exc:
             self._fail(exc)
+        self._lock.close()
 
 
 def _is_int(v) -> bool:
