@@ -47,3 +47,23 @@ def command_line(argv: list[str] | None = None) -> str:
     cmd = shlex.join(["python", *kept])
     cwd = Path.cwd().resolve()
     return cmd if cwd == REPO else f"cd {shlex.quote(shown_path(cwd))} && {cmd}"
+
+
+def add_force(parser) -> None:
+    """``--force``: let a partial run replace the committed page and its data (see :func:`check_partial`)."""
+    parser.add_argument("--force", action="store_true",
+                        help="let a partial run (a subset, fewer runs) replace the committed page and its data")
+
+
+def check_partial(parser, args, subset: list[str], committed) -> None:
+    """A quick look (``subset``: the options given that make the run partial, e.g. ``['--sizes']``) never
+    replaces a committed page or its data (``committed``: their default paths) unless ``--force``:
+    the page would show the subset as if it were the whole measurement. One line, exit 2."""
+    if not subset or getattr(args, "force", False):
+        return
+    keep = {Path(c).resolve() for c in committed}
+    hit = [shown_path(p) for p in (getattr(args, "json", None), getattr(args, "out", None))
+           if p and Path(p).resolve() in keep]
+    if hit:
+        parser.error(f"{', '.join(subset)} make(s) this a partial run, which would replace the committed "
+                     f"{' and '.join(hit)}; write elsewhere (--out FILE, --json FILE) or add --force")

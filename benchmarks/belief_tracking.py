@@ -18,7 +18,7 @@ per instance, the parts, which belief each run used, and the solved runs, action
 run and planning seconds per run of each.
 
     python benchmarks/belief_tracking.py                     # docs/belief-tracking.md
-    python benchmarks/belief_tracking.py --only clog --runs 3 --out /tmp/bt.md
+    python benchmarks/belief_tracking.py --only clog --runs 3 --out /tmp/bt.md --json /tmp/bt.json
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from pathlib import Path
 
 from bklva.outputs import write_atomic
 
-from _page import command_line, shown_path
+from _page import add_force, check_partial, command_line, shown_path
 from clg import DEFAULT_CLG, git_revision, instances_or_why
 
 REPO = Path(__file__).resolve().parent.parent
@@ -146,9 +146,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", metavar="SUBSTRING")
     p.add_argument("--out", metavar="FILE", type=Path, default=DEFAULT_OUT)
     p.add_argument("--json", metavar="FILE", type=Path, default=DEFAULT_JSON)
+    add_force(p)
     args = p.parse_args(argv)
     if args.runs < 1:
         p.error("--runs must be at least 1")
+    check_partial(p, args, [o for o, partial in (("--only", args.only is not None), ("--runs", args.runs != DEFAULT_RUNS))
+                            if partial], (DEFAULT_JSON, DEFAULT_OUT))
     instances, why = instances_or_why(args.clg, args.only)
     if why:
         print(f"belief_tracking.py: error: {why}", file=sys.stderr)

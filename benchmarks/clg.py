@@ -35,7 +35,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from datetime import datetime
 from pathlib import Path
 
-from _page import command_line, shown_path, shown_text
+from _page import add_force, check_partial, command_line, shown_path, shown_text
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_CLG = REPO.parent / "shared" / "benchmarks" / "clg"
@@ -358,7 +358,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="also write per-instance summaries and every unsolved run's reason as JSON")
     p.add_argument("--page-from", metavar="FILE", type=Path,
                    help="write the report again from an earlier --json file (no runs)")
+    add_force(p)
     args = p.parse_args(argv)
+    check_partial(p, args, [o for o, partial in (("--only", args.only is not None), ("--runs", args.runs is not None)) if partial], (DEFAULT_OUT,))  # quick looks stay out of docs
     if args.workers < 1:
         p.error("--workers must be at least 1")
     if args.runs is not None and args.runs < 1:

@@ -17,7 +17,7 @@ Two ways of running the same files, each over the same hidden worlds:
   code by code until one is lit (the last one inferred).
 
     python benchmarks/hidden_causes.py                       # N = 2 ... 100, docs/hidden-causes.md
-    python benchmarks/hidden_causes.py --sizes 5,10 --out /tmp/hc.md
+    python benchmarks/hidden_causes.py --sizes 5,10 --out /tmp/hc.md --json /tmp/hc.json   # a quick look
 
 Each run is verified by bklva's independent replay; the page gives the mean and the
 largest number of actions per run, the sensing actions, planner calls and seconds.
@@ -36,7 +36,7 @@ from pathlib import Path
 
 from bklva.outputs import write_atomic
 
-from _page import command_line, shown_path
+from _page import add_force, check_partial, command_line, shown_path
 from clg import git_revision
 
 REPO = Path(__file__).resolve().parent.parent
@@ -145,6 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", metavar="FILE", type=Path, default=DEFAULT_JSON)
     p.add_argument("--files", metavar="DIR", type=Path,
                    help="write the generated problems here (default: a temporary folder)")
+    add_force(p)
     args = p.parse_args(argv)
     try:
         sizes = [int(x) for x in args.sizes.split(",") if x.strip()]
@@ -152,6 +153,9 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--sizes expects whole numbers separated by commas, got {args.sizes!r}")
     if not sizes or min(sizes) < 1 or args.runs < 1:
         p.error("--sizes and --runs must be at least 1")
+    check_partial(p, args, [o for o, partial in (("--sizes", tuple(sizes) != DEFAULT_SIZES),
+                                                 ("--runs", args.runs != DEFAULT_RUNS)) if partial],
+                  (DEFAULT_JSON, DEFAULT_OUT))
     from bklva.evaluation.contingent import machine
 
     meta = {"command": command_line(), "date": datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),

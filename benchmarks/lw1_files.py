@@ -36,7 +36,7 @@ from dataclasses import replace
 from datetime import datetime
 from pathlib import Path
 
-from _page import command_line, shown_path, shown_text
+from _page import add_force, check_partial, command_line, shown_path, shown_text
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = REPO / "docs" / "lw1-files.md"
@@ -153,7 +153,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", metavar="N", type=int, default=None, help="worlds per problem (default: every hidden "
                    f"world, else {SAMPLED_RUNS} sampled)")
     p.add_argument("--out", metavar="FILE", type=Path, default=DEFAULT_OUT, help="the page to write")
+    add_force(p)
     args = p.parse_args(argv)
+    check_partial(p, args, [o for o, partial in (("--only", args.only is not None), ("--runs", args.runs is not None)) if partial], (DEFAULT_OUT,))  # quick looks stay out of docs
     if not args.lw1_dir.is_dir():
         print(f"lw1_files.py: error: {args.lw1_dir}: not a folder", file=sys.stderr)
         return 2

@@ -44,7 +44,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from datetime import datetime
 from pathlib import Path
 
-from _page import command_line, shown_path
+from _page import add_force, check_partial, command_line, shown_path
 from clg import DEFAULT_CLG, git_revision, instances_or_why  # the same instances and revision line as clg.py
 
 REPO = Path(__file__).resolve().parent.parent
@@ -530,7 +530,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--hidden-causes", metavar="FILE", type=Path, default=REPO / "docs" / "data" / "hidden-causes.json",
                    help="benchmarks/hidden_causes.py's JSON, for its target line (default: docs/data/hidden-causes.json "
                         "where it exists)")
+    add_force(p)
     args = p.parse_args(argv)
+    check_partial(p, args, [o for o, partial in (("--only", args.only is not None), ("--runs", args.runs != DEFAULT_RUNS)) if partial], (DEFAULT_OUT,))  # quick looks stay out of docs
     if args.runs < 1:
         p.error("--runs must be at least 1")
     try:

@@ -29,7 +29,7 @@ from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _page import REPO, command_line, shown_path  # noqa: E402
+from _page import REPO, add_force, check_partial, command_line, shown_path  # noqa: E402
 
 from bklva.app.backends import LocalBackend, RayBackend  # noqa: E402
 from bklva.app.runner import EvalConfig, run_eval  # noqa: E402
@@ -229,7 +229,9 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"page to write (default {shown_path(DEFAULT_OUT)})")
     ap.add_argument("--json", type=Path, default=DEFAULT_DATA, metavar="FILE",
                     help=f"the page's data: every configuration's runs and the run's facts (default {shown_path(DEFAULT_DATA)})")
+    add_force(ap)
     args = ap.parse_args(argv)
+    check_partial(ap, args, [o for o, partial in (("--tasks", args.tasks != ",".join(TASKS)), ("--seeds", args.seeds != 5), ("--workers", args.workers != "1,2"), ("--repeat", args.repeat != 3)) if partial], (DEFAULT_OUT, DEFAULT_DATA))  # quick looks stay out of docs
     workers = [int(w) for w in args.workers.split(",") if w.strip()]
     tasks = tuple(t.strip() for t in args.tasks.split(",") if t.strip())
     busy0, load0, t0 = cpu_busy(), os.getloadavg()[0], time.perf_counter()

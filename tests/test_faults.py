@@ -736,3 +736,29 @@ def test_plain_names_pass(name):
     from bklva.outputs import check_name
 
     assert check_name(name) == name
+
+
+# ---------------------------------------------------------------- benchmark quick looks never replace a page's data
+
+QUICK_LOOKS = [
+    ("hidden_causes.py", ("--sizes", "2"), ("docs/data/hidden-causes.json", "docs/hidden-causes.md")),
+    ("hidden_causes.py", ("--runs", "1"), ("docs/data/hidden-causes.json", "docs/hidden-causes.md")),
+    ("belief_tracking.py", ("--only", "clog"), ("docs/data/belief-tracking.json", "docs/belief-tracking.md")),
+    ("clg.py", ("--only", "clog"), ("docs/benchmarks.md",)),
+    ("plan_quality.py", ("--runs", "1"), ("docs/plan-quality.md",)),
+    ("throughput.py", ("--seeds", "1"), ("docs/data/throughput.json", "docs/distributed.md")),
+]
+
+
+@pytest.mark.parametrize("script, args, committed", QUICK_LOOKS, ids=[f"{s}{' '.join(a)}" for s, a, _ in QUICK_LOOKS])
+def test_a_partial_benchmark_run_never_replaces_the_committed_page(script, args, committed):
+    import hashlib
+    import subprocess
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    before = {c: hashlib.sha256((repo / c).read_bytes()).hexdigest() for c in committed if (repo / c).exists()}
+    r = subprocess.run([sys.executable, str(repo / "benchmarks" / script), *args], capture_output=True, text=True,
+                       timeout=600, cwd=repo)
+    assert r.returncode == 2 and "partial run" in r.stderr and "--force" in r.stderr, r.stderr
+    assert {c: hashlib.sha256((repo / c).read_bytes()).hexdigest() for c in before} == before
