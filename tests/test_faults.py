@@ -762,3 +762,19 @@ def test_a_partial_benchmark_run_never_replaces_the_committed_page(script, args,
                        timeout=600, cwd=repo)
     assert r.returncode == 2 and "partial run" in r.stderr and "--force" in r.stderr, r.stderr
     assert {c: hashlib.sha256((repo / c).read_bytes()).hexdigest() for c in before} == before
+
+
+@pytest.mark.parametrize("args", [("rise", "export", "cup-pick-place", "rx", "--max-states", "3"),
+                                  ("rise", "new", "rx", "--task", "cup-pick-place")])
+def test_a_second_writer_into_a_dataset_folder_is_refused(box, args):
+    from bklva.outputs import folder_lock
+
+    (box.root / "rx").mkdir()
+    with folder_lock(box.root / "rx"):  # what a first 'bklva rise export' holds while it writes
+        box.expect_error(*args, match="another bklva is writing into this folder")
+    assert list((box.root / "rx").iterdir()) == []
+
+
+def test_a_refused_dataset_command_leaves_no_empty_folder(box):
+    box.expect_error("rise", "fill", "nope", match="nope")
+    assert not (box.root / "nope").exists()

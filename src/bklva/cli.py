@@ -33,7 +33,7 @@ from bklva.evaluation.contingent import ROW_HEADER, JsonRecorder, format_row, ma
 from bklva.evaluation.metrics import OPTIMAL_TIME_LIMIT
 from bklva.evaluation.records import check_episode_dir
 from bklva.language.goal import GoalTranslationError, translate_goal
-from bklva.outputs import folder_lock, inside, output_file, read_text, same_file, write_atomic
+from bklva.outputs import folder_lock, inside, locked_folder, output_file, read_text, same_file, write_atomic
 from bklva.pddl.ground import ground
 from bklva.pddl.reader import load_task
 from bklva.compile.writer import write_pddl
@@ -630,6 +630,14 @@ def _goal(args) -> int:
 
 
 def _rise(args) -> int:
+    if args.rise_command in ("new", "import", "export", "fill"):
+        # One writer per dataset folder: a second 'bklva rise ...' writing into it is refused.
+        with locked_folder(args.folder, "the dataset folder"):
+            return _rise_command(args)
+    return _rise_command(args)
+
+
+def _rise_command(args) -> int:
     if args.rise_command == "schema":
         print(rise.schema_path().read_text(encoding="utf-8"), end="")
         return EXIT_OK

@@ -300,6 +300,28 @@ def folder_lock(folder: str | os.PathLike, what: str = "this folder") -> Iterato
 
 
 @contextlib.contextmanager
+def locked_folder(folder: str | os.PathLike, what: str = "the output folder") -> Iterator[Path]:
+    """:func:`folder_lock` on ``folder``, made first if missing (and removed again if it is still
+    empty when the block ends: a refused or failed write leaves no empty folder behind)."""
+    d = check_path_names(folder, f"cannot write {what}")
+    made = not d.exists() and not d.is_symlink()
+    if made:
+        try:
+            d.mkdir(parents=True)
+        except OSError as exc:
+            raise BklvaError(f"cannot create {what}: {exc.strerror or exc}", path=_short(str(d))) from None
+    elif not d.is_dir():
+        raise BklvaError(f"cannot write {what}: it exists and is not a folder", path=_short(str(d)))
+    try:
+        with folder_lock(d, what):
+            yield d
+    finally:
+        if made:
+            with contextlib.suppress(OSError):
+                d.rmdir()  # only if nothing was written into it
+
+
+@contextlib.contextmanager
 def staged_folder(target: str | os.PathLike, what: str = "the folder") -> Iterator[Path]:
     """Build a folder in a temporary folder beside ``target``; it becomes ``target`` when the block ends.
 
