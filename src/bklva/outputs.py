@@ -79,6 +79,8 @@ def output_file(path: str | os.PathLike, what: str = "the output", *, follow_sym
 def check_path_names(path: str | os.PathLike, problem: str = "cannot use the path") -> Path:
     """``path`` as a Path if no name in it is longer than a file system allows; else a BklvaError."""
     raw = os.fspath(path)
+    if not raw.strip():
+        raise BklvaError(f"{problem}: the path is empty")
     for part in Path(raw).parts:
         if len(os.fsencode(part)) > MAX_NAME_BYTES:
             raise BklvaError(f"{problem}: a name in the path is {len(os.fsencode(part)):,} bytes long, "

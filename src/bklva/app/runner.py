@@ -192,6 +192,8 @@ def check_config(cfg: EvalConfig) -> None:
     if "bklva-vlm" in cfg.methods and not cfg.render:
         # Its perceiver finds objects in the rendered views; without them it would see nothing.
         raise BklvaError("method bklva-vlm needs the rendered views: drop --no-render")
+    if not str(cfg.out).strip():
+        raise BklvaError("--out needs a value (the evaluation's folder), got ''")
     for name, what in (("tasks", "task"), ("methods", "method"), ("noise_wrong", "rate")):
         items = getattr(cfg, name)
         if not items:

@@ -16,7 +16,7 @@ from pathlib import Path
 import jinja2
 
 from bklva.errors import BklvaError
-from bklva.outputs import output_file, read_text, same_file, write_atomic
+from bklva.outputs import inside, output_file, read_text, same_file, write_atomic
 from bklva.report.episode import build_view, href, image
 from bklva.report.evaluation import aggregate, parse_markdown, plots
 from bklva.report.records import load_episode, load_results
@@ -151,7 +151,7 @@ def _evaluation(env, run: Path, page: Path, embed: bool, *, separate: bool, note
                 while name in used:
                     name += "_"
                 used.add(name)
-                ep_page = pages_dir / f"{name}.html"
+                ep_page = inside(page.parent, Path(pages_dir.name) / f"{name}.html", "the episode page")
             else:
                 ep_page = folder / EPISODE_PAGE
             # A link named report.html is replaced, not written through, so nothing lands outside.
