@@ -587,6 +587,10 @@ DUPLICATE_FAULTS = [
     ("tasks-twice-spaced", ("eval", "--tasks", "sort-weight, sort-weight"), "names 'sort-weight' twice"),
     ("methods-twice", ("eval", "--methods", "bklva,random,bklva"), "names 'bklva' twice"),
     ("rate-twice", ("eval", "--noise-wrong", "0,0"), "names '0' twice"),
+    ("size-twice", ("run", "cup-pick-place", "--size", "cups=2", "--size", "cups=3"), "--size cups is given twice"),
+    ("eval-size-twice", ("eval", "--size", "cups=2", "--size", "cups=2"), "--size cups is given twice"),
+    ("type-twice", ("rise", "import", "src", "dst", "--type", "t=surface", "--type", "t=item"),
+     "--type t is given twice"),
     ("rate-twice-written-otherwise", ("eval", "--noise-wrong", "0.1,0.10,1e-1"), "names the rate 0.1 twice"),
 ]
 

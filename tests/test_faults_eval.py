@@ -304,3 +304,16 @@ def test_rates_that_print_alike_get_keys_of_their_own(box):
     assert r.code == 0, r.err
     keys = [x["key"] for x in _rows(box.root / "ev" / "results.jsonl")]
     assert sorted(keys) == ["cup-pick-place__bklva__s0__n0.1", "cup-pick-place__bklva__s0__n0.1000001"]
+
+
+def test_a_full_disk_under_an_evaluation_is_one_line(box, monkeypatch):
+    import errno
+
+    import bklva.app.runner as runner
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(runner.os, "fsync", full)
+    box.expect_error(*BASE, "--no-render", match="cannot write the results: No space left on device",
+                     allowed=("ev",))

@@ -530,6 +530,8 @@ def _parse_sizes(items: list[str]) -> dict[str, int]:
         key, sep, value = item.partition("=")
         if not sep or not key:
             raise BklvaError(f"--size expects KEY=VALUE, got {item!r}")
+        if key.strip() in out:
+            raise BklvaError(f"--size {key.strip()} is given twice; give each size once")
         try:
             out[key.strip()] = int(value)
         except ValueError:
@@ -670,8 +672,10 @@ def _rise_command(args) -> int:
         types = {}
         for item in args.type:
             name, sep, typ = item.partition("=")
-            if not sep or not name or not typ:
+            if not sep or not name.strip() or not typ.strip():
                 raise BklvaError(f"--type expects NAME=TYPE, got {item!r}")
+            if name.strip() in types:
+                raise BklvaError(f"--type {name.strip()} is given twice; give each object's type once")
             types[name.strip()] = typ.strip()
         r = rise.import_reference(args.source, args.folder, goal_pddl=args.goal, task=args.task,
                                   goal_text=args.goal_text, types=types, initial=args.initial,

@@ -271,6 +271,23 @@ def open_append(folder: str | os.PathLike, rel: str, what: str = "the output"):
     return os.fdopen(fd, "a", encoding="utf-8")
 
 
+@contextlib.contextmanager
+def appending(folder: str | os.PathLike, rel: str, what: str = "the output") -> Iterator:
+    """:func:`open_append` for a ``with`` block; closing after a failed write (a full disk) cannot
+    hide the error the block raised with a second one."""
+    fh = open_append(folder, rel, what)
+    try:
+        yield fh
+    except BaseException:
+        with contextlib.suppress(OSError):
+            fh.close()
+        raise
+    try:
+        fh.close()
+    except OSError as exc:
+        raise BklvaError(f"cannot write {what}: {exc.strerror or exc}", path=str(Path(folder) / rel)) from None
+
+
 # ---------------------------------------------------------------- one writer per folder; whole folders at once
 
 @contextlib.contextmanager

@@ -46,7 +46,7 @@ from bklva.evaluation.metrics import optimal_length, spl
 from bklva.evaluation.records import EpisodeWriter, result_row_problem
 from bklva.limits import check_fields, option_name
 from bklva.models.client import default_cache_dir
-from bklva.outputs import check_name, folder_lock, inside, open_append, read_json_lines, write_inside
+from bklva.outputs import appending, check_name, folder_lock, inside, read_json_lines, write_inside
 from bklva.perception.oracle import NoiseModel
 from bklva.tasks import make_world, resolve_sizes, task_spec
 from tqdm import tqdm
@@ -460,11 +460,14 @@ def _run_jobs(cfg: EvalConfig, backend, jobs: list[tuple], skipped: int, done: d
                    initial=0, postfix={"skipped (done)": skipped} if skipped else None)
     _append_newline_if_cut(results_path)
     retried = 0
-    with open_append(out, "results.jsonl", "the results") as fh:
+    with appending(out, "results.jsonl", "the results") as fh:
         def record(row: dict) -> None:
-            fh.write(json.dumps(row, default=str) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
+            try:
+                fh.write(json.dumps(row, default=str) + "\n")
+                fh.flush()
+                os.fsync(fh.fileno())
+            except OSError as exc:  # a full disk: the rows before this one are whole, this one runs again
+                raise BklvaError(f"cannot write the results: {exc.strerror or exc}", path=str(results_path)) from None
             done[row["key"]] = row
             ran.append(row)
             if bar is not None:
