@@ -154,3 +154,19 @@ def test_json_lines_of_any_bytes(tmp_path_factory, data):
     if not isinstance(out, BklvaError):
         for _, _, value in out:
             assert isinstance(value, BklvaError) or value is None or isinstance(value, (dict, list, str, int, float))
+
+
+@given(st.sampled_from(sorted(__import__("bklva.limits", fromlist=["RANGES"]).RANGES)),
+       st.floats(allow_nan=True, allow_infinity=True) | st.integers(-2**80, 2**80) | st.booleans() | st.text(max_size=4)
+       | st.none())
+def test_every_range_accepts_only_finite_numbers_inside_it(key, value):
+    from bklva.limits import RANGES, OptionError, check_value
+
+    r = RANGES[key]
+    try:
+        check_value(key, value)
+    except OptionError as exc:
+        assert "\n" not in str(exc) and str(exc).startswith(f"--{key.replace('_', '-')} must be")
+        return
+    assert not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+    assert r.least <= value <= r.most and (r.kind == "real" or isinstance(value, int))
