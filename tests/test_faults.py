@@ -511,7 +511,9 @@ NUMBER_FAULTS = [(f"{cmd}-{a.option_strings[-1]}-{v}", cmd, a.option_strings[-1]
 def test_every_numeric_option_has_a_stated_range():
     from bklva.limits import RANGES
 
-    missing = sorted({f"{cmd} {a.option_strings[-1]}" for cmd, a in _numeric_options() if a.dest not in RANGES})
+    from bklva.cli import build_parser, numeric_options
+
+    missing = sorted(option for dest, option in numeric_options(build_parser()).items() if dest not in RANGES)
     assert not missing, f"numeric options without a range in bklva.limits.RANGES: {missing}"
     assert {cmd for cmd, _ in _numeric_options()} <= set(COMMAND_BASE)
 

@@ -346,7 +346,7 @@ def parse_rates(option: str, text: str) -> tuple[float, ...]:
         rates = tuple(float(x) for x in items)
     except ValueError:
         raise BklvaError(f"{option} expects numbers separated by commas, got {text!r}") from None
-    for x, v in zip(items, rates):
+    for v in rates:
         check_value("noise_wrong", v, option)
         if rates.count(v) > 1:
             raise BklvaError(f"{option} names the rate {v:g} twice ({', '.join(i for i, r in zip(items, rates) if r == v)}); "

@@ -86,8 +86,8 @@ _COST = Range("real", 0, 1_000_000)  # costs are scaled and rounded to the plann
 RANGES: dict[str, Range] = {
     "seed": Range("int", 0, 2**32 - 1),  # numpy's legacy seeding takes at most 32 bits
     "runs": Range("int", 1, 1_000_000),
-    "max_steps": Range("int", 1, 1_000_000),
-    "max_planner_calls": Range("int", 1, 1_000_000),
+    "max_steps": Range("int", 1, 1_000_000_000),  # a limit, not a size: the UP tree sets it to 10**9
+    "max_planner_calls": Range("int", 1, 1_000_000_000),
     "max_worlds": Range("int", 1, 100_000_000),
     "tagged_max_worlds": Range("int", 1, 100_000),
     "planner_memory": Range("int", 1, 16 * 2**20, "MB"),  # 16 TiB: setrlimit takes bytes in 64 bits
