@@ -784,3 +784,46 @@ def test_a_second_writer_into_a_dataset_folder_is_refused(box, args):
 def test_a_refused_dataset_command_leaves_no_empty_folder(box):
     box.expect_error("rise", "fill", "nope", match="nope")
     assert not (box.root / "nope").exists()
+
+
+# ---------------------------------------------------------------- whole folders at once (for rise export and others)
+
+def test_a_staged_folder_replaces_its_target_only_when_whole(tmp_path):
+    import errno
+
+    from bklva.errors import BklvaError
+    from bklva.outputs import staged_folder
+
+    target = tmp_path / "ds"
+    target.mkdir()
+    (target / "rise.json").write_text("old")
+    with pytest.raises(BklvaError, match="No space left on device"):
+        with staged_folder(target, "the dataset") as tmp:
+            (tmp / "rise.json").write_text("half")
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    assert (target / "rise.json").read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
+    with pytest.raises(KeyError):
+        with staged_folder(target) as tmp:
+            raise KeyError("a bug")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
+    with staged_folder(target) as tmp:
+        (tmp / "rise.json").write_text("new")
+    assert (target / "rise.json").read_text() == "new" and sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
+
+
+def test_a_locked_folder_made_for_a_write_that_failed_is_removed(tmp_path):
+    from bklva.errors import BklvaError
+    from bklva.outputs import folder_lock, locked_folder
+
+    with pytest.raises(BklvaError, match="refused"):
+        with locked_folder(tmp_path / "new"):
+            raise BklvaError("refused")
+    assert not (tmp_path / "new").exists()
+    with locked_folder(tmp_path / "new") as d:
+        (d / "x").write_text("kept")
+        with pytest.raises(BklvaError, match="another bklva is writing"):
+            with folder_lock(d):
+                pass
+    assert (tmp_path / "new" / "x").read_text() == "kept"
+    with folder_lock(tmp_path / "new"):  # released when the block ended
+        pass

@@ -98,8 +98,8 @@ EVAL_RANGES = {"seeds": "seeds", "workers": "workers", "max_steps": "max_steps",
                "model_timeout": "model_timeout", "noise_wrong": "noise_wrong", "confidence": "confidence",
                "assume_wrong": "assume_wrong", "model_rate": "model_rate"}
 # What an evaluation writes into its folder besides results.jsonl.
-EVAL_OWNED = ("episodes", "plots", "results.json", "results.csv", "summary.md", "summary.json", "index.html",
-              "index_episodes")
+EVAL_WRITES = ("episodes", "plots", "results.json", "results.csv", "summary.md", "summary.json")
+EVAL_OWNED = (*EVAL_WRITES, "index.html", "index_episodes")  # and what 'bklva report' adds
 MAX_EPISODES = 1_000_000  # per evaluation: the job list is held in memory
 
 
@@ -552,7 +552,7 @@ def _run_eval_locked(cfg: EvalConfig, out: Path, backend, progress: bool) -> lis
     wanted = [(t, m, s, n) for t in cfg.tasks for m in cfg.methods for n in cfg.noise_wrong for s in range(cfg.seeds)]
     check_resume(cfg, done, wanted)
     jobs = [job for job in wanted if episode_key(*job) not in done]
-    for name in EVAL_OWNED:  # a link planted in the folder is refused before any episode runs
+    for name in EVAL_WRITES:  # a link planted in the folder is refused before any episode runs
         inside(out, name, name)
     for job in jobs:
         episode_dir(out, episode_key(*job))
