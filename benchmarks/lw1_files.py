@@ -43,7 +43,7 @@ from dataclasses import replace
 from datetime import datetime
 from pathlib import Path
 
-from _page import command_line, shown_path, shown_text
+from _page import add_force, check_partial, command_line, shown_path, shown_text
 from clg import git_revision
 
 REPO = Path(__file__).resolve().parent.parent
@@ -217,7 +217,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="LW1's results CSV (default: " + " or ".join(f"DIR/{x}" for x in PUBLISHED) + ")")
     p.add_argument("--out", metavar="FILE", type=Path, default=DEFAULT_OUT, help="the page to write")
     p.add_argument("--json", metavar="FILE", type=Path, default=DEFAULT_JSON, help="the data file to write")
+    add_force(p)
     args = p.parse_args(argv)
+    check_partial(p, args, [o for o, partial in (("--only", args.only is not None), ("--runs", args.runs is not None)) if partial], (DEFAULT_OUT, DEFAULT_JSON))  # quick looks stay out of docs
     if not args.lw1_dir.is_dir():
         print(f"lw1_files.py: error: {args.lw1_dir}: not a folder", file=sys.stderr)
         return 2

@@ -511,7 +511,9 @@ NUMBER_FAULTS = [(f"{cmd}-{a.option_strings[-1]}-{v}", cmd, a.option_strings[-1]
 def test_every_numeric_option_has_a_stated_range():
     from bklva.limits import RANGES
 
-    missing = sorted({f"{cmd} {a.option_strings[-1]}" for cmd, a in _numeric_options() if a.dest not in RANGES})
+    from bklva.cli import build_parser, numeric_options
+
+    missing = sorted(option for dest, option in numeric_options(build_parser()).items() if dest not in RANGES)
     assert not missing, f"numeric options without a range in bklva.limits.RANGES: {missing}"
     assert {cmd for cmd, _ in _numeric_options()} <= set(COMMAND_BASE)
 
@@ -587,6 +589,10 @@ DUPLICATE_FAULTS = [
     ("tasks-twice-spaced", ("eval", "--tasks", "sort-weight, sort-weight"), "names 'sort-weight' twice"),
     ("methods-twice", ("eval", "--methods", "bklva,random,bklva"), "names 'bklva' twice"),
     ("rate-twice", ("eval", "--noise-wrong", "0,0"), "names '0' twice"),
+    ("size-twice", ("run", "cup-pick-place", "--size", "cups=2", "--size", "cups=3"), "--size cups is given twice"),
+    ("eval-size-twice", ("eval", "--size", "cups=2", "--size", "cups=2"), "--size cups is given twice"),
+    ("type-twice", ("rise", "import", "src", "dst", "--type", "t=surface", "--type", "t=item"),
+     "--type t is given twice"),
     ("rate-twice-written-otherwise", ("eval", "--noise-wrong", "0.1,0.10,1e-1"), "names the rate 0.1 twice"),
 ]
 
@@ -736,3 +742,88 @@ def test_plain_names_pass(name):
     from bklva.outputs import check_name
 
     assert check_name(name) == name
+
+
+# ---------------------------------------------------------------- benchmark quick looks never replace a page's data
+
+QUICK_LOOKS = [
+    ("hidden_causes.py", ("--sizes", "2"), ("docs/data/hidden-causes.json", "docs/hidden-causes.md")),
+    ("hidden_causes.py", ("--runs", "1"), ("docs/data/hidden-causes.json", "docs/hidden-causes.md")),
+    ("belief_tracking.py", ("--only", "clog"), ("docs/data/belief-tracking.json", "docs/belief-tracking.md")),
+    ("clg.py", ("--only", "clog"), ("docs/benchmarks.md",)),
+    ("plan_quality.py", ("--runs", "1"), ("docs/plan-quality.md",)),
+    ("throughput.py", ("--seeds", "1"), ("docs/data/throughput.json", "docs/distributed.md")),
+]
+
+
+@pytest.mark.parametrize("script, args, committed", QUICK_LOOKS, ids=[f"{s}{' '.join(a)}" for s, a, _ in QUICK_LOOKS])
+def test_a_partial_benchmark_run_never_replaces_the_committed_page(script, args, committed):
+    import hashlib
+    import subprocess
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    before = {c: hashlib.sha256((repo / c).read_bytes()).hexdigest() for c in committed if (repo / c).exists()}
+    r = subprocess.run([sys.executable, str(repo / "benchmarks" / script), *args], capture_output=True, text=True,
+                       timeout=600, cwd=repo)
+    assert r.returncode == 2 and "partial run" in r.stderr and "--force" in r.stderr, r.stderr
+    assert {c: hashlib.sha256((repo / c).read_bytes()).hexdigest() for c in before} == before
+
+
+@pytest.mark.parametrize("args", [("rise", "export", "cup-pick-place", "rx", "--max-states", "3"),
+                                  ("rise", "new", "rx", "--task", "cup-pick-place")])
+def test_a_second_writer_into_a_dataset_folder_is_refused(box, args):
+    from bklva.outputs import folder_lock
+
+    (box.root / "rx").mkdir()
+    with folder_lock(box.root / "rx"):  # what a first 'bklva rise export' holds while it writes
+        box.expect_error(*args, match="another bklva is writing into this folder")
+    assert list((box.root / "rx").iterdir()) == []
+
+
+def test_a_refused_dataset_command_leaves_no_empty_folder(box):
+    box.expect_error("rise", "fill", "nope", match="nope")
+    assert not (box.root / "nope").exists()
+
+
+# ---------------------------------------------------------------- whole folders at once (for rise export and others)
+
+def test_a_staged_folder_replaces_its_target_only_when_whole(tmp_path):
+    import errno
+
+    from bklva.errors import BklvaError
+    from bklva.outputs import staged_folder
+
+    target = tmp_path / "ds"
+    target.mkdir()
+    (target / "rise.json").write_text("old")
+    with pytest.raises(BklvaError, match="No space left on device"):
+        with staged_folder(target, "the dataset") as tmp:
+            (tmp / "rise.json").write_text("half")
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    assert (target / "rise.json").read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
+    with pytest.raises(KeyError):
+        with staged_folder(target) as tmp:
+            raise KeyError("a bug")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
+    with staged_folder(target) as tmp:
+        (tmp / "rise.json").write_text("new")
+    assert (target / "rise.json").read_text() == "new" and sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
+
+
+def test_a_locked_folder_made_for_a_write_that_failed_is_removed(tmp_path):
+    from bklva.errors import BklvaError
+    from bklva.outputs import folder_lock, locked_folder
+
+    with pytest.raises(BklvaError, match="refused"):
+        with locked_folder(tmp_path / "new"):
+            raise BklvaError("refused")
+    assert not (tmp_path / "new").exists()
+    with locked_folder(tmp_path / "new") as d:
+        (d / "x").write_text("kept")
+        with pytest.raises(BklvaError, match="another bklva is writing"):
+            with folder_lock(d):
+                pass
+    assert (tmp_path / "new" / "x").read_text() == "kept"
+    with folder_lock(tmp_path / "new"):  # released when the block ended
+        pass

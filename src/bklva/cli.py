@@ -33,7 +33,7 @@ from bklva.evaluation.contingent import ROW_HEADER, JsonRecorder, format_row, ma
 from bklva.evaluation.metrics import OPTIMAL_TIME_LIMIT
 from bklva.evaluation.records import check_episode_dir
 from bklva.language.goal import GoalTranslationError, translate_goal
-from bklva.outputs import folder_lock, inside, output_file, read_text, same_file, write_atomic
+from bklva.outputs import folder_lock, inside, locked_folder, output_file, read_text, same_file, write_atomic
 from bklva.pddl.ground import ground
 from bklva.pddl.reader import load_task
 from bklva.compile.writer import write_pddl
@@ -352,7 +352,7 @@ def parse_rates(option: str, text: str) -> tuple[float, ...]:
         rates = tuple(float(x) for x in items)
     except ValueError:
         raise BklvaError(f"{option} expects numbers separated by commas, got {text!r}") from None
-    for x, v in zip(items, rates):
+    for v in rates:
         check_value("noise_wrong", v, option)
         if rates.count(v) > 1:
             raise BklvaError(f"{option} names the rate {v:g} twice ({', '.join(i for i, r in zip(items, rates) if r == v)}); "
@@ -536,6 +536,8 @@ def _parse_sizes(items: list[str]) -> dict[str, int]:
         key, sep, value = item.partition("=")
         if not sep or not key:
             raise BklvaError(f"--size expects KEY=VALUE, got {item!r}")
+        if key.strip() in out:
+            raise BklvaError(f"--size {key.strip()} is given twice; give each size once")
         try:
             out[key.strip()] = int(value)
         except ValueError:
@@ -641,6 +643,14 @@ def _goal(args) -> int:
 
 
 def _rise(args) -> int:
+    if args.rise_command in ("new", "import", "export", "fill"):
+        # One writer per dataset folder: a second 'bklva rise ...' writing into it is refused.
+        with locked_folder(args.folder, "the dataset folder"):
+            return _rise_command(args)
+    return _rise_command(args)
+
+
+def _rise_command(args) -> int:
     if args.rise_command == "schema":
         print(rise.schema_path().read_text(encoding="utf-8"), end="")
         return EXIT_OK
@@ -673,8 +683,10 @@ def _rise(args) -> int:
         types = {}
         for item in args.type:
             name, sep, typ = item.partition("=")
-            if not sep or not name or not typ:
+            if not sep or not name.strip() or not typ.strip():
                 raise BklvaError(f"--type expects NAME=TYPE, got {item!r}")
+            if name.strip() in types:
+                raise BklvaError(f"--type {name.strip()} is given twice; give each object's type once")
             types[name.strip()] = typ.strip()
         r = rise.import_reference(args.source, args.folder, goal_pddl=args.goal, task=args.task,
                                   goal_text=args.goal_text, types=types, initial=args.initial,

@@ -79,6 +79,8 @@ def output_file(path: str | os.PathLike, what: str = "the output", *, follow_sym
 def check_path_names(path: str | os.PathLike, problem: str = "cannot use the path") -> Path:
     """``path`` as a Path if no name in it is longer than a file system allows; else a BklvaError."""
     raw = os.fspath(path)
+    if not raw.strip():
+        raise BklvaError(f"{problem}: the path is empty")
     for part in Path(raw).parts:
         if len(os.fsencode(part)) > MAX_NAME_BYTES:
             raise BklvaError(f"{problem}: a name in the path is {len(os.fsencode(part)):,} bytes long, "
@@ -269,6 +271,23 @@ def open_append(folder: str | os.PathLike, rel: str, what: str = "the output"):
     return os.fdopen(fd, "a", encoding="utf-8")
 
 
+@contextlib.contextmanager
+def appending(folder: str | os.PathLike, rel: str, what: str = "the output") -> Iterator:
+    """:func:`open_append` for a ``with`` block; closing after a failed write (a full disk) cannot
+    hide the error the block raised with a second one."""
+    fh = open_append(folder, rel, what)
+    try:
+        yield fh
+    except BaseException:
+        with contextlib.suppress(OSError):
+            fh.close()
+        raise
+    try:
+        fh.close()
+    except OSError as exc:
+        raise BklvaError(f"cannot write {what}: {exc.strerror or exc}", path=str(Path(folder) / rel)) from None
+
+
 # ---------------------------------------------------------------- one writer per folder; whole folders at once
 
 @contextlib.contextmanager
@@ -297,6 +316,28 @@ def folder_lock(folder: str | os.PathLike, what: str = "this folder") -> Iterato
         yield d
     finally:
         os.close(fd)
+
+
+@contextlib.contextmanager
+def locked_folder(folder: str | os.PathLike, what: str = "the output folder") -> Iterator[Path]:
+    """:func:`folder_lock` on ``folder``, made first if missing (and removed again if it is still
+    empty when the block ends: a refused or failed write leaves no empty folder behind)."""
+    d = check_path_names(folder, f"cannot write {what}")
+    made = not d.exists() and not d.is_symlink()
+    if made:
+        try:
+            d.mkdir(parents=True)
+        except OSError as exc:
+            raise BklvaError(f"cannot create {what}: {exc.strerror or exc}", path=_short(str(d))) from None
+    elif not d.is_dir():
+        raise BklvaError(f"cannot write {what}: it exists and is not a folder", path=_short(str(d)))
+    try:
+        with folder_lock(d, what):
+            yield d
+    finally:
+        if made:
+            with contextlib.suppress(OSError):
+                d.rmdir()  # only if nothing was written into it
 
 
 @contextlib.contextmanager
@@ -457,8 +498,9 @@ def parse_yaml(text: str, *, path: str | None = None, max_bytes: int = 1_000_000
 
     if len(text) > max_bytes:
         raise BklvaError(f"YAML larger than {max_bytes:,} characters", path=path)
-    loader = yaml.SafeLoader(text)
+    loader = None
     try:
+        loader = yaml.SafeLoader(text)  # it reads the text at once: a bad character is an error here already
         node = loader.get_single_node()
         if node is None:
             return None
@@ -466,13 +508,15 @@ def parse_yaml(text: str, *, path: str | None = None, max_bytes: int = 1_000_000
         return loader.construct_document(node)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
-        why = getattr(exc, "problem", None) or str(exc)
-        raise BklvaError(f"not valid YAML: {_short(str(why), 160)}", path=path,
+        why = (getattr(exc, "problem", None) or getattr(exc, "reason", None) or str(exc) or type(exc).__name__)
+        why = " ".join(str(why).split())  # one line, whatever the parser put in its message
+        raise BklvaError(f"not valid YAML: {_short(why, 160)}", path=path,
                          line=None if mark is None else mark.line + 1) from None
     except RecursionError:
         raise BklvaError(f"YAML nested more than {max_depth} deep", path=path) from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 def _yaml_size(node, sizes: dict, open_nodes: set, depth: int, max_depth: int, max_nodes: int, path) -> int:

@@ -47,7 +47,7 @@ from bklva.evaluation.records import EpisodeWriter, result_row_problem
 from bklva.limits import check_fields, option_name
 from bklva.models.client import default_cache_dir
 from bklva.models.secrets import redact_url
-from bklva.outputs import check_name, folder_lock, inside, open_append, read_json_lines, write_inside
+from bklva.outputs import appending, check_name, folder_lock, inside, read_json_lines, write_inside
 from bklva.perception.noise import NoiseSpec, check_alone
 from bklva.perception.oracle import NoiseModel
 from bklva.tasks import make_world, resolve_sizes, task_spec
@@ -102,8 +102,8 @@ EVAL_RANGES = {"seeds": "seeds", "workers": "workers", "max_steps": "max_steps",
                "model_timeout": "model_timeout", "noise_wrong": "noise_wrong", "confidence": "confidence",
                "assume_wrong": "assume_wrong", "model_rate": "model_rate"}
 # What an evaluation writes into its folder besides results.jsonl.
-EVAL_OWNED = ("episodes", "plots", "results.json", "results.csv", "summary.md", "summary.json", "index.html",
-              "index_episodes")
+EVAL_WRITES = ("episodes", "plots", "results.json", "results.csv", "summary.md", "summary.json")
+EVAL_OWNED = (*EVAL_WRITES, "index.html", "index_episodes")  # and what 'bklva report' adds
 MAX_EPISODES = 1_000_000  # per evaluation: the job list is held in memory
 
 
@@ -199,6 +199,8 @@ def check_config(cfg: EvalConfig) -> None:
     if "bklva-vlm" in cfg.methods and not cfg.render:
         # Its perceiver finds objects in the rendered views; without them it would see nothing.
         raise BklvaError("method bklva-vlm needs the rendered views: drop --no-render")
+    if not str(cfg.out).strip():
+        raise BklvaError("--out needs a value (the evaluation's folder), got ''")
     for name, what in (("tasks", "task"), ("methods", "method"), ("noise_wrong", "rate")):
         items = getattr(cfg, name)
         if not items:
@@ -471,11 +473,14 @@ def _run_jobs(cfg: EvalConfig, backend, jobs: list[tuple], skipped: int, done: d
                    initial=0, postfix={"skipped (done)": skipped} if skipped else None)
     _append_newline_if_cut(results_path)
     retried = 0
-    with open_append(out, "results.jsonl", "the results") as fh:
+    with appending(out, "results.jsonl", "the results") as fh:
         def record(row: dict) -> None:
-            fh.write(json.dumps(row, default=str) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
+            try:
+                fh.write(json.dumps(row, default=str) + "\n")
+                fh.flush()
+                os.fsync(fh.fileno())
+            except OSError as exc:  # a full disk: the rows before this one are whole, this one runs again
+                raise BklvaError(f"cannot write the results: {exc.strerror or exc}", path=str(results_path)) from None
             done[row["key"]] = row
             ran.append(row)
             if bar is not None:
@@ -560,7 +565,7 @@ def _run_eval_locked(cfg: EvalConfig, out: Path, backend, progress: bool) -> lis
     wanted = [(t, m, s, n) for t in cfg.tasks for m in cfg.methods for n in cfg.noise_wrong for s in range(cfg.seeds)]
     check_resume(cfg, done, wanted)
     jobs = [job for job in wanted if episode_key(*job) not in done]
-    for name in EVAL_OWNED:  # a link planted in the folder is refused before any episode runs
+    for name in EVAL_WRITES:  # a link planted in the folder is refused before any episode runs
         inside(out, name, name)
     for job in jobs:
         episode_dir(out, episode_key(*job))
