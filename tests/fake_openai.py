@@ -1,7 +1,10 @@
 """A fake OpenAI-compatible chat server on 127.0.0.1 that misbehaves on purpose.
 
-Each mode is one way a real server fails (the bodies follow the shapes OpenAI and
-llama.cpp send; see tests/recorded/README.md). The fault tests start it in a thread
+Each mode is one way a real server fails or stalls (``trickle``: headers, then a byte every half
+second; ``trickle-headers``: the headers themselves that slowly), or answers oddly (``echo-key``:
+the request's key in the reply; ``body``: any 200 body, such as one of ``MALFORMED``; ``ok``
+honours ``n`` unless ``honour_n=False``). The bodies follow the shapes OpenAI and
+llama.cpp send ( see tests/recorded/README.md). The fault tests start it in a thread
 and point ``bklva`` at it with ``--base-url``; it can also run on its own:
 ``python tests/fake_openai.py MODE`` prints its URL and serves until killed.
 """
@@ -54,7 +57,8 @@ class FakeOpenAI:
     """``FakeOpenAI(mode)``: ``.base_url``, ``.requests`` (how many chat requests arrived), ``.close()``."""
 
     def __init__(self, mode: str = "ok", *, hang_seconds: float = 30.0, retry_after: float = 0.2,
-                 body: bytes = b"", trickle_seconds: float = 0.5, honour_n: bool = True):
+                 body: bytes = b"", trickle_seconds: float = 0.5, honour_n: bool = True,
+                 reply: str = "1. [Yes] it looks so"):
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; modes: {', '.join(MODES)}")
         self.mode = mode
@@ -101,7 +105,7 @@ class FakeOpenAI:
                 m = fake.mode
                 n = fake.bodies[-1].get("n", 1) if honour_n else 1
                 if m == "ok":
-                    self._send(200, _completion(*["1. [Yes] it looks so"] * n))
+                    self._send(200, _completion(*[reply] * n))
                 elif m == "echo-key":
                     self._send(200, _completion(f"1. The key is {key}. [Yes]"))
                 elif m == "body":

@@ -6,6 +6,8 @@ exactly, as a server's does); the last test asks a real llama.cpp server on loop
 from __future__ import annotations
 
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +17,8 @@ from bklva.models.client import token_logprobs
 from bklva.models.types import Accounting, ChatResult
 from bklva.pddl.model import Atom
 from bklva.perception.vlm import VLMConfig, VLMPerceiver, answer_probabilities, vote_probability
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 Q = [Atom("on", ("cup1", "table1")), Atom("containerempty", ("cup1",))]
 REPLY = "1. The cup stands on the table. [Yes]\n2. I see coffee inside. [No]"
@@ -118,7 +122,58 @@ def test_the_local_llama_cpp_server_returns_log_probabilities(tmp_path):
         assert again.cached and again.logprobs == r.logprobs
         # And the perceiver reads whatever answers the tiny model gives, weighted where it can.
         p = VLMPerceiver(model, types={"cup1": "cup", "table1": "surface"},
-                         config=VLMConfig(samples=1, parse_retries=0, send_images=False, max_tokens=80))
+                         config=VLMConfig(samples=3, parse_retries=0, send_images=False, max_tokens=80))
+        before = model.accounting.calls
         for a in p.evaluate(_obs(), Q):
             assert a.p_true is None or 0.0 <= a.p_true <= 1.0
         assert p.log[-1]["weights"] in ("token log-probabilities", "votes (the server gave no log-probabilities)")
+        # llama.cpp's server ignores n (one choice, whatever is asked): where the greedy reply's
+        # log-probabilities did not weigh every answer, the perceiver saw that and sent the rest one by one.
+        replies = [e for e in p.log if "reply" in e]
+        sent = model.accounting.calls - before
+        if sent == 1:
+            assert replies[0]["weights"] == "token log-probabilities" and replies[0]["complete"]
+        else:
+            assert replies[1]["request"] == "one of n=2 choices of one request (the server sent 1)"
+            assert sent == 3 and not p._n_ok
+
+
+def _asked(server):
+    return [(b.get("n", 1), b.get("temperature"), bool(b.get("logprobs"))) for b in server.bodies]
+
+
+@pytest.mark.parametrize("honour_n", [True, False])
+def test_the_samples_of_a_step_are_one_request_where_the_server_sends_n_choices(tmp_path, honour_n):
+    pytest.importorskip("openai")
+    from fake_openai import FakeOpenAI
+
+    from bklva.models.client import OpenAIChat
+    from bklva.models.types import ModelConfig
+
+    reply = "1. On the table. [Yes]\n2. It holds coffee. [No]"
+    with FakeOpenAI("ok", reply=reply, honour_n=honour_n) as server:
+        model = OpenAIChat(ModelConfig(model="fake", base_url=server.base_url, cache_dir=str(tmp_path / "c")))
+        p = VLMPerceiver(model, types={"cup1": "cup", "table1": "surface"},
+                         config=VLMConfig(samples=3, parse_retries=0, send_images=False))
+        a = p.evaluate(_obs(), Q)
+        assert [x.value for x in a] == [True, False]
+        assert a[0].p_true == pytest.approx(vote_probability(3, 0))  # three votes, however they came
+        requests = [e["request"] for e in p.log]
+        if honour_n:
+            # the greedy reply (no log-probabilities from this server), then the other two in one request
+            assert _asked(server) == [(1, 0.0, True), (2, 0.7, False)]
+            assert requests == ["greedy, a request of its own"] + ["one of n=2 choices of one request (the server sent 2)"] * 2
+        else:
+            # n ignored: the perceiver noticed, and asks for the third sample on its own
+            assert _asked(server) == [(1, 0.0, True), (2, 0.7, False), (1, 0.7, True)]
+            assert requests[-1] == "a request of its own" and not p._n_ok
+        assert model.accounting.calls == len(server.bodies)
+
+
+def test_one_greedy_request_is_enough_where_its_log_probabilities_weigh_every_answer():
+    lp = _tokens(REPLY, {"[Yes]": (math.log(0.7), (("[No]", math.log(0.3)),)),
+                         "[No]": (math.log(0.9), (("[Yes]", math.log(0.1)),))})
+    m = Scripted([(REPLY, lp)])  # one reply: a second request would find none
+    a = VLMPerceiver(m, config=VLMConfig(samples=3, parse_retries=0)).evaluate(_obs(), Q)
+    assert [x.value for x in a] == [True, False] and m.asked_logprobs == [True]
+    assert a[0].p_true == pytest.approx(0.7)

@@ -1,6 +1,6 @@
 """A vision-language model as the perceiver: batched predicate questions over the step's images.
 
-One request per step (and per sample) asks every (predicate, objects) question over
+One request per step asks every (predicate, objects) question over
 the objects in view, with all of the step's camera images attached as base64 data
 URLs, in the prompt of the paper's appendix. Answers are numbered lines ending in
 ``[Yes]`` or ``[No]`` with a one-line explanation. Parsing never raises: a reply with
@@ -11,12 +11,15 @@ it should move the belief: the vote fraction under a Jeffreys prior (``vote_prob
 so one sample is not certainty and unanimous samples are stronger than split ones. Token
 log-probabilities of the Yes/No answer, where the server returns them (``logprobs`` /
 ``top_logprobs`` of the OpenAI API), give the model's own probability instead; the record
-says which weighed each reply.
+says which weighed each reply. The samples cost as few requests as the server allows: the
+greedy reply alone where its token log-probabilities weigh every answer, else the others as
+``n`` choices of one more request, else one request each; the record says which was used.
 """
 
 from __future__ import annotations
 
 import base64
+import inspect
 import io
 import math
 import re
@@ -175,6 +178,14 @@ def vote_probability(yes: int, no: int) -> float | None:
     return (yes + VOTE_PRIOR) / (n + 2 * VOTE_PRIOR)
 
 
+def _no_reply(state: dict) -> None:
+    """Raise where the server gave no reply at all (down, refusing, hanging): that is not an
+    unknown answer but a failed perceiver. The agent ends the episode on it ("stuck: model
+    error: ...") instead of planning on a belief it never got."""
+    if state["failed"] is not None and not state["replied"]:
+        raise ModelError(state["failed"].message)
+
+
 class VLMPerceiver(DetectsWith):
     """Predicate answers from a VLM; detections from a pointer.
 
@@ -197,6 +208,12 @@ class VLMPerceiver(DetectsWith):
         # be sampled afresh, not answered from the cache: later rounds use later sample indices.
         self._last_obs: int | None = None
         self._round = 0
+        # Whether to ask for the samples as n choices of one request: a model whose chat takes n
+        # (bklva's client does), until a server sends fewer choices than asked.
+        try:
+            self._n_ok = "n" in inspect.signature(model.chat).parameters
+        except (TypeError, ValueError):
+            self._n_ok = False
 
     # Nobody measured this model's error rate: the agent assumes 0.1 unless told (--assume-wrong);
     # each answer's own vote probability is clipped to [q, 1 - q].
@@ -240,6 +257,11 @@ class VLMPerceiver(DetectsWith):
         return tuple(results)
 
     def _evaluate_batch(self, batch: list[Atom], images: list[str]) -> list[Answer]:
+        """The batch's answers from as few requests as the server allows (recorded in ``log``):
+
+        one greedy request with token log-probabilities, where they weigh every answer it gave;
+        else that reply's vote and the other ``samples - 1`` as ``n`` choices of one request, where
+        the server sends them; else one request per sample, as a server without either needs."""
         qtext = "\n".join(f"{i}. {question_text(a, self.types)}" for i, a in enumerate(batch, 1))
         prompt = PROMPT_HEAD.format(vlm_predicates=self._predicate_lines(batch), question=qtext)
         content: list[dict] = [{"type": "text", "text": prompt}]
@@ -247,46 +269,24 @@ class VLMPerceiver(DetectsWith):
         messages = [{"role": "user", "content": content if images else prompt}]
         votes: list[list[tuple[bool, str]]] = [[] for _ in batch]
         token_p: list[list[float]] = [[] for _ in batch]  # P(Yes) from the answer tokens' log-probabilities
-        failed: ModelError | None = None
-        replied = False
-        for sample in range(self.config.samples):
-            parsed = None
-            for attempt in range(self.config.parse_retries + 1):
-                try:
-                    per_round = self.config.samples * (self.config.parse_retries + 1)
-                    first = sample == 0 and self._round == 0
-                    extra = {"logprobs": True} if self.config.logprobs else {}
-                    r = self.model.chat(messages, temperature=0.0 if first else self.config.temperature,
-                                        max_tokens=self.config.max_tokens,
-                                        sample=self._round * per_round + sample * (self.config.parse_retries + 1) + attempt,
-                                        **extra)
-                except ModelError as exc:
-                    self.log.append({"questions": len(batch), "sample": sample, "error": exc.message})
-                    failed = exc
-                    parsed = None
-                    break
-                replied = True
-                answers, complete = parse_answers(r.text, len(batch))
-                probs = answer_probabilities(r.text, getattr(r, "logprobs", None), len(batch))
-                self.log.append({"questions": len(batch), "sample": sample, "attempt": attempt, "complete": complete,
-                                 "cached": r.cached, "reply": r.text[:4000],
-                                 "weights": "token log-probabilities" if probs else "votes (the server gave no "
-                                            "log-probabilities)" if self.config.logprobs else "votes"})
-                parsed = answers
-                if complete:
-                    break
-            if failed is not None and not replied:
-                # The server gave no reply at all (down, refusing, hanging): that is not an
-                # unknown answer but a failed perceiver. The agent ends the episode on it
-                # ("stuck: model error: ...") instead of planning on a belief it never got.
-                raise ModelError(failed.message)
-            if parsed is None:
-                continue
-            for i, (value, why) in enumerate(parsed):
-                if value is not None:
-                    votes[i].append((value, why))
-                    if i + 1 in probs:
-                        token_p[i].append(probs[i + 1])
+        state = {"failed": None, "replied": False}
+        k = self.config.samples
+        first = self._sample(messages, batch, 0, state)
+        if first is not None:
+            self._count(first, votes, token_p)
+        _no_reply(state)
+        covered = first is not None and first[2] and len(first[1]) == len(batch)
+        todo = list(range(1, k)) if not covered else []
+        if todo and self._n_ok:
+            got = self._sample_many(messages, batch, todo, state)
+            for parsed in got:
+                self._count(parsed, votes, token_p)
+            todo = todo[len(got):] if got else []  # a failed request is not sent again k - 1 times
+        for sample in todo:
+            parsed = self._sample(messages, batch, sample, state)
+            if parsed is not None:
+                self._count(parsed, votes, token_p)
+            _no_reply(state)
         out = []
         for atom, vs, tp in zip(batch, votes, token_p):
             yes = [w for v, w in vs if v]
@@ -302,3 +302,66 @@ class VLMPerceiver(DetectsWith):
                 why = "no readable answer" if not vs else f"tie: {len(yes)} yes, {len(no)} no"
                 out.append(Answer(atom, None, why))
         return out
+
+    def _cache_sample(self, sample: int, attempt: int) -> int:
+        per_round = self.config.samples * (self.config.parse_retries + 1)
+        return self._round * per_round + sample * (self.config.parse_retries + 1) + attempt
+
+    def _sample(self, messages: list[dict], batch: list[Atom], sample: int, state: dict):
+        """One sample as its own request (asked again while its reply is incomplete):
+        ``(answers, token probabilities, complete)``, or None where no reply came."""
+        greedy = sample == 0 and self._round == 0
+        parsed = None
+        for attempt in range(self.config.parse_retries + 1):
+            extra = {"logprobs": True} if self.config.logprobs else {}
+            try:
+                r = self.model.chat(messages, temperature=0.0 if greedy else self.config.temperature,
+                                    max_tokens=self.config.max_tokens, sample=self._cache_sample(sample, attempt),
+                                    **extra)
+            except ModelError as exc:
+                self.log.append({"questions": len(batch), "sample": sample, "error": exc.message})
+                state["failed"] = exc
+                return None
+            state["replied"] = True
+            parsed = self._read(r.text, getattr(r, "logprobs", None), r.cached, batch, sample, attempt,
+                                "greedy, a request of its own" if greedy else "a request of its own")
+            if parsed[2]:
+                break
+        return parsed
+
+    def _sample_many(self, messages: list[dict], batch: list[Atom], samples: list[int], state: dict) -> list:
+        """``samples`` as the ``n`` choices of one request; fewer where the server sent fewer (then
+        this perceiver stops asking it for ``n``). Empty where the request failed."""
+        try:
+            r = self.model.chat(messages, temperature=self.config.temperature, max_tokens=self.config.max_tokens,
+                                sample=self._cache_sample(samples[0], 0), n=len(samples))
+        except ModelError as exc:
+            self.log.append({"questions": len(batch), "samples": len(samples), "error": exc.message})
+            state["failed"] = exc
+            return []
+        state["replied"] = True
+        choices = [(c.text, c.logprobs) for c in getattr(r, "choices", ())] or [(r.text, getattr(r, "logprobs", None))]
+        if len(choices) < len(samples):
+            self._n_ok = False  # a server that ignores n: one request per sample from now on
+        how = f"one of n={len(samples)} choices of one request (the server sent {len(choices)})"
+        return [self._read(text, lp, r.cached, batch, s, 0, how) for s, (text, lp) in zip(samples, choices)]
+
+    def _read(self, text: str, logprobs, cached: bool, batch: list[Atom], sample: int, attempt: int, request: str):
+        """A reply's ``(answers, token probabilities, complete)``, recorded with how it was asked for."""
+        answers, complete = parse_answers(text, len(batch))
+        probs = answer_probabilities(text, logprobs, len(batch))
+        self.log.append({"questions": len(batch), "sample": sample, "attempt": attempt, "complete": complete,
+                         "cached": cached, "request": request, "reply": text[:4000],
+                         "weights": "token log-probabilities" if probs else "votes (the server gave no "
+                                    "log-probabilities)" if self.config.logprobs else "votes"})
+        return answers, probs, complete
+
+    @staticmethod
+    def _count(parsed, votes: list, token_p: list) -> None:
+        answers, probs, _ = parsed
+        for i, (value, why) in enumerate(answers):
+            if value is not None:
+                votes[i].append((value, why))
+                if i + 1 in probs:
+                    token_p[i].append(probs[i + 1])
+
