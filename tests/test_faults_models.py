@@ -7,6 +7,7 @@ wait, and that nothing is written outside the command's output folder."""
 
 from __future__ import annotations
 
+import json
 import re
 import time
 
@@ -97,6 +98,11 @@ def test_eval_of_a_model_baseline(box, mode):
             # Answered, unreadable as a plan: an honest failed episode, and a table.
             r = box.run(*args, allowed=("ev",))
             assert r.code == 0 and "| VLM End-to-End | 0% |" in r.out
+            summary = json.loads((box.root / "ev" / "summary.json").read_text())
+            (group,) = summary["groups"]
+            steps = json.loads((box.root / "ev" / "results.jsonl").read_text().splitlines()[0])["executed"]
+            want = round(server.requests / steps, 3) if steps else None
+            assert group["model_requests_per_step"] == summary["model_calls"]["requests_per_step"] == want
         else:
             r = box.expect_error(*args, match="every model call failed", allowed=("ev",))
             assert (box.root / "ev" / "results.jsonl").is_file()  # recorded, all the same

@@ -575,8 +575,16 @@ def aggregate(rows: list[dict]) -> dict:
                   "spl_na": len(rs) - len(spls),
                   # Successes whose final belief held some goal atom with the wrong value: luck, not knowledge.
                   "lucky": sum(1 for r in rs if r.get("lucky")),
-                  "looks_again_mean": statistics.mean(float(r.get("looks_again") or 0) for r in rs)}
+                  "looks_again_mean": statistics.mean(float(r.get("looks_again") or 0) for r in rs),
+                  "model_requests_per_step": _requests_per_step(rs)}
     return out
+
+
+def _requests_per_step(rows: list[dict]) -> float | None:
+    """Model requests (sent, or answered by the cache) per executed step; None without steps or requests."""
+    steps = sum(int(r.get("executed") or 0) for r in rows)
+    asked = sum(int((r.get("model_calls") or {}).get(k) or 0) for r in rows for k in ("calls", "cache_hits"))
+    return round(asked / steps, 3) if steps and asked else None
 
 
 def total_accounting(rows: list[dict]) -> dict:
@@ -637,7 +645,8 @@ def write_outputs(cfg: EvalConfig, rows: list[dict]) -> None:
     write_atomic(out / "summary.json", json.dumps(
         {"config": {**asdict(cfg), "base_url": redact_url(cfg.base_url), "pointer_url": redact_url(cfg.pointer_url)},
          "groups": [{"task": t, "method": m, "noise_wrong": n, **v} for (t, m, n), v in agg.items()],
-         "model_calls": total_accounting(rows)}, indent=1, default=str) + "\n", "summary.json")
+         "model_calls": {**total_accounting(rows), "requests_per_step": _requests_per_step(rows)}},
+        indent=1, default=str) + "\n", "summary.json")
     plot(cfg, agg, out / "plots")
 
 
