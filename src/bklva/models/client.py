@@ -398,21 +398,9 @@ class OpenAIChat:
             # __context__: the openai exception may quote a key the server echoed back.
             failure: Exception | None = None
             retry_after: float | None = None
-            remaining = deadline - time.monotonic()
             timed_out = ModelError(f"no answer from the model server at {self.base_url} within the "
                                    f"{budget:g} s timeout ({attempt + 1} attempt(s))")
-            limiter = _rate_limiter
-            if limiter is not None and remaining > 0:
-                wait = limiter.reserve()
-                if wait >= remaining:
-                    raise ModelError(f"no answer from the model server at {self.base_url} within the "
-                                     f"{budget:g} s timeout: the request rate limit had no free slot in time "
-                                     f"({attempt + 1} attempt(s))")
-                if wait > 0:
-                    time.sleep(wait)
-                remaining = deadline - time.monotonic()
-            if remaining <= 0 or not self._sem.acquire(timeout=remaining):
-                raise timed_out
+            self._wait_for_slot(deadline, attempt, timed_out)
             try:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
@@ -468,6 +456,23 @@ class OpenAIChat:
             log.debug("retrying %s in %.2fs after %s", self.base_url, delay, why)
             time.sleep(delay)  # outside the semaphore, so other threads keep going
         raise AssertionError("unreachable")  # the last attempt returns or raises
+
+    def _wait_for_slot(self, deadline: float, attempt: int, timed_out: ModelError) -> None:
+        """Wait for the rate limiter's slot and one of this client's concurrent slots (then held:
+        the caller releases it), or raise where the deadline comes first."""
+        remaining = deadline - time.monotonic()
+        limiter = _rate_limiter
+        if limiter is not None and remaining > 0:
+            wait = limiter.reserve()
+            if wait >= remaining:
+                raise ModelError(f"no answer from the model server at {self.base_url} within the "
+                                 f"{self.config.timeout:g} s timeout: the request rate limit had no free slot "
+                                 f"in time ({attempt + 1} attempt(s))")
+            if wait > 0:
+                time.sleep(wait)
+            remaining = deadline - time.monotonic()
+        if remaining <= 0 or not self._sem.acquire(timeout=remaining):
+            raise timed_out
 
     def _post(self, kw: dict[str, Any], deadline: float) -> bytes:
         """The body of one request, sent from a worker thread that the caller waits for until ``deadline``.
