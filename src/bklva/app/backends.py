@@ -308,6 +308,8 @@ def _probe(address: str, timeout: float = 10.0) -> None:
     head = b""
     try:
         with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout) as conn:
+            if os.environ.get("RAY_USE_TLS", "0").lower() in ("1", "true"):
+                return  # a TLS cluster answers a TLS handshake, not a bare preface: Ray checks it
             conn.settimeout(timeout)
             conn.sendall(_H2_PREFACE)
             end = time.monotonic() + timeout
