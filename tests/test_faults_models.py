@@ -160,3 +160,19 @@ def test_no_credential_is_stored_or_printed(box, monkeypatch, where):
     assert "[redacted]" in (box.root / "ev" / "results.jsonl").read_text()
     assert not _files_holding(box.root, (SECRET, KEY))
     assert not [s for s in (SECRET, KEY) if any(s in text for text in printed)]
+
+
+BAD_URLS = [("unbalanced-bracket", f"http://u:{SECRET}@[::1", "is not an http:// or https:// URL with a host"),
+            ("port-out-of-range", f"http://u:{SECRET}@127.0.0.1:99999/v1", "has no valid port"),
+            ("not-http", f"ftp://u:{SECRET}@127.0.0.1/v1", "is not an http:// or https:// URL"),
+            ("not-a-url", f"not a url {SECRET}", "is not an http:// or https:// URL with a host")]
+
+
+@pytest.mark.parametrize("case, url, match", BAD_URLS, ids=[c[0] for c in BAD_URLS])
+@pytest.mark.parametrize("where", ["option", "env"])
+def test_a_server_url_that_is_not_one_is_one_line_without_its_credentials(box, monkeypatch, case, url, match, where):
+    if where == "env":
+        monkeypatch.setenv("OPENAI_BASE_URL", url)
+    r = box.expect_error("goal", "put the cups in the box", "--task", "cup-pick-place", "--model", "fake",
+                         *(("--base-url", url) if where == "option" else ()), match=match)
+    assert SECRET not in r.err + r.out

@@ -19,7 +19,7 @@ from fuzz import no_hang
 
 from bklva.errors import ModelError
 from bklva.models.reply import Completion, read_completion, token_logprobs
-from bklva.models.secrets import REDACTED, redact_url, scrub, url_secrets
+from bklva.models.secrets import REDACTED, check_server_url, redact_url, scrub, url_secrets
 from bklva.perception.vlm import answer_probabilities, parse_answers
 
 # JSON values, with the odd numbers a server may send (huge, negative, fractional)
@@ -137,8 +137,13 @@ def test_no_credential_survives_redaction(user, key, scheme, param):
     assert key not in scrub(f"the server said: {key} / {url}", secrets)
 
 
-@given(st.text(max_size=200))
-def test_redaction_of_any_text_never_raises(text):
+@given(st.one_of(st.text(max_size=200), st.builds("http://{}:{}@{}:{}/v1".format, st.text(max_size=10),
+                                                   st.text(max_size=10), st.text(max_size=10), st.text(max_size=6))))
+def test_redaction_and_the_url_check_of_any_text_never_raise(text):
     with no_hang():
         assert isinstance(redact_url(text), str)
         url_secrets(text)
+        try:
+            check_server_url(text)
+        except ModelError as e:
+            assert "\n" not in e.message

@@ -23,7 +23,7 @@ from typing import Any, Self
 
 from bklva.errors import ModelError
 from bklva.models.reply import MAX_REPLY_BYTES, read_completion, token_logprobs  # noqa: F401  (token_logprobs: re-exported)
-from bklva.models.secrets import redact_url, scrub, url_secrets
+from bklva.models.secrets import check_server_url, redact_url, scrub, url_secrets
 from bklva.models.types import Accounting, ChatChoice, ChatResult, ModelConfig
 
 log = logging.getLogger("bklva.models")
@@ -186,9 +186,15 @@ class OpenAIChat:
         self.__secrets = tuple(s for s in (key, *url_secrets(base_url)) if s and s != PLACEHOLDER_KEY)
         # Every body is read through a deadline (see _bound_body): httpx's timeouts bound each
         # read, so a server that trickles a byte every half second would never time out.
+        if base_url is not None:
+            check_server_url(base_url)
         http_client = openai.DefaultHttpxClient(event_hooks={"response": [_bound_body]})
-        self._client = openai.OpenAI(base_url=base_url, api_key=self.__secret,
-                                     timeout=config.timeout, max_retries=0, http_client=http_client)
+        try:
+            self._client = openai.OpenAI(base_url=base_url, api_key=self.__secret,
+                                         timeout=config.timeout, max_retries=0, http_client=http_client)
+        except Exception as e:  # the HTTP library's own URL checks, whatever they are named
+            raise ModelError(f"cannot use the model server URL {redact_url(base_url)}: "
+                             f"{type(e).__name__}") from None
         # The address as recorded and printed: without credentials (bklva.models.secrets).
         self.base_url = redact_url(str(self._client.base_url).rstrip("/"))
         self.cache_dir = Path(config.cache_dir) if config.cache_dir else default_cache_dir()

@@ -19,6 +19,8 @@ import re
 from collections.abc import Iterable
 from urllib.parse import parse_qsl, quote, unquote, urlsplit, urlunsplit
 
+from bklva.errors import ModelError
+
 REDACTED = "[redacted]"
 # Query parameters that name a version or a format, never a credential; kept as they are.
 _HARMLESS_QUERY = frozenset({"api-version", "api_version", "version", "format"})
@@ -55,6 +57,25 @@ def redact_url(url: str | None) -> str | None:
         query = "&".join(f"{quote(k, safe='-_.')}={v if k.lower() in _HARMLESS_QUERY else REDACTED}"
                          for k, v in pairs) if pairs else REDACTED
     return urlunsplit((parts.scheme, netloc, parts.path, query, REDACTED if parts.fragment else ""))
+
+
+def check_server_url(url: str) -> None:
+    """Raise one ``ModelError`` unless ``url`` is an http(s) URL with a host and a valid port.
+
+    The message shows the URL without its credentials, and not at all where it is not a URL
+    (it might be a key pasted into the wrong option)."""
+    parts = _split(str(url))
+    why = None
+    if parts is None or parts.scheme.lower() not in ("http", "https") or not parts.hostname:
+        why = "is not an http:// or https:// URL with a host"
+    else:
+        try:
+            parts.port  # noqa: B018  (raises ValueError for a port outside 0-65535 or not a number)
+        except ValueError:
+            why = "has no valid port"
+    if why is not None:
+        shown = redact_url(url) + " " if parts is not None and parts.netloc else ""
+        raise ModelError(f"the model server URL {shown}{why}")
 
 
 def url_secrets(url: str | None) -> tuple[str, ...]:
