@@ -7,6 +7,7 @@ wait, and that nothing is written outside the command's output folder."""
 
 from __future__ import annotations
 
+import json
 import re
 import time
 
@@ -97,6 +98,11 @@ def test_eval_of_a_model_baseline(box, mode):
             # Answered, unreadable as a plan: an honest failed episode, and a table.
             r = box.run(*args, allowed=("ev",))
             assert r.code == 0 and "| VLM End-to-End | 0% |" in r.out
+            summary = json.loads((box.root / "ev" / "summary.json").read_text())
+            (group,) = summary["groups"]
+            steps = json.loads((box.root / "ev" / "results.jsonl").read_text().splitlines()[0])["executed"]
+            want = round(server.requests / steps, 3) if steps else None
+            assert group["model_requests_per_step"] == summary["model_calls"]["requests_per_step"] == want
         else:
             r = box.expect_error(*args, match="every model call failed", allowed=("ev",))
             assert (box.root / "ev" / "results.jsonl").is_file()  # recorded, all the same
@@ -154,3 +160,19 @@ def test_no_credential_is_stored_or_printed(box, monkeypatch, where):
     assert "[redacted]" in (box.root / "ev" / "results.jsonl").read_text()
     assert not _files_holding(box.root, (SECRET, KEY))
     assert not [s for s in (SECRET, KEY) if any(s in text for text in printed)]
+
+
+BAD_URLS = [("unbalanced-bracket", f"http://u:{SECRET}@[::1", "is not an http:// or https:// URL with a host"),
+            ("port-out-of-range", f"http://u:{SECRET}@127.0.0.1:99999/v1", "has no valid port"),
+            ("not-http", f"ftp://u:{SECRET}@127.0.0.1/v1", "is not an http:// or https:// URL"),
+            ("not-a-url", f"not a url {SECRET}", "is not an http:// or https:// URL with a host")]
+
+
+@pytest.mark.parametrize("case, url, match", BAD_URLS, ids=[c[0] for c in BAD_URLS])
+@pytest.mark.parametrize("where", ["option", "env"])
+def test_a_server_url_that_is_not_one_is_one_line_without_its_credentials(box, monkeypatch, case, url, match, where):
+    if where == "env":
+        monkeypatch.setenv("OPENAI_BASE_URL", url)
+    r = box.expect_error("goal", "put the cups in the box", "--task", "cup-pick-place", "--model", "fake",
+                         *(("--base-url", url) if where == "option" else ()), match=match)
+    assert SECRET not in r.err + r.out

@@ -23,7 +23,7 @@ from typing import Any, Self
 
 from bklva.errors import ModelError
 from bklva.models.reply import MAX_REPLY_BYTES, read_completion, token_logprobs  # noqa: F401  (token_logprobs: re-exported)
-from bklva.models.secrets import redact_url, scrub, url_secrets
+from bklva.models.secrets import check_server_url, redact_url, scrub, url_secrets
 from bklva.models.types import Accounting, ChatChoice, ChatResult, ModelConfig
 
 log = logging.getLogger("bklva.models")
@@ -186,9 +186,15 @@ class OpenAIChat:
         self.__secrets = tuple(s for s in (key, *url_secrets(base_url)) if s and s != PLACEHOLDER_KEY)
         # Every body is read through a deadline (see _bound_body): httpx's timeouts bound each
         # read, so a server that trickles a byte every half second would never time out.
+        if base_url is not None:
+            check_server_url(base_url)
         http_client = openai.DefaultHttpxClient(event_hooks={"response": [_bound_body]})
-        self._client = openai.OpenAI(base_url=base_url, api_key=self.__secret,
-                                     timeout=config.timeout, max_retries=0, http_client=http_client)
+        try:
+            self._client = openai.OpenAI(base_url=base_url, api_key=self.__secret,
+                                         timeout=config.timeout, max_retries=0, http_client=http_client)
+        except Exception as e:  # the HTTP library's own URL checks, whatever they are named
+            raise ModelError(f"cannot use the model server URL {redact_url(base_url)}: "
+                             f"{type(e).__name__}") from None
         # The address as recorded and printed: without credentials (bklva.models.secrets).
         self.base_url = redact_url(str(self._client.base_url).rstrip("/"))
         self.cache_dir = Path(config.cache_dir) if config.cache_dir else default_cache_dir()
@@ -398,21 +404,9 @@ class OpenAIChat:
             # __context__: the openai exception may quote a key the server echoed back.
             failure: Exception | None = None
             retry_after: float | None = None
-            remaining = deadline - time.monotonic()
             timed_out = ModelError(f"no answer from the model server at {self.base_url} within the "
                                    f"{budget:g} s timeout ({attempt + 1} attempt(s))")
-            limiter = _rate_limiter
-            if limiter is not None and remaining > 0:
-                wait = limiter.reserve()
-                if wait >= remaining:
-                    raise ModelError(f"no answer from the model server at {self.base_url} within the "
-                                     f"{budget:g} s timeout: the request rate limit had no free slot in time "
-                                     f"({attempt + 1} attempt(s))")
-                if wait > 0:
-                    time.sleep(wait)
-                remaining = deadline - time.monotonic()
-            if remaining <= 0 or not self._sem.acquire(timeout=remaining):
-                raise timed_out
+            self._wait_for_slot(deadline, attempt, timed_out)
             try:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
@@ -468,6 +462,23 @@ class OpenAIChat:
             log.debug("retrying %s in %.2fs after %s", self.base_url, delay, why)
             time.sleep(delay)  # outside the semaphore, so other threads keep going
         raise AssertionError("unreachable")  # the last attempt returns or raises
+
+    def _wait_for_slot(self, deadline: float, attempt: int, timed_out: ModelError) -> None:
+        """Wait for the rate limiter's slot and one of this client's concurrent slots (then held:
+        the caller releases it), or raise where the deadline comes first."""
+        remaining = deadline - time.monotonic()
+        limiter = _rate_limiter
+        if limiter is not None and remaining > 0:
+            wait = limiter.reserve()
+            if wait >= remaining:
+                raise ModelError(f"no answer from the model server at {self.base_url} within the "
+                                 f"{self.config.timeout:g} s timeout: the request rate limit had no free slot "
+                                 f"in time ({attempt + 1} attempt(s))")
+            if wait > 0:
+                time.sleep(wait)
+            remaining = deadline - time.monotonic()
+        if remaining <= 0 or not self._sem.acquire(timeout=remaining):
+            raise timed_out
 
     def _post(self, kw: dict[str, Any], deadline: float) -> bytes:
         """The body of one request, sent from a worker thread that the caller waits for until ``deadline``.
