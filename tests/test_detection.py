@@ -388,3 +388,115 @@ def test_a_body_cut_by_the_image_edge_matches_what_is_known_but_founds_nothing_n
     a = associate(objs, [edge, far], 1, belief=_belief(objs), named={})
     assert a.alias["#0"] == "drawer1" and a.new == ()
     assert any(d["decision"] == "ignored" and "image edge" in d["note"] for d in a.decisions)
+
+
+# -- object existence as a belief ---------------------------------------------------------------
+
+
+def _seen(typ, pos, camera="body"):
+    from bklva.perception.base import Detection, Sighting
+
+    return Detection("", typ, typ, pos, 0.03, (Sighting(camera, 50.0, 50.0, typ),))
+
+
+def test_the_existence_model_weighs_hits_and_misses_and_refuses_bad_rates():
+    import math
+
+    from bklva.belief.evidence import probability
+    from bklva.belief.objects import CERTAIN, ExistenceModel
+    from bklva.errors import BklvaError
+
+    m = ExistenceModel()
+    assert probability(m.founding()) == pytest.approx(0.8)
+    assert m.hit == pytest.approx(math.log(0.75 / 0.1)) and m.against == pytest.approx(math.log(0.25 / 0.9))
+    assert probability(m.founding(views=2)) > 0.95  # both cameras at once: known at the default confidence
+    assert probability(m.founding(score=0.3)) == pytest.approx(0.3)  # the detector's own score where it gives one
+    assert CERTAIN.founding() == math.inf and ExistenceModel.for_pointing(0.1, 0) is CERTAIN
+    assert ExistenceModel.for_pointing(0.4, 1).miss == 0.4 and ExistenceModel.for_pointing(0.0, 2).miss == 0.25
+    for bad in (dict(prior=0.0), dict(prior=1.5), dict(miss=1.0), dict(false=float("nan")), dict(miss="x")):
+        with pytest.raises(BklvaError):
+            ExistenceModel(**bad)
+
+
+def test_a_tentative_object_is_confirmed_by_another_view_and_then_takes_the_goals_name():
+    from bklva.belief.association import confirm_names
+    from bklva.belief.objects import ExistenceModel
+    from bklva.belief.robot import RobotBelief, associate, tentative_at
+
+    m = ExistenceModel()
+    a = associate([], [_seen("receptacle", (0.0, 0.0, 2.0))], 0, belief=_belief([]), cameras=(_camera(),),
+                  named={"box1": "receptacle"}, existence=m)
+    # Not yet known to exist: the agent's own name, so a phantom never takes the goal's.
+    assert a.new == ("receptacle1",) and tentative_at(a.objects, 0.95) == {"receptacle1"}
+    assert RobotBelief(a.objects, tentative=tentative_at(a.objects, 0.95)).types == {"robot": "robot"}
+    same = associate(a.objects, [_seen("receptacle", (0.0, 0.0, 2.0))], 1, belief=_belief(a.objects),
+                     cameras=(_camera(),), named={"box1": "receptacle"}, existence=m)
+    assert tentative_at(same.objects, 0.95) == {"receptacle1"}  # the same view again: no new evidence
+    other = associate(same.objects, [_seen("receptacle", (0.0, 0.0, 2.0))], 2, belief=_belief(same.objects),
+                      cameras=(_camera(0.5),), named={"box1": "receptacle"}, existence=m)
+    assert not tentative_at(other.objects, 0.95)
+    renamed, renames = confirm_names(other, frozenset({"receptacle1"}), {"box1": "receptacle"})
+    assert renames == {"receptacle1": "box1"} and [o.name for o in renamed.objects] == ["box1"]
+    assert renamed.alias["#0"] == "box1"
+
+
+def test_a_phantom_fades_below_the_floor_and_is_dropped_with_the_reason():
+    from bklva.belief.objects import BeliefObject, ExistenceModel
+    from bklva.belief.robot import associate
+
+    m = ExistenceModel()
+    # Seen three times from one view (no new evidence after the first), then missed in new views.
+    o = BeliefObject("cup1", "cup", "cup", (0.0, 0.0, 2.0), 0, 0.03, 3, existence=-2.0, confirmed=False)
+    a = associate([o], [], 1, belief=_belief([o]), cameras=(_camera(),), named={}, existence=m)
+    assert a.dropped == ("cup1",) and not a.objects
+    assert "a phantom: existence P=" in a.why_dropped["cup1"] and "floor 0.050" in a.why_dropped["cup1"]
+    # One known to exist once stays known (and planned with) until it falls to the floor.
+    k = BeliefObject("cup2", "cup", "cup", (0.0, 0.0, 2.0), 0, 0.03, 3, existence=1.0, confirmed=True)
+    b = associate([k], [], 1, belief=_belief([k]), cameras=(_camera(),), named={}, existence=m)
+    assert not b.dropped and b.objects[0].existence < 0 and b.objects[0].confirmed
+
+
+def test_the_simulator_looks_at_a_declared_position_even_where_nothing_is():
+    env = RobotEnv("cup-pick-place", config=EnvConfig(render=False, agent_names=True))
+    env.reset(seed=0)
+    env.resolve({"cup9": Referent("cup", (0.3, 2.5, 0.8))})  # no cup there: a phantom
+    obs, info = env.step("(lookatposition robot cup9)")
+    assert info.legal and env._view.point == (0.3, 2.5, 0.8)
+    _, info = env.step("(movetohandviewobject robot cup9)")
+    assert not info.legal and "names nothing in the world" in info.reason
+    for bad, why in (("(lookatposition robot cup7)", "not an object the agent has declared"),
+                     ("(lookatposition cup9)", "wrong arguments")):
+        _, info = env.step(bad)
+        assert not info.legal and why in info.reason
+
+
+class _PhantomDetector:
+    """A pointer that only ever points where nothing is: one fresh place per call, one camera each."""
+
+    own_names = True
+
+    def __init__(self):
+        self.calls = 0
+        self.last = {}
+
+    def detect(self, observation):
+        from bklva.perception.base import Detection, Sighting
+
+        self.calls += 1
+        return (Detection("", "cup", "cup", (1.0 * self.calls, 3.0, 0.8), 0.03, (Sighting("body", 5.0, 5.0, "cup"),)),)
+
+
+def test_a_detector_that_only_makes_phantoms_never_makes_the_agent_act_and_ends_stuck():
+    from bklva.agent.robot import RobotAgent, RobotAgentConfig
+    from bklva.belief.objects import ExistenceModel
+    from bklva.tasks import task_goal
+
+    perceiver = OraclePerceiver(detector=_PhantomDetector())
+    env = RobotEnv("cup-pick-place", config=EnvConfig(render=False, agent_names=True))
+    perceiver.connect(env.oracle_channel())
+    agent = RobotAgent(task_goal("cup-pick-place"), perceiver, config=RobotAgentConfig(existence=ExistenceModel()))
+    agent.named_objects = {"box1": "receptacle"}
+    episode = agent.run(env, seed=0)
+    assert not episode.success and episode.reason.startswith("stuck: no object could be confirmed to exist")
+    assert all(s.legal for s in episode.steps)
+    assert episode.steps and all(s.action.startswith("(lookatposition robot ") for s in episode.steps)

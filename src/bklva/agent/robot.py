@@ -170,7 +170,14 @@ class RobotAgent:
         return frozenset(atoms_of(self._ground(belief).goal))
 
     def goal_known(self, belief: RobotBelief) -> bool:
+        if self.nothing_confirmed(belief):
+            return False  # a goal over no object known to exist, while some were seen: not known
         return belief.at(self.confidence).knows(self._ground(belief).goal)
+
+    @staticmethod
+    def nothing_confirmed(belief: RobotBelief) -> bool:
+        """Whether objects were seen but none is known to exist (a detector that only makes phantoms)."""
+        return bool(belief.tentative) and len(belief.types) <= 1
 
     def unseen_goal_types(self, belief: RobotBelief) -> tuple[str, ...]:
         """The types the goal quantifies over of which the belief holds no object.
@@ -208,12 +215,12 @@ class RobotAgent:
         """A one-look plan at the position of the tentative object most likely to exist that has looks
         left (``POSITION_LOOKS``), and why; (None, "") when there is none.
 
-        An object the last step founded is not looked at yet: a look founds phantoms of its own
+        An object the last step founded (not the first view's) is not looked at yet: a look founds phantoms of its own
         (a pointer that points where nothing is does so in every view), and looking at each in
         turn would never end."""
         belief = turn.belief
         left = [o for o in belief.objects if o.name in belief.tentative and o.position is not None
-                and o.looked_at < POSITION_LOOKS and o.discovered_at < len(turn.steps)]
+                and o.looked_at < POSITION_LOOKS and (o.discovered_at < len(turn.steps) or not turn.steps)]
         if not left:
             return None, ""
         o = max(left, key=lambda o: (o.existence, -o.looked_at, o.name))
@@ -388,6 +395,8 @@ class RobotAgent:
             look, why = self._position_look(turn)
             if look is not None:
                 return look, (), "look", replace(turn, reason=why)
+        if self.nothing_confirmed(turn.belief):
+            return None, (), "no object known to exist", turn
         plan, _, result, confidence = self.plan_over(turn.belief)
         call = PlannerCall("k", result.status.value, result.seconds,
                            len(result.plan) if result.plan is not None else None, 0, turn.reason)
@@ -420,7 +429,7 @@ class RobotAgent:
         turn = replace(turn, explored=explored)
         if look is None:
             left = self.unconfirmed(turn.belief)
-            if left and len(turn.belief.types) <= 1:
+            if self.nothing_confirmed(turn.belief):
                 return None, (f"stuck: no object could be confirmed to exist (seen but never confirmed: {left})"), turn
             return None, (f"stuck: no plan from the current belief ({status})"
                           + (f"; {', '.join(missing)} not found after {len(explored)} looks around" if missing else "")

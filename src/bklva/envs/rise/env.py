@@ -17,7 +17,7 @@ from bklva.observation import (CameraFrame, Masks, Observation, OracleChannel, O
                                shown_labels)
 from bklva.pddl.model import Atom
 from bklva.tasks import robot_domain
-from bklva.tasks.predicates import LOOK_SCHEMAS, PREDICATES
+from bklva.tasks.predicates import LOOK_SCHEMAS, POSITION_LOOK, PREDICATES
 from bklva.tasks.world import sensable_atoms
 
 
@@ -65,6 +65,9 @@ class RiseEnv:
         if self._state is None:
             raise BklvaError("step() before reset()")
         here = self._state
+        if action.strip().strip("()").split()[:1] == [POSITION_LOOK]:
+            # A look at a position: one set of photographs per state, so the same ones again.
+            return self._observe(None), StepInfo(True)
         named, back, why = self._names.action(action)
         if named is None:
             return self._observe(None), StepInfo(False, why)
