@@ -508,6 +508,9 @@ class RobotAgent:
                 return f"{action.observe} observed {str(sensed_value).lower()}, plan assumed {str(origin.value).lower()}"
         if seen.new:
             return "new object" + ("s " if len(seen.new) > 1 else " ") + ", ".join(seen.new)
+        gone = sorted(_named_in(act.plan[1:]) - set(belief.types) - set(self.domain.constants))
+        if gone:
+            return f"{', '.join(gone)} no longer believed to exist: the plan names it"
         for e in action.effects:
             if not e.condition and belief.at(self.confidence).value(e.literal.atom) == (not e.literal.positive):
                 return f"expected {e.literal} after {action.name}, observed otherwise"
@@ -583,6 +586,11 @@ def _has_lean(known: Knowing) -> bool:
     """Whether some atom has evidence that is not yet knowledge (so outcomes were dropped)."""
     kt, kf = known.known_true, known.known_false
     return any(l != 0 and a not in kt and a not in kf for a, l in known.belief.log_odds.items())
+
+
+def _named_in(plan) -> set[str]:
+    """The object names the actions of a plan in force (as the record shows it) take as arguments."""
+    return {a for step in plan for a in step.split(" [", 1)[0].strip().strip("()").split()[1:]}
 
 
 def _object_record(o: BeliefObject) -> dict:

@@ -19,7 +19,7 @@ rough extent) is matched to the belief's objects in one pass:
   (it projects into the image, in front of what the depth shows there) counts a miss, once
   per view (the same images again are not a second, independent miss). An
   object seen once and missed ``MISS_LIMIT`` times is dropped as a false detection (unless
-  the goal names it); a movable missed more often than that loses its position (the next
+  the goal names it; with an existence model, below, its existence decides instead); a movable missed more often than that loses its position (the next
   unmatched detection of its type re-acquires it rather than making a duplicate);
 * **existence is a belief** (``bklva.belief.objects.ExistenceModel``) - a new object is
   founded at the detector's score or the stated prior (each camera that saw it at once, after
@@ -340,7 +340,9 @@ def _count_misses(p: _Pass, cameras, named: Mapping[str, str]) -> list[str]:
                             "note": "not re-seen where a camera should see it"
                             + ("" if math.isinf(o.existence) else f"; exists with P={probability(o.existence):.3f}")})
         why = None
-        if o.sightings <= 1 and o.misses >= MISS_LIMIT and name not in named:
+        if p.existence.certain and o.sightings <= 1 and o.misses >= MISS_LIMIT and name not in named:
+            # (with an existence model, its evidence decides: a point seen by both cameras at once
+            # is not "seen once")
             why = f"seen once, then missed {o.misses} times: a false detection"
         elif o.existence <= -p.known and name not in p.held:
             why = (f"a phantom: existence P={probability(o.existence):.3f} at or below the floor "
