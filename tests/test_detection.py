@@ -500,3 +500,20 @@ def test_a_detector_that_only_makes_phantoms_never_makes_the_agent_act_and_ends_
     assert not episode.success and episode.reason.startswith("stuck: no object could be confirmed to exist")
     assert all(s.legal for s in episode.steps)
     assert episode.steps and all(s.action.startswith("(lookatposition robot ") for s in episode.steps)
+
+
+def test_false_points_never_make_the_agent_act_on_a_phantom():
+    from bklva.app.registry import ModelOptions, Perception, build_perception
+
+    noise = NoiseModel(seed=3)
+    perceiver, server = build_perception(Perception(scripted_pointing="false=2"), ModelOptions(), noise)
+    try:
+        r = run_task("cup-pick-place", seed=3, noise=noise, perceiver=perceiver, pointing_server=server,
+                     compute_optimal=False, max_steps=40)
+    finally:
+        server.close()
+    assert perceiver.detector.existence.prior < 1  # the server states its false points: detections are evidence
+    assert all(s.legal for s in r.episode.steps), r.reason
+    assert r.success and not r.wrong_beliefs, (r.reason, r.wrong_beliefs)
+    looks = [s.action for s in r.episode.steps if s.action.startswith("(lookatposition ")]
+    assert looks and "left out of the goal" in r.reason  # the phantoms were looked at, never acted on

@@ -103,3 +103,16 @@ def test_bad_task_names_and_sizes():
         make_world("sort-wieght")
     with pytest.raises(BklvaError, match="must be an integer from 1 to 128"):
         make_world("empty-cup-removal", sizes={"cups": 200})
+
+
+def test_a_look_at_a_position_is_legal_and_turns_the_cameras():
+    env = RobotEnv("cup-pick-place", config=EnvConfig(width=64, height=48))
+    env.reset(seed=0)
+    cup = next(n for n, t in env.world.types.items() if t == "cup")
+    obs, info = env.step(f"(lookatposition robot {cup})")  # the world's own names: the body is the position
+    assert info.legal and env._view.target == cup and len(obs.cameras) == 2
+    env.close()
+    from bklva.envs.render import _target_point
+    from bklva.tasks.scene import SceneState, Viewpoint
+
+    assert list(_target_point(SceneState((), (0.0, 0.0)), Viewpoint("hand", None, (0.1, 0.2, 0.3)), {})) == [0.1, 0.2, 0.3]
