@@ -53,9 +53,11 @@ def one(task: str, seed: int, pointing: str, wrong: float) -> dict:
             server.close()
     env = _Recorded.last
     belief = r.episode.belief
-    held = [o for o in (belief.objects if belief is not None else ()) if not getattr(o, "tentative", False)]
-    tentative = [o.name for o in (belief.objects if belief is not None else ()) if getattr(o, "tentative", False)]
-    phantoms = sorted(o.name for o in held if env is not None and env.resolve_name(o.name) is None)
+    objects = belief.objects if belief is not None else ()
+    unsure = getattr(belief, "tentative", frozenset())  # objects not known to exist (none before them)
+    tentative = sorted(o.name for o in objects if o.name in unsure)
+    phantoms = sorted(o.name for o in objects if o.name not in unsure and env is not None
+                      and env.resolve_name(o.name) is None)
     return {"task": task, "seed": seed, "success": r.success, "lucky": r.lucky, "reason": r.reason,
             "phantoms": phantoms, "tentative": tentative, "wrong_beliefs": list(r.wrong_beliefs),
             "executed": r.executed, "optimal": r.optimal, "wall_seconds": round(time.perf_counter() - t0, 1)}
