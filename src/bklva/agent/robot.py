@@ -180,7 +180,14 @@ class RobotAgent:
         return frozenset(atoms_of(self._ground(belief).goal))
 
     def goal_known(self, belief: RobotBelief) -> bool:
+        if self.nothing_confirmed(belief):
+            return False  # a goal over no object known to exist, while some were seen: not known
         return belief.at(self.confidence).knows(self._ground(belief).goal)
+
+    @staticmethod
+    def nothing_confirmed(belief: RobotBelief) -> bool:
+        """Whether objects were seen but none is known to exist (a detector that only makes phantoms)."""
+        return bool(belief.tentative) and len(belief.types) <= 1
 
     def unseen_goal_types(self, belief: RobotBelief) -> tuple[str, ...]:
         """The types the goal quantifies over of which the belief holds no object.
@@ -218,12 +225,12 @@ class RobotAgent:
         """A one-look plan at the position of the tentative object most likely to exist that has looks
         left (``POSITION_LOOKS``), and why; (None, "") when there is none.
 
-        An object the last step founded is not looked at yet: a look founds phantoms of its own
+        An object the last step founded (not the first view's) is not looked at yet: a look founds phantoms of its own
         (a pointer that points where nothing is does so in every view), and looking at each in
         turn would never end."""
         belief = turn.belief
         left = [o for o in belief.objects if o.name in belief.tentative and o.position is not None
-                and o.looked_at < POSITION_LOOKS and o.discovered_at < len(turn.steps)]
+                and o.looked_at < POSITION_LOOKS and (o.discovered_at < len(turn.steps) or not turn.steps)]
         if not left:
             return None, ""
         o = max(left, key=lambda o: (o.existence, -o.looked_at, o.name))
@@ -401,6 +408,8 @@ class RobotAgent:
             look, why = self._position_look(turn)
             if look is not None:
                 return look, (), "look", replace(turn, reason=why)
+        if self.nothing_confirmed(turn.belief):
+            return None, (), "no object known to exist", turn
         plan, _, result, confidence = self.plan_over(turn.belief)
         call = PlannerCall("k", result.status.value, result.seconds,
                            len(result.plan) if result.plan is not None else None, 0, turn.reason)
@@ -434,7 +443,7 @@ class RobotAgent:
         turn = replace(turn, explored=explored)
         if look is None:
             left = self.unconfirmed(turn.belief)
-            if left and len(turn.belief.types) <= 1:
+            if self.nothing_confirmed(turn.belief):
                 return None, (f"stuck: no object could be confirmed to exist (seen but never confirmed: {left})"), turn
             return None, (f"stuck: no plan from the current belief ({status})"
                           + (f"; {', '.join(missing)} not found after {len(explored)} looks around" if missing else "")
@@ -517,6 +526,9 @@ class RobotAgent:
                 return f"{action.observe} observed {str(sensed_value).lower()}, plan assumed {str(origin.value).lower()}"
         if seen.new:
             return "new object" + ("s " if len(seen.new) > 1 else " ") + ", ".join(seen.new)
+        gone = sorted(_named_in(act.plan[1:]) - set(belief.types) - set(self.domain.constants))
+        if gone:
+            return f"{', '.join(gone)} no longer believed to exist: the plan names it"
         for e in action.effects:
             if not e.condition and belief.at(self.confidence).value(e.literal.atom) == (not e.literal.positive):
                 return f"expected {e.literal} after {action.name}, observed otherwise"
@@ -592,6 +604,11 @@ def _has_lean(known: Knowing) -> bool:
     """Whether some atom has evidence that is not yet knowledge (so outcomes were dropped)."""
     kt, kf = known.known_true, known.known_false
     return any(l != 0 and a not in kt and a not in kf for a, l in known.belief.log_odds.items())
+
+
+def _named_in(plan) -> set[str]:
+    """The object names the actions of a plan in force (as the record shows it) take as arguments."""
+    return {a for step in plan for a in step.split(" [", 1)[0].strip().strip("()").split()[1:]}
 
 
 def _object_record(o: BeliefObject) -> dict:
