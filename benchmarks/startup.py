@@ -190,6 +190,7 @@ else:
 print(json.dumps({"counted": n, "seconds": round(time.perf_counter() - t0, 3)}))
 """
 SOLVERS = ("bdd", "dfs", "minisat22", "cadical153", "pycosat")
+SOLVER_LIMIT = 60.0  # seconds per solver and instance
 
 
 def compare_solvers(folders: list[tuple[str, Path]], base_src: Path | None, limit: float) -> list[dict]:
@@ -300,7 +301,8 @@ def page(data: dict, command: str) -> str:
                   + ".", ""]
     if data.get("solvers"):
         lines += ["## Counting the worlds: the ways considered", "",
-                  f"Seconds to count the worlds up to the belief's limit ({LIMIT_WORLDS:,} + 1), after reading and "
+                  f"Seconds to count the worlds up to the belief's limit ({LIMIT_WORLDS:,} + 1; each way stopped at "
+                  f"{min(meta['limit'], SOLVER_LIMIT):g} s), after reading and "
                   "grounding: the BDDs (`bdd`, what bklva uses), the old depth-first search (`dfs`), and SAT solvers "
                   "enumerating models with blocking clauses (PySAT's MiniSat 2.2 and CaDiCaL 1.5.3, pycosat). A SAT "
                   "solver finds one model per call, so a count of N worlds costs N calls; a BDD counts without "
@@ -359,8 +361,8 @@ def run(args, root: Path) -> dict:
             data["end_to_end"]["before"] = end_to_end(big, base_src, args.limit)
         print(f"end to end: {data['end_to_end']}", file=sys.stderr)
     if args.solvers:
-        picked = [(n, f) for n, f in folders if n in ("wumpus-10-4", "wumpus-10-6", "wumpus-10-7", "wumpus-10-8")]
-        data["solvers"] = compare_solvers(picked, base_src, args.limit)
+        picked = [(n, f) for n, f in folders if n in ("wumpus-10-4", "wumpus-10-6", "wumpus-10-8")]
+        data["solvers"] = compare_solvers(picked, base_src, min(args.limit, SOLVER_LIMIT))
     return data
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bklva.belief.factored import FactoredBelief, components
+from bklva.belief.factored import Factor, FactoredBelief, components
 from bklva.belief.state import Belief, LiteralBelief, initial_belief
 from bklva.envs.contingent import ContingentSimulator
 from bklva.pddl.ground import applicable, apply, ground
@@ -132,3 +132,29 @@ def test_belief_tracking_benchmark_writes_its_page(tmp_path):
         "Belief", "FactoredBelief", "LiteralBelief"]
     assert all(m["solved"] == 2 for m in r["modes"].values())
     assert "clog/clog5 | 2 x 2 x 2 | 8 |" in out.read_text()
+
+
+@needs_clg
+@pytest.mark.parametrize("folder", clg_instances(), ids=instance_id)
+def test_the_factors_are_the_searched_worlds_of_each_part(folder):
+    from test_ground_and_worlds import reference_worlds
+
+    task, _ = load_task(folder / "d.pddl", folder / "p.pddl", hidden_file(folder))
+    g = ground(task)
+    f = FactoredBelief(g.fluents, frozenset(g.facts), tuple(
+        Factor(frozenset(atoms), tuple(dict.fromkeys(reference_worlds(atoms, clauses, 10**6))))
+        for atoms, clauses in components(g.uncertain, g.clauses)), 10**6, g.invariant_clauses)._shrunk()
+    assert FactoredBelief.initial(g, 10**6) == f  # the same parts, the same worlds in the same order
+
+
+def test_a_generated_doors_world_tracked_part_by_part(tmp_path):
+    from test_ground_and_worlds import _generated
+
+    g = ground(_generated(tmp_path, "doors", "--size", "9", "--hidden", "3"))  # 4 walls of 9 places
+    f = initial_belief(g, max_worlds=100)
+    assert isinstance(f, FactoredBelief) and [len(x.worlds) for x in f.factors] == [9, 9, 9, 9]
+    exact = initial_belief(g)
+    assert isinstance(exact, Belief) and len(exact) == 9**4 == len(f)
+    rng = np.random.default_rng(1)
+    for a, e, fb in random_walk(g, exact, f, rng, 30):
+        assert (fb.known_true, fb.known_false) == (e.known_true, e.known_false), a.name

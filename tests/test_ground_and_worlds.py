@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from bklva.belief.state import Belief
 from bklva.belief.worlds import enumerate_worlds, iter_satisfies, sample_world
 from bklva.pddl.ground import GroundAction, GroundEffect, apply, ground
 from bklva.pddl.model import TRUE, Atom, Clause, Literal
 from bklva.pddl.reader import load_task
+from conftest import CLG, clg_instances, hidden_file, instance_id, needs_clg, write
+from fuzz import no_hang
 
 
 def A(*xs):
@@ -111,3 +115,174 @@ def test_literal_belief_unit_propagation_and_contradiction():
     assert bel.value(c) is True
     with pytest.raises(BeliefError):
         bel.observe(c, False)
+
+
+# --------------------------------------------------------------------------- the BDD worlds against a plain search
+
+def reference_worlds(atoms, clauses, limit):
+    """The worlds by the depth-first search bklva used before its BDDs (true before false, atoms in
+    order, unit propagation as ``sample_world`` does): the order every belief's worlds must keep."""
+    from bklva.belief.worlds import _Clauses
+
+    cs = _Clauses(atoms, clauses)
+    n = len(cs.atoms)
+    assign = [None] * n
+    out = []
+    trail = []
+    for lits, _ in cs.constraints:
+        if not lits:
+            return []
+        if len(lits) == 1:
+            var, val = lits[0]
+            if assign[var] is None:
+                assign[var] = 1 if val else 0
+                trail.append(var)
+            elif (assign[var] == 1) != val:
+                return []
+    if not cs.propagate(assign, trail, 0):
+        return []
+
+    def search(i):
+        while i < n and assign[i] is not None:
+            i += 1
+        if i == n:
+            out.append(frozenset(cs.atoms[j] for j in range(n) if assign[j] == 1))
+            return len(out) <= limit
+        for val in (1, 0):
+            trail2 = [i]
+            assign[i] = val
+            ok = cs.propagate(assign, trail2, 0)
+            stop = ok and not search(i + 1)
+            for v in trail2:
+                assign[v] = None
+            if stop:
+                return False
+        return True
+
+    return out if search(0) else None
+
+
+def _generate_module():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "generate.py"
+    spec = importlib.util.spec_from_file_location("bklva_generate_benchmark", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _generated(tmp_path, *args):
+    gen = _generate_module()
+    out = tmp_path / "_".join(args)
+    assert gen.main([*args, "--out", str(out)]) == 0
+    task, _ = load_task(out / "d.pddl", out / "p.pddl", out / "hidden.pddl")
+    return task
+
+
+@needs_clg
+@pytest.mark.parametrize("folder", clg_instances(), ids=instance_id)
+def test_bdd_worlds_are_the_searched_worlds_in_their_order(folder):
+    from bklva.belief.factored import components
+    from bklva.belief.worlds import world_space
+
+    task, _ = load_task(folder / "d.pddl", folder / "p.pddl", hidden_file(folder))
+    g = ground(task)
+    space = world_space(g.uncertain, g.clauses)
+    parts = components(g.uncertain, g.clauses)
+    assert [p.atoms for p in space.parts] == [atoms for atoms, _ in parts]
+    for i, (atoms, clauses) in enumerate(parts):
+        expected = reference_worlds(atoms, clauses, 10**5)
+        assert space.part_worlds(i) == expected and space.parts[i].count == len(expected)
+    if space.count <= 2_000:  # the whole set, by the plain search
+        assert enumerate_worlds(g.uncertain, g.clauses, 10**5) == reference_worlds(g.uncertain, g.clauses, 10**5)
+        assert Belief.initial(g).worlds == tuple(sorted({g.initial_state(h) for h in
+                                                        enumerate_worlds(g.uncertain, g.clauses, 10**5)}, key=sorted))
+
+
+literal_sets = st.lists(st.tuples(st.integers(0, 7), st.booleans()), min_size=1, max_size=4)  # the reader refuses empty clauses
+
+
+@settings(max_examples=200)
+@given(st.integers(1, 8), st.lists(st.tuples(st.sampled_from(["oneof", "or"]), literal_sets), max_size=6),
+       st.integers(0, 40), st.sets(st.integers(0, 7)))
+def test_bdd_worlds_match_the_search_on_any_clauses(n, raw, limit, fact_ids):
+    from bklva.belief.state import _in_order
+    from bklva.belief.worlds import WorldSpace
+
+    atoms = [A("x", str(i)) for i in range(n)]
+    clauses = [Clause(kind, tuple(Literal(atoms[i % n], pos) for i, pos in lits)) for kind, lits in raw]
+    with no_hang():
+        space = WorldSpace(atoms, clauses)
+        expected = reference_worlds(atoms, clauses, 1 << n)
+        assert space.count == len(expected)
+        assert space.worlds(limit) == (expected if len(expected) <= limit else None)
+        assert space.worlds(1 << n) == expected
+        # the belief's order of states, with known facts beside the uncertain atoms
+        facts = frozenset(A("f", str(i)) for i in fact_ids) | frozenset(atoms[i] for i in fact_ids if i < n // 2)
+        got = _in_order(space.atoms, space.masks(1 << n), facts)
+        assert got == tuple(sorted({facts | w for w in expected}, key=sorted))
+
+
+def test_many_worlds_are_counted_not_enumerated(tmp_path):
+    from bklva.belief.state import LiteralBelief, initial_belief
+    from bklva.belief.worlds import world_space
+
+    # 10 x 10 wumpus world, 8 pairs: each hazard is a wumpus, a pit or both, 6**8 worlds
+    g = ground(_generated(tmp_path, "wumpus", "--size", "10", "--hidden", "2"))
+    with no_hang():
+        assert world_space(g.uncertain, g.clauses).count == 6**8
+        assert enumerate_worlds(g.uncertain, g.clauses, 100_000) is None
+        b = initial_belief(g)
+    assert isinstance(b, LiteralBelief)
+    assert initial_belief(g) is b  # the check's belief is the agent's
+
+
+@needs_clg
+@pytest.mark.parametrize("family,size,bundled", [("wumpus", "5", "wumpus/wumpus05"), ("doors", "5", "doors/doors5"),
+                                                 ("doors", "7", "doors/doors7")])
+def test_generated_instances_have_the_bundled_shape(tmp_path, family, size, bundled):
+    folder = CLG / bundled
+    mine = _generated(tmp_path, family, "--size", size, "--hidden", "1000")
+    theirs, _ = load_task(folder / "d.pddl", folder / "p.pddl", folder / "hidden.pddl")
+    a, b = ground(mine), ground(theirs)
+    assert (a.actions, a.fluents, a.facts, a.uncertain, a.goal) == (b.actions, b.fluents, b.facts, b.uncertain, b.goal)
+    assert {(c.kind, frozenset(c.literals)) for c in a.clauses} == {(c.kind, frozenset(c.literals)) for c in b.clauses}
+    assert [h.atoms for h in mine.problem.hidden] == [h.atoms for h in theirs.problem.hidden]
+
+
+def test_generator_refuses_sizes_it_cannot_make(tmp_path, capsys):
+    gen = _generate_module()
+    assert gen.main(["wumpus", "--size", "6", "--pairs", "5", "--out", str(tmp_path / "x")]) == 2
+    assert "takes --pairs from 1 to 4" in capsys.readouterr().err
+    assert gen.main(["doors", "--size", "5", "--pairs", "2", "--out", str(tmp_path / "y")]) == 2
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
+# --------------------------------------------------------------------------- grounding through the index of rigid atoms
+
+IDX_DOMAIN = """(define (domain hops)
+  (:types spot other)
+  (:predicates (link ?a ?b - spot) (at ?a - spot) (mark ?o - other ?a - spot))
+  (:action hop :parameters (?a ?b - spot) :precondition (and (at ?a) (link ?a ?b))
+     :effect (and (not (at ?a)) (at ?b)))
+  (:action tag :parameters (?a - spot ?o - other) :precondition (and (at ?a) (mark ?o ?a)) :effect (and)))
+"""
+IDX_PROBLEM = """(define (problem hops-1) (:domain hops)
+  (:objects s1 s2 s3 s4 - spot o1 o2 - other)
+  (:init (at s1) (link s1 s2) (link s2 s3) (link s3 s1) (link s4 s4) (mark o2 s1)
+     (oneof (link s1 s4) (link s2 s4)) (unknown (mark o1 s3)))
+  (:goal (at s3)))
+"""
+
+
+def test_rigid_preconditions_ground_through_the_index(tmp_path):
+    task, _ = load_task(write(tmp_path, "d.pddl", IDX_DOMAIN), write(tmp_path, "p.pddl", IDX_PROBLEM))
+    g = ground(task)
+    names = [a.name for a in g.actions]
+    # known links, uncertain ones (kept: the precondition reads them), never the known-false ones
+    hops = [n for n in names if n.startswith("(hop")]
+    assert hops == ["(hop s1 s2)", "(hop s1 s4)", "(hop s2 s3)", "(hop s2 s4)", "(hop s3 s1)", "(hop s4 s4)"]
+    assert [n for n in names if n.startswith("(tag")] == ["(tag s1 o2)", "(tag s3 o1)"]
+    assert A("link", "s1", "s4") in g.uncertain
