@@ -18,6 +18,15 @@ Families and their sizes (the bundled instances are the defaults' smaller cousin
   row; every second row (2, 4, ...) is a wall with one open door at an unknown place,
   sensed from the next cell. Hidden worlds: every placement of the doors (N**walls).
 
+* ``colorballs --size N [--balls B]``: an N x N grid with a bin of each of four colours in
+  the corners; B balls, each at an unknown place (not a corner, from 3 x 3 on) and of an
+  unknown colour, to be found, sensed and trashed in the bin of their colour. Hidden
+  worlds: every placement and colouring ((places x 4)**B).
+* ``ebtcs --size N``: a bomb in one of N packages, one toilet (N hidden worlds).
+* ``localize --size N`` (odd): an N x N maze whose first and last columns and odd rows are
+  free; the start is unknown, the agent senses which sides are free. Hidden worlds: every
+  start (the bundled ones sample them).
+
 Where a family has more hidden worlds than ``--hidden`` (default 256), that many are
 drawn without replacement with ``--seed`` and written in their enumeration order.
 
@@ -27,6 +36,7 @@ formatting follow the bundled ones so that a reader of those reads these alike.
     python benchmarks/generate.py wumpus --size 10 --out /tmp/wumpus10
     python benchmarks/generate.py wumpus --size 10 --pairs 4 --out /tmp/wumpus10-4
     python benchmarks/generate.py doors --size 9 --out /tmp/doors9
+    python benchmarks/generate.py colorballs --size 5 --balls 2 --out /tmp/colorballs-5-2
 """
 
 from __future__ import annotations
@@ -238,17 +248,178 @@ def doors(n: int, limit: int, seed: int) -> dict[str, str]:
     return {"d.pddl": DOORS_DOMAIN, "p.pddl": problem, "hidden.pddl": hidden_file(name, worlds)}
 
 
+# --------------------------------------------------------------------------- colorballs
+
+COLORBALLS_DOMAIN = """(define (domain colorballs)
+
+   (:requirements :strips :typing)
+   (:types pos obj col gar)
+   (:predicates (color ?o ?c) (trashed ?o) (garbage-color ?t ?c) (garbage-at ?t ?p)
+                (adj ?i ?j)  (at ?i) (holding ?o) (obj-at ?o ?i) )
+
+   (:action observe-color
+     :parameters (?c - col ?o - obj)
+     :precondition (holding ?o)
+     :observe (color ?o ?c)
+   )
+
+   (:action observe-ball
+      :parameters (?pos - pos ?o - obj)
+      :precondition (at ?pos)
+      :observe (obj-at ?o ?pos))
+
+   (:action move
+      :parameters (?i - pos ?j - pos )
+      :precondition (and (adj ?i ?j) (at ?i))
+      :effect (and (not (at ?i)) (at ?j)))
+
+   (:action pickup
+      :parameters (?o - obj ?i - pos)
+      :precondition (and (at ?i) (obj-at ?o ?i))
+      :effect (and (holding ?o) (not (obj-at ?o ?i))))
+
+   (:action trash
+      :parameters (?o - obj ?c - col ?t - gar ?p - pos)
+      :precondition (and (color ?o ?c) (holding ?o) (garbage-at ?t ?p) (at ?p))
+      :effect (when (garbage-color ?t ?c) (trashed ?o) )
+      )
+)
+"""
+COLORS = ("red", "blue", "green", "purple")
+
+
+def colorballs(n: int, balls: int, limit: int, seed: int) -> dict[str, str]:
+    """An n x n grid, a bin of each colour in a corner, ``balls`` balls of unknown place and colour."""
+    if n < 2 or balls < 1:
+        raise UsageError("colorballs needs --size of at least 2 and --balls of at least 1")
+    name = f"colorballs-{n}-{balls}"
+    corners = {(1, 1), (1, n), (n, 1), (n, n)}
+    places = [cell(i, j) for i in range(1, n + 1) for j in range(1, n + 1) if n == 2 or (i, j) not in corners]
+    bins = [(f"t{k + 1}", cell(*c), col) for k, (c, col) in
+            enumerate(zip(((1, 1), (1, n), (n, 1), (n, n)), ("red", "blue", "green", "purple")))]
+    objects = ([f"    o{b}" for b in range(1, balls + 1)] + ["", " - obj"]
+               + [f"    {cell(i, j)}" for i in range(1, n + 1) for j in range(1, n + 1)] + ["", " - pos"]
+               + [f"    {c}" for c in ("red", "blue", "purple", "green")] + ["", " - col"]
+               + [f"    {t}" for t, _, _ in bins] + ["", " - gar"])
+    init = [f"(at {cell(1, 1) if n == 2 else cell(2, 2)})"]
+    init += [f"(garbage-at {t} {p})" for t, p, _ in bins] + [f"(garbage-color {t} {c})" for t, _, c in bins]
+    init += ["", *grid_adjacency(n), ""]
+    for b in range(1, balls + 1):
+        init += ["(oneof", *(f"   (obj-at o{b} {p})" for p in places), ")"]
+    for b in range(1, balls + 1):
+        init += ["(oneof", *(f"  (color o{b} {c})" for c in COLORS), ")"]
+    goal = "\n".join(f"    (trashed o{b})" for b in range(1, balls + 1))
+    problem = (f"(define (problem {name})\n(:domain colorballs)\n\n (:objects\n" + "\n".join(objects)
+               + "\n    )\n   (:init\n    (and\n" + "\n".join(("     " + x) if x else "" for x in init)
+               + f"\n    )\n    )\n    (:goal (and\n{goal}\n)))\n")
+    per_ball = len(places) * len(COLORS)
+
+    def world(k: int) -> list[str]:
+        atoms = []
+        for b, d in enumerate(digits(k, per_ball, balls), start=1):
+            p, c = divmod(d, len(COLORS))
+            atoms += [f"(obj-at o{b} {places[p]})", f"(color o{b} {COLORS[c]})"]
+        return atoms
+
+    worlds = chosen_worlds(per_ball ** balls, world, limit, seed)
+    return {"d.pddl": COLORBALLS_DOMAIN, "p.pddl": problem, "hidden.pddl": hidden_file(name, worlds)}
+
+
+# --------------------------------------------------------------------------- ebtcs
+
+EBTCS_DOMAIN = """(define (domain btcs)
+  (:types package bomb toilet)
+  (:predicates
+   (in ?p - package ?b - bomb)
+   (defused ?b - bomb)
+   (nclog ?toilet - toilet)
+)
+
+  (:action senseP
+   :parameters (?p - package ?b - bomb)
+   :observe (in ?p ?b))
+
+  (:action dunk
+   :parameters (?p - package
+                ?b - bomb
+                ?t - toilet)
+   :precondition (and (nclog ?t) (in ?p ?b))
+   :effect (and (defused ?b)
+                (not (nclog ?t))))
+
+ (:action flush
+  :parameters (?t - toilet)
+  :effect (nclog ?t))
+)
+"""
+
+
+def ebtcs(n: int, limit: int, seed: int) -> dict[str, str]:
+    """One bomb in one of ``n`` packages, one toilet."""
+    if n < 1:
+        raise UsageError("ebtcs needs --size of at least 1")
+    name = f"btcs-{n}-1"
+    pkgs = [f"p{i}" for i in range(n)]
+    problem = (f"(define (problem {name})\n(:domain btcs)\n(:objects\nb0 - bomb\n" + "\n".join(pkgs)
+               + "\n- package\nt0\n- toilet\n)\n(:init\n" + "\n".join(f"(unknown (in {p} b0))" for p in pkgs)
+               + "\n(oneof\n" + "\n".join(f"(in {p} b0)" for p in pkgs) + "\n)\n)\n(:goal (defused b0))\n)\n")
+    worlds = chosen_worlds(n, lambda k: [f"(in {pkgs[k]} b0)"], limit, seed)
+    return {"d.pddl": EBTCS_DOMAIN, "p.pddl": problem, "hidden.pddl": hidden_file(name, worlds)}
+
+
+# --------------------------------------------------------------------------- localize
+
+MOVES = {"up": (0, 1), "down": (0, -1), "left": (-1, 0), "right": (1, 0)}
+
+
+def localize(n: int, limit: int, seed: int) -> dict[str, str]:
+    """An n x n maze (the first and last columns and every odd row free), the start unknown;
+    moves and a check of which sides are free."""
+    if n < 3 or n % 2 == 0:
+        raise UsageError("localize needs an odd --size of at least 3")
+    free = [(i, j) for j in range(1, n + 1) for i in range(1, n + 1) if i in (1, n) or j % 2 == 1]
+    is_free = set(free)
+    lines = ["(define (domain sliding-doors)", "", "   (:requirements :strips :typing)", "   (:types pos )",
+             "   (:predicates (ok) ( at ?i ) (free-up) (free-down) (free-left) (free-right) )",
+             "   (:constants " + " ".join(cell(*c) for c in sorted(free)) + " - pos", " )", ""]
+    lines += [f"   (:action sense-{d}\n     :observe (free-{d}) )\n" for d in MOVES]
+    for d, (di, dj) in MOVES.items():
+        lines += [f"   (:action move-{d}", f"     :precondition (and (ok) (free-{d}))", "     :effect (and (not (ok))"]
+        for c in sorted(free):
+            to = (c[0] + di, c[1] + dj)
+            if to in is_free:
+                lines.append(f"       (when (and (at {cell(*c)})) (and (at {cell(*to)}) (not (at {cell(*c)}))))")
+        lines.append("   ))")
+    lines += ["   (:action checking", "     :parameters ()", "     :effect (and (ok)"]
+    for c in sorted(free):
+        sides = [f"(free-{d})" if (c[0] + di, c[1] + dj) in is_free else f"(not (free-{d}))"
+                 for d, (di, dj) in MOVES.items()]
+        lines.append(f"       (when (and (not (ok)) (at {cell(*c)})) (and {' '.join(sides)}))")
+    lines += [" )) )", ""]
+    name = f"sliding-doors-{n}"
+    problem = (f"(define (problem {name})\n(:domain sliding-doors)\n\n   (:init\n    (and\n     (oneof\n"
+               + "\n".join(f"      (at {cell(*c)})" for c in free) + " )\n  )\n )\n"
+               + f"    (:goal  (at {cell(n, n)})))\n")
+    worlds = chosen_worlds(len(free), lambda k: [f"(at {cell(*free[k])})"], limit, seed)
+    return {"d.pddl": "\n".join(lines), "p.pddl": problem, "hidden.pddl": hidden_file(name, worlds)}
+
+
 # --------------------------------------------------------------------------- command line
 
 def build(args: argparse.Namespace) -> dict[str, str]:
+    if args.pairs is not None and args.family != "wumpus":
+        raise UsageError(f"--pairs is for wumpus, not {args.family}")
+    if args.balls is not None and args.family != "colorballs":
+        raise UsageError(f"--balls is for colorballs, not {args.family}")
     if args.family == "wumpus":
         return wumpus(args.size, args.pairs, args.hidden, args.seed)
-    if args.pairs is not None:
-        raise UsageError(f"--pairs is for wumpus, not {args.family}")
+    if args.family == "colorballs":
+        return colorballs(args.size, 1 if args.balls is None else args.balls, args.hidden, args.seed)
     return FAMILIES[args.family](args.size, args.hidden, args.seed)
 
 
-FAMILIES: dict[str, Callable[..., dict[str, str]]] = {"wumpus": wumpus, "doors": doors}
+FAMILIES: dict[str, Callable[..., dict[str, str]]] = {
+    "wumpus": wumpus, "doors": doors, "colorballs": colorballs, "ebtcs": ebtcs, "localize": localize}
 
 
 def parse(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -257,6 +428,7 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--size", type=int, required=True, metavar="N", help="the family's size (see the module help)")
     p.add_argument("--pairs", type=int, default=None, metavar="K",
                    help="wumpus: diagonal pairs with a hazard (default N-2)")
+    p.add_argument("--balls", type=int, default=None, metavar="B", help="colorballs: balls (default 1)")
     p.add_argument("--hidden", type=int, default=DEFAULT_HIDDEN, metavar="M",
                    help=f"at most M hidden worlds, a seeded sample when there are more (default {DEFAULT_HIDDEN})")
     p.add_argument("--seed", type=int, default=0, help="seed of that sample (default 0)")

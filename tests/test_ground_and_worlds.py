@@ -240,16 +240,25 @@ def test_many_worlds_are_counted_not_enumerated(tmp_path):
 
 
 @needs_clg
-@pytest.mark.parametrize("family,size,bundled", [("wumpus", "5", "wumpus/wumpus05"), ("doors", "5", "doors/doors5"),
-                                                 ("doors", "7", "doors/doors7")])
-def test_generated_instances_have_the_bundled_shape(tmp_path, family, size, bundled):
+@pytest.mark.parametrize("args,bundled", [
+    ("wumpus --size 5", "wumpus/wumpus05"), ("doors --size 5", "doors/doors5"), ("doors --size 7", "doors/doors7"),
+    ("colorballs --size 2 --balls 2", "colorballs/colorballs-02-2"), ("colorballs --size 3 --balls 2", "colorballs/colorballs-03-2"),
+    ("colorballs --size 4 --balls 1", "colorballs/colorballs-04-1"), ("ebtcs --size 10", "ebtcs/ebtcs-10"),
+    ("localize --size 5", "localize/localize5"), ("localize --size 7", "localize/localize7")], ids=lambda x: str(x))
+def test_generated_instances_have_the_bundled_shape(tmp_path, args, bundled):
     folder = CLG / bundled
-    mine = _generated(tmp_path, family, "--size", size, "--hidden", "1000")
-    theirs, _ = load_task(folder / "d.pddl", folder / "p.pddl", folder / "hidden.pddl")
+    mine = _generated(tmp_path, *args.split(), "--hidden", "1000")
+    theirs, _ = load_task(folder / "d.pddl", folder / "p.pddl", hidden_file(folder))
     a, b = ground(mine), ground(theirs)
-    assert (a.actions, a.fluents, a.facts, a.uncertain, a.goal) == (b.actions, b.fluents, b.facts, b.uncertain, b.goal)
+
+    def actions(g):  # localize lists its conditional effects in another order
+        return [(x.name, x.precondition, x.observe, frozenset(x.effects)) for x in g.actions]
+
+    assert (actions(a), a.fluents, a.facts, a.uncertain, a.goal) == (actions(b), b.fluents, b.facts, b.uncertain, b.goal)
     assert {(c.kind, frozenset(c.literals)) for c in a.clauses} == {(c.kind, frozenset(c.literals)) for c in b.clauses}
-    assert [h.atoms for h in mine.problem.hidden] == [h.atoms for h in theirs.problem.hidden]
+    if theirs.problem.hidden:
+        assert [h.atoms for h in mine.problem.hidden][:len(theirs.problem.hidden)] == [
+            h.atoms for h in theirs.problem.hidden]
 
 
 def test_generator_refuses_sizes_it_cannot_make(tmp_path, capsys):
