@@ -207,7 +207,8 @@ def _clause_bdd(bdd, c: Clause, var: dict[Atom, object]):
 
 def _chunks(items: Sequence, make) -> list[tuple[int, int, list]]:
     """Per eight bits of a mask (the first item the highest bit): its shift, its width's mask, and a
-    table from those bits' values to ``make`` of the items whose bits are set."""
+    table from those bits' values to ``make`` of the items whose bits are set (twelve bits measured
+    slower: larger tables)."""
     n = len(items)
     out = []
     for start in range(0, n, 8):
@@ -270,7 +271,6 @@ class WorldSpace:
         self._lock = threading.Lock()
         self._parts_read: dict[int, list[frozenset[Atom]]] = {}
         self._all: tuple[int, ...] | None = None
-        self._sets: tuple[frozenset[Atom], ...] | None = None
 
     @cached_property
     def count(self) -> int:
@@ -290,9 +290,8 @@ class WorldSpace:
         if self.count > limit:
             return None
         with self._lock:
-            if self._sets is None:
-                self._sets = tuple(as_sets(self._masks(), self.atoms))
-            return list(self._sets)
+            masks = self._masks()
+        return as_sets(masks, self.atoms)  # not kept: a belief keeps its own states
 
     def masks(self, limit: int) -> tuple[int, ...] | None:
         """The worlds of ``worlds`` as bit masks over ``atoms`` (the first atom the highest bit)."""
