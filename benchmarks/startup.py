@@ -69,6 +69,14 @@ say(read=t2 - t1)
 g = ground(task)
 t3 = time.perf_counter()
 say(ground=t3 - t2, actions=len(g.actions), uncertain=len(g.uncertain), clauses=len(g.clauses))
+try:  # the BDD package, imported on the belief's first use: timed apart
+    from bklva.belief.worlds import _bdd_module
+    _bdd_module()
+    t = time.perf_counter()
+    say(bdd_import=t - t3)
+    t3 = t
+except ImportError:  # the code before the BDDs
+    pass
 b = initial_belief(g)
 t4 = time.perf_counter()
 say(belief=t4 - t3, kind=type(b).__name__, enumerated=len(b.worlds) if b.worlds is not None else None)
@@ -163,9 +171,15 @@ for c in g.clauses:
     cnf.append(lits)
     if c.kind == "oneof":
         cnf += [[-a, -b] for i, a in enumerate(lits) for b in lits[i + 1:]]
+if how == "bdd":  # imports before the clock, for every way alike
+    from bklva.belief.worlds import WorldSpace, _bdd_module
+    _bdd_module()
+elif how == "pycosat":
+    import pycosat
+elif how != "dfs":
+    from pysat.solvers import Solver
 t0 = time.perf_counter()
 if how == "bdd":
-    from bklva.belief.worlds import WorldSpace
     n = min(WorldSpace(atoms, g.clauses).count, limit + 1)
 elif how == "dfs":
     sys.path.insert(0, sys.argv[4])
@@ -173,14 +187,12 @@ elif how == "dfs":
     w = enumerate_worlds(atoms, g.clauses, limit)
     n = limit + 1 if w is None else len(w)
 elif how == "pycosat":
-    import pycosat
     n = 0
     for _ in pycosat.itersolve(cnf, vars=len(atoms)):
         n += 1
         if n > limit:
             break
 else:
-    from pysat.solvers import Solver
     n = 0
     with Solver(name=how, bootstrap_with=cnf) as s:
         for _ in s.enum_models():
@@ -190,7 +202,7 @@ else:
 print(json.dumps({"counted": n, "seconds": round(time.perf_counter() - t0, 3)}))
 """
 SOLVERS = ("bdd", "dfs", "minisat22", "cadical153", "pycosat")
-SOLVER_LIMIT = 60.0  # seconds per solver and instance
+SOLVER_LIMIT = 30.0  # seconds per solver and instance
 
 
 def compare_solvers(folders: list[tuple[str, Path]], base_src: Path | None, limit: float) -> list[dict]:
@@ -249,7 +261,7 @@ def _s(m: dict | None, key: str) -> str:
 def _total(m: dict | None) -> dict | None:
     if not m or not all(k in m for k in ("read", "ground", "belief")):
         return m
-    return {"total": m["read"] + m["ground"] + m["belief"]}
+    return {"total": m["read"] + m["ground"] + m.get("bdd_import", 0.0) + m["belief"]}
 
 
 def page(data: dict, command: str) -> str:
@@ -267,12 +279,13 @@ def page(data: dict, command: str) -> str:
              + (f"; before: bklva {before} (the depth-first search of the worlds)" if before else ""),
              f"- Machine: {meta['machine']}; load average at the start {meta['load']} "
              "(the machine is shared: seconds are noisy)",
-             f"- Each instance in a fresh Python process; seconds per phase; a phase past {meta['limit']:g} s "
-             "is stopped and shown as over the limit.", ""]
-    head = "| instance | cells | worlds | belief | read s | ground s | belief s | read+ground+belief s |"
-    rule = "|---|---:|---:|---|---:|---:|---:|---:|"
+             f"- Each instance in a fresh Python process; seconds per phase; a run past {meta['limit']:g} s "
+             "is stopped and its unfinished phases shown as stopped. Start-up: read + ground + the import of "
+             "the BDD package (`dd`, on the belief's first use; the code before had none) + belief.", ""]
+    head = "| instance | cells | worlds | belief | read s | ground s | dd import s | belief s | start-up s |"
+    rule = "|---|---:|---:|---|---:|---:|---:|---:|---:|"
     if before:
-        head += " before: belief s | before: read+ground+belief s |"
+        head += " before: belief s | before: start-up s |"
         rule += "---:|---:|"
     for axis, title in (("worlds", "## By number of worlds (10 x 10 wumpus worlds, 100 cells)"),
                         ("cells", "## By number of cells")):
@@ -281,7 +294,7 @@ def page(data: dict, command: str) -> str:
             a, b = r["after"], r.get("before")
             kind = a.get("kind", "–") + (f" ({a['enumerated']:,} worlds)" if a.get("enumerated") else "")
             row = (f"| {r['instance']} | {r['cells']} | {r['worlds']:,} | {kind} | {_s(a, 'read')} | {_s(a, 'ground')} "
-                   f"| {_s(a, 'belief')} | {_s(_total(a), 'total')} |")
+                   f"| {_s(a, 'bdd_import')} | {_s(a, 'belief')} | {_s(_total(a), 'total')} |")
             if before:
                 row += f" {_s(b, 'belief')} | {_s(_total(b), 'total')} |"
             lines.append(row)
@@ -361,7 +374,7 @@ def run(args, root: Path) -> dict:
             data["end_to_end"]["before"] = end_to_end(big, base_src, args.limit)
         print(f"end to end: {data['end_to_end']}", file=sys.stderr)
     if args.solvers:
-        picked = [(n, f) for n, f in folders if n in ("wumpus-10-4", "wumpus-10-6", "wumpus-10-8")]
+        picked = list({n: f for n, f in folders if n in ("wumpus-10-4", "wumpus-10-6", "wumpus-10-8")}.items())
         data["solvers"] = compare_solvers(picked, base_src, min(args.limit, SOLVER_LIMIT))
     return data
 

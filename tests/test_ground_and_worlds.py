@@ -295,3 +295,13 @@ def test_rigid_preconditions_ground_through_the_index(tmp_path):
     assert hops == ["(hop s1 s2)", "(hop s1 s4)", "(hop s2 s3)", "(hop s2 s4)", "(hop s3 s1)", "(hop s4 s4)"]
     assert [n for n in names if n.startswith("(tag")] == ["(tag s1 o2)", "(tag s3 o1)"]
     assert A("link", "s1", "s4") in g.uncertain
+
+
+def test_a_part_of_thousands_of_atoms():
+    from bklva.belief.worlds import WorldSpace
+
+    atoms = [A("at", f"c{i:04d}") for i in range(3000)]
+    space = WorldSpace(atoms, [Clause("oneof", tuple(Literal(a) for a in atoms))])
+    with no_hang():
+        assert space.count == 3000
+        assert space.worlds(3000) == [frozenset({a}) for a in atoms]  # the first atom true first

@@ -63,6 +63,8 @@ def _bdd_module():
 
 
 _BDD = None
+
+
 def components(atoms: Sequence[Atom], clauses: Sequence[Clause]) -> list[tuple[list[Atom], list[Clause]]]:
     """``atoms`` grouped by the clauses that tie them (each group with its clauses), in the order of ``atoms``."""
     parent = {a: a for a in atoms}
@@ -154,7 +156,8 @@ class _Part:
         """The number of models (``count``), or their bit masks, read off the BDD in its level order.
 
         Levels are read afresh: CUDD may have reordered the variables since the BDD was built.
-        A node's value is kept per node; the atoms a path skips are free (true or false).
+        Nodes are folded bottom-up, the deepest level first (no recursion: a part may have
+        thousands of atoms); the atoms a path skips are free (true or false).
         """
         n = len(self.atoms)
         bdd = self.bdd
@@ -163,7 +166,19 @@ class _Part:
         pos = {levels[i]: k for k, i in enumerate(by_level)}
         bits = [places[i] for i in by_level] if not count else []  # the bit of the atom at each position
         false, true = bdd.false, bdd.true
-        memo: dict[int, object] = {}
+
+        def children(u):
+            return (~u.high, ~u.low) if u.negated else (u.high, u.low)
+
+        nodes: dict[int, object] = {}
+        stack = [self.function]
+        while stack:
+            u = stack.pop()
+            if u == false or u == true or int(u) in nodes:
+                continue
+            nodes[int(u)] = u
+            stack.extend(children(u))
+        value: dict[int, object] = {}
 
         def spread(x, k: int, j: int):
             # x, over the atoms from position j on, widened over the free atoms k ... j-1.
@@ -174,21 +189,18 @@ class _Part:
             return x
 
         def at(u, k: int):
-            # The value of u over the atoms at positions k ... n-1.
+            # The value of u over the atoms at positions k ... n-1 (u's own value already folded).
             if u == false:
                 return 0 if count else []
             if u == true:
                 return spread(1 if count else [0], k, n)
-            key = int(u)
-            x = memo.get(key)
-            if x is None:
-                j = pos[u.level]
-                hi, lo = (~u.high, ~u.low) if u.negated else (u.high, u.low)
-                x_hi, x_lo = at(hi, j + 1), at(lo, j + 1)
-                x = x_hi + x_lo if count else [m | bits[j] for m in x_hi] + x_lo
-                memo[key] = x
-            return spread(x, k, pos[u.level])
+            return spread(value[int(u)], k, pos[u.level])
 
+        for key, u in sorted(nodes.items(), key=lambda item: -pos[item[1].level]):
+            j = pos[u.level]
+            hi, lo = children(u)
+            x_hi, x_lo = at(hi, j + 1), at(lo, j + 1)
+            value[key] = x_hi + x_lo if count else [m | bits[j] for m in x_hi] + x_lo
         return at(self.function, 0)
 
 
