@@ -425,7 +425,7 @@ def main(argv: list[str] | None = None) -> int:
         "revision": git_revision(),
         "clg": shown_path(args.clg),
         "workers": workers,
-        "alias": planner.alias or "lazy weighted A* (w=2, lama-first's heuristics: bklva.agent.contingent.WASTAR_SEARCH)",
+        "alias": planner.alias or "lazy weighted A* (w=2, lama-first's heuristics: bklva.agent.contingent.WASTAR_SEARCH; lama-first on tasks of more than 300 ground actions, bklva.agent.contingent.search_for)",
         "time_limit": planner.time_limit,
         "memory_limit_mb": planner.memory_limit_mb,
         "planner_input": planner.via,
