@@ -188,9 +188,11 @@ def test_a_condition_over_atoms_actions_change_is_kept_current():
     (cond,) = d.conditions
     assert d.action("look").observe == Atom(cond.pred, tuple(v for v, _ in cond.params))
     assert {v for v, _ in cond.params} == {"?k", "?a"}
-    updates = [e for e in d.action("pick").effects if isinstance(e, ForallEffect)]
-    assert [u.effects[0] for u in updates] == [Literal(Atom(cond.pred, tuple(v for v, _ in updates[0].params)), False)]
-    assert isinstance(updates[0].effects[1], When)
+    (update,) = [e for e in d.action("pick").effects if isinstance(e, ForallEffect)]
+    aux = Atom(cond.pred, tuple(v for v, _ in update.params))
+    # set where the regressed condition holds, cleared where it does not: both conditional
+    assert [type(e) for e in update.effects] == [When, When]
+    assert [e.effects for e in update.effects] == [(Literal(aux, True),), (Literal(aux, False),)]
     assert not any(isinstance(e, ForallEffect) for e in d.action("move").effects)  # move changes neither
 
 
@@ -450,3 +452,20 @@ def test_cli_warns_when_runs_exceed_the_hidden_worlds(tmp_path):
     assert (f"bklva: warning: {CORRIDOR / 'p4' / 'h.pddl'}: --runs 1000 asks for more runs than the 3 hidden world(s) "
             "given; running each hidden world once (3 run(s))") in r.stderr
     assert r.stdout.splitlines()[-1].split()[:2] == ["all", "3/3"]
+
+
+def test_the_k_translation_knows_a_kept_condition_only_where_it_knows_the_condition():
+    """No unconditional 'known false' for the condition's atom (an add would not override it)."""
+    from bklva.compile.ktranslate import k_translate
+
+    task, _ = corridor()
+    g = ground(task)
+    known_false = [x for x in g.fluents if x not in g.facts and x not in g.uncertain]
+    kt = k_translate(g, g.facts, known_false)
+    (cond,) = task.domain.conditions
+    moves = [a for a in kt.actions if a.name.startswith("a_move_")]
+    assert moves
+    for act in moves:
+        for e in act.effects:
+            if kt.fluents[e.fluent].endswith(cond.pred) and e.value:
+                assert e.condition, (act.name, kt.fluents[e.fluent])

@@ -191,13 +191,13 @@ def rewrite_domain(r, form: SList) -> tuple[SList, list[SList]]:
     for sec in variables:
         name, _ = _variable_name(r, sec, "variable")
         var_decls[name] = sec
-    conditions: list[tuple[str, SList, SExpr, int, str]] = []
+    conditions: list[tuple[str, SList, SExpr, int, str, SExpr | None]] = []
     groups: list[tuple[str, str, int]] = []
     for sec in actions:
         items.extend(_split_action(r, sec, obs_vars, obs_preds, var_decls, conditions, groups, default_sensing))
     if conditions:
         # the atoms that stand for sensed conditions are predicates of the domain
-        declared = tuple(SList((_tok(aux, line), *plist.items), line) for aux, plist, _, line, _ in conditions)
+        declared = tuple(SList((_tok(aux, line), *plist.items), line) for aux, plist, _, line, _, _ in conditions)
         for i, node in enumerate(items):
             if isinstance(node, SList) and node.head() == ":predicates":
                 items[i] = SList(node.items + declared, node.line)
@@ -231,10 +231,11 @@ def _read_conditions(r, conditions, domain: Domain) -> tuple[tuple[SensedConditi
     equal to its condition where they change atoms it depends on (LW1 evaluates a sensing
     model's condition in the state where it senses)."""
     out = []
-    for aux, plist, cond, line, action in conditions:
+    for aux, plist, cond, line, action, neg in conditions:
         params = read_quantified(r, plist, domain)
         f = read_formula(r, cond, domain, dict(params), objects_table(domain, {}))
-        out.append(SensedCondition(aux, params, f, line))
+        nf = None if neg is None else read_formula(r, neg, domain, dict(params), objects_table(domain, {}))
+        out.append(SensedCondition(aux, params, f, line, nf))
     actions = []
     for a in domain.actions:
         changed = _effect_predicates(a.effects)
@@ -258,17 +259,21 @@ class _Fresh:
 
 
 def _update_effect(c: SensedCondition, action) -> ForallEffect:
-    """``(forall (X) (and (not (aux X)) (when R (aux X))))``, R the condition regressed through the
-    action's effects (what it is in the state the action leads to, over the state it starts in);
-    adds win over deletes, so the atom ends up equal to the condition."""
+    """``(forall (X) (and (when R (aux X)) (when (not R) (not (aux X)))))``, R the condition regressed
+    through the action's effects (what it is in the state the action leads to, over the state it
+    starts in). Both sides are conditional, not a delete the add overrides: the K-translation then
+    knows the atom exactly where it knows R (an unconditional delete would make it known false)."""
     fresh = _Fresh()
     names = {v: fresh() for v, _ in c.params}
     params = tuple((names[v], t) for v, t in c.params)
-    cond = _rename_bound(_subst_formula(c.condition, names), fresh)
     paths = list(_effect_paths(action.effects, (), ()))
-    regressed = _regress(cond, paths, fresh)
+    regressed = _regress(_rename_bound(_subst_formula(c.condition, names), fresh), paths, fresh)
+    # where the file gives the negative model's condition, the atom turns false where that holds
+    # (LW1's own reading of the negative observation, and a formula no larger than the positive one)
+    falsified = (Not(regressed) if c.negation is None
+                 else _regress(_rename_bound(_subst_formula(c.negation, names), fresh), paths, fresh))
     aux = Atom(c.pred, tuple(names[v] for v, _ in c.params))
-    return ForallEffect(params, (Literal(aux, False), When(regressed, (Literal(aux, True),))))
+    return ForallEffect(params, (When(regressed, (Literal(aux, True),)), When(falsified, (Literal(aux, False),))))
 
 
 def _subst_formula(f, b: dict[str, str]):
@@ -519,7 +524,7 @@ def _param_names(plist: SExpr | None) -> set[str]:
 
 
 def _split_action(r, sec: SList, obs_vars: dict[str, int], obs_preds: set[str], var_decls: dict[str, SList],
-                  conditions: list[tuple[str, SList, SExpr, int, str]],
+                  conditions: list[tuple[str, SList, SExpr, int, str, SExpr | None]],
                   groups: list[tuple[str, str, int]], default_sensing: list[SList] = ()) -> list[SList]:
     """The action's sensing split into sensing actions (module docstring); ``groups`` hears
     which of them (and the action itself, where it acts) sense together."""
@@ -559,10 +564,11 @@ def _split_action(r, sec: SList, obs_vars: dict[str, int], obs_preds: set[str], 
     if acts:
         groups.append((name, name, own))
     used_names: set[str] = set()
-    for quantified, atom, line, cond, extra_pre in unique:
+    for quantified, atom, line, cond, extra_pre, neg in unique:
         binding, plist = _sensing_parameters(params, quantified, line)
         if atom is None:
-            atom = _condition_atom(name, plist, _subst(cond, binding), line, conditions)
+            atom = _condition_atom(name, plist, _subst(cond, binding), line, conditions,
+                                   None if neg is None else _subst(neg, binding))
         else:
             atom = _subst(atom, binding)
         if not acts and len(unique) == 1:
@@ -629,19 +635,20 @@ def _typed_subset(plist: SList, keep: set[str]) -> SList:
     return SList(tuple(out), plist.line)
 
 
-def _condition_atom(name: str, plist: SList, cond: SExpr, line: int, conditions: list) -> SList:
+def _condition_atom(name: str, plist: SList, cond: SExpr, line: int, conditions: list,
+                    neg: SExpr | None = None) -> SList:
     """The atom that stands for a sensed condition of more than one literal: over the parameters the
     condition mentions only (one atom per ground condition, not per ground action), shared by every
     model that senses the same condition."""
-    used = _variables_in(cond)
+    used = _variables_in(cond) | (_variables_in(neg) if neg is not None else set())
     sub = _typed_subset(plist, used)
     pvars = [x for x in sub.items if isinstance(x, Token) and x.text.startswith("?")]
     key = (_render(sub), _render(cond))
-    for aux, p, c, _, _ in conditions:
+    for aux, p, c, _, _, _ in conditions:
         if (_render(p), _render(c)) == key:
             return SList((_tok(aux, line), *pvars), line)
     aux = f"lw1-{name}-{len(conditions) + 1}"
-    conditions.append((aux, sub, cond, line, name))
+    conditions.append((aux, sub, cond, line, name, neg))
     return SList((_tok(aux, line), *pvars), line)
 
 
@@ -652,6 +659,8 @@ def _observed_schemas(r, name: str, models: list, obs_vars, obs_preds, var_decls
     when_positive: dict[tuple[str, str], list] = {}
     when_negative: dict[tuple[str, str], list] = {}
     positive: dict[tuple[str, str], SList | None] = {}
+    where: dict[tuple, int] = {}  # the observed entry of each positive model
+    negation: dict[int, SExpr] = {}  # observed entry -> the condition of its negative model
     pending_negative = []
     for quantified, kind, payload, line, filters in models:
         filt = _conjoin(filters, line)
@@ -674,6 +683,7 @@ def _observed_schemas(r, name: str, models: list, obs_vars, obs_preds, var_decls
         else:
             atom = _literal_atom(r, name, cond) if _is_literal(cond) else None
             positive[key] = atom
+            where[key] = len(observed)
             observed.append((quantified, atom, line, cond, filt))
     for key, entries in list(when_positive.items()) + [(k, v) for k, v in when_negative.items()
                                                        if k not in when_positive]:
@@ -686,19 +696,21 @@ def _observed_schemas(r, name: str, models: list, obs_vars, obs_preds, var_decls
             atom = _literal_atom(r, name, cond) if _is_literal(cond) else None
             positive[key] = atom
             observed.append((quantified, atom, line, cond, filt))
-        elif (_is_literal(cond) and positive[key] is not None
+        elif positive[key] is None:
+            negation[where[key]] = cond
+        elif (_is_literal(cond)
               and _render(_literal_atom(r, name, cond)) != _render(positive[key])):
             # a negative model over another atom than the positive one's is no complement
             raise r.unsupported(f"action {name!r}: the models of {key[1]} sense "
                                 f"{_render(positive[key])} and {_render(_literal_atom(r, name, cond))}; bklva reads "
                                 "the negative model as the complement of the positive one", cond.line)
     seen, unique = set(), []
-    for quantified, atom, line, cond, extra_pre in observed:
+    for i, (quantified, atom, line, cond, extra_pre) in enumerate(observed):
         k = (_render(SList(quantified, 0)), _render(atom if atom is not None else cond),
              _render(extra_pre) if extra_pre is not None else "")
         if k not in seen:
             seen.add(k)
-            unique.append((quantified, atom, line, cond, extra_pre))
+            unique.append((quantified, atom, line, cond, extra_pre, negation.get(i)))
     return unique
 
 

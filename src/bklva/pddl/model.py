@@ -162,6 +162,8 @@ class SensedCondition:
     params: tuple[tuple[str, str], ...]
     condition: Formula
     line: int | None = None
+    # the condition of the negative model (where the atom is false), where the file gives one
+    negation: "Formula | None" = None
 
 
 @dataclass(frozen=True)
