@@ -15,19 +15,23 @@ verification see an ordinary contingent task:
 
 - a state variable is its value atoms; in a problem, each ground variable whose
   value ``:init`` does not state gets a ``oneof`` clause over the values that
-  ``:init`` does not state false (one such value left: a fact);
+  ``:init`` does not state false (one such value left: a fact); a variable of one
+  value is binary, its atom unknown unless stated (``complete_problem``, and
+  docs/lw1.md for the atoms ``:init`` leaves unstated);
 - an action's sensing becomes sensing actions of its own, one per observed atom
   schema (bklva senses one atom per action): the observation ``(obs-at ?o ?j)``
   defined by the condition ``(obj-at ?o ?j)`` is the sensing action observing
-  ``(obj-at ?o ?j)``, its ``forall`` variables added to the parameters. The
-  model for the negative observation is read as the complement of the positive
-  one (as LW1's encodings write it). ``(:variable (v ...))`` as a sensing model
-  senses each value atom;
-- a condition of more than one literal (``(exists (?q) (and (secret ?q) (lt ?q ?p)))``)
-  over atoms no action changes gets an atom of its own, ``(lw1-ACTION-N args)``, that
-  the sensing action observes; initial clauses tie each ground one to its condition
-  (evaluated over what :init knows: the rest must be a disjunction or a conjunction
-  of literals), and hidden worlds get the ones that hold in them;
+  ``(obj-at ?o ?j)``, its ``forall`` variables added to the parameters (a
+  ``such-that`` filter joins its precondition). The model for the negative
+  observation is read as the complement of the positive one (as LW1's encodings
+  write it). ``(:variable (v ...))`` as a sensing model senses each value atom;
+  ``:default-sensing`` models are every action's;
+- a condition of more than one literal gets an atom of its own, ``(lw1-ACTION-N args)``,
+  over the parameters it mentions, that the sensing action observes; initial clauses tie
+  each ground one to its condition (a nested and/or through atoms of its parts), hidden
+  worlds get the ones that hold in them, and every action that changes an atom the
+  condition depends on sets it to the condition regressed through its effects (LW1
+  evaluates a model's condition where it senses);
 - an action that acts and senses keeps its effects, and its sensing actions are
   applicable where the action leaves the world: the action's precondition
   conjuncts that its effects leave alone, plus its unconditional effects (so the
@@ -49,8 +53,9 @@ verification see an ordinary contingent task:
   are bklva's hidden worlds, read by the ordinary reader.
 
 Not read (one error with file and line): domain-level ``:sensing-model`` sections,
-``:default-sensing-model``, ``:state-variable``, a condition of more than one
-literal over atoms some action changes (its atom would go stale).
+``:state-variable``, ``:observe`` beside ``:sensing``, a negative model over another atom
+than its positive one. ``:var-group`` (a hint for LW1's approximate inference) is read and
+changes nothing: bklva's belief is exact.
 """
 
 from __future__ import annotations

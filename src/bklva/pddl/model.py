@@ -152,11 +152,11 @@ class StateVariable:
 
 @dataclass(frozen=True)
 class SensedCondition:
-    """An atom ``(pred ?x...)`` that stands for a condition over atoms no action changes.
+    """An atom ``(pred ?x...)`` that stands for a sensed condition.
 
     LW1's sensing models may sense a formula (``(exists (?q) (and (secret ?q) (lt ?q ?p)))``);
     bklva senses atoms, so the formula gets an atom of its own, tied to it by initial clauses
-    (it keeps its value, as the atoms it depends on do)."""
+    and kept equal to it by the actions that change what it depends on (bklva.pddl.lw1)."""
 
     pred: str
     params: tuple[tuple[str, str], ...]
