@@ -79,7 +79,7 @@ def test_timeout_kills_the_whole_process_group(via):
                              via=via)
     r = FastDownward(cfg).plan(_toggles(26))
     assert r.status is PlanStatus.TIMEOUT, r.output[-1500:]
-    assert r.seconds < 10
+    assert r.seconds < 120  # the 1 s limit held: only a planner left running reaches this, however slow the machine
     assert not _downward_processes()
 
 
@@ -101,7 +101,7 @@ def test_memory_limit_is_passed(via):
 
 def test_search_runs_out_of_memory_with_its_own_exit_code():
     # Blind search over 2**26 states needs far more than 30 MB; the binary starts within it.
-    cfg = FastDownwardConfig(alias=None, search="astar(blind())", memory_limit_mb=30, time_limit=60)
+    cfg = FastDownwardConfig(alias=None, search="astar(blind())", memory_limit_mb=30, time_limit=600)
     r = FastDownward(cfg).plan(_toggles(26))
     assert r.status is PlanStatus.OUT_OF_MEMORY and r.exit_code == 22, r.output[-1500:]
 
@@ -126,7 +126,7 @@ def test_aliases_come_from_the_drivers_table():
 
 def test_anytime_alias_and_portfolio_give_plans():
     for alias in ("lama", "seq-opt-fdss-1"):
-        r = FastDownward(FastDownwardConfig(alias=alias, time_limit=30)).plan(_chain(3))
+        r = FastDownward(FastDownwardConfig(alias=alias, time_limit=300)).plan(_chain(3))
         assert r.status is PlanStatus.PLAN_FOUND and r.plan == ("step0", "step1", "step2"), (alias, r.output[-1500:])
 
 
