@@ -122,7 +122,7 @@ def test_the_perceivers_readers_of_a_reply_never_raise(text, n, lp):
 
 
 # "ZQ" first: a secret that is a piece of the rest of the URL ("versio") would prove nothing
-secret = st.text(st.characters(codec="ascii", categories=("L", "N")), min_size=4, max_size=20).map("ZQ".__add__)
+secret = st.text(st.characters(codec="ascii", categories=("L", "N")), min_size=6, max_size=20).map("ZQ".__add__)
 
 
 @given(secret, secret, st.sampled_from(["http", "https", "ray"]), st.sampled_from(["api-key", "key", "token", "x"]))

@@ -26,7 +26,9 @@ REDACTED = "[redacted]"
 _HARMLESS_QUERY = frozenset({"api-version", "api_version", "version", "format"})
 # A URL with user-info inside free text: scheme://user[:pass]@
 _USERINFO_IN_TEXT = re.compile(r"(?i)\b([a-z][a-z0-9+.-]*://)([^/@\s:]*)(:[^/@\s]*)?@")
-_MIN_SECRET = 4  # shorter values ("a", "1") would scrub ordinary text; no real key is that short
+# Shorter values ("none", "1234") would scrub ordinary words from replies; no real key is that
+# short. (They are still removed from URLs: only the scrubbing of free text needs the bound.)
+_MIN_SECRET = 8
 
 
 def _split(url: str):
