@@ -8,7 +8,7 @@ Works against any revision of bklva on ``PYTHONPATH`` (a revision without tentat
 holds every object as existing).
 
     python benchmarks/phantoms.py [--tasks T1,T2] [--seeds 101-110] [--pointing SPEC]
-                                  [--noise-wrong P] [--json FILE]
+                                  [--noise-wrong P] [--json FILE] [--workers N]
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import argparse
 import json
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import bklva.app.episode as episode_module
 from bklva.app.episode import run_task
@@ -70,12 +71,13 @@ def main(argv=None) -> int:
     ap.add_argument("--pointing", default="jitter=10,miss=0.1,false=1")
     ap.add_argument("--noise-wrong", type=float, default=0.1)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--workers", type=int, default=1, help="episodes at once (processes)")
     args = ap.parse_args(argv)
-    episode_module.RobotEnv = _Recorded  # to read the episode's name binding after the run
+    episode_module.RobotEnv = _Recorded  # to read the episode's name binding after the run (workers fork)
+    jobs = [(task, seed, args.pointing, args.noise_wrong) for task in args.tasks.split(",") for seed in seeds_of(args.seeds)]
     rows = []
-    for task in args.tasks.split(","):
-        for seed in seeds_of(args.seeds):
-            row = one(task, seed, args.pointing, args.noise_wrong)
+    with ProcessPoolExecutor(args.workers) as pool:
+        for row in pool.map(one, *zip(*jobs)):
             rows.append(row)
             print(json.dumps(row), flush=True)
     print("\n| task | episodes | success | success with a phantom held | lucky | phantoms held at the end |")

@@ -22,7 +22,8 @@ Objects are evidence too: an object a model detector found exists with a probabi
 is *tentative* - left out of the task the planner sees, so no plan acts on it and the
 lifted goal does not cover it. Where the goal is known over the objects known to exist, or
 no plan exists, the agent first looks at the position of each tentative object
-(``POSITION_LOOK``, at most ``POSITION_LOOKS`` times each): the views it brings confirm the
+(``POSITION_LOOK``, at most ``POSITION_LOOKS`` times each, ``POSITION_LOOKS_IN_ALL`` in an
+episode): the views it brings confirm the
 object or fade it until it is dropped as a phantom.
 
 The loop is bklva's one loop (``bklva.agent.core``); ``RobotAgent`` is the mind it runs
@@ -79,7 +80,8 @@ __all__ = ["ASSOCIATION_RADIUS", "LOCATION", "BeliefObject", "Episode", "Episode
 RobotEpisode = Episode  # the robot agent's episodes are the one loop's
 
 DEFAULT_MAX_STEPS = 200  # ten times the longest default-size optimum, room for many replans
-POSITION_LOOKS = 1  # looks at a tentative object's position before the agent goes on without it
+POSITION_LOOKS = 2  # looks at a tentative object's position before the agent goes on without it
+POSITION_LOOKS_IN_ALL = 12  # and in all, in one episode (a pointer that keeps pointing where nothing is)
 
 
 @dataclass(frozen=True)
@@ -219,6 +221,8 @@ class RobotAgent:
         (a pointer that points where nothing is does so in every view), and looking at each in
         turn would never end."""
         belief = turn.belief
+        if sum(1 for s in turn.steps if s.action.startswith(f"({POSITION_LOOK} ")) >= POSITION_LOOKS_IN_ALL:
+            return None, ""
         left = [o for o in belief.objects if o.name in belief.tentative and o.position is not None
                 and o.looked_at < POSITION_LOOKS and (o.discovered_at < len(turn.steps) or not turn.steps)]
         if not left:
@@ -246,8 +250,9 @@ class RobotAgent:
         notes: tuple[str, ...] = ()
         if getattr(self.perceiver, "own_names", False):
             named = getattr(self, "named_objects", None) or {}
+            last = getattr(self.perceiver, "last_detection", {}) or {}
             assoc = associate(belief.objects, found, step, belief=belief.at(self.confidence), cameras=obs.cameras,
-                              named=named, existence=self.existence)
+                              named=named, existence=self.existence, pointed=tuple(last.get("rejected", ())))
             assoc, renames = confirm_names(assoc, belief.tentative, named)
             if renames:
                 belief = replace(belief, facts=frozenset(rename(a, renames) for a in belief.facts),

@@ -83,6 +83,40 @@ def expected_in_view(frame, position, margin_px: int = 4) -> bool:
     return d <= 0.0 or d >= z - OCCLUSION_MARGIN
 
 
+SHOWN_PX = 4  # pixels: the least projected radius of an object a view can be said to show whole
+
+
+def shows_whole(frame, position, extent: float | None) -> bool:
+    """Whether a camera should show an object whole: ``expected_in_view``, and 1.5 times its extent
+    (radius, metres; at least 0.05) inside the image and at least ``SHOWN_PX`` pixels across.
+
+    Evidence about existence asks this stricter question: a detector places no small object
+    cut by the image edge nor one a few pixels wide, so missing it there says nothing."""
+    if not expected_in_view(frame, position):
+        return False
+    cam = np.linalg.inv(frame.pose) @ np.array([*position, 1.0])
+    z = float(cam[2])
+    k = frame.intrinsics
+    r = float(k[0, 0]) * 1.5 * max(extent or 0.0, 0.05) / z  # the extent is half a 10-90 % span: room around it
+    u, v = k[0, 0] * cam[0] / z + k[0, 2], k[1, 1] * cam[1] / z + k[1, 2]
+    h, w = frame.depth.shape
+    return r >= SHOWN_PX and r <= u < w - r and r <= v < h - r
+
+
+POINTED_PX = 30  # pixels: a rejected point this close to where an object projects was pointed at it
+
+
+def _pointed_at(p: _Pass, frame, o: BeliefObject) -> bool:
+    """Whether the detector pointed near ``o`` in ``frame`` and rejected the point (its mask failed)."""
+    near = [r for r in p.pointed if r.get("camera") == frame.name and r.get("type") == o.type]
+    if not near:
+        return False
+    cam = np.linalg.inv(frame.pose) @ np.array([*o.position, 1.0])
+    k = frame.intrinsics
+    u, v = k[0, 0] * cam[0] / cam[2] + k[0, 2], k[1, 1] * cam[1] / cam[2] + k[1, 2]
+    return any(math.hypot(float(r["u"]) - u, float(r["v"]) - v) <= POINTED_PX for r in near)
+
+
 def agent_name(typ: str, taken: set[str]) -> str:
     k = 1
     while f"{typ}{k}" in taken:
@@ -106,18 +140,22 @@ class _Pass:
     existence: ExistenceModel = CERTAIN
     known: float = math.inf  # existence log-odds an object needs to count as known to exist
     why_dropped: dict[str, str] = field(default_factory=dict)
+    pointed: list = field(default_factory=list)  # rejected points: (camera, type, u, v)
 
 
 def associate_unnamed(objects: Sequence, detections: Sequence[Detection], step: int, *, belief=None, cameras=(),
                       named: Mapping[str, str], existence: ExistenceModel = CERTAIN,
-                      known: float = math.inf) -> Association:
+                      known: float = math.inf, pointed: Sequence[Mapping] = ()) -> Association:
     """Associate detections without names with the believed ``objects`` (see the module's description).
 
     ``existence``: how detections weigh as evidence of existence (default: every detection is
     an object); ``known``: the existence log-odds that counts as known (``threshold(confidence)``),
-    its negation the floor below which an object is dropped as a phantom."""
+    its negation the floor below which an object is dropped as a phantom; ``pointed``: points the
+    detector rejected (``camera``, ``type``, ``u``, ``v``): one near where an object projects is
+    the detector pointing at it, so not seeing it there is no evidence against it."""
     p = _start(objects, belief)
     p.existence, p.known = existence, known
+    p.pointed = [r for r in pointed if "u" in r and "v" in r]
     _predict_put_down(p)
     in_hand = _held_in_hand(p, detections, cameras)
     _assign(p, _gated_pairs(p, detections, in_hand))
@@ -334,7 +372,11 @@ def _count_misses(p: _Pass, cameras, named: Mapping[str, str]) -> list[str]:
         view = _view_key(looking)
         if view == o.missed_view:
             continue  # the same view again: its images cannot miss the object a second time independently
-        o = replace(o, misses=o.misses + 1, missed_view=view, existence=o.existence + p.existence.against)
+        shown = [f for f in looking if shows_whole(f, o.position, o.extent) and not _pointed_at(p, f, o)]
+        if not shown and not p.existence.certain:
+            continue  # cut by the edge, too small, or pointed at and rejected: not seeing it says nothing
+        against = p.existence.against if shown else 0.0
+        o = replace(o, misses=o.misses + 1, missed_view=view, existence=o.existence + against)
         objs[name] = o
         p.decisions.append({"decision": "missed", "object": name, "misses": o.misses,
                             "note": "not re-seen where a camera should see it"
@@ -353,7 +395,7 @@ def _count_misses(p: _Pass, cameras, named: Mapping[str, str]) -> list[str]:
             dropped.append(name)
             p.why_dropped[name] = why
             p.decisions.append({"decision": "dropped", "object": name, "note": why})
-        elif _kind(o.type) == "movable" and o.misses > MISS_LIMIT:
+        elif _kind(o.type) == "movable" and o.misses > MISS_LIMIT and o.confirmed:
             objs[name] = replace(o, position=None, predicted=False)
             p.decisions.append({"decision": "position given up", "object": name,
                                 "note": f"missed {o.misses} times where it should be visible"})

@@ -191,7 +191,8 @@ class Knowing:
 
 def associate(objects: Sequence[BeliefObject], detections: Iterable[Detection], step: int,
               radius: float = ASSOCIATION_RADIUS, *, belief: Knowing | None = None, cameras=(),
-              named: Mapping[str, str] | None = None, existence: ExistenceModel = CERTAIN) -> Association:
+              named: Mapping[str, str] | None = None, existence: ExistenceModel = CERTAIN,
+              pointed: Sequence[Mapping] = ()) -> Association:
     """Match detections to believed objects (by name, else type, description and a radius); the rest are new.
 
     Detections without names (a model's) go through ``bklva.belief.association``: gated
@@ -199,13 +200,14 @@ def associate(objects: Sequence[BeliefObject], detections: Iterable[Detection], 
     named by the agent; ``belief`` (what is known after the action's effects: ``RobotBelief.at``),
     the step's ``cameras`` and the goal's ``named`` objects (name -> type) inform it, and
     ``existence`` weighs its detections as evidence that the objects exist (judged at the
-    confidence of ``belief``). Named detections (the simulator's masks) are certain objects.
+    confidence of ``belief``; ``pointed``: the points the detector rejected). Named detections (the simulator's masks) are certain objects.
     """
     detections = list(detections)
     if any(not d.name for d in detections) or (belief is not None and named is not None):
         known = threshold(belief.confidence) if belief is not None else math.inf
         return associate_unnamed(objects, [d for d in detections if not d.name], step, belief=belief,
-                                 cameras=cameras, named=named or {}, existence=existence, known=known)
+                                 cameras=cameras, named=named or {}, existence=existence, known=known,
+                                 pointed=pointed)
     objects = list(objects)
     index = {o.name: i for i, o in enumerate(objects)}
     alias: dict[str, str] = {}

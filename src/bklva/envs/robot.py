@@ -94,6 +94,7 @@ class RobotEnv:
         self._sensable = frozenset(a.observe for a in self._g.actions
                                    if a.observe is not None and PREDICATES[a.observe.pred].kind == "sensed")
         self._names.clear(self.config.agent_names)
+        self._position_looks: dict[str, int] = {}
         return self._observe(None)
 
     def step(self, action: str) -> tuple[Observation, StepInfo]:
@@ -147,9 +148,11 @@ class RobotEnv:
         if ref.position is None:
             return self._observe(None), StepInfo(False, f"{action}: the agent holds no position for {name}")
         # Both cameras on it: the hand's from close by and above (into a drawer or a box), where
-        # the gripper is free; else the body camera alone.
+        # the gripper is free, else the body camera alone; a second look at the same name from the
+        # body's viewpoint (the same view twice would show nothing new).
         free = Atom("handempty", (ROBOT,)) in self._state
-        self._view = Viewpoint("hand" if free else "body", None, tuple(float(x) for x in ref.position))
+        n = self._position_looks[name] = self._position_looks.get(name, 0) + 1
+        self._view = Viewpoint("hand" if free and n % 2 else "body", None, tuple(float(x) for x in ref.position))
         return self._observe(None, {}), StepInfo(True)
 
     def resolve(self, referents: Mapping[str, Referent]) -> frozenset[Atom]:
