@@ -446,14 +446,21 @@ def test_a_phantom_fades_below_the_floor_and_is_dropped_with_the_reason():
 
     m = ExistenceModel()
     # Seen three times from one view (no new evidence after the first), then missed in new views.
-    o = BeliefObject("cup1", "cup", "cup", (0.0, 0.0, 2.0), 0, 0.03, 3, existence=-2.0, confirmed=False)
+    o = BeliefObject("cup1", "cup", "cup", (0.0, 0.0, 0.5), 0, 0.03, 3, existence=-2.0, confirmed=False)
     a = associate([o], [], 1, belief=_belief([o]), cameras=(_camera(),), named={}, existence=m)
     assert a.dropped == ("cup1",) and not a.objects
     assert "a phantom: existence P=" in a.why_dropped["cup1"] and "floor 0.050" in a.why_dropped["cup1"]
     # One known to exist once stays known (and planned with) until it falls to the floor.
-    k = BeliefObject("cup2", "cup", "cup", (0.0, 0.0, 2.0), 0, 0.03, 3, existence=1.0, confirmed=True)
+    k = BeliefObject("cup2", "cup", "cup", (0.0, 0.0, 0.5), 0, 0.03, 3, existence=1.0, confirmed=True)
     b = associate([k], [], 1, belief=_belief([k]), cameras=(_camera(),), named={}, existence=m)
     assert not b.dropped and b.objects[0].existence < 0 and b.objects[0].confirmed
+    # Too small in the image to be missed (2 m away, a few pixels across), or pointed at and rejected
+    # by the mask stage: no evidence against it.
+    far = dataclasses.replace(o, position=(0.0, 0.0, 2.0))
+    assert associate([far], [], 1, belief=_belief([far]), cameras=(_camera(),), named={}, existence=m).objects
+    rejected = ({"camera": "body", "type": "cup", "u": 52.0, "v": 49.0, "reason": "the mask is cut by the image edge"},)
+    assert associate([o], [], 1, belief=_belief([o]), cameras=(_camera(),), named={}, existence=m,
+                     pointed=rejected).objects
 
 
 def test_the_simulator_looks_at_a_declared_position_even_where_nothing_is():
