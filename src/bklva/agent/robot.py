@@ -23,8 +23,7 @@ is *tentative* - left out of the task the planner sees, so no plan acts on it an
 lifted goal does not cover it. Where the goal is known over the objects known to exist, or
 no plan exists, the agent first looks at the position of each tentative object
 (``POSITION_LOOK``, at most ``POSITION_LOOKS`` times each, ``POSITION_LOOKS_IN_ALL`` in an
-episode): the views it brings confirm the
-object or fade it until it is dropped as a phantom.
+episode): the views it brings confirm the object or fade it until it is dropped as a phantom.
 
 The loop is bklva's one loop (``bklva.agent.core``); ``RobotAgent`` is the mind it runs
 for the robot tasks: detection, association, the evidence belief, looks around and
@@ -217,9 +216,9 @@ class RobotAgent:
         """A one-look plan at the position of the tentative object most likely to exist that has looks
         left (``POSITION_LOOKS``), and why; (None, "") when there is none.
 
-        An object the last step founded (not the first view's) is not looked at yet: a look founds phantoms of its own
-        (a pointer that points where nothing is does so in every view), and looking at each in
-        turn would never end."""
+        An object the last step founded (not the first view's) is not looked at yet: a look founds
+        phantoms of its own (a pointer that points where nothing is does so in every view), and
+        looking at each in turn would never end."""
         belief = turn.belief
         if sum(1 for s in turn.steps if s.action.startswith(f"({POSITION_LOOK} ")) >= POSITION_LOOKS_IN_ALL:
             return None, ""
