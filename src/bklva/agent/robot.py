@@ -394,8 +394,8 @@ class RobotAgent:
 
     def plan(self, turn: Turn):
         # Before a new plan, a look at where an object seen but not known to exist may be (not
-        # twice in a row: the plan comes between two such looks).
-        if not (turn.steps and turn.steps[-1].action.startswith(f"({POSITION_LOOK} ")):
+        # before the first plan, nor twice in a row: a plan comes between two such looks).
+        if turn.steps and not turn.steps[-1].action.startswith(f"({POSITION_LOOK} "):
             look, why = self._position_look(turn)
             if look is not None:
                 return look, (), "look", replace(turn, reason=why)
@@ -423,15 +423,15 @@ class RobotAgent:
         return look, f"looking for {', '.join(missing)}: the goal speaks of them, none seen yet", turn
 
     def when_no_plan(self, turn: Turn, status: str):
-        # What the plan lacks may be an object seen but not yet known to exist: look at it first.
-        look, why = self._position_look(turn)
-        if look is not None:
-            return look, why + "; no plan over the objects known to exist", turn
         # What the goal names may simply not have been in view yet: look around first.
         missing = self.unseen_goal_types(turn.belief) + self.unfound_goal_objects(turn.belief)
         look, explored = self._look_around(turn.belief, turn.explored, missing)
         turn = replace(turn, explored=explored)
         if look is None:
+            # What the plan lacks may be an object seen but not yet known to exist: look at it.
+            look, why = self._position_look(turn)
+            if look is not None:
+                return look, why + "; no plan over the objects known to exist", turn
             left = self.unconfirmed(turn.belief)
             if self.nothing_confirmed(turn.belief):
                 return None, (f"stuck: no object could be confirmed to exist (seen but never confirmed: {left})"), turn
