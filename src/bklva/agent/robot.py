@@ -22,8 +22,8 @@ Objects are evidence too: an object a model detector found exists with a probabi
 is *tentative* - left out of the task the planner sees, so no plan acts on it and the
 lifted goal does not cover it. Where the goal is known over the objects known to exist, or
 no plan exists, the agent first looks at the position of each tentative object
-(``POSITION_LOOK``, at most ``POSITION_LOOKS`` times each): the views it brings confirm the
-object or fade it until it is dropped as a phantom.
+(``POSITION_LOOK``, at most ``POSITION_LOOKS`` times each, ``POSITION_LOOKS_IN_ALL`` in an
+episode): the views it brings confirm the object or fade it until it is dropped as a phantom.
 
 The loop is bklva's one loop (``bklva.agent.core``); ``RobotAgent`` is the mind it runs
 for the robot tasks: detection, association, the evidence belief, looks around and
@@ -81,7 +81,8 @@ __all__ = ["ASSOCIATION_RADIUS", "LOCATION", "BeliefObject", "Episode", "Episode
 RobotEpisode = Episode  # the robot agent's episodes are the one loop's
 
 DEFAULT_MAX_STEPS = 200  # ten times the longest default-size optimum, room for many replans
-POSITION_LOOKS = 1  # looks at a tentative object's position before the agent goes on without it
+POSITION_LOOKS = 2  # looks at a tentative object's position before the agent goes on without it
+POSITION_LOOKS_IN_ALL = 12  # and in all, in one episode (a pointer that keeps pointing where nothing is)
 
 
 @dataclass(frozen=True)
@@ -225,10 +226,12 @@ class RobotAgent:
         """A one-look plan at the position of the tentative object most likely to exist that has looks
         left (``POSITION_LOOKS``), and why; (None, "") when there is none.
 
-        An object the last step founded (not the first view's) is not looked at yet: a look founds phantoms of its own
-        (a pointer that points where nothing is does so in every view), and looking at each in
-        turn would never end."""
+        An object the last step founded (not the first view's) is not looked at yet: a look founds
+        phantoms of its own (a pointer that points where nothing is does so in every view), and
+        looking at each in turn would never end."""
         belief = turn.belief
+        if sum(1 for s in turn.steps if s.action.startswith(f"({POSITION_LOOK} ")) >= POSITION_LOOKS_IN_ALL:
+            return None, ""
         left = [o for o in belief.objects if o.name in belief.tentative and o.position is not None
                 and o.looked_at < POSITION_LOOKS and (o.discovered_at < len(turn.steps) or not turn.steps)]
         if not left:
@@ -256,8 +259,9 @@ class RobotAgent:
         notes: tuple[str, ...] = ()
         if getattr(self.perceiver, "own_names", False):
             named = getattr(self, "named_objects", None) or {}
+            last = getattr(self.perceiver, "last_detection", {}) or {}
             assoc = associate(belief.objects, found, step, belief=belief.at(self.confidence), cameras=obs.cameras,
-                              named=named, existence=self.existence)
+                              named=named, existence=self.existence, pointed=tuple(last.get("rejected", ())))
             assoc, renames = confirm_names(assoc, belief.tentative, named)
             if renames:
                 belief = replace(belief, facts=frozenset(rename(a, renames) for a in belief.facts),
@@ -403,8 +407,8 @@ class RobotAgent:
 
     def plan(self, turn: Turn):
         # Before a new plan, a look at where an object seen but not known to exist may be (not
-        # twice in a row: the plan comes between two such looks).
-        if not (turn.steps and turn.steps[-1].action.startswith(f"({POSITION_LOOK} ")):
+        # before the first plan, nor twice in a row: a plan comes between two such looks).
+        if turn.steps and not turn.steps[-1].action.startswith(f"({POSITION_LOOK} "):
             look, why = self._position_look(turn)
             if look is not None:
                 return look, (), "look", replace(turn, reason=why)
@@ -432,16 +436,16 @@ class RobotAgent:
         return look, f"looking for {', '.join(missing)}: the goal speaks of them, none seen yet", turn
 
     def when_no_plan(self, turn: Turn, status: str):
-        # What the plan lacks may be an object seen but not yet known to exist: look at it first.
-        look, why = self._position_look(turn)
-        if look is not None:
-            return look, why + "; no plan over the objects known to exist", turn
         # What the goal names may simply not have been in view yet: look around first.
         missing = self.unseen_goal_types(turn.belief) + self.unfound_goal_objects(turn.belief)
         spent = tuple(sorted(map(str, turn.belief.spent)))  # looks that would repeat an image: look elsewhere first
         look, explored = self._look_around(turn.belief, turn.explored, missing or spent)
         turn = replace(turn, explored=explored)
         if look is None:
+            # What the plan lacks may be an object seen but not yet known to exist: look at it.
+            look, why = self._position_look(turn)
+            if look is not None:
+                return look, why + "; no plan over the objects known to exist", turn
             left = self.unconfirmed(turn.belief)
             if self.nothing_confirmed(turn.belief):
                 return None, (f"stuck: no object could be confirmed to exist (seen but never confirmed: {left})"), turn
