@@ -78,9 +78,37 @@ def summarize(rows: list[dict]) -> dict:
 
 
 def _why(r: dict) -> str:
-    if r["success"]:
-        return "lucky: " + "; ".join(r.get("wrong_beliefs") or ["the final belief was wrong"])
-    return r["reason"]
+    why = ("lucky: " + "; ".join(r.get("wrong_beliefs") or ["the final belief was wrong"])) if r["success"] else r["reason"]
+    ids = r.get("identities") or {}
+    if ids.get("names") and ids.get("right") is not None and ids["names"] > ids["right"]:
+        # ``bklva.envs.names.identity_scores``: a name is right when it held one real object, first
+        why += (f" ({ids['names'] - ids['right']} of its {ids['names']} object names not one real object each: "
+                "phantoms, duplicates or switched identities)")
+    return why
+
+
+def _cause(why: str) -> str:
+    """The kind of a failure, for the per-cell count."""
+    if why.startswith("lucky"):
+        return "lucky success: a goal atom believed wrong at the end"
+    if "names nothing in the world" in why:
+        return "illegal transition: an action on a name that names nothing in the world (a phantom)"
+    if why.startswith("illegal transition"):
+        return "illegal transition: a precondition false in the world"
+    if "does not hold in the world" in why:
+        return "believed the goal held; it does not hold in the world"
+    return why.split(";")[0].split(" (")[0]
+
+
+def _causes(summary: dict) -> list[str]:
+    count: collections.Counter = collections.Counter()
+    odd: collections.Counter = collections.Counter()
+    for s in summary.values():
+        for _, why in s["failures"]:
+            count[_cause(why)] += 1
+            odd[_cause(why)] += "not one real object" in why
+    return [f"- {c}: {n}" + (f" ({odd[c]} of them with phantom, duplicate or switched object names)" if odd[c] else "")
+            for c, n in count.most_common()]
 
 
 def page(cells: list[dict], meta: dict) -> str:
@@ -106,7 +134,8 @@ def page(cells: list[dict], meta: dict) -> str:
             rate = s["clean"] / s["n"]
             lines.append(f"| {task} | {rate:.0%} ({s['clean']}/{s['n']}) | {s['lucky']} | {s['spl']:.2f} | "
                          f"{s['looks']:.2f} | {'met' if rate >= c['target'] else 'missed'} |")
-        lines += ["", "What failed, and why (seed: reason):", ""]
+        causes = _causes(c["summary"])
+        lines += ["", "Failures by kind:", "", *(causes or ["- none"]), "", "Each failure (seed: reason):", ""]
         any_fail = False
         for task, s in c["summary"].items():
             for seed, why in s["failures"]:
@@ -115,6 +144,15 @@ def page(cells: list[dict], meta: dict) -> str:
         if not any_fail:
             lines.append("- nothing failed")
         lines.append("")
+    if len(cells) > 1:
+        fails = [{(t, seed) for t, s in c["summary"].items() for seed, _ in s["failures"]} for c in cells]
+        differ = sorted(fails[0] ^ fails[1])
+        lines += [f"## Between the cells", "",
+                  f"Episodes (task, seed) that fail in one of {cells[0]['name']} and {cells[1]['name']} only: "
+                  + (", ".join(f"{t} {seed} ({cells[0]['name'] if (t, seed) in fails[0] else cells[1]['name']})"
+                               for t, seed in differ) or "none")
+                  + ". The sticky cell draws its other answers from another sequence, so a difference is not "
+                    "always a sticky answer's doing; the episode records say which answers were sticky.", ""]
     lines += ["## Targets", ""]
     for c in cells:
         missed = [t for t, s in c["summary"].items() if s["clean"] / s["n"] < c["target"]]
@@ -151,7 +189,13 @@ def main() -> None:
             (data / f"{name}.jsonl").write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in rows))
             cells.append({"name": name, "spec": spec, "target": target, "summary": summarize(rows)})
             print(f"{name}: {len(rows)} episodes, {time.time() - t0:.0f} s so far", file=sys.stderr, flush=True)
-    shown = [a for a in sys.argv[1:]]
+    shown = []  # the command as rerun: --work (a scratch folder) changes nothing the page shows
+    argv = iter(sys.argv[1:])
+    for a in argv:
+        if a == "--work":
+            next(argv, None)
+        elif not a.startswith("--work="):
+            shown.append(a)
     meta = {"command": " ".join(["python benchmarks/noise_grid.py", *shown]), "revision": _revision(),
             "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, "
                        f"Python {platform.python_version()}",

@@ -13,6 +13,7 @@ from hypothesis import given, strategies as st
 
 from fuzz import no_hang
 
+from bklva.app.episode import run_task
 from bklva.baselines.policies import ObjectListNoise
 from bklva.belief.evidence import fuse_view, logit, probability, view_log_odds
 from bklva.belief.objects import Association
@@ -302,3 +303,15 @@ def test_the_baselines_object_list_errs_the_same_way_every_run():
     biased = {n for n in objects if n not in noise.apply(objects, 4) and n not in noise.apply(objects, 5)
               and n not in a}
     assert biased  # left out at every step
+
+
+def test_an_agent_that_can_only_repeat_an_image_ends_stuck_and_says_why():
+    """Fully sticky wrong answers, which the oracle tells the agent: a second look at a cup's content from
+    where the robot stands shows the same image, is worth nothing, and is not planned again; the
+    simulated scene offers no other view of it, so the episode ends stuck with that reason, well
+    before the step limit."""
+    r = run_task("empty-cup-removal", seed=3, noise=NoiseModel(0.2, seed=3, sticky=1.0), compute_optimal=False)
+    assert not r.success and "would only repeat images already used" in r.reason, r.reason
+    assert r.executed < 60
+    notes = [c for s in r.episode.steps for c in s.contradictions]
+    assert any("no new evidence from here" in n for n in notes)
