@@ -118,6 +118,13 @@ def test_eval_runs_every_method_under_the_specification(tmp_path):
     assert all(r["noise_wrong"] == 0.1 and r["settings"]["noise"] == "wrong=0.1,sticky=0.5" for r in rows)
     head = json.loads((out / "episodes" / rows[0]["key"] / "episode.jsonl").read_text().splitlines()[0])
     assert head["noise"]["wrong"] == 0.1
+    # A specification that names no wrong-answer rate: --noise-wrong sweeps it, one cell per rate.
+    swept = tmp_path / "swept"
+    assert main(["eval", "--tasks", "cup-pick-place", "--methods", "bklva", "--seeds", "1", "--no-render",
+                 "--noise", "sticky=1", "--noise-wrong", "0,0.2", "--max-steps", "30", "--workers", "1",
+                 "--no-progress", "--out", str(swept)]) == 0
+    rows = [json.loads(line) for line in (swept / "results.jsonl").read_text().splitlines()]
+    assert sorted(r["noise_wrong"] for r in rows) == [0.0, 0.2]
 
 
 # -- the oracle's error models -------------------------------------------------------------------

@@ -549,10 +549,10 @@ def _eval(args) -> int:
         raise BklvaError(f"--noise-wrong expects numbers separated by commas, got {args.noise_wrong!r}") from None
     for p in noise:
         check_number("noise_wrong", p, "probability")
-    if args.noise is not None:  # the one noise specification: its wrong-answer rate is the sweep's
-        spec = NoiseSpec.parse(args.noise)
-        check_alone(spec, args.noise_wrong.strip() not in ("", "0"), 0, args.scripted_pointing)
-        noise = (spec.wrong,)
+    if args.noise is not None:  # the one noise specification; --noise-wrong may sweep the rate it does not name
+        spec, sweep = NoiseSpec.parse(args.noise), args.noise_wrong.strip() not in ("", "0")
+        check_alone(spec, sweep and "wrong" in spec.given, 0, args.scripted_pointing)
+        noise = noise if sweep else (spec.wrong,)
     if args.backend == "local" and (args.ray_shared_out or args.ray_address is not None):
         raise BklvaError(f"{'--ray-address' if args.ray_address is not None else '--ray-shared-out'} needs --backend ray")
     tasks = split(args.tasks)

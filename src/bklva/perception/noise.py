@@ -17,6 +17,9 @@ of the episode takes its share:
   confidence; the others come hedged, and every right answer comes confident);
 * the baselines' object list: ``miss`` and ``false`` leave objects out of it and add phantoms.
 
+In ``bklva eval``, ``--noise-wrong P,...`` may sweep the wrong-answer rate of a specification
+that names no ``wrong`` (one cell per rate, the rest of the specification in each).
+
 ``seed=N`` shifts every draw (default 0; the episode's seed is always mixed in). Every
 draw is a function of the seed, the image or view and the object, so an episode is the same
 however often it is run. Example: ``jitter=10,miss=0.1,false=1,wrong=0.1,sticky=0.1``.
