@@ -80,6 +80,7 @@ Command line (one episode through the scripted server, oracle answers):
 
 ```
 bklva run drawer-cleaning --scripted-pointing jitter=10,miss=0.1 --out run/ && bklva report run/
+bklva run drawer-cleaning --noise jitter=10,miss=0.1,false=1,wrong=0.1,sticky=0.1   # all the noise at once: docs/noise-grid.md
 bklva run cup-pick-place --perceiver vlm --model M --base-url URL             # the VLM points too
 bklva run cup-pick-place --perceiver vlm --model M --base-url URL --pointer-url MOLMO_URL --pointer-model molmo
 bklva run cup-pick-place --perceiver vlm --model M --base-url URL --detector oracle   # the simulator's masks
