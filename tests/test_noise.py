@@ -13,6 +13,7 @@ from hypothesis import given, strategies as st
 
 from fuzz import no_hang
 
+from bklva.app.episode import run_task
 from bklva.baselines.policies import ObjectListNoise
 from bklva.belief.evidence import fuse_view, logit, probability, view_log_odds
 from bklva.belief.objects import Association
@@ -117,6 +118,13 @@ def test_eval_runs_every_method_under_the_specification(tmp_path):
     assert all(r["noise_wrong"] == 0.1 and r["settings"]["noise"] == "wrong=0.1,sticky=0.5" for r in rows)
     head = json.loads((out / "episodes" / rows[0]["key"] / "episode.jsonl").read_text().splitlines()[0])
     assert head["noise"]["wrong"] == 0.1
+    # A specification that names no wrong-answer rate: --noise-wrong sweeps it, one cell per rate.
+    swept = tmp_path / "swept"
+    assert main(["eval", "--tasks", "cup-pick-place", "--methods", "bklva", "--seeds", "1", "--no-render",
+                 "--noise", "sticky=1", "--noise-wrong", "0,0.2", "--max-steps", "30", "--workers", "1",
+                 "--no-progress", "--out", str(swept)]) == 0
+    rows = [json.loads(line) for line in (swept / "results.jsonl").read_text().splitlines()]
+    assert sorted(r["noise_wrong"] for r in rows) == [0.0, 0.2]
 
 
 # -- the oracle's error models -------------------------------------------------------------------
@@ -302,3 +310,15 @@ def test_the_baselines_object_list_errs_the_same_way_every_run():
     biased = {n for n in objects if n not in noise.apply(objects, 4) and n not in noise.apply(objects, 5)
               and n not in a}
     assert biased  # left out at every step
+
+
+def test_an_agent_that_can_only_repeat_an_image_ends_stuck_and_says_why():
+    """Fully sticky wrong answers, which the oracle tells the agent: a second look at a cup's content from
+    where the robot stands shows the same image, is worth nothing, and is not planned again; the
+    simulated scene offers no other view of it, so the episode ends stuck with that reason, well
+    before the step limit."""
+    r = run_task("empty-cup-removal", seed=3, noise=NoiseModel(0.2, seed=3, sticky=1.0), compute_optimal=False)
+    assert not r.success and "would only repeat images already used" in r.reason, r.reason
+    assert r.executed < 60
+    notes = [c for s in r.episode.steps for c in s.contradictions]
+    assert any("no new evidence from here" in n for n in notes)
