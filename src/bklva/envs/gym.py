@@ -148,7 +148,8 @@ class BklvaGymEnv(gymnasium.Env):
         self.noise = (float(noise_wrong), float(noise_abstain))
         self._render = bool(render)
         self.robot_env = RobotEnv(task, dict(sizes), EnvConfig(width=width, height=height, render=render,
-                                                               agent_names=perceiver == "model"))
+                                                               agent_names=perceiver == "model",
+                                                               sharper=False))  # the observation space's shape is fixed
         # The object set depends on the sizes only (never on the seed), so the spaces are fixed.
         types = make_world(task, 0, dict(sizes)).types
         self._types = dict(types)

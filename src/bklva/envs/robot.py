@@ -57,6 +57,10 @@ class EnvConfig:
     # The agent names the objects it finds (a model detector): observations then speak only of the
     # names it declared (``resolve``), never the world's, not even before its first declaration.
     agent_names: bool = False
+    # Where the start views at width x height leave out an object the task starts with, the cameras
+    # may take a larger resolution (``visibility.start_framing``). False keeps width x height
+    # whatever they show: an observation space of fixed shape (the Gymnasium envs) needs that.
+    sharper: bool = True
 
 
 def world_task(world: World) -> GroundTask:
@@ -91,7 +95,8 @@ class RobotEnv:
         self._state = frozenset(self.world.atoms)
         # The start views show every object the task starts with (a wider view, or sharper cameras).
         self._view, self._camera = start_framing(self.world, width=self.config.width, height=self.config.height,
-                                                 min_pixels=self.config.min_pixels)
+                                                 min_pixels=self.config.min_pixels,
+                                                 **({} if self.config.sharper else {"resolutions": ()}))
         self._seen: set[str] = set()
         self._sensable = frozenset(a.observe for a in self._g.actions
                                    if a.observe is not None and PREDICATES[a.observe.pred].kind == "sensed")
