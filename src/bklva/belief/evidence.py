@@ -24,9 +24,16 @@ from bklva.errors import BklvaError
 
 DEFAULT_CONFIDENCE = 0.95
 DEFAULT_ASSUMED_WRONG_MODEL = 0.1  # for model perceivers, whose error rate nobody measured
-# For model perceivers: a model asked again about the same image (at temperature 0, or from a
-# cache) gives the same answer, so a second answer from one image adds nothing.
-DEFAULT_ASSUMED_STICKY_MODEL = 1.0
+# For model perceivers, the stickiness the belief assumes unless told (``RobotAgentConfig.assume_sticky``).
+# A model asked again about the same image at temperature 0 (or from a cache) gives the same
+# answer, which argues for 1. But at 1 one view gives a model's answer at most P = 1 - 0.1 = 0.9,
+# below the default confidence 0.95, so every atom would need a second, distinct view, and the
+# environments cannot all give one yet: the simulator's look at an object renders the same image
+# again, and on Spot the agent's looks around turn to the same poses (the Spot end-to-end tests
+# end "stuck" at 1). Until the look from elsewhere covers every environment the default stays 0,
+# the independence every page's model results were measured under; set 1 for a greedy model
+# where views do change (docs/evidence.md).
+DEFAULT_ASSUMED_STICKY_MODEL = 0.0
 
 # A modelled action effect is trusted like P = 0.999: above any sensible threshold, yet one
 # confident answer against it (from a perceiver that is not exact) brings it back to unknown,
