@@ -92,7 +92,7 @@ def test_parse_yaml_refuses_alias_bombs_quickly(width, levels):
         lines.append(f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * width) + "]")
     out = _one_result_or_error(parse_yaml, "\n".join(lines))
     if width ** levels > 200_000:
-        assert isinstance(out, BklvaError) and "aliases expanded" in str(out)
+        assert isinstance(out, BklvaError) and "expands to more than" in str(out)
 
 
 @SLOW

@@ -52,6 +52,7 @@ from bklva.errors import BklvaError
 MAX_NAME_BYTES = 255  # what Linux, macOS and Windows file systems allow in one name
 MAX_JSON_DEPTH = 100  # as for PDDL's parentheses; bklva's own records nest at most 6 deep
 MAX_INPUT_BYTES = 2**30  # no record, index or cache file of bklva comes near 1 GiB
+MAX_DATASET_BYTES = 64 * 1024 * 1024  # a RISE index or a reference transition system (the largest published: about 4 MB)
 
 
 def _umask() -> int:
@@ -487,58 +488,86 @@ def read_json_lines(path: str | os.PathLike, what: str = "the file", *,
             yield i, line, exc
 
 
-def parse_yaml(text: str, *, path: str | None = None, max_bytes: int = 1_000_000, max_depth: int = MAX_JSON_DEPTH,
-               max_nodes: int = 100_000) -> Any:
+def parse_yaml(text: str, *, path: str | None = None, what: str = "YAML", max_bytes: int = 1_000_000,
+               max_depth: int = MAX_JSON_DEPTH, max_nodes: int = 100_000) -> Any:
     """YAML (safe tags only) with stated limits; every failure one BklvaError with file and line.
 
-    Aliases are counted as what they expand to, so an alias bomb (a few hundred bytes that
-    stand for a billion nodes) is refused before anything is built from it.
+    Every YAML file bklva did not write itself (RISE reference datasets, Spot site files, ...)
+    is read here. PyYAML's safe loader builds only plain data; what it lacks are bounds, checked
+    on its node graph before any Python object is built from it: the text's size, the nesting
+    depth, and the document's size with every alias expanded, so an alias bomb (a few hundred
+    bytes that stand for a billion nodes) or a recursive alias is refused at once. libyaml's
+    composer is used where PyYAML has it (several times faster on a reference dataset's 3 MB
+    transition system). ``what`` names the file in messages: ``"the site file"``.
     """
-    import yaml  # an optional extra (the 'spot' one), loaded only when a YAML file is read
+    import yaml  # a core dependency, but loaded only when a YAML file is read (start-up time)
 
     if len(text) > max_bytes:
-        raise BklvaError(f"YAML larger than {max_bytes:,} characters", path=path)
-    loader = None
+        raise BklvaError(f"{what} is larger than {max_bytes:,} characters; refused", path=path)
+    loader_cls = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
     try:
-        loader = yaml.SafeLoader(text)  # it reads the text at once: a bad character is an error here already
-        node = loader.get_single_node()
+        node = yaml.compose(text, Loader=loader_cls)
         if node is None:
             return None
-        _yaml_size(node, {}, set(), 1, max_depth, max_nodes, path)
-        return loader.construct_document(node)
+        _check_yaml_nodes(node, what, path, max_depth, max_nodes)
+        loader = loader_cls("")
+        try:
+            return loader.construct_document(node)
+        finally:
+            loader.dispose()
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
+        mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
         why = (getattr(exc, "problem", None) or getattr(exc, "reason", None) or str(exc) or type(exc).__name__)
         why = " ".join(str(why).split())  # one line, whatever the parser put in its message
-        raise BklvaError(f"not valid YAML: {_short(why, 160)}", path=path,
+        raise BklvaError(f"{what} is not valid YAML: {_short(why, 160)}", path=path,
                          line=None if mark is None else mark.line + 1) from None
     except RecursionError:
-        raise BklvaError(f"YAML nested more than {max_depth} deep", path=path) from None
-    finally:
-        if loader is not None:
-            loader.dispose()
+        raise BklvaError(f"{what} is nested too deeply", path=path) from None
 
 
-def _yaml_size(node, sizes: dict, open_nodes: set, depth: int, max_depth: int, max_nodes: int, path) -> int:
-    """The nodes ``node`` stands for, aliases expanded (memoised by node, so it costs one walk)."""
-    key = id(node)
-    if key in sizes:
-        return sizes[key]
-    line = node.start_mark.line + 1 if node.start_mark is not None else None
-    if depth > max_depth:
-        raise BklvaError(f"YAML nested more than {max_depth} deep", path=path, line=line)
-    if key in open_nodes:
-        raise BklvaError("YAML with an alias inside its own anchor (a recursive structure)", path=path, line=line)
-    open_nodes.add(key)
-    children = []
+def read_yaml(path: str | os.PathLike, what: str = "the file", *, max_bytes: int = MAX_INPUT_BYTES,
+              max_nodes: int = 5_000_000) -> Any:
+    """:func:`read_text` (a regular file, at most ``max_bytes``, UTF-8), then :func:`parse_yaml`."""
+    shown = _short(os.fspath(path))
+    text = read_text(path, what, max_bytes=max_bytes)
+    return parse_yaml(text, path=shown, what=what, max_bytes=max_bytes, max_nodes=max_nodes)
+
+
+def _yaml_children(node) -> list:
     if isinstance(node.value, list):
-        for item in node.value:
-            children.extend(item if isinstance(item, tuple) else (item,))
-    total = 1
-    for child in children:
-        total += _yaml_size(child, sizes, open_nodes, depth + 1, max_depth, max_nodes, path)
-        if total > max_nodes:
-            raise BklvaError(f"YAML stands for more than {max_nodes:,} values (aliases expanded)", path=path, line=line)
-    open_nodes.discard(key)
-    sizes[key] = total
-    return total
+        return [x for item in node.value for x in (item if isinstance(item, tuple) else (item,))]
+    return []
+
+
+def _check_yaml_nodes(root, what: str, path: str | None, max_depth: int, max_nodes: int) -> None:
+    """Refuse a node graph deeper than ``max_depth``, recursive, or whose expansion (every alias
+    copied out) exceeds ``max_nodes``. Iterative (no recursion limit to hit), each shared node's
+    size computed once."""
+    size: dict[int, int] = {}
+    on_path: set[int] = set()
+    stack: list[tuple[Any, int, bool]] = [(root, 1, False)]
+    while stack:
+        node, depth, done = stack.pop()
+        key = id(node)
+        children = _yaml_children(node)
+        if done:
+            on_path.discard(key)
+            total = 1 + sum(size[id(c)] for c in children)
+            if total > max_nodes:
+                raise BklvaError(f"{what} expands to more than {max_nodes:,} nodes (aliases repeat the same "
+                                 "content); refused", path=path)
+            size[key] = total
+            continue
+        if key in size:
+            continue
+        line = node.start_mark.line + 1 if node.start_mark is not None else None
+        if depth > max_depth:
+            raise BklvaError(f"{what} is nested too deeply (more than {max_depth} levels)", path=path, line=line)
+        on_path.add(key)
+        stack.append((node, depth, True))
+        for c in children:
+            if id(c) in on_path:
+                raise BklvaError(f"{what} holds a recursive alias (a node that contains itself); refused",
+                                 path=path, line=line)
+            if id(c) not in size:
+                stack.append((c, depth + 1, False))

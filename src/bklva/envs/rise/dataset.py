@@ -32,9 +32,9 @@ from jsonschema import Draft202012Validator
 from PIL import Image, UnidentifiedImageError
 
 from bklva.envs.rise.graph import check_graph
-from bklva.envs.yaml_io import MAX_BYTES, read_bounded
 from bklva.tasks.scene import Viewpoint
 from bklva.errors import BklvaError, did_you_mean
+from bklva.outputs import MAX_DATASET_BYTES, read_bytes
 from bklva.language.goal import GoalTranslator
 from bklva.pddl.model import Atom, Formula
 from bklva.pddl.reader import parse_formula
@@ -257,7 +257,7 @@ class _Reader:
             return self._result(None)
         try:
             # Bounded: a FIFO or device is refused unread, a huge file by its size.
-            text = read_bounded(self.index, f"the RISE index {INDEX}", MAX_BYTES).decode("utf-8")
+            text = read_bytes(self.index, f"the RISE index {INDEX}", max_bytes=MAX_DATASET_BYTES).decode("utf-8")
             doc = json.loads(text)
         except BklvaError as e:
             self.problems.append(f"{self.index}: {e.message}")

@@ -21,7 +21,7 @@ The layout, as the reference's mock Spot environment writes it::
 ``read_mock_env`` reads it into a ``Source`` (the same shape ``reference.py`` reads the older
 ``graph.json`` layout into), checking every file's shape: a mismatch is one ``BklvaError``
 naming the file and the key (``state_info/3/state_metadata.yaml: objects_in_view[2]: ...``).
-Every file is read through ``bklva.envs.yaml_io`` (size, alias and depth limits). A transition
+Every file is read through ``bklva.outputs.read_yaml`` (size, alias and depth limits). A transition
 listed twice (the reference's files repeat theirs) is kept once.
 """
 
@@ -32,8 +32,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from bklva.envs.yaml_io import load_yaml
 from bklva.errors import BklvaError, did_you_mean
+from bklva.outputs import MAX_DATASET_BYTES, read_yaml
 
 TS_FILE = "transition_system.yaml"
 STATE_META = "state_metadata.yaml"
@@ -83,7 +83,7 @@ def is_mock_env(folder: Path) -> bool:
 def read_mock_env(src: Path) -> Source:
     """Read ``src`` in the reference's published layout (see the module docstring)."""
     ts_path = src / TS_FILE
-    doc = load_yaml(ts_path, f"the reference's {TS_FILE}")
+    doc = read_yaml(ts_path, f"the reference's {TS_FILE}", max_bytes=MAX_DATASET_BYTES)
     where = str(ts_path)
     if not isinstance(doc, dict):
         raise BklvaError(f"the top level must be a mapping with {', '.join(TS_KEYS[:3])}", path=where)
@@ -213,7 +213,7 @@ def _state_info(source: Source, sid: str, canonical: str | None) -> None:
         folder = source.folder / "state_info" / canonical
     meta_path = folder / STATE_META
     where = str(meta_path)
-    meta = load_yaml(meta_path, f"state {sid}'s {STATE_META}", max_bytes=16 * 1024 * 1024)
+    meta = read_yaml(meta_path, f"state {sid}'s {STATE_META}", max_bytes=16 * 1024 * 1024)
     if not isinstance(meta, dict):
         raise BklvaError(f"must be a mapping with {', '.join(STATE_KEYS)}", path=where)
     unknown = [str(k) for k in meta if k not in STATE_KEYS]
@@ -269,7 +269,7 @@ def _views(source: Source, sid: str, folder: Path) -> list[ImageSource]:
             source.notes.append(f"state {sid}: no {IMAGE_META}; its {len(found)} *_rgb images are used")
         return [ImageSource(p.name[:-len("_rgb" + p.suffix)], p, None, str(p)) for p in found]
     where = str(meta_path)
-    meta = load_yaml(meta_path, f"state {sid}'s {IMAGE_META}", max_bytes=1024 * 1024)
+    meta = read_yaml(meta_path, f"state {sid}'s {IMAGE_META}", max_bytes=1024 * 1024)
     if meta is None:
         return []
     if not isinstance(meta, dict):

@@ -54,9 +54,8 @@ from bklva.envs.rise.dataset import load_rise
 from bklva.envs.rise.export import _check_target, _clear
 from bklva.envs.rise.graph import _ground_actions, _rigid_atoms, all_calls, precondition_holds
 from bklva.envs.rise.mockspot import ImageSource, Source, is_mock_env, read_mock_env
-from bklva.envs.yaml_io import MAX_BYTES, read_bounded
 from bklva.errors import BklvaError, did_you_mean
-from bklva.outputs import write_atomic
+from bklva.outputs import MAX_DATASET_BYTES, read_bytes, write_atomic
 from bklva.pddl.ground import applicable, apply
 from bklva.pddl.model import Atom
 from bklva.tasks import robot_domain
@@ -496,7 +495,7 @@ def _read_json(path: Path):
     if not path.exists():
         raise BklvaError("no such file (a reference dataset folder holds transition_system.yaml and state_info/, "
                          "or graph.json and images/)", path=str(path))
-    text = read_bounded(path, path.name, MAX_BYTES)
+    text = read_bytes(path, path.name, max_bytes=MAX_DATASET_BYTES)
     try:
         return json.loads(text.decode("utf-8"))
     except UnicodeDecodeError as e:

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import jsonschema
 
-from bklva.envs.yaml_io import load_yaml, read_bounded
 from bklva.errors import BklvaError
+from bklva.outputs import read_bytes, read_yaml
 from bklva.tasks import robot_domain
 
 USERNAME_VAR = "BKLVA_SPOT_USERNAME"
@@ -55,7 +55,7 @@ def credentials(environ: dict | None = None) -> Credentials:
         p = Path(path).expanduser()
         _outside_repository(p)
         try:
-            lines = read_bounded(p, "the credentials file", 64 * 1024).decode("utf-8").splitlines()
+            lines = read_bytes(p, "the credentials file", max_bytes=64 * 1024).decode("utf-8").splitlines()
         except UnicodeDecodeError as exc:
             raise SpotError(f"the credentials file is not UTF-8 text (byte {exc.start}); write the user name "
                             "and the password on two lines of UTF-8 text", path=str(p)) from None
@@ -226,14 +226,14 @@ def _short(text: str, limit: int = 160) -> str:
 def load_site(path: str | Path | None) -> Site:
     """Read a site file (YAML): ``places``, ``objects``, optional ``cameras``, ``limits``, ``standoff``, ``start``, ``frame``.
 
-    The file is read with ``bklva.envs.yaml_io.load_yaml`` (at most ``SITE_MAX_BYTES``, UTF-8,
+    The file is read with ``bklva.outputs.read_yaml`` (at most ``SITE_MAX_BYTES``, UTF-8,
     aliases bounded) and checked against ``SITE_SCHEMA`` before any value is used.
     """
     if path is None:
         return Site()
     where = str(path)
     try:
-        doc = load_yaml(path, "the site file", max_bytes=SITE_MAX_BYTES, max_nodes=100_000)
+        doc = read_yaml(path, "the site file", max_bytes=SITE_MAX_BYTES, max_nodes=100_000)
     except SpotError:
         raise
     except BklvaError as exc:
