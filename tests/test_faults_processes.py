@@ -69,7 +69,9 @@ def test_a_stopped_contingent_leaves_no_planner_running(tmp_path, how, planner_i
     search.write_text(SEARCH)
     search.chmod(0o755)
     (tmp_path / "fake-driver.py").write_text(FAKE_DRIVER)
-    env = {**os.environ, "PIDS": str(pids), "FAKE_SEARCH": str(search), "FAKE_DRIVER": str(tmp_path / "fake-driver.py"),
+    tmp = tmp_path / "tmp"  # the planner's temporary folders go here, to be checked afterwards
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp), "PIDS": str(pids), "FAKE_SEARCH": str(search), "FAKE_DRIVER": str(tmp_path / "fake-driver.py"),
            "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[1] / "src"),
                                          os.environ.get("PYTHONPATH", "")])}
     proc = subprocess.Popen([sys.executable, str(tmp_path / "driver.py"), "contingent", str(FETCH / "domain.pddl"),
@@ -84,6 +86,9 @@ def test_a_stopped_contingent_leaves_no_planner_running(tmp_path, how, planner_i
         proc.send_signal(getattr(signal, how))
         proc.wait(timeout=HANG)
         _wait_for(f"the planner's processes {started} to end", lambda: not any(_alive(p) for p in started))
+        if how == "SIGTERM":  # a SIGTERM runs bklva's clean-up: exit 143, no temporary folder left behind
+            assert proc.returncode == 143, proc.stderr.read().decode()
+            assert not [p.name for p in tmp.iterdir() if p.name.startswith("bklva-fd-")]
     finally:
         if proc.poll() is None:
             proc.kill()

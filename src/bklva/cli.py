@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 import threading
 import time
@@ -55,8 +56,9 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
                    help="number of hidden worlds to run (default: all the problem has; 10 sampled when it has none)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="seed for sampled worlds and tag samples (default 0)")
     p.add_argument("--alias", default=None, metavar="A",
-                   help="Fast Downward search alias, lama-first say (default: bklva's own search, a lazy weighted "
-                        "A* with lama-first's heuristics)")
+                   help="Fast Downward search alias, lama-first say (default: bklva's own choice by the task's "
+                        "size: a lazy weighted A* with lama-first's heuristics up to 300 ground actions, "
+                        "lama-first above)")
     p.add_argument("--planner-timeout", type=float, default=60.0, metavar="SEC",
                    help="wall-clock limit per planner call in seconds (default 60)")
     p.add_argument("--planner-memory", type=int, default=4096, metavar="MB", help="memory limit per planner call (default 4096)")
@@ -936,10 +938,21 @@ def _discard_stdout() -> None:
         pass  # not a real file (a test's capture): nothing flushes it at exit
 
 
+class _Terminated(Exception):
+    """SIGTERM, raised in the main thread so that every ``finally`` runs (temporary folders,
+    servers, the planner's process group) before the command exits with 143."""
+
+
+def _on_sigterm(signum, frame):  # noqa: ARG001
+    raise _Terminated
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     out = sys.stdout = _Stdout(sys.stdout)
+    in_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if in_main else None
     try:
         check_options(args, parser)
         code = _dispatch(args)
@@ -951,6 +964,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         _print_err("bklva: interrupted")
         return 130
+    except _Terminated:
+        _print_err("bklva: terminated")
+        return 143
     except BrokenPipeError:
         # The reader of our output went away (e.g. `| head`); nothing left to say.
         sys.stderr.close()
@@ -964,6 +980,8 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_ERROR
     finally:
         sys.stdout = out.stream
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
         if out.failed is not None:
             _discard_stdout()
 

@@ -21,10 +21,11 @@ import time
 from pathlib import Path
 from typing import Any, Self
 
-from bklva.errors import ModelError
+from bklva.errors import BklvaError, ModelError
 from bklva.models.reply import MAX_REPLY_BYTES, read_completion, token_logprobs  # noqa: F401  (token_logprobs: re-exported)
 from bklva.models.secrets import check_server_url, redact_url, scrub, url_secrets
 from bklva.models.types import Accounting, ChatChoice, ChatResult, ModelConfig
+from bklva.outputs import parse_json, read_bytes
 
 log = logging.getLogger("bklva.models")
 
@@ -274,7 +275,9 @@ class OpenAIChat:
     def _cache_read(self, key: str) -> ChatResult | None:
         path = self.cache_path(key)
         try:
-            data = json.loads(path.read_text(encoding="utf-8"))
+            # Read as any file bklva did not just write: a regular file only (a FIFO would block),
+            # nesting bounded; whatever is wrong with it is a miss.
+            data = parse_json(read_bytes(path, "a cache file"))
             r = data["result"]
             choices = tuple(ChatChoice(str(c["text"]), c.get("finish_reason"), _stored_logprobs(c.get("logprobs")))
                             for c in r.get("choices") or ())
@@ -282,7 +285,9 @@ class OpenAIChat:
                               output_tokens=int(r["output_tokens"]), latency=0.0,
                               finish_reason=r.get("finish_reason"), structured=r.get("structured"),
                               logprobs=_stored_logprobs(r.get("logprobs")), choices=choices)
-        except FileNotFoundError:
+        except BklvaError as e:
+            if path.exists():
+                log.debug("ignoring unreadable cache file %s: %s", path, e.message)
             return None
         except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError) as e:
             # A half-written or hand-edited file: treat as a miss; the next write replaces it.
