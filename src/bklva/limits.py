@@ -88,6 +88,7 @@ RANGES: dict[str, Range] = {
     "runs": Range("int", 1, 1_000_000),
     "max_steps": Range("int", 1, 1_000_000_000),  # a limit, not a size: the UP tree sets it to 10**9
     "max_planner_calls": Range("int", 1, 1_000_000_000),
+    "doubt_levels": Range("int", 0, 1000),
     "max_worlds": Range("int", 1, 100_000_000),
     "tagged_max_worlds": Range("int", 1, 100_000),
     "planner_memory": Range("int", 1, 16 * 2**20, "MB"),  # 16 TiB: setrlimit takes bytes in 64 bits

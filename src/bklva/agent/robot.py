@@ -66,6 +66,7 @@ from bklva.compile.classical import ClassicalTask
 from bklva.compile.incremental import Translator
 from bklva.observation import Environment, Observation, views_of
 from bklva.errors import ModelError
+from bklva.limits import check_fields
 from bklva.pddl.ground import GroundAction, GroundTask, atoms_of, ground
 from bklva.pddl.model import TRUE, Atom, ContingentTask, Exists, Forall, Formula, Problem, subformulas
 from bklva.perception.base import Perceiver
@@ -103,6 +104,7 @@ class RobotAgentConfig:
     assume_sticky: float | None = None
 
     def __post_init__(self) -> None:
+        check_fields(self, {name: name for name in ("max_steps", "max_planner_calls", "doubt_levels")})
         check_confidence(self.confidence)
         if self.assume_wrong is not None:
             check_assumed_wrong(self.assume_wrong)

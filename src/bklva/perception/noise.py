@@ -108,7 +108,7 @@ class NoiseSpec:
     def oracle(self, episode_seed: int, wrong: float | None = None) -> NoiseModel:
         """The oracle perceiver's noise for the episode of ``episode_seed`` (``wrong``: a sweep's rate
         instead of the spec's own)."""
-        return NoiseModel(self.wrong if wrong is None else wrong, self.abstain, self.seed * 100_003 + episode_seed,
+        return NoiseModel(self.wrong if wrong is None else wrong, self.abstain, (self.seed * 100_003 + episode_seed) % 2**32,
                           self.sticky, self.bias, self.confident)
 
     def text(self) -> str:

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bklva.errors import BklvaError
+from bklva.limits import check_fields
 from bklva.observation import Observation, OracleChannel, OracleView, views_of
 from bklva.pddl.model import Atom
 from bklva.perception.base import Answer, Detection, DetectsWith
@@ -61,6 +62,7 @@ class NoiseModel:
     confident: float = 0.0
 
     def __post_init__(self) -> None:
+        check_fields(self, {"seed": "seed"})
         for name in ("wrong", "abstain", "sticky", "bias", "confident"):
             p = getattr(self, name)
             if not 0.0 <= p <= 1.0:
