@@ -158,3 +158,20 @@ def test_a_generated_doors_world_tracked_part_by_part(tmp_path):
     rng = np.random.default_rng(1)
     for a, e, fb in random_walk(g, exact, f, rng, 30):
         assert (fb.known_true, fb.known_false) == (e.known_true, e.known_false), a.name
+
+
+def test_a_belief_past_two_to_the_63_worlds_is_counted(tmp_path):
+    # 70 lamps, each unknown on its own: 2**70 worlds, a product of 70 parts. Python's len()
+    # stops at 2**63 - 1; the belief's world_count (what the planner calls record) does not.
+    lamps = " ".join(f"l{i}" for i in range(70))
+    domain = """(define (domain lamps) (:types lamp) (:predicates (on ?l - lamp))
+      (:action see :parameters (?l - lamp) :observe (on ?l))
+      (:action flip :parameters (?l - lamp) :effect (on ?l)))"""
+    problem = (f"(define (problem p) (:domain lamps) (:objects {lamps} - lamp) (:init "
+               + " ".join(f"(unknown (on l{i}))" for i in range(70)) + ") (:goal (on l0)))")
+    task, _ = load_task(write(tmp_path, "d.pddl", domain), write(tmp_path, "p.pddl", problem))
+    b = initial_belief(ground(task))
+    assert isinstance(b, FactoredBelief)
+    assert b.world_count == 2**70
+    with pytest.raises(OverflowError):
+        len(b)

@@ -308,7 +308,7 @@ class ContingentAgent:
             planner = self.cost_planner if (self.cost_planner is not None and ctask is not plain) else self.planner
             result = planner.plan(ctask)
             calls.append(PlannerCall(kind, result.status.value, result.seconds,
-                                     len(result.plan) if result.plan is not None else None, len(belief), reason))
+                                     len(result.plan) if result.plan is not None else None, belief.world_count, reason))
             if result.solved:
                 steps = [ctask.action_named(n) for n in result.plan]
                 if self.config.sense_early:

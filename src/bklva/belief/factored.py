@@ -99,8 +99,12 @@ class FactoredBelief(Knowledge):
             possible |= frozenset.union(*f.worlds)
         return frozenset(p for p in self.fluents if p not in possible)
 
-    def __len__(self) -> int:
+    @property
+    def world_count(self) -> int:
         return prod(len(f.worlds) for f in self.factors)
+
+    def __len__(self) -> int:
+        return self.world_count  # OverflowError past 2**63 - 1: use world_count
 
     # ------------------------------------------------------------------ updates
 

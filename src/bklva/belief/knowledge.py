@@ -32,6 +32,13 @@ class Knowledge:
     known_true: frozenset[Atom]
     known_false: frozenset[Atom]
 
+    @property
+    def world_count(self) -> int:
+        """How many worlds the belief holds possible (0 where they are not enumerated). Unlike
+        ``len()``, which Python caps at 2**63 - 1, any size: a factored belief's product of its
+        parts can pass that."""
+        return len(self)
+
     def value(self, atom: Atom) -> bool | None:
         """True or False when known, None when unknown."""
         if atom in self.known_true:
