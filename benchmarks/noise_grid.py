@@ -178,6 +178,7 @@ def main() -> None:
         Path(args.out).write_text(page(cells, meta))
         return
     t0 = time.time()
+    revision = _revision()  # before the run writes its own data files, which would read as changes
     data = Path(args.data)
     data.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="bklva-noise-grid-") as tmp:
@@ -196,7 +197,7 @@ def main() -> None:
             next(argv, None)
         elif not a.startswith("--work="):
             shown.append(a)
-    meta = {"command": " ".join(["python benchmarks/noise_grid.py", *shown]), "revision": _revision(),
+    meta = {"command": " ".join(["python benchmarks/noise_grid.py", *shown]), "revision": revision,
             "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, "
                        f"Python {platform.python_version()}",
             "date": time.strftime("%Y-%m-%d", time.gmtime()), "wall_minutes": (time.time() - t0) / 60,
