@@ -64,6 +64,18 @@ def one(task: str, seed: int, pointing: str, wrong: float) -> dict:
             "executed": r.executed, "optimal": r.optimal, "wall_seconds": round(time.perf_counter() - t0, 1)}
 
 
+def _shown_argv(argv: list[str]) -> list[str]:
+    """The options as recorded: without ``--json FILE``, the data file's own name (a path of
+    this machine, which would say nothing elsewhere)."""
+    shown, it = [], iter(argv)
+    for a in it:
+        if a == "--json":
+            next(it, None)
+        elif not a.startswith("--json="):
+            shown.append(a)
+    return shown
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", default=",".join(TASKS))
@@ -89,7 +101,7 @@ def main(argv=None) -> int:
               f"{sum(len(r['phantoms']) for r in rs)} |")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"argv": sys.argv[1:], "rows": rows}, f, indent=1)
+            json.dump({"argv": _shown_argv(sys.argv[1:]), "rows": rows}, f, indent=1)
     return 0
 
 
