@@ -106,6 +106,7 @@ RANGES: dict[str, Range] = {
     "assumption_weight": _COST,
     "confidence": Range("real", 0.5, 1.0, open_low=True, open_high=True, noun="a number"),
     "assume_wrong": Range("real", 0.0, 0.5, open_high=True, noun="a number"),
+    "assume_sticky": Range("real", 0.0, 1.0, noun="a number"),
     "model_rate": Range("real", 0, 1_000_000, "requests per minute", open_low=True),
 }
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 
 from bklva.errors import BklvaError
+from bklva.limits import check_value
 
 DEFAULT_CONFIDENCE = 0.95
 DEFAULT_ASSUMED_WRONG_MODEL = 0.1  # for model perceivers, whose error rate nobody measured
@@ -91,24 +92,20 @@ def check_probability(p: float, what: str = "probability") -> float:
     return p
 
 
-def _number(x, flag: str, ok, span: str) -> float:
-    try:
-        x = float(x)
-    except (TypeError, ValueError):
-        raise BklvaError(f"{flag} must be a number in {span}, got {x!r}") from None
-    if math.isnan(x) or not ok(x):
-        raise BklvaError(f"{flag} must be a number in {span}, got {x}")
-    return x
+def _number(x, key: str) -> float:
+    """``x`` as a float, checked against ``bklva.limits.RANGES[key]`` (the one table of ranges)."""
+    check_value(key, x)
+    return float(x)
 
 
 def check_confidence(c: float) -> float:
     """The confidence threshold: strictly between 0.5 and 1."""
-    return _number(c, "--confidence", lambda x: 0.5 < x < 1.0, "(0.5, 1)")
+    return _number(c, "confidence")
 
 
 def check_assumed_wrong(q: float) -> float:
     """An assumed error rate: in [0, 0.5) (0.5 would make every answer worthless)."""
-    return _number(q, "--assume-wrong", lambda x: 0.0 <= x < 0.5, "[0, 0.5)")
+    return _number(q, "assume_wrong")
 
 
 def answer_probability(value: bool, wrong: float) -> float:
@@ -178,7 +175,7 @@ def view_log_odds(n_true: int, n_false: int, q: float, s: float) -> float:
 
 def check_assumed_sticky(s: float) -> float:
     """An assumed stickiness (the fraction of wrong answers that repeat on the same image): in [0, 1]."""
-    return _number(s, "--assume-sticky", lambda x: 0.0 <= x <= 1.0, "[0, 1]")
+    return _number(s, "assume_sticky")
 
 
 ViewRecord = tuple  # (answers "true", answers "false", log-odds of the answers with a probability of their own, how many)
