@@ -10,7 +10,8 @@ Behind the services is a generated task's world (``bklva.tasks``), drawn by bklv
 renderer: the images are the scene from where the robot stands (RGB, depth aligned to it in
 millimetres, the renderer's pinhole and camera pose in the snapshot), and the commands move
 the world as a robot would - a walk turns the body camera to what it walked to, a gaze or
-an arm pose puts the hand camera on the nearest object, a grasp at a pixel takes the body
+an arm pose puts the hand camera on the nearest object (a gaze at a point off every object
+frames that point), a grasp at a pixel takes the body
 the pixel shows, an opened gripper puts what it held on or in what is under the hand. Each
 command walks through its feedback states (in progress, then done) over a few polls.
 
@@ -78,6 +79,7 @@ from bklva.tasks import make_world, robot_domain
 from bklva.tasks.world import ROBOT, scene_state
 
 GRASP_PX = 8  # pixels around the asked one a grasp searches
+FAR_GAZE = 0.15  # metres off every object's box at which a gaze frames the point itself
 AUTHORITIES = ("api.spot.robot", "auth.spot.robot", "id.spot.robot", "payload-registration.spot.robot")
 SERVICES = {  # name -> type, as a robot's directory lists them
     "robot-id": "bosdyn.api.RobotIdService", "time-sync": "bosdyn.api.TimeSyncService",
@@ -322,7 +324,11 @@ class FakeSpot:
             target = self.nearest(ahead, xy=True)
             self.view = Viewpoint("body", target)
         elif kind == "gaze":
-            self.view = Viewpoint("hand", self.nearest(args["point"]))
+            # At an object, the hand camera frames it; at a point off every object (where a
+            # detector pointed at nothing), it frames that point.
+            near = self.nearest(args["point"])
+            off = near is None or self.places()[near].gap(tuple(args["point"])) > FAR_GAZE
+            self.view = Viewpoint("hand", None, tuple(args["point"])) if off else Viewpoint("hand", near)
         elif kind == "arm_pose" and self.handle is not None:
             # Pulling the held drawer front towards the body opens it; pushing it away closes it.
             d = self.handle

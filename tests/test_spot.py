@@ -11,6 +11,7 @@ frames), predicate questions through ``WorldVLM`` (answers from the fake world's
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import pytest
@@ -594,3 +595,46 @@ def test_non_utf8_credentials_file(tmp_path, monkeypatch):
     with pytest.raises(SpotError, match="not UTF-8 text") as e:
         credentials()
     assert "s3cret" not in str(e.value)
+
+
+def test_a_look_at_a_position_turns_the_cameras_to_it(rig):
+    # A tentative object the agent declared where nothing is (a phantom): the first look turns the
+    # body where it stands and gazes the hand camera at that point, the next steps back; each
+    # gives views none before gave. A look at a fact afterwards puts the cameras back first.
+    from bklva.observation import views_of
+
+    conn = SpotConnection(rig.fake.hostname, credentials(), cleanup_seconds=1)
+    with SpotEnv("cup-pick-place", conn) as env:
+        first = env.reset()
+        phantom = (0.45, 1.6, 0.9)
+        env.resolve({"cup1": ("cup", (-0.13, 1.0, 0.75)), "cup9": ("cup", phantom)})
+        obs, info = env.step("(movetobodyviewobject robot cup1)")
+        assert info.legal
+        seen = {views_of(first.cameras), views_of(obs.cameras)}
+        sent = len(rig.fake.commands)
+        obs, info = env.step("(lookatposition robot cup9)")
+        assert info.legal and rig.fake.commands[sent:] == ["walk", "gaze"]
+        gaze = [a for k, a in rig.fake.sent if k == "gaze"][-1]
+        assert gaze["point"] == pytest.approx(phantom)
+        assert rig.fake.view.point == pytest.approx(phantom) and rig.fake.view.target is None
+        assert views_of(obs.cameras) not in seen
+        seen.add(views_of(obs.cameras))
+        obs, info = env.step("(lookatposition robot cup9)")
+        assert info.legal and rig.fake.commands[sent + 2:] == ["walk", "stow"]
+        assert views_of(obs.cameras) not in seen
+        # The domain's facts are what the last move made them; the cameras go back for a look at a fact.
+        assert spot_env.Atom("inview", ("robot", "cup1")) in obs.facts
+        sent = len(rig.fake.commands)
+        obs, info = env.step("(observenotblocked robot cup1)")
+        assert info.legal and rig.fake.commands[sent:] == ["walk", "stow"]
+        x, y, yaw = [a for k, a in rig.fake.sent if k == "walk"][-1]["goal"]
+        assert math.dist((x, y), (-0.13, 1.0)) == pytest.approx(env.site.standoff + 0.4, abs=0.1)
+        assert yaw == pytest.approx(math.atan2(1.0 - y, -0.13 - x), abs=1e-3)
+        # Holding something, the hand stays as it is: the body turns alone.
+        env.resolve({"cup1": ("cup", (-0.13, 1.0, 0.75)), "cup9": ("cup", phantom), "cup8": ("cup", (0.9, 1.7, 0.9))})
+        env._facts = {spot_env.Atom("holding", ("robot", "cup1"))}
+        sent = len(rig.fake.commands)
+        _, info = env.step("(lookatposition robot cup8)")
+        assert info.legal and rig.fake.commands[sent:] == ["walk"]
+        _, info = env.step("(lookatposition robot cup7)")
+        assert not info.legal and "cup7 is not an object the agent has declared" in info.reason

@@ -11,7 +11,13 @@ agent's object of the same name, or of the same type nearest to it.
 A failed skill is an illegal step whose reason says what happened (``grasp cup1: grasp
 failed (MANIP_STATE_GRASP_FAILED)``, ``walk ...: E-Stop triggered``, ``...: timed out after
 30 s (the robot was told to stop)``); after an E-Stop, a lost lease or a dropped
-connection every further step is refused with the same reason. ``close()`` (and leaving
+connection every further step is refused with the same reason.
+
+A look at a position (``(lookatposition robot NAME)``, which the agent chooses for an object
+it is not yet sure exists) turns the cameras to the position the agent declared for NAME:
+the first look turns the body where it stands and gazes the hand camera at it (gripper
+free), the next steps back to the body-view distance; the domain's facts are unchanged, and
+a later look at a fact first puts the cameras back where the last move had them. ``close()`` (and leaving
 ``with``) ends the connection safely whatever happened.
 """
 
@@ -31,10 +37,16 @@ from bklva.errors import BklvaError
 from bklva.observation import Observation, Referent, StepInfo
 from bklva.pddl.model import And, Atom, ForallEffect, Literal, Not, When
 from bklva.tasks import robot_domain, task_spec
-from bklva.tasks.predicates import LOOK_SCHEMAS, kind_of
+from bklva.tasks.predicates import LOOK_SCHEMAS, POSITION_LOOK, kind_of
 from bklva.tasks.world import ROBOT
 
 FIXED_MATCH = 0.6  # metres within which a detected object of a site object's type is that object
+# The skills that leave the cameras on an object for the looks that follow (the domain's
+# "in view" facts): after a look at a position turned them away, a look at a fact puts them back.
+VIEW_SKILLS = frozenset({"movetoreachobject", "movetobodyviewobject", "movetohandviewobject",
+                         "movetohandviewobjectfromtop", "observedrawercontent", "weighobject"})
+# The looks that take their frames where the cameras are (the domain's observations).
+SENSING = (LOOK_SCHEMAS - {POSITION_LOOK}) | {"observecupcontent"}
 
 
 class SpotEnv:
@@ -50,6 +62,9 @@ class SpotEnv:
         self.failures: list[str] = []  # every skill failure's reason, in order
         self._facts: set[Atom] = set()
         self._referents: dict[str, Referent] = {}
+        self.position_looks: dict[str, int] = {}  # looks at each name's position so far (the viewpoint alternates)
+        self._view_move: tuple[str, tuple] | None = None  # the skill that put the cameras where they are
+        self._looked_away = False  # a look at a position turned them away since
         self._broken: str | None = None
         self._available: set[str] = set()
         self._site_pose = np.eye(4)  # the site's frame in the vision frame (set at reset)
@@ -71,6 +86,8 @@ class SpotEnv:
                             + ", ".join(sorted(self._available)), path=self.site.path)
         self._broken = None
         self._referents = {}
+        self.position_looks = {}
+        self._view_move, self._looked_away = None, False
         self.failures = []
         try:
             state = self.conn.state()
@@ -123,9 +140,11 @@ class SpotEnv:
             return self._blind(None), StepInfo(False, f"{action}: its precondition does not hold: {why}")
         observed = None if schema.observe is None else schema.observe.substitute(binding)
         try:
-            if schema.name not in LOOK_SCHEMAS:
+            self._view_back(schema.name)
+            if schema.name not in LOOK_SCHEMAS or schema.name == POSITION_LOOK:
                 SKILLS[schema.name](self, *args)
                 self._apply(schema.effects, binding)
+            self._note_view(schema.name, args)
             return self._observe(observed), StepInfo(True)
         except SkillFailure as exc:
             self.failures.append(exc.reason)
@@ -297,6 +316,24 @@ class SpotEnv:
 
         walk(effects, binding)
         self._facts = (self._facts - dels) | adds
+
+    def _note_view(self, name: str, args) -> None:
+        """Which skill put the cameras where they are (None: a skill that leaves them anywhere)."""
+        if name == POSITION_LOOK:
+            self._looked_away = True
+        elif name in VIEW_SKILLS:
+            self._view_move, self._looked_away = (name, tuple(args)), False
+        elif name not in SENSING:
+            self._view_move, self._looked_away = None, False
+
+    def _view_back(self, name: str) -> None:
+        """Before a look at a fact: where a look at a position turned the cameras away from the
+        view the domain says they have, the skill that gave that view runs again."""
+        if name in SENSING and self._looked_away and self._view_move is not None:
+            move, args = self._view_move
+            self.conn.note(f"the cameras back to ({move} {' '.join(args)}) after a look at a position")
+            SKILLS[move](self, *args)
+            self._looked_away = False
 
     def _capture(self):
         try:

@@ -24,6 +24,7 @@ from bklva.envs.spot.connection import (
     walk_done,
 )
 from bklva.envs.spot.observe import project
+from bklva.tasks.predicates import POSITION_LOOK
 
 HAND_ABOVE = 0.45  # metres above an object's top for a top-down hand view
 PLACE_ABOVE = 0.2  # metres above a surface or a container's rim to open the gripper
@@ -44,18 +45,22 @@ def _vision() -> str:
 
 def walk_to(env, name: str, standoff: float | None = None) -> None:
     """Walk until the body stands ``standoff`` metres from the object, facing it."""
-    target = env.position_of(name)
+    walk_facing(env, env.position_of(name), name, env.site.standoff if standoff is None else standoff)
+
+
+def walk_facing(env, target, what: str, standoff: float | None) -> None:
+    """Walk until the body stands ``standoff`` metres from ``target`` (vision frame), facing it;
+    ``standoff=None``: turn where the body stands, walking nowhere."""
     body = env.body_position()
-    standoff = env.site.standoff if standoff is None else standoff
     d = np.array(target[:2]) - np.array(body[:2])
     dist = float(np.linalg.norm(d))
     heading = math.atan2(d[1], d[0]) if dist > 1e-6 else env.body_yaw()
-    if abs(dist - standoff) < 0.1:
+    if standoff is None or abs(dist - standoff) < 0.1:
         goal = np.array(body[:2])  # already there: only turn to face it
     else:
         goal = np.array(target[:2]) - standoff * np.array([math.cos(heading), math.sin(heading)])
     cmd = _builder().synchro_se2_trajectory_point_command(float(goal[0]), float(goal[1]), float(heading), _vision())
-    env.conn.command(f"walk to ({goal[0]:.2f}, {goal[1]:.2f}, yaw {heading:.2f}) in vision, facing {name}",
+    env.conn.command(f"walk to ({goal[0]:.2f}, {goal[1]:.2f}, yaw {heading:.2f}) in vision, facing {what}",
                      cmd, walk_done, env.limit("walk"), end_time=True)
 
 
@@ -180,6 +185,31 @@ def look(env, r, *objects):
     """Sensing: the cameras are already where the preceding move put them; the frames are taken afresh."""
 
 
+def look_at_position(env, r, o):
+    """The cameras on the position the agent declared for ``o`` (a tentative object, perhaps a
+    phantom: the position is a place like any other, so the site's surveyed poses are not used).
+
+    Two viewpoints, taken in turn, so that a second look brings a view the first did not: the
+    body turns where it stands to face the position and, with the gripper free, the hand
+    camera gazes at it; the next look steps back to the body-view distance, arm at rest, so
+    the body cameras see it from farther off (the simulator's looks alternate the same way)."""
+    ref = env.referents.get(o)
+    if ref is None or ref.position is None:
+        raise SkillFailure(f"look at {o}: the agent holds no position for it")
+    point = tuple(float(v) for v in ref.position)
+    n = env.position_looks[o] = env.position_looks.get(o, 0) + 1
+    where = f"{o}'s position ({point[0]:.2f}, {point[1]:.2f}, {point[2]:.2f})"
+    if n % 2:
+        walk_facing(env, point, where, None)
+        if env.holding() is None:
+            x, y, z = point
+            env.conn.command(f"gaze the hand camera at {where}", _builder().arm_gaze_command(x, y, z, _vision()),
+                             gaze_done, env.limit("arm"))
+    else:
+        walk_facing(env, point, where, env.site.standoff + 0.4)
+        arm_rest(env)
+
+
 def look_into_drawer(env, r, d):
     hand_above(env, d, HAND_ABOVE, "look into the drawer")
 
@@ -204,4 +234,5 @@ SKILLS = {
     "observecupcontent": look,
     "observedrawercontent": look_into_drawer,
     "weighobject": weigh,
+    POSITION_LOOK: look_at_position,
 }
