@@ -270,3 +270,41 @@ def test_export_without_pybullet_asks_for_images_false(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "pybullet", None)  # makes "import pybullet" fail
     with pytest.raises(BklvaError, match="images=False"):
         export_rise("drawer-cleaning", tmp_path / "r", max_states=2, images=True)
+
+
+def test_a_look_at_a_position_shows_the_view_that_sees_it_best(tmp_path):
+    # A state with three views: two of the ordinary observation, and an extra one (another viewpoint
+    # of the same state) that only a look at a position shows. Each view's camera looks along +z from
+    # its own place; the look picks the unshown view whose image has the position nearest its centre.
+    from rise_samples import block_in_box, write
+
+    doc = block_in_box()
+    folder = tmp_path / "ds"
+    (folder / "photos").mkdir(parents=True)
+    K = [[30.0, 0.0, 16.0], [0.0, 30.0, 12.0], [0.0, 0.0, 1.0]]
+
+    def view(name, x, shade, **extra):
+        Image.fromarray(np.full((24, 32, 3), shade, np.uint8)).save(folder / f"photos/{name}.png")
+        pose = [[1.0, 0, 0, x], [0, 1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]]
+        return {"camera": name, "rgb": f"photos/{name}.png", "intrinsics": K, "pose": pose, **extra}
+
+    doc["states"][0]["views"] = [view("left", -1.0, 50), view("right", 1.0, 90), view("far", 3.0, 130, extra=True)]
+    write(folder, doc)
+    load_rise(folder)  # it checks
+    env = RiseEnv(folder, agent_names=True)
+    obs = env.reset()
+    assert [c.name for c in obs.cameras] == ["left", "right"]  # the extra view is not in the ordinary observation
+    env.resolve({"thing1": ("block", (2.9, 0.0, 2.0)), "thing2": ("block", (-1.0, 0.0, 2.0))})
+    obs, info = env.step("(lookatposition robot thing1)")
+    assert info.legal and [c.name for c in obs.cameras] == ["far"] and "'far'" in info.note
+    # Every view shown: the best one for thing2's position again, and the note says it is no new evidence.
+    obs, info = env.step("(lookatposition robot thing2)")
+    assert info.legal and [c.name for c in obs.cameras] == ["left"] and "no new evidence" in info.note
+    _, info = env.step("(lookatposition robot thing7)")
+    assert not info.legal and "thing7 is not an object the agent has declared" in info.reason
+    # A state with one view: the same images again, said so (here in the dataset's own names).
+    env = RiseEnv(folder)
+    env.reset()
+    assert env.step("(movetohandviewobject robot block1)")[1].legal
+    obs, info = env.step("(lookatposition robot block1)")
+    assert info.legal and "holds one view" in info.note and [c.name for c in obs.cameras] == ["phone"]

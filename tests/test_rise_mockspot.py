@@ -233,3 +233,91 @@ def test_cups_named_by_the_reference_get_a_hint(tmp_path):
     r = import_reference(src, tmp_path / "out2", goal_pddl="(inside red_cup target)",
                          types={**TYPES, "red_cup": "block"})
     assert r.states == 5
+
+
+# -- a drawer-cleaning dataset with hand views of fixed objects --------------------------------
+# As the reference's DrawerCleaning does, the robot turns its hand camera to the drawer and to the
+# box (MoveToHandViewObject on a container bklva types as fixed), giving states that differ only
+# by InHandView(robot, drawer) or InHandView(robot, box); where the hand camera looks at the
+# drawer, objects_in_hand names it. Written by this test, in the published layout.
+DT = {"drawer": "container", "box": "container", "red_block": "movable_object", "robot": "robot"}
+DRAWER_TYPES = {"drawer": "drawer", "box": "receptacle"}
+
+
+def _d(pred: str, *args: str) -> str:
+    return f"{pred}({', '.join(f'{a}:{DT[a]}' for a in args)})"
+
+
+def write_drawer_env(folder):
+    base = [_d("NotBlocked", "drawer"), _d("NotBlocked", "box"), _d("Reachable", "robot", "drawer"),
+            _d("HasFlatTopSurface", "box"), _d("NotInsideAnyContainer", "box"), _d("IsPlaceable", "red_block")]
+    free, looking = [_d("HandEmpty", "robot")], [_d("InHandView", "robot", "drawer")]
+    closed = base + free + [_d("Inside", "red_block", "drawer"), _d("DrawerClosed", "drawer")]
+    opened = base + free + [_d("Inside", "red_block", "drawer"), _d("DrawerOpen", "drawer"),
+                            _d("NotBlocked", "red_block")]
+    held = base + [_d("DrawerOpen", "drawer"), _d("NotBlocked", "red_block"), _d("Holding", "robot", "red_block"),
+                   _d("NotInsideAnyContainer", "red_block")]
+    states = {"0": closed, "1": closed + looking, "2": opened + looking,
+              "3": opened + looking + [_d("InHandView", "robot", "red_block")],
+              "4": held + looking, "5": held + looking + [_d("Reachable", "robot", "box")],
+              "6": held + [_d("Reachable", "robot", "box"), _d("InHandView", "robot", "box")],
+              "7": base + free + [_d("DrawerOpen", "drawer"), _d("NotBlocked", "red_block"),
+                                  _d("Reachable", "robot", "box"), _d("Inside", "red_block", "box")]}
+    steps = [("0", "MoveToHandViewObject", ["robot", "drawer"], "1"),  # a view of the fixed drawer
+             ("1", "MoveToHandViewObject", ["robot", "drawer"], "1"),
+             ("1", "OpenDrawer", ["robot", "drawer"], "2"),
+             ("2", "MoveToHandViewObjectInContainer", ["robot", "red_block", "drawer"], "3"),
+             ("3", "PickObjectFromContainer", ["robot", "red_block", "drawer"], "4"),
+             ("4", "MoveToReachObject", ["robot", "box"], "5"),
+             ("5", "MoveToHandViewObject", ["robot", "box"], "6"),  # a view of the fixed box
+             ("6", "DropObjectInside", ["robot", "red_block", "box"], "7")]
+    _dump(folder / "transition_system.yaml", {
+        "objects": {n: {"type": t, "parent_type": None if t == "robot" else "movable_object"} for n, t in DT.items()},
+        "states": {sid: {"atoms": a, "fluent_atoms": []} for sid, a in states.items()},
+        "transitions": [{"source": s, "operator": {"name": op, "objects": a}, "target": d} for s, op, a, d in steps]})
+    rng = np.random.default_rng(1)
+    for sid in states:
+        d = folder / "state_info" / sid
+        _dump(d / "state_metadata.yaml", {
+            "gripper_open": sid not in ("4", "5", "6"), "objects_in_view": ["drawer", "box", "red_block", "robot"],
+            "objects_in_hand": ["drawer"] if sid == "1" else ["red_block"] if sid == "4" else []})
+        Image.fromarray(rng.integers(0, 255, (24, 32, 3), np.uint8)).save(d / "cam1.view0_rgb.jpg")
+        _dump(d / "image_metadata.yaml", {"cam1.view0": {"camera_name": "hand_color_image", "rgb_path":
+                                                         "cam1.view0_rgb.jpg", "depth_path": None, "image_rot": 0}})
+    return folder
+
+
+def test_hand_views_of_fixed_objects_are_views_not_lost_states(tmp_path):
+    src = write_drawer_env(tmp_path / "MockSpotDrawer")
+    r = import_reference(src, tmp_path / "out", goal_pddl="(inside red_block box)", types=DRAWER_TYPES)
+    notes = "\n".join(r.notes)
+    # States 1 and 6 are states 0 and 5 with the hand camera on the drawer or the box: kept as those
+    # states, their images as extra views; nothing is cut off.
+    assert (r.states, r.transitions) == (6, 5), notes
+    assert "2 states differ from another only by a view of a fixed object" in notes
+    assert "objects_in_hand names a fixed object in 1 states (1)" in notes
+    assert "no kept transition reaches" not in notes
+    check = check_rise(tmp_path / "out")
+    assert not check.problems
+    ds = check.dataset
+    views = ds.states["s0"].views
+    assert [(v.camera, v.extra) for v in views] == [("cam1.view0", False), ("cam1.view0-s1", True)]
+    assert ds.states["s0"].held == () and ds.states["s4"].held == ("red_block",)
+    assert rise_optimum(ds) == 5
+    result = run_task(None, rise=ds, render=True)
+    assert result.success and (result.executed, result.optimal) == (5, 5), result.reason
+
+
+def test_a_drawer_dataset_with_hand_views_checks_and_runs_on_the_command_line(tmp_path):
+    src = write_drawer_env(tmp_path / "ref")
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "bklva.cli", "rise", "import", str(src), str(out), "--goal",
+                        "(inside red_block box)", "--type", "drawer=drawer", "--type", "box=receptacle"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "6 states, 5 transitions" in r.stdout
+    r = subprocess.run([sys.executable, "-m", "bklva.cli", "rise", "check", str(out)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    r = subprocess.run([sys.executable, "-m", "bklva.cli", "run", "--rise", str(out), "--quiet"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.startswith("success: goal known to hold; steps 5, optimal 5"), r.stdout

@@ -94,6 +94,7 @@ class Observation:
 class StepInfo:
     legal: bool
     reason: str = ""  # why an illegal step was illegal
+    note: str = ""  # what the environment says of a legal step (a look that could only repeat its images)
 
 
 @dataclass(frozen=True)

@@ -515,7 +515,8 @@ class RobotAgent:
             tuple((str(a.atom), a.value, a.explanation) for a in seen.answers if a.value is not None),
             tuple(seen.new), *_belief_change(belief.at(self.confidence), after.at(self.confidence)),
             tuple(seen.contradictions), replan, act.plan, time.perf_counter() - t0,
-            tuple(_posteriors(after, changed)), look_again, seen.perception,
+            tuple(_posteriors(after, changed)), look_again,
+            {**seen.perception, "environment": info.note} if getattr(info, "note", "") else seen.perception,
         )
         return Absorbed(after, rec, replan, shown=obs, view=after.at(self.confidence))
 

@@ -73,6 +73,9 @@ class RiseView:
     labels: tuple[str, ...] = ("",)
     intrinsics: tuple[tuple[float, ...], ...] | None = None  # 3x3
     pose: tuple[tuple[float, ...], ...] | None = None  # 4x4 camera-to-world, OpenCV convention
+    # Another viewpoint of the same state, shown only by a look at a position (``RiseEnv``):
+    # the ordinary observation of the state leaves it out.
+    extra: bool = False
 
 
 @dataclass(frozen=True)
@@ -486,7 +489,8 @@ class _Reader:
             if rgb is not None:
                 out.append(RiseView(cam, rgb, depth, seg, tuple(labels),
                                     None if intr is None else tuple(tuple(float(x) for x in r) for r in intr),
-                                    None if pose is None else tuple(tuple(float(x) for x in r) for r in pose)))
+                                    None if pose is None else tuple(tuple(float(x) for x in r) for r in pose),
+                                    bool(v.get("extra", False))))
         return out
 
     def _path(self, rel: str | None, key: str, where: str) -> str | None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -18,7 +19,7 @@ from bklva.observation import (CameraFrame, Masks, Observation, OracleChannel, O
 from bklva.pddl.model import Atom
 from bklva.tasks import robot_domain
 from bklva.tasks.predicates import LOOK_SCHEMAS, POSITION_LOOK, PREDICATES
-from bklva.tasks.world import sensable_atoms
+from bklva.tasks.world import ROBOT, sensable_atoms
 
 
 class RiseEnv:
@@ -26,6 +27,8 @@ class RiseEnv:
 
     ``step(action)`` follows the current state's transition for that action. A state
     without views gives an observation with no cameras; a view without depth gives zeros.
+    An observation shows the state's views but those marked ``extra`` (other viewpoints of the
+    same state); a look at a position shows one view, the best unshown one for that position.
     The views' segmentation (the background label alone where a view has none) goes to the
     oracle channel (``oracle_channel()``), with the truth of what the views show.
     """
@@ -50,6 +53,7 @@ class RiseEnv:
         self._truth: dict[Atom, bool] = {}
         self._masks: tuple[Masks, ...] = ()
         self._objects: dict[str, tuple[str, str]] = {}
+        self._views_shown: dict[str, set[int]] = {}  # per state, the views this episode has shown of it
 
     # -- interface -------------------------------------------------------------------
 
@@ -59,6 +63,7 @@ class RiseEnv:
         self._seen = set()
         self._names.clear(self.agent_names)
         self._places = {}
+        self._views_shown = {}
         return self._observe(None)
 
     def step(self, action: str) -> tuple[Observation, StepInfo]:
@@ -66,8 +71,7 @@ class RiseEnv:
             raise BklvaError("step() before reset()")
         here = self._state
         if action.strip().strip("()").split()[:1] == [POSITION_LOOK]:
-            # A look at a position: one set of photographs per state, so the same ones again.
-            return self._observe(None), StepInfo(True)
+            return self._position_look(action)
         named, back, why = self._names.action(action)
         if named is None:
             return self._observe(None), StepInfo(False, why)
@@ -160,11 +164,51 @@ class RiseEnv:
                 self._places[name] = Place(name, self._types[name], tuple(float(v) for v in (lo + hi) / 2),
                                            tuple(float(v) for v in (hi - lo) / 2))
 
-    def _observe(self, sensed: Atom | None, back: dict[str, str] | None = None) -> Observation:
+    def _position_look(self, action: str) -> tuple[Observation, StepInfo]:
+        """``(lookatposition robot NAME)``: of the state's views, the one this episode has not yet shown
+        whose camera sees the position the agent declared for NAME best (nearest the image's
+        centre, in front of the camera; views without a pose or intrinsics in their order), so
+        that the look brings images the agent has not had; where every view has been shown (or
+        the state holds one), the best of them again, and the step's note says so."""
+        parts = action.strip().strip("()").split()
+        if len(parts) != 3 or parts[1] != ROBOT:
+            return self._observe(None), StepInfo(False, f"{action}: wrong arguments for {POSITION_LOOK}")
+        name = parts[2]
+        ref = self._names.referents.get(name) if self._names.active else None
+        if ref is None and (self._names.active or name not in self._types):
+            return self._observe(None), StepInfo(False, f"{action}: {name} is not an object the agent has declared")
+        if ref is not None:
+            point = ref.position
+        else:  # the dataset's own names (its segmentation): where its views place the object
+            place = self._places.get(name)
+            point = None if place is None else place.centre
+        state = self.dataset.states[self._state]
+        views = self._cameras(state)
+        if not views:
+            return self._observe(None), StepInfo(True, note=f"state {state.id!r} holds no views: no images to look at")
+        unused = [i for i in range(len(views)) if i not in self._views_shown.get(state.id, ())]
+        pick = _best_view(views, unused or range(len(views)), point)
+        if len(views) == 1:
+            note = (f"state {state.id!r} holds one view: the look shows the same images again "
+                    f"(no new evidence)")
+        elif not unused:
+            note = (f"every one of state {state.id!r}'s {len(views)} views has been shown: the look shows "
+                    f"{views[pick][0].name!r} again (no new evidence)")
+        else:
+            note = f"view {views[pick][0].name!r} of state {state.id!r}'s {len(views)}"
+        return self._observe(None, None, (pick,)), StepInfo(True, note=note)
+
+    def _observe(self, sensed: Atom | None, back: dict[str, str] | None = None,
+                 which: tuple[int, ...] | None = None) -> Observation:
+        """The state's observation: its ordinary views (those not ``extra``), or the views ``which``."""
         state = self.dataset.states[self._state]
         visible = set(state.visible) | set(state.held)  # what the gripper holds is in view
         self._seen |= visible
-        views = self._cameras(state)
+        every = self._cameras(state)
+        if which is None:
+            which = tuple(i for i, v in enumerate(state.views) if not v.extra)
+        self._views_shown.setdefault(state.id, set()).update(which)
+        views = tuple(every[i] for i in which)
         self._locate(views)
         obs, oracle = build_observation(self._types, self._descriptions, state.atoms, visible, self._seen,
                                         tuple(f for f, _ in views), sensed, self._shown, tuple(m for _, m in views))
@@ -202,6 +246,27 @@ class RiseEnv:
         # A label names only what its view shows (older exports listed a full cup's content everywhere).
         return (CameraFrame(view.camera, rgb, depth.astype(np.float32), intr, pose),
                 Masks(view.camera, seg, shown_labels(seg, tuple(labels))))
+
+
+def _best_view(views, pool, point) -> int:
+    """Of the views ``pool`` (indices), the one whose camera sees ``point`` nearest its image's centre;
+    the first of ``pool`` where none has a pose and intrinsics that show it (or there is no point)."""
+    pool = list(pool)
+    best = None
+    for i in pool if point is not None else ():
+        cam = views[i][0]
+        h, w = cam.rgb.shape[:2]
+        p = np.linalg.inv(cam.pose) @ np.array([*point, 1.0])
+        if p[2] <= 1e-6 or not np.any(cam.intrinsics != np.eye(3)):
+            continue  # behind the camera, or a photograph with no camera model
+        u = cam.intrinsics[0, 0] * p[0] / p[2] + cam.intrinsics[0, 2]
+        v = cam.intrinsics[1, 1] * p[1] / p[2] + cam.intrinsics[1, 2]
+        if not (0 <= u < w and 0 <= v < h):
+            continue
+        off = math.hypot(u / w - 0.5, v / h - 0.5)
+        if best is None or off < best[0]:
+            best = (off, i)
+    return pool[0] if best is None else best[1]
 
 
 def _load_npy(folder: Path, rel: str, where: str) -> np.ndarray:

@@ -42,7 +42,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -97,6 +97,10 @@ PREDICATES: dict[str, str | None] = {
     "IsScale": None, "ContainingWater": None, "ContainingWaterKnown": None, "ContainingWaterUnknown": None,
 }
 BELIEF_PREFIXES = ("Known_", "Unknown_", "BelieveTrue_", "BelieveFalse_")
+# bklva's moves that turn a camera to an object (movable only, in its domain) and the atoms they
+# make: the reference also turns them to fixed objects (a drawer, a box), which changes only the view.
+VIEW_MOVES = frozenset({"movetohandviewobject", "movetobodyviewobject", "movetohandviewobjectfromtop"})
+VIEW_PREDICATES = frozenset({"inhandview", "inview", "inhandviewfromtop"})
 _CALL = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*(?:\((.*)\))?\s*$")
 
 
@@ -149,6 +153,7 @@ def import_reference(src: str | Path, out: str | Path, *, goal_pddl: str | None 
     start = initial if initial is not None else ("0" if "0" in source.ids else source.ids[0])
     if start not in source.ids:
         raise BklvaError(f"initial state {start!r} is not in the reference dataset{did_you_mean(start, source.ids)}")
+    c.merge_views(start)
     kept = c.reachable(start)
     _check_target(out, overwrite)
     _clear(out, overwrite)
@@ -238,6 +243,8 @@ class _Conversion:
         self.atom_sets: dict[str, set[Atom]] = {}
         self.held_by: dict[str, list[str]] = {}
         self.edges: dict[str, dict[tuple, str]] = {sid: {} for sid in source.ids}
+        self.view_merges: list[tuple[str, str, str]] = []  # (state, state, the view move between them)
+        self.members: dict[str, list[str]] = {sid: [sid] for sid in source.ids}  # a kept state -> what it merges
 
     def objects(self) -> None:
         domain, src = self.domain, self.source
@@ -300,16 +307,29 @@ class _Conversion:
                 raise BklvaError(f"{self.source.index}: {atom} holds in some states and not in others, so the "
                                  f"dataset moves {obj}, but its bklva type {self.types.get(obj)!r} is fixed "
                                  f"(immovable); give it a movable type, e.g. --type {obj}=block")
-        if unfit:
-            shown = ", ".join(str(a) for a in sorted(unfit, key=str)[:4])
-            self.notes.append(f"left out {len(unfit)} atoms whose arguments are not of the robot domain's types "
+        views = {a: w for a, w in unfit.items() if a.pred in VIEW_PREDICATES}
+        if views:
+            shown = ", ".join(str(a) for a in sorted(views, key=str)[:4])
+            self.notes.append(f"left out {len(views)} atoms of a view of an object bklva types as fixed (e.g. {shown}): "
+                              f"bklva's views are of movable objects; a state they alone tell apart is the same "
+                              f"state seen from another viewpoint")
+        rest = {a: w for a, w in unfit.items() if a.pred not in VIEW_PREDICATES}
+        if rest:
+            shown = ", ".join(str(a) for a in sorted(rest, key=str)[:4])
+            self.notes.append(f"left out {len(rest)} atoms whose arguments are not of the robot domain's types "
                               f"(e.g. {shown}): true in every state, about an object bklva types as fixed")
 
     def held(self) -> None:
-        src, derived = self.source, []
+        src, derived, viewed = self.source, [], []
         for sid in src.ids:
             holding = sorted(a.args[1] for a in self.atom_sets[sid] if a.pred == "holding" and a.args[0] == ROBOT)
             given = sorted(n.lower() for n in src.held.get(sid, []) if n != ROBOT)
+            # A fixed object "in the hand" is in the hand camera's view: a view, not holding (it is in view).
+            fixed = [n for n in given if self.domain.is_subtype(self.types.get(n, "movable"), "immovable")]
+            if fixed:
+                viewed.append(sid)
+                given = [n for n in given if n not in fixed]
+                src.visible[sid] = list(dict.fromkeys([*src.visible.get(sid, []), *fixed]))
             if given and given != holding:
                 raise BklvaError(f"objects_in_hand: {given} but state {sid}'s atoms in the transition system say "
                                  f"{', '.join(f'Holding(robot, {h})' for h in holding) or 'the hand is empty'}",
@@ -317,6 +337,10 @@ class _Conversion:
             if holding and not given:
                 derived.append(sid)
             self.held_by[sid] = holding
+        if viewed:
+            self.notes.append(f"objects_in_hand names a fixed object in {len(viewed)} states "
+                              f"({', '.join(viewed[:6])}{', ...' if len(viewed) > 6 else ''}): a hand-camera view of "
+                              f"it, not holding; it counts as in view")
         if derived:
             self.notes.append(f"objects_in_hand is empty where the atoms say Holding in {len(derived)} states "
                               f"({', '.join(derived[:6])}{', ...' if len(derived) > 6 else ''}): what is held "
@@ -341,6 +365,11 @@ class _Conversion:
             schema = self.domain.action(name)
             if not all(a in self.types and self.domain.is_subtype(self.types[a], t)
                        for a, (_, t) in zip(call, schema.params)):
+                if name in VIEW_MOVES and sid != dst and self.atom_sets[sid] == self.atom_sets[dst]:
+                    # The robot turned a camera to a fixed object (the reference's hand view of a
+                    # drawer or box): in bklva's terms nothing changed but the viewpoint.
+                    self.view_merges.append((sid, dst, f"{op}({', '.join(args or call)})"))
+                    continue
                 untyped.append(f"{op}({', '.join(args or call)})")
                 continue
             key = (name, call)
@@ -399,6 +428,49 @@ class _Conversion:
                 f"only when it is known to be empty, and this dataset never says whether it is; if the dataset "
                 f"moves it regardless, give --type {cups[0]}=block")
 
+    def merge_views(self, start: str) -> None:
+        """States that only a view move onto a fixed object tells apart (``view_merges``) become one
+        state: the first of them in the dataset's order (``start`` where it is one of them) keeps
+        its id, takes the others' transitions, and their images as extra views."""
+        ids = self.source.ids
+        parent = {sid: sid for sid in ids}
+
+        def find(x: str) -> str:
+            while parent[x] != x:
+                parent[x] = parent[parent[x]]
+                x = parent[x]
+            return x
+
+        for a, b, _ in self.view_merges:
+            ra, rb = find(a), find(b)
+            if ra != rb:
+                parent[max(ra, rb, key=ids.index)] = min(ra, rb, key=ids.index)
+        groups: dict[str, list[str]] = {}
+        for sid in ids:
+            groups.setdefault(find(sid), []).append(sid)
+        rep = {}
+        for root, group in groups.items():
+            keep = start if start in group else group[0]
+            rep.update({sid: keep for sid in group})
+        merged = {rep[g[0]]: g for g in groups.values()}
+        edges: dict[str, dict[tuple, str]] = {r: {} for r in merged}
+        clashes = []
+        for sid in sorted(ids, key=lambda x: (x != rep[x], ids.index(x))):  # a kept state's own transitions first
+            for key, dst in self.edges[sid].items():
+                have = edges[rep[sid]].setdefault(key, rep[dst])
+                if have != rep[dst]:
+                    clashes.append(f"({' '.join((key[0], *key[1]))}) from {sid}")
+        self.edges, self.members = edges, {r: [r, *(m for m in g if m != r)] for r, g in merged.items()}
+        joined = sum(len(g) - 1 for g in merged.values())
+        if joined:
+            moves = sorted({m for _, _, m in self.view_merges})
+            self.notes.append(f"{joined} states differ from another only by a view of a fixed object "
+                              f"({', '.join(moves[:3])}{', ...' if len(moves) > 3 else ''}): each is kept as that "
+                              f"state, its images as extra views (shown by a look at a position)")
+        if clashes:
+            self.notes.append(f"{len(clashes)} transitions of merged states lead elsewhere than the kept state's own "
+                              f"(e.g. {clashes[0]}): the kept state's are used")
+
     def reachable(self, start: str) -> list[str]:
         """The states the kept transitions reach from ``start``, in the dataset's order (the others are
         left out, and said so: a transition left out can cut a state off)."""
@@ -408,7 +480,7 @@ class _Conversion:
                 if dst not in seen:
                     seen.add(dst)
                     queue.append(dst)
-        cut = [sid for sid in self.source.ids if sid not in seen]
+        cut = [sid for sid in self.source.ids if sid in self.edges and sid not in seen]
         if cut:
             self.notes.append(f"left out {len(cut)} states no kept transition reaches from {start} "
                               f"({', '.join(cut[:6])}{', ...' if len(cut) > 6 else ''})")
@@ -417,12 +489,24 @@ class _Conversion:
     def state_docs(self, out: Path, kept: list[str]) -> list[dict]:
         src, docs = self.source, []
         for sid in kept:
-            views = (src.convert_legacy_images(src.folder, out, sid) if src.convert_legacy_images is not None
-                     else [_copy_view(v, out, _state_id(sid)) for v in src.views.get(sid, [])])
+            views = []
+            for m in self.members.get(sid, [sid]):
+                if src.convert_legacy_images is not None:
+                    got = src.convert_legacy_images(src.folder, out, m)
+                else:
+                    got = [_copy_view(v if m == sid else replace(v, camera=f"{v.camera}-{_state_id(m)}"), out,
+                                      _state_id(sid)) for v in src.views.get(m, [])]
+                for v in got if m != sid else ():
+                    # Another viewpoint of this state: shown by a look at a position, not every step.
+                    v["camera"] = v["camera"] if v["camera"].endswith(f"-{_state_id(m)}") else \
+                        f"{v['camera']}-{_state_id(m)}"
+                    v["extra"] = True
+                views += got
             docs.append({
                 "id": _state_id(sid),
                 "views": views,
-                "visible": sorted({n.lower() for n in src.visible.get(sid, []) if n != ROBOT}),
+                "visible": sorted({n.lower() for m in self.members.get(sid, [sid]) for n in src.visible.get(m, [])
+                                   if n != ROBOT}),
                 "held": self.held_by[sid],
                 "atoms": sorted({str(a) for a in self.atom_sets[sid]} | set(self.props)),
                 "transitions": [{"operator": op, "args": list(call), "success": True, "to": _state_id(dst)}
