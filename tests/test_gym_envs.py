@@ -297,6 +297,8 @@ def test_action_mask_is_the_legality_of_each_index(env_id, perceiver):
     obs, info = env.reset(seed=3)
     checked = legal_seen = 0
     for t in range(40):
+        if perceiver == "model" and t % 10 == 0:
+            info = _declare_all(env, t)
         mask, named = info["action_mask"], info["named_mask"]
         assert mask.dtype == np.int8 and mask.shape == (env.action_space.n,) and not np.any(mask & ~named)
         # A masked-random step (as a MaskablePPO would take) half the time, any named index otherwise.
@@ -309,4 +311,57 @@ def test_action_mask_is_the_legality_of_each_index(env_id, perceiver):
         info = after
         if terminated or truncated:
             obs, info = env.reset(seed=t)
-    assert checked == 40 and (legal_seen > 0 or perceiver == "model")
+            if perceiver == "model":
+                info = _declare_all(env, t)
+    assert checked == 40 and legal_seen > 0
+
+
+def _declare_all(env, t: int) -> dict:
+    """As a model's agent would, declare a name for every object where it stands (the test reads the
+    positions off the simulator; the agent's detector would find them), plus one phantom; the info
+    of a look at nothing shows the indices that follow."""
+    from bklva.observation import Referent
+
+    base = env.unwrapped
+    places, _ = base.robot_env.places()
+    refs = {f"thing{i}": Referent(base._types[n], places[n].centre) for i, n in enumerate(sorted(places))}
+    base.resolve({**base.robot_env._names.referents, **refs, f"ghost{t}": Referent("cup", (9.0, 9.0, 9.0))})
+    _, _, _, _, info = env.step(f"(lookatposition robot ghost{t})")
+    return info
+
+
+def test_model_perceiver_indices_name_only_declared_objects():
+    env = gymnasium.make("bklva/CupPickPlace-v0", render=False, perceiver="model")
+    base = env.unwrapped
+    obs, info = env.reset(seed=0)
+    world = set(base.robot_env.world.types) - {"robot"}
+    # Nothing declared yet: no index names an action, the slots are free, the vector knows the hand.
+    assert info["action_names"] == () and not info["named_mask"].any() and not info["action_mask"].any()
+    assert info["slots"] == {"?cup1": None, "?cup2": None, "?receptacle1": None, "?surface1": None}
+    assert {base.robot_atoms[i] for i in np.flatnonzero(obs["robot"])} == {Atom("handempty", ("robot",))}
+    assert not any(set(a.args) & world for a in base.robot_atoms)
+    from bklva.observation import Referent
+
+    places, _ = base.robot_env.places()
+    cup = sorted(n for n in places if n.startswith("cup"))[0]
+    # Declared in this order: the cup takes ?cup1, a phantom cup ?cup2, a third cup finds no slot.
+    base.resolve({"mug": Referent("cup", places[cup].centre), "ghost": Referent("cup", (5.0, 5.0, 1.0)),
+                  "extra": Referent("cup", (6.0, 5.0, 1.0))})
+    assert base.slots == {"?cup1": "mug", "?cup2": "ghost", "?receptacle1": None, "?surface1": None}
+    names = base.action_names
+    assert names and all(set(a.strip("()").split()[1:]) <= {"robot", "mug", "ghost"} for a in names)
+    assert len(names) <= env.action_space.n
+    obs, _, _, _, info = env.step(base.action_index("(movetoreachobject robot mug)"))
+    assert info["legal"] and info["action_names"] == names and info["slots"]["?cup1"] == "mug"
+    assert Atom("reachable", ("robot", "?cup1")) in {base.robot_atoms[i] for i in np.flatnonzero(obs["robot"])}
+    # Honest: the phantom's actions are named, and illegal (no body answers to it), as the mask says.
+    i = base.action_index("(movetoreachobject robot ghost)")
+    assert info["named_mask"][i] == 1 and info["action_mask"][i] == 0
+    _, _, _, _, after = env.step(i)
+    assert not after["legal"]
+    # A later declaration keeps the indices already given and appends the new ones.
+    table = sorted(n for n in places if n.startswith("table"))[0]
+    base.resolve({**base.robot_env._names.referents, "top": Referent("surface", places[table].centre)})
+    assert base.action_names[:len(names)] == names and len(base.action_names) > len(names)
+    assert not any(set(a.strip("()").split()) & world for a in base.action_names)
+    env.close()

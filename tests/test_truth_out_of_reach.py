@@ -153,11 +153,12 @@ def test_gymnasium_with_a_model_perceiver_gives_no_oracle(task, renamed):
     facts = base.resolve({"it": Referent(base._types[first], places[first].centre)})
     # In the agent's own names; legal or not (a reason quotes the action as the agent said it).
     step = env.step("(movetobodyviewobject robot it)")
-    for name, value in (("reset", (obs, info)), ("resolve", facts), ("step", step)):
-        # The discrete action list is the environment's own action space (over the objects it has
-        # shown): it is left out of the walk, which covers everything else.
-        value = tuple({k: v for k, v in x.items() if k != "action_names"} if isinstance(x, dict) and "legal" in x
-                      else x for x in value)
+    # By index too: the indices, their action list and the slots name only what the agent declared.
+    assert base.action_names and all("it" in a.strip("()").split() for a in base.action_names)
+    by_index = env.step(0)
+    assert by_index[4]["slots"][f"?{base._types[first]}1"] == "it"
+    for name, value in (("reset", (obs, info)), ("resolve", facts), ("step", step), ("by_index", by_index),
+                        ("robot_atoms", base.robot_atoms), ("slots", base.slots)):
         assert leaks(value, name, secrets=secrets, hidden=[env.unwrapped.robot_env.world]) == []
     env.close()
 

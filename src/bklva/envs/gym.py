@@ -17,7 +17,15 @@
   discovered, new actions appended (sorted among themselves), so an index keeps its action
   for the whole episode; ``info["action_names"]`` is the list; an index past it is an illegal
   no-op. ``env.action_index(text)`` maps back. ``step`` also takes the PDDL text itself
-  (``"(opendrawer robot drawer1)"``), the agent's own object names included. Any other action
+  (``"(opendrawer robot drawer1)"``), the agent's own object names included. With
+  ``perceiver="model"`` the indices name only what the agent declared (``resolve``): the task
+  has a fixed number of *slots* per type (``env.unwrapped.slots``: ``?cup1``, ``?cup2``, ...,
+  as many as the sizes give objects of that type), each newly declared name takes the next
+  free slot of its type in the order it is declared, and the ground actions over it are
+  appended; ``info["slots"]`` says which name holds which slot, and the ``robot`` vector is
+  over the slots (``env.robot_atoms``). A name of a type whose slots are all taken (a phantom
+  beyond the task's count) gets no index. Nothing in the indices, ``info`` or the observation
+  names the simulator's objects. Any other action
   is accepted or refused exactly as ``action_space.contains`` (Gymnasium's ``Discrete``)
   decides: a Python or NumPy integer, or a 0-d integer array, in range; ``None``, ``1.7``,
   ``np.array([3])`` or ``[1, 2]`` raise ``InvalidAction`` (a ``BklvaError`` and a
@@ -107,6 +115,16 @@ def robot_atom_table(types: Mapping[str, str]) -> tuple[Atom, ...]:
     return tuple(sorted(out))
 
 
+def _slot_names(types: Mapping[str, str]) -> dict[str, str]:
+    """One slot per object of the task, by type only (``?cup1``, ``?cup2``, ``?surface1``): how many of
+    each type the task's sizes give, which is public, never the world's own names."""
+    out: dict[str, str] = {}
+    for typ in sorted({t for n, t in types.items() if n != ROBOT}):
+        k = sum(1 for n, t in types.items() if t == typ and n != ROBOT)
+        out.update({f"?{typ}{i}": typ for i in range(1, k + 1)})
+    return out
+
+
 class InvalidAction(BklvaError, ValueError):
     """``step`` was given something that is not an element of ``action_space`` (nor PDDL text)."""
 
@@ -157,7 +175,13 @@ class BklvaGymEnv(gymnasium.Env):
         self.action_names: tuple[str, ...] = ()  # the current object set's, filled by reset()
         self._index: dict[str, int] = {}
         self._known: set[str] = set()
-        self.robot_atoms = robot_atom_table(types)
+        # With a model perceiver the indices name only the agent's declared objects: each declared
+        # name takes the next free slot of its type (as many slots of a type as the task's sizes give
+        # objects of it), and the robot vector is over the slots (``SLOT`` names), never the world's.
+        self._model = perceiver == "model"
+        self._slots = _slot_names(types) if self._model else {}
+        self._bound: dict[str, str] = {}  # agent name -> its slot
+        self.robot_atoms = robot_atom_table({ROBOT: "robot", **self._slots} if self._model else types)
         self._robot_index = {a: i for i, a in enumerate(self.robot_atoms)}
         self.action_space = spaces.Discrete(self._max_actions)
         entries: dict[str, spaces.Space] = {}
@@ -195,7 +219,7 @@ class BklvaGymEnv(gymnasium.Env):
         world_seed = seed if seed is not None else int(self.np_random.integers(2**31 - 1))
         obs = self.robot_env.reset(seed=world_seed)
         self._last = obs
-        self.action_names, self._index, self._known = (), {}, set()
+        self.action_names, self._index, self._known, self._bound = (), {}, set(), {}
         self._discover(obs)
         return self._encode(obs), self._info(obs, None, StepInfo(True), world_seed)
 
@@ -250,13 +274,35 @@ class BklvaGymEnv(gymnasium.Env):
         return OraclePerceiver(NoiseModel(self.noise[0], self.noise[1], seed))
 
     def resolve(self, referents: Mapping[str, Referent]) -> frozenset[Atom]:
-        """Declare the agent's own names by their positions; the robot's self-knowledge over them."""
-        return self.robot_env.resolve(referents)
+        """Declare the agent's own names by their positions; the robot's self-knowledge over them.
+        With a model perceiver, each newly declared name takes the next free slot of its type, in the
+        order given, and the ground actions over it join ``action_names`` (a name of a type whose
+        slots are all taken gets no index: step it by its PDDL text)."""
+        facts = self.robot_env.resolve(referents)
+        if self._model:
+            for name, r in referents.items():
+                typ = r.type if isinstance(r, Referent) else r[0]
+                if name in self._bound or name == ROBOT:
+                    continue
+                free = [sl for sl, t in self._slots.items() if t == typ and sl not in self._bound.values()]
+                if free:
+                    self._bound[name] = free[0]
+            self._grow({ROBOT: "robot", **{n: self._slots[sl] for n, sl in self._bound.items()}})
+        return facts
+
+    @property
+    def slots(self) -> dict[str, str | None]:
+        """With a model perceiver: each slot (``?cup1``, ...) and the agent's name bound to it (None: free)."""
+        back = {sl: n for n, sl in self._bound.items()}
+        return {sl: back.get(sl) for sl in self._slots}
 
     # -- internals -----------------------------------------------------------------------
 
     def _discover(self, obs: Observation) -> None:
-        """Append the ground actions over newly seen objects (world names only) to ``action_names``."""
+        """Append the ground actions over newly seen objects (world names only) to ``action_names``;
+        with a model perceiver, nothing: its indices grow as the agent declares names (``resolve``)."""
+        if self._model:
+            return
         view = self.robot_env.oracle_channel().view
         objects = view.objects if view is not None else {}
         seen = {ROBOT, *objects, *(a for atom in obs.facts for a in atom.args)}
@@ -264,7 +310,13 @@ class BklvaGymEnv(gymnasium.Env):
         if not new:
             return
         self._known |= new
-        fresh = [a for a in ground_action_names({n: self._types[n] for n in self._known}) if a not in self._index]
+        self._grow({n: self._types[n] for n in self._known})
+
+    def _grow(self, types: Mapping[str, str]) -> None:
+        """Append the ground actions over ``types`` not listed yet (sorted among themselves): an index
+        keeps its action for the episode. At most as many as ``action_space`` holds: ``types`` has no
+        more objects of a type than the task does."""
+        fresh = [a for a in ground_action_names(types) if a not in self._index]
         self.action_names = self.action_names + tuple(fresh)
         self._index.update({a: i for i, a in enumerate(self.action_names)})
 
@@ -282,6 +334,8 @@ class BklvaGymEnv(gymnasium.Env):
                     out[m.camera]["segmentation"] = np.array(m.segmentation, dtype=np.int32)
         robot = np.zeros(len(self.robot_atoms), dtype=np.int8)
         for atom in obs.facts:
+            if self._model:  # the agent's names to their slots (a name with no slot has no entry)
+                atom = Atom(atom.pred, tuple(a if a == ROBOT else self._bound.get(a, "") for a in atom.args))
             i = self._robot_index.get(atom)
             if i is not None:
                 robot[i] = 1
@@ -323,6 +377,8 @@ class BklvaGymEnv(gymnasium.Env):
                 "shows_contents": obs.shows_contents,
                 "objects": dict(view.objects),
             }
+        if self._model:
+            info["slots"] = self.slots
         if seed is not None:
             info["seed"] = seed
         return info
