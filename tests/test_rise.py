@@ -308,3 +308,25 @@ def test_a_look_at_a_position_shows_the_view_that_sees_it_best(tmp_path):
     assert env.step("(movetohandviewobject robot block1)")[1].legal
     obs, info = env.step("(lookatposition robot block1)")
     assert info.legal and "holds one view" in info.note and [c.name for c in obs.cameras] == ["phone"]
+
+
+def test_an_agent_that_looks_at_positions_in_a_rise_dataset_is_told_the_images_repeat(tmp_path):
+    # False points found tentative objects; the agent looks at their positions. An exported dataset
+    # shows both its views at every step, so each such look repeats them, and the record says so.
+    from bklva.app.episode import run_task
+    from bklva.app.registry import ModelOptions, Perception, build_perception
+    from bklva.perception.oracle import NoiseModel
+
+    plan = [s.action for s in run_task("cup-pick-place", seed=0, render=False).episode.steps]
+    export_rise("cup-pick-place", tmp_path / "ds", seed=0, depth=True, max_states=40, trajectories=[plan])
+    noise = NoiseModel(seed=3)
+    perceiver, server = build_perception(Perception(scripted_pointing="false=2"), ModelOptions(), noise)
+    try:
+        r = run_task(None, rise=load_rise(tmp_path / "ds"), perceiver=perceiver, pointing_server=server,
+                     compute_optimal=False, max_steps=40)
+    finally:
+        server.close()
+    assert r.success, r.reason
+    looks = [s for s in r.episode.steps if s.action.startswith("(lookatposition ")]
+    assert looks and all("no new evidence" in s.perception["environment"] for s in looks)
+    assert all("environment" not in s.perception for s in r.episode.steps if s not in looks)

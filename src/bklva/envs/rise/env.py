@@ -192,10 +192,10 @@ class RiseEnv:
             note = (f"state {state.id!r} holds one view: the look shows the same images again "
                     f"(no new evidence)")
         elif not unused:
-            note = (f"every one of state {state.id!r}'s {len(views)} views has been shown: the look shows "
+            note = (f"all {len(views)} views of state {state.id!r} have been shown: the look shows "
                     f"{views[pick][0].name!r} again (no new evidence)")
         else:
-            note = f"view {views[pick][0].name!r} of state {state.id!r}'s {len(views)}"
+            note = f"view {views[pick][0].name!r}, one of the {len(views)} of state {state.id!r} not shown before"
         return self._observe(None, None, (pick,)), StepInfo(True, note=note)
 
     def _observe(self, sensed: Atom | None, back: dict[str, str] | None = None,
