@@ -360,6 +360,7 @@ class BklvaGymEnv(gymnasium.Env):
             "action": action,
             "legal": step.legal,
             "reason": step.reason,
+            "note": step.note,  # what the environment says of a legal step (StepInfo.note)
             "action_names": self.action_names,
             "action_mask": self._legal_mask(),  # legality (true state); see the module docstring
             "named_mask": self._named_mask(),
@@ -411,7 +412,7 @@ class GymEnvironment:
     def step(self, action: str) -> tuple[Observation, StepInfo]:
         obs, _reward, terminated, truncated, info = self.env.step(action)
         self.terminated, self.truncated = bool(terminated), bool(truncated)
-        return self._decode(obs, info), StepInfo(bool(info["legal"]), info["reason"])
+        return self._decode(obs, info), StepInfo(bool(info["legal"]), info["reason"], info.get("note", ""))
 
     def resolve(self, referents: Mapping[str, Referent]) -> frozenset[Atom]:
         base = self.env.unwrapped
