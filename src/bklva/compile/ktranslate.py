@@ -31,13 +31,21 @@ from dataclasses import replace
 
 from bklva.compile.classical import CEffect, ClassicalTask, Lit, Origin, TaskBuilder
 from bklva.compile.formulas import compile_formula
+from bklva.compile.inference import compact_inferences, direct_size
 from bklva.pddl.ground import GroundTask, simplify
 from bklva.pddl.model import FALSE, TRUE, And, Atom, Clause, Not, Or
+
+# The clauses' inferences are written directly (one action per clause and literal, as the
+# K-replanner does) up to this many precondition and effect literals, and compactly with derived
+# fluents above (``bklva.compile.inference``): the direct form grows as the square of a clause's
+# length. The bundled CLG instances stay far below (at most about 2,300: localize7's oneof of 34
+# cells), so their tasks are written as before; LW1's binary search over 32 points needs 14,635.
+COMPACT_ABOVE = 10_000
 
 
 def k_translate(
     task: GroundTask, known_true: Iterable[Atom], known_false: Iterable[Atom], *, name: str = "k",
-    fold: Mapping[Atom, bool] | None = None, holding: Iterable[Clause] | None = None,
+    fold: Mapping[Atom, bool] | None = None, holding: Iterable[Clause] | None = None, compact: bool | None = None,
 ) -> ClassicalTask:
     """Compile ``task`` from the knowledge state (known-true, known-false atoms) to a classical task.
 
@@ -51,7 +59,8 @@ def k_translate(
     it, every such clause of ``task`` gets a "holds" fluent, true initially for the clauses
     named; the task's shape does not depend on which ones are named, only its initial state.
     """
-    return k_translate_indexed(task, known_true, known_false, name=name, fold=fold, holding=holding)[0]
+    return k_translate_indexed(task, known_true, known_false, name=name, fold=fold, holding=holding,
+                               compact=compact)[0]
 
 
 def changing_clauses(task: GroundTask) -> tuple[Clause, ...]:
@@ -62,11 +71,14 @@ def changing_clauses(task: GroundTask) -> tuple[Clause, ...]:
 
 def k_translate_indexed(
     task: GroundTask, known_true: Iterable[Atom], known_false: Iterable[Atom], *, name: str = "k",
-    fold: Mapping[Atom, bool] | None = None, holding: Iterable[Clause] | None = None,
+    fold: Mapping[Atom, bool] | None = None, holding: Iterable[Clause] | None = None, compact: bool | None = None,
 ) -> tuple[ClassicalTask, dict[tuple[Atom, bool], int], dict[Atom, bool]]:
     """``k_translate``, also returning the K-fluent of each (atom, value) and the folded atoms.
 
     With ``holding``, the index also maps ``(clause, "holds")`` to each changing clause's fluent.
+
+    ``compact``: write the clauses' inferences with derived fluents (``bklva.compile.inference``);
+    by default where their direct form would have more than ``COMPACT_ABOVE`` literals.
     """
     b = TaskBuilder(name)
     known_true, known_false = frozenset(known_true), frozenset(known_false)
@@ -143,14 +155,35 @@ def k_translate_indexed(
             effects.extend(CEffect((), f, False) for f in broken)
         b.add_action("a", parts, pre, effects, 1, Origin("act", act))
 
-    usable = [(clause, ()) for clause in task.invariant_clauses]
-    usable += [(clause, ((f, True),)) for clause, f in holds.items()]
-    for ci, (clause, guard) in enumerate(usable):
+    usable, numbers = [], []  # the clauses left to infer from, and their places among all (for the names)
+    candidates = [(c, ()) for c in task.invariant_clauses] + [(c, ((f, True),)) for c, f in holds.items()]
+    for ci, (clause, guard) in enumerate(candidates):
         if any(fixed.get(l.atom) == l.positive for l in clause.literals):
             continue  # satisfied by what is known: nothing to infer from it
         lits = tuple(l for l in clause.literals if l.atom not in fixed)
-        if not lits:
-            continue
+        if lits:
+            usable.append((clause, guard, lits))
+            numbers.append(ci)
+    if compact if compact is not None else direct_size(usable) > COMPACT_ABOVE:
+        compact_inferences(b, usable, kf)
+    else:
+        _direct_inferences(b, usable, numbers, k, kf)
+
+    init = {b.fluent_index[(a, True)] for a in known_true if (a, True) in b.fluent_index}
+    init |= {b.fluent_index[(a, False)] for a in known_false if (a, False) in b.fluent_index}
+    if holding is not None:
+        init |= {holds[c] for c in holding if c in holds}
+    goal = compile_formula(b, fold_formula(task.goal), k, "goal")
+    index = {key: i for key, i in b.fluent_index.items() if isinstance(key, tuple) and len(key) == 2
+             and isinstance(key[0], Atom) and isinstance(key[1], bool)}
+    index.update({(c, "holds"): f for c, f in holds.items()})
+    return b.build(init, goal), index, fixed
+
+
+def _direct_inferences(b: TaskBuilder, usable, numbers, k, kf) -> None:
+    """One inference action per clause and literal: every other literal known false makes it known
+    true; under ``oneof``, it known true makes every other one known false."""
+    for ci, (clause, guard, lits) in zip(numbers, usable):
         for i, li in enumerate(lits):
             others = [lj for j, lj in enumerate(lits) if j != i]
             pre = guard + tuple(k(lj.atom, not lj.positive) for lj in others) + ((kf(li.atom, li.positive), False),)
@@ -164,16 +197,6 @@ def k_translate_indexed(
                     tuple(CEffect((), kf(lj.atom, not lj.positive), True) for lj in others), 0,
                     Origin("infer", clause=clause),
                 )
-
-    init = {b.fluent_index[(a, True)] for a in known_true if (a, True) in b.fluent_index}
-    init |= {b.fluent_index[(a, False)] for a in known_false if (a, False) in b.fluent_index}
-    if holding is not None:
-        init |= {holds[c] for c in holding if c in holds}
-    goal = compile_formula(b, fold_formula(task.goal), k, "goal")
-    index = {key: i for key, i in b.fluent_index.items() if isinstance(key, tuple) and len(key) == 2
-             and isinstance(key[0], Atom) and isinstance(key[1], bool)}
-    index.update({(c, "holds"): f for c, f in holds.items()})
-    return b.build(init, goal), index, fixed
 
 
 def _substitute(f, fixed: dict[Atom, bool]):
