@@ -271,3 +271,111 @@ def test_operator_lines_kept_on_actions_give_the_same_text(fetch_paths):
     copies = replace(sub, actions=tuple(replace(a) for a in sub.actions))  # new action objects: nothing kept
     assert write_sas(sub) == write_sas(copies)
     assert write_sas(sub, relevant=False) == write_sas(copies, relevant=False)
+
+
+# -- the compact form of the clauses' inferences (bklva.compile.inference) --------------------
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+from bklva.compile.ktranslate import COMPACT_ABOVE, k_translate_indexed  # noqa: E402
+from bklva.pddl.ground import GroundAction, GroundEffect, GroundTask  # noqa: E402
+from bklva.pddl.model import TRUE, Clause, Literal  # noqa: E402
+from fuzz import no_hang  # noqa: E402
+
+
+def _clause_task(clauses, changing=()):
+    """A ground task over atoms a0 ... whose initial clauses are ``clauses``; one action changes ``changing``."""
+    atoms = tuple(sorted({l.atom for c in clauses for l in c.literals}, key=str))
+    actions = ()
+    if changing:
+        actions = (GroundAction("flip", (), TRUE, tuple(GroundEffect((), Literal(a, True)) for a in changing), None),)
+    return GroundTask(None, actions, atoms, frozenset(), atoms, tuple(clauses), TRUE)
+
+
+def _inferable(ct, state):
+    """The K-fluents one inference step can add in ``state`` (basic fluents true), derived fluents evaluated."""
+    true = set(state)
+    changed = True
+    while changed:
+        changed = False
+        for r in ct.axioms:
+            if r.head not in true and all((f in true) == v for f, v in r.body):
+                true.add(r.head)
+                changed = True
+    return {e.fluent for a in ct.actions if a.origin.kind == "infer"
+            and all((f in true) == v for f, v in a.precondition)
+            for e in a.effects if not e.condition and e.value and e.fluent not in state}
+
+
+_ATOMS = [Atom("a", (str(i),)) for i in range(6)]
+_clauses = st.lists(st.tuples(st.sampled_from(["or", "oneof"]),
+                              st.lists(st.tuples(st.sampled_from(_ATOMS), st.booleans()), min_size=1, max_size=5,
+                                       unique_by=lambda t: t[0])),
+                    min_size=1, max_size=6)
+
+
+@settings(max_examples=60, deadline=None)
+@given(spec=_clauses, seed=st.integers(0, 2 ** 16), holding=st.booleans())
+def test_compact_inferences_infer_what_the_direct_ones_do(spec, seed, holding):
+    """In every knowledge state, one step of the compact form adds exactly the K-fluents one step of
+    the direct form adds (the direct oneof's "every other one false" adds several at once)."""
+    import random
+
+    clauses = [Clause(kind, tuple(Literal(a, v) for a, v in lits)) for kind, lits in spec]
+    changing = (clauses[0].literals[0].atom,) if holding else ()
+    g = _clause_task(clauses, changing)
+    hold = None if not holding else [c for c in clauses if c.literals[0].atom in changing or
+                                     any(l.atom in changing for l in c.literals)]
+    rng = random.Random(seed)
+    with no_hang():
+        direct, d_index, _ = k_translate_indexed(g, (), (), holding=hold, compact=False)
+        compact, c_index, _ = k_translate_indexed(g, (), (), holding=hold, compact=True)
+        assert d_index.keys() == c_index.keys()
+        d_key = {i: k for k, i in d_index.items()}
+        for _ in range(20):
+            keys = [k for k in d_index if rng.random() < 0.4]
+            d_new = {d_key[f] for f in _inferable(direct, {d_index[k] for k in keys})}
+            c_key = {i: k for k, i in c_index.items()}
+            c_new = {c_key[f] for f in _inferable(compact, {c_index[k] for k in keys})}
+            assert c_new == d_new, (clauses, keys)
+
+
+def _row(n):
+    """LW1's binary search over ``n`` points, as its clauses read after grounding: test p answers yes
+    exactly when the secret is one of the points below p, and the secret is one of the points."""
+    s = [Atom("secret", (f"p{i}",)) for i in range(n)]
+    t = [Atom("below", (f"p{p}",)) for p in range(n)]
+    clauses = [Clause("oneof", tuple(Literal(a) for a in s))]
+    for p in range(1, n):
+        clauses.append(Clause("or", (Literal(t[p], False), *(Literal(s[q]) for q in range(p)))))
+        clauses += [Clause("or", (Literal(t[p]), Literal(s[q], False))) for q in range(p)]
+    return _clause_task(clauses)
+
+
+def test_compact_inferences_grow_with_the_square_of_the_row():
+    sizes = {}
+    for n in (16, 32, 64):
+        ct = k_translate_indexed(_row(n), (), (), compact=True)[0]
+        sizes[n] = sum(len(a.precondition) for a in ct.actions) + sum(len(r.body) for r in ct.axioms)
+        assert len([a for a in ct.actions if a.origin.kind == "infer"]) <= 4 * n  # one per literal
+    assert sizes[64] / sizes[32] < 4.5 and sizes[32] / sizes[16] < 4.5  # the direct form: about 8
+    # the default chooses by size: the row over 64 points is past the threshold, a small one is not
+    assert sum(a.origin.kind == "infer" for a in k_translate_indexed(_row(64), (), ())[0].actions) <= 4 * 64
+    small = k_translate_indexed(_row(4), (), ())[0]
+    assert all(a.name.endswith(("last", "excl")) for a in small.actions if a.origin.kind == "infer")
+    assert COMPACT_ABOVE > 2_400  # the bundled CLG instances (at most about 2,300) keep the direct form
+
+
+def test_compact_inferences_on_the_row_learn_the_secret_from_two_answers():
+    g = _row(8)
+    ct, index, _ = k_translate_indexed(g, (), (), compact=True)
+    below = {Atom("below", ("p5",)): True, Atom("below", ("p4",)): False}
+    state = {index[(a, v)] for a, v in below.items()}
+    for _ in range(40):  # inference steps until nothing new
+        new = _inferable(ct, state)
+        if not new:
+            break
+        state |= new
+    known = {k for k, i in index.items() if i in state}
+    assert (Atom("secret", ("p4",)), True) in known
+    assert all((Atom("secret", (f"p{i}",)), False) in known for i in range(8) if i != 4)
