@@ -15,12 +15,16 @@ Two ways of choosing the tests, each over the same hidden worlds:
 * *as hoped*: the optimistic plan's own tests (`choose_tests=False`): each plan assumes its test
   comes out as hoped and guesses at once, so each test rules out a point or two.
 
-    python benchmarks/test_choice.py                          # N = 8 ... 128, docs/test-choice.md
+    python benchmarks/test_choice.py                          # N = 8 ... 256, docs/test-choice.md
     python benchmarks/test_choice.py --sizes 8,16 --out /tmp/tc.md
     python benchmarks/test_choice.py --page-from docs/data/test-choice.json   # the page again, no runs
 
 Each run is verified by bklva's independent replay; the page gives the mean and the largest
-number of tests per run beside log2(N), the actions, planner calls and planning seconds.
+number of tests per run beside log2(N), the actions, planner calls and planning seconds, the
+seconds the initial belief takes, and the size of the K-translation the planner gets: in the
+compact form bklva writes now (``bklva.compile.inference``) and in the direct form it wrote
+before (one inference action per clause and literal), up to N = 1024 (``--translate-sizes``:
+sizes whose translation is measured without running the agent).
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import tempfile
 import time
@@ -42,7 +47,9 @@ from clg import git_revision
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = REPO / "docs" / "test-choice.md"
 DEFAULT_JSON = REPO / "docs" / "data" / "test-choice.json"
-DEFAULT_SIZES = (8, 16, 32, 50, 64, 128)
+DEFAULT_SIZES = (8, 16, 32, 50, 64, 128, 256)
+DEFAULT_TRANSLATE_SIZES = (512, 1024)  # translated only: the agent's initial belief takes too long there
+DIRECT_BUILT_MAX = 128  # the direct form is built (and timed) up to this size; beyond, its literals are counted
 DEFAULT_RUNS = 5
 DEFAULT_BASELINE_MAX = 50  # the optimistic tests take N planner calls: run them up to this N
 EXIT_OK, EXIT_UNSOLVED, EXIT_USAGE = 0, 1, 2
@@ -82,25 +89,45 @@ def write_problem(n: int, folder: Path, runs: int) -> Path:
 
 
 def translation_size(n: int, folder: Path) -> dict:
-    """The K-translation of the size-``n`` problem's initial belief: actions, precondition
-    literals, and the seconds to ground and translate it (what every planner call grows with)."""
-    from bklva.belief.state import initial_belief
+    """The K-translation of the size-``n`` problem from its initial knowledge, in the compact form
+    (the default) and the direct form: actions, precondition literals, rules and their body literals,
+    and the seconds to translate (what every planner call grows with).
+
+    The knowledge is the ground task's own (its facts known true, the atoms neither facts nor
+    uncertain known false), which is what the initial belief knows here, so no worlds are built.
+    """
+    from bklva.compile.inference import direct_size
     from bklva.compile.ktranslate import k_translate
     from bklva.pddl.ground import ground
     from bklva.pddl.reader import load_task
 
     d = write_problem(n, folder / f"search-row-{n}", 1)
-    start = time.perf_counter()
     g = ground(load_task(d / "d.pddl", d / "p.pddl")[0])
-    b = initial_belief(g)
-    ct = k_translate(g, b.known_true, b.known_false)
-    return {"actions": len(ct.actions), "literals": sum(len(a.precondition) for a in ct.actions),
-            "seconds": round(time.perf_counter() - start, 2)}
+    uncertain = set(g.uncertain)
+    known_false = [a for a in g.fluents if a not in g.facts and a not in uncertain]
+    out = {}
+    for form, compact in (("compact", None), ("direct", False)):
+        if form == "direct" and n > DIRECT_BUILT_MAX:
+            # counted, not built: the clauses' inference literals plus the other actions' preconditions
+            usable = [(c, (), c.literals) for c in g.invariant_clauses]
+            out[form] = {"inference_literals": direct_size(usable), "built": False}
+            continue
+        start = time.perf_counter()
+        ct = k_translate(g, g.facts, known_false, compact=compact)
+        seconds = time.perf_counter() - start
+        infer = [a for a in ct.actions if a.origin.kind == "infer"]
+        out[form] = {"actions": len(ct.actions), "literals": sum(len(a.precondition) for a in ct.actions),
+                     "rules": len(ct.axioms), "rule_literals": sum(len(r.body) for r in ct.axioms),
+                     "inference_literals": sum(len(a.precondition) + len(a.effects) for a in infer)
+                     + sum(len(r.body) for r in ct.axioms), "seconds": round(seconds, 2), "built": True}
+    return out
 
 
 def run_size(n: int, runs: int, folder: Path, baseline: bool) -> dict:
     from bklva.agent.contingent import AgentConfig
+    from bklva.belief.state import initial_belief
     from bklva.evaluation.contingent import run_contingent
+    from bklva.pddl.ground import ground
     from bklva.pddl.reader import load_task
 
     d = write_problem(n, folder / f"search-row-{n}", runs)
@@ -108,6 +135,9 @@ def run_size(n: int, runs: int, folder: Path, baseline: bool) -> dict:
     task, _ = load_task(d / "d.pddl", d / "p.pddl", d / "hidden.pddl")
     out = {"size": n, "log2": round(math.log2(n), 3), "read_seconds": round(time.perf_counter() - start, 2),
            "translation": translation_size(n, folder), "modes": {}}
+    start = time.perf_counter()
+    initial_belief(ground(task))  # built once per clause set and kept: the runs below share it
+    out["belief_seconds"] = round(time.perf_counter() - start, 2)
     modes = [("informative", AgentConfig())] + ([("as hoped", AgentConfig(choose_tests=False))] if baseline else [])
     for mode, cfg in modes:
         start = time.perf_counter()
@@ -133,11 +163,24 @@ def _row(r: dict) -> str:
     hoped = (f"{_mean(h['tests']):.1f} | {max(h['tests'])} | {h['solved']}/{h['runs']}" if h else "- | - | -")
     return (f"| {r['size']} | {r['log2']:.2f} | {t['runs']} | {t['solved']} | {_mean(t['tests']):.1f} | "
             f"{max(t['tests'])} | {_mean(t['tests']) / r['log2']:.2f} | {_mean(t['actions']):.1f} | "
-            f"{_mean(t['calls']):.1f} | {_mean(t['planning_seconds']):.2f} | {hoped} | "
-            f"{r['translation']['actions']:,} | {r['translation']['literals']:,} |")
+            f"{_mean(t['calls']):.1f} | {_mean(t['planning_seconds']):.2f} | {r.get('belief_seconds', '-')} | {hoped} |")
 
 
-def markdown(results: list[dict], meta: dict) -> str:
+def _num(x) -> str:
+    return "-" if x is None else f"{x:,}"
+
+
+def _translation_row(n: int, tr: dict) -> str:
+    d, c = tr["direct"], tr["compact"]
+    built = d.get("built", True)
+    direct = (f"{_num(d['actions'])} | {_num(d['literals'])} | {_num(d['inference_literals'])} | {d['seconds']}"
+              if built else f"- | - | {_num(d['inference_literals'])} (counted) | -")
+    return (f"| {n} | {direct} | {_num(c['actions'])} | {_num(c['literals'])} | {_num(c['rules'])} | "
+            f"{_num(c['rule_literals'])} | {_num(c['inference_literals'])} | {c['seconds']} | "
+            f"{d['inference_literals'] / c['inference_literals']:.1f} |")
+
+
+def markdown(results: list[dict], meta: dict, translations: dict[int, dict] | None = None) -> str:
     doc = __doc__.replace("``", "`")
     lines = [
         "# Tests chosen by information: a binary search over N points",
@@ -151,14 +194,19 @@ def markdown(results: list[dict], meta: dict) -> str:
         f"- Command (from the repository root): `{meta['command']}`",
         f"- Date: {meta['date']}; code: bklva {meta['revision']}; {meta['seconds']} s in all"
         + (f"; K-translation sizes {meta['translation_sizes']}" if meta.get("translation_sizes") else ""),
-        f"- Machine: {meta['machine']} (shared with other work: seconds are noisy)",
+        f"- Machine: {meta['machine']} (shared with other work: seconds are noisy)"
+        + (f"; load average {meta['load']}" if meta.get("load") else ""),
         f"- Hidden worlds: {meta['runs']} per size (every point where N is smaller), the secret spread evenly "
         f"over the row; every run verified by the independent replay; *as hoped* run up to N = "
         f"{meta['baseline_max']} (it makes a planner call per test)",
+    ]
+    if meta.get("note"):
+        lines.append(f"- Note: {meta['note']}")
+    lines += [
         "",
         "| N | log2(N) | runs | solved | tests/run | max | tests / log2(N) | actions/run | planner calls/run "
-        "| planning s/run | as hoped: tests/run | max | solved | K-translation actions | precondition literals |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| planning s/run | initial belief s | as hoped: tests/run | max | solved |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     lines += [_row(r) for r in results]
     lines += ["", "## Target (issue 26, part 3)", ""]
@@ -173,32 +221,82 @@ def markdown(results: list[dict], meta: dict) -> str:
     ratio = max(_mean(r["modes"]["informative"]["tests"]) / r["log2"] for r in results)
     lines.append(f"- Tests per run against log2(N): at most {ratio:.2f} times log2(N) over N = "
                  + ", ".join(str(r["size"]) for r in results) + ".")
-    lines += ["", "## Why N stops at " + str(results[-1]["size"]), "", _growth(results)]
+    lines += _translation_section(results, translations or {})
+    lines += _before_section(results, meta.get("before"))
+    lines += ["", "## Why N stops at " + str(results[-1]["size"]), "", _growth(results, translations or {})]
     return "\n".join(lines) + "\n"
 
 
-def _growth(results: list[dict]) -> str:
-    """What the planner's task grows with N, from the two largest sizes run, and what that means for 1024."""
-    a, b = results[-2:] if len(results) > 1 else (results[0], results[0])
-    ta, tb = a["translation"], b["translation"]
-    k = math.log(tb["literals"] / ta["literals"]) / math.log(b["size"] / a["size"]) if b["size"] > a["size"] else 3.0
-    at1024 = tb["literals"] * (1024 / b["size"]) ** k
+def _translation_section(results: list[dict], extra: dict[int, dict]) -> list[str]:
+    rows = {r["size"]: r["translation"] for r in results if "compact" in r.get("translation", {})}
+    rows.update(extra)
+    if not rows:
+        return []
+    return ["", "## The K-translation: before and after", "",
+            "What the planner gets at the first call, from the initial knowledge. *Before*: the direct form, "
+            "one inference action per clause and literal (bklva up to this page's previous version, and still "
+            "for tasks whose direct form stays under `COMPACT_ABOVE` = 10,000 literals, which every bundled CLG "
+            "instance does). *After*: the compact form (`bklva.compile.inference`): prefix and suffix "
+            "conjunctions and disjunction chains as derived fluents shared by the clauses, one inference action "
+            "per literal. *Inference literals*: the inference actions' precondition and effect literals plus the "
+            "rules' body literals. Sizes past N = 128 have their direct form counted, not built.", "",
+            "| N | before: actions | precondition literals | inference literals | translate s | after: actions "
+            "| precondition literals | rules | rule literals | inference literals | translate s | before / after |",
+            "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"] + [
+        _translation_row(n, rows[n]) for n in sorted(rows)]
+
+
+def _before_section(results: list[dict], before: dict | None) -> list[str]:
+    if not before:
+        return []
+    lines = ["", "## This page before the compact translation", "",
+             f"The page's previous numbers ({before['source']}), beside this run's.", "",
+             "| N | tests/run, before | now | planner calls/run, before | now | planning s/run, before | now |",
+             "|---:|---:|---:|---:|---:|---:|---:|"]
+    now = {r["size"]: r["modes"]["informative"] for r in results}
+    for row in before["rows"]:
+        t = now.get(row["size"])
+        cur = ((f"{_mean(t['tests']):.1f}", f"{_mean(t['calls']):.1f}", f"{_mean(t['planning_seconds']):.2f}")
+               if t else ("-", "-", "-"))
+        lines.append(f"| {row['size']} | {row['tests']:.1f} | {cur[0]} | {row['calls']:.1f} | {cur[1]} | "
+                     f"{row['planning_seconds']:.2f} | {cur[2]} |")
+    return lines
+
+
+def _growth(results: list[dict], extra: dict[int, dict]) -> str:
+    """Where the time goes at the largest size run, and what the translation grows with up to 1024."""
+    b = results[-1]
+    sizes = {r["size"]: r["translation"] for r in results if "compact" in r.get("translation", {})}
+    sizes.update(extra)
+    ns = sorted(sizes)
+    text = []
+    if len(ns) > 1:
+        a, z = ns[-2], ns[-1]
+        k = math.log(sizes[z]["compact"]["inference_literals"] / sizes[a]["compact"]["inference_literals"]) / math.log(z / a)
+        kd = math.log(sizes[z]["direct"]["inference_literals"] / sizes[a]["direct"]["inference_literals"]) / math.log(z / a)
+        text.append(f"The translation no longer stops it: its inference literals grow as N^{k:.1f} between N = {a} and "
+                    f"{z} ({sizes[z]['compact']['inference_literals']:,} at N = {z}, translated in "
+                    f"{sizes[z]['compact']['seconds']} s), where the direct form grows as N^{kd:.1f} "
+                    f"({sizes[z]['direct']['inference_literals']:,}).")
     plan = _mean(b["modes"]["informative"]["planning_seconds"])
-    return (f"The planner's task grows faster than the tests: the K-translation of this encoding's initial belief "
-            f"has {tb['actions']:,} actions with {tb['literals']:,} precondition literals at N = {b['size']} "
-            f"(the inference actions of the clauses that tie each test's outcome to the points below it), "
-            f"growing as N^{k:.1f} between N = {a['size']} and {b['size']}: about {at1024:.1e} literals at N = 1024. "
-            f"At N = {b['size']} planning already takes {plan:.0f} s per run on this machine, so N = 256 ... 1024 are "
-            "left out of the default sizes (`--sizes` runs them). The tests the agent makes depend on its belief "
-            "alone, not on the planner's speed: tests per run stay at log2(N) at every size run.")
+    text.append(f"At N = {b['size']} planning takes {plan:.2f} s per run; the agent's initial belief "
+                f"(`bklva.belief.worlds`: a BDD built from the grounded clauses, about N^2 / 2 of them) takes "
+                f"{b.get('belief_seconds', '-')} s, once per size. That BDD is what stops the runs past N = {b['size']}.")
+    return " ".join(text)
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="test_choice.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--sizes", metavar="N,...", default=",".join(map(str, DEFAULT_SIZES)))
+    p.add_argument("--translate-sizes", metavar="N,...", default=",".join(map(str, DEFAULT_TRANSLATE_SIZES)),
+                   help="sizes whose K-translation is measured without running the agent (default 512,1024)")
     p.add_argument("--runs", metavar="N", type=int, default=DEFAULT_RUNS, help="hidden worlds per size (default 5)")
     p.add_argument("--baseline-max", metavar="N", type=int, default=DEFAULT_BASELINE_MAX,
                    help="run the tests as hoped up to this size (default 50)")
+    p.add_argument("--note", metavar="TEXT", help="a sentence the page shows under how it was run")
+    p.add_argument("--before", metavar="FILE", type=Path, default=DEFAULT_JSON,
+                   help="an earlier --json file whose numbers the page shows as before (default: the committed "
+                        "one; where that has a before of its own, that one is kept)")
     p.add_argument("--page-from", metavar="FILE", type=Path,
                    help="write the page again from an earlier --json file (no runs; translation sizes it lacks are measured)")
     p.add_argument("--out", metavar="FILE", type=Path, default=DEFAULT_OUT)
@@ -210,17 +308,21 @@ def main(argv: list[str] | None = None) -> int:
         return page_from(args.page_from, args.out)
     try:
         sizes = [int(x) for x in args.sizes.split(",") if x.strip()]
+        extra = [int(x) for x in args.translate_sizes.split(",") if x.strip()]
     except ValueError:
-        p.error(f"--sizes expects whole numbers separated by commas, got {args.sizes!r}")
-    if not sizes or min(sizes) < 2 or args.runs < 1:
+        p.error(f"--sizes and --translate-sizes expect whole numbers separated by commas")
+    if not sizes or min(sizes + extra) < 2 or args.runs < 1:
         p.error("--sizes must be at least 2 and --runs at least 1")
     from bklva.evaluation.contingent import machine
 
     meta = {"command": command_line(), "date": datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
             "machine": machine(), "revision": git_revision(), "runs": args.runs,
-            "baseline_max": args.baseline_max}
+            "baseline_max": args.baseline_max, "load": " ".join(f"{x:.1f}" for x in os.getloadavg()),
+            "before": read_before(args.before)}
+    if args.note:
+        meta["note"] = args.note
     start = time.perf_counter()
-    results = []
+    results, translations = [], {}
     with tempfile.TemporaryDirectory(prefix="bklva-tests-") as tmp:
         folder = args.files or Path(tmp)
         for n in sizes:
@@ -228,15 +330,37 @@ def main(argv: list[str] | None = None) -> int:
             results.append(r)
             t = r["modes"]["informative"]
             print(f"N={n}: {_mean(t['tests']):.1f} tests/run ({t['solved']}/{t['runs']} solved), "
-                  f"log2(N) = {r['log2']:.2f}, {t['seconds']} s", file=sys.stderr, flush=True)
+                  f"log2(N) = {r['log2']:.2f}, belief {r['belief_seconds']} s, {t['seconds']} s",
+                  file=sys.stderr, flush=True)
+        for n in extra:
+            translations[n] = translation_size(n, folder)
+            print(f"N={n}: translated in {translations[n]['compact']['seconds']} s", file=sys.stderr, flush=True)
     meta["seconds"] = round(time.perf_counter() - start, 1)
     for path in (args.json, args.out):
         path.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(args.json, json.dumps({"meta": meta, "results": results}, indent=1) + "\n", "the runs (--json)")
-    write_atomic(args.out, markdown(results, meta), "the page (--out)")
+    doc = {"meta": meta, "results": results, "translations": {str(n): t for n, t in translations.items()}}
+    write_atomic(args.json, json.dumps(doc, indent=1) + "\n", "the runs (--json)")
+    write_atomic(args.out, markdown(results, meta, translations), "the page (--out)")
     print(f"test_choice.py: page {shown_path(args.out)}", file=sys.stderr)
     ok = all(m["solved"] == m["runs"] for r in results for m in r["modes"].values())
     return EXIT_OK if ok else EXIT_UNSOLVED
+
+
+def read_before(path: Path) -> dict | None:
+    """The numbers of an earlier --json file to show as before (its own before, where it keeps one)."""
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if doc.get("meta", {}).get("before"):
+        return doc["meta"]["before"]
+    meta = doc.get("meta", {})
+    rows = []
+    for r in doc.get("results", ()):
+        t = r["modes"]["informative"]
+        rows.append({"size": r["size"], "tests": _mean(t["tests"]), "calls": _mean(t["calls"]),
+                     "planning_seconds": _mean(t["planning_seconds"]), "translation": r.get("translation")})
+    return {"source": f"{meta.get('date', '?')}, bklva {meta.get('revision', '?')}", "rows": rows}
 
 
 def page_from(path: Path, out: Path) -> int:
@@ -247,14 +371,17 @@ def page_from(path: Path, out: Path) -> int:
     except (OSError, ValueError, KeyError) as exc:
         print(f"test_choice.py: error: cannot read {shown_path(path)}: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    if any("translation" not in r for r in results):
+    translations = {int(n): t for n, t in doc.get("translations", {}).items()}
+    if any("compact" not in r.get("translation", {}) for r in results):
         with tempfile.TemporaryDirectory(prefix="bklva-tests-") as tmp:
             for r in results:
-                r.setdefault("translation", translation_size(r["size"], Path(tmp)))
+                if "compact" not in r.get("translation", {}):
+                    r["translation"] = translation_size(r["size"], Path(tmp))
         meta["translation_sizes"] = (f"measured by `python benchmarks/test_choice.py --page-from {shown_path(path)}` "
                                      f"at bklva {git_revision()}")
-        write_atomic(path, json.dumps({"meta": meta, "results": results}, indent=1) + "\n", "the runs (--page-from)")
-    write_atomic(out, markdown(results, meta), "the page (--out)")
+        doc.update(meta=meta, results=results)
+        write_atomic(path, json.dumps(doc, indent=1) + "\n", "the runs (--page-from)")
+    write_atomic(out, markdown(results, meta, translations), "the page (--out)")
     print(f"test_choice.py: page {shown_path(out)} written from {shown_path(path)}", file=sys.stderr)
     return EXIT_OK
 

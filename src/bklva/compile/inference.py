@@ -47,10 +47,10 @@ def direct_size(usable: Sequence[Usable]) -> int:
     """Precondition and effect literals of the direct form (``ktranslate``'s own) of these inferences."""
     n = 0
     for clause, guard, lits in usable:
-        k = len(lits)
-        n += k * (k + len(guard))
+        k, g = len(lits), len(guard)
+        n += k * (k + g + 1)  # per literal: the others known false, it not yet known, the guard; one effect
         if _is_oneof(clause) and k > 1:
-            n += k * (k + len(guard))
+            n += k * (k + g)  # per literal: it known true, the guard; the others known false
     return n
 
 
