@@ -379,3 +379,16 @@ def test_compact_inferences_on_the_row_learn_the_secret_from_two_answers():
     known = {k for k, i in index.items() if i in state}
     assert (Atom("secret", ("p4",)), True) in known
     assert all((Atom("secret", (f"p{i}",)), False) in known for i in range(8) if i != 4)
+
+
+@needs_clg
+@pytest.mark.parametrize("inst", clg_instances(), ids=instance_id)
+def test_clg_instances_keep_the_direct_inferences(inst):
+    """Every bundled CLG instance stays under COMPACT_ABOVE: its tasks are written as before."""
+    task, _ = load_task(inst / "d.pddl", inst / "p.pddl")
+    g = ground(task)
+    b = Belief.initial(g)
+    for holding in (None, g.clauses):
+        ct = k_translate(g, b.known_true, b.known_false, holding=holding)
+        assert all(a.name.endswith(("last", "excl")) for a in ct.actions if a.origin.kind == "infer")
+        assert not [r for r in ct.axioms if ct.fluents[r.head].startswith(("can_", "and_", "any_"))]
