@@ -15,7 +15,7 @@ Two ways of choosing the tests, each over the same hidden worlds:
 * *as hoped*: the optimistic plan's own tests (`choose_tests=False`): each plan assumes its test
   comes out as hoped and guesses at once, so each test rules out a point or two.
 
-    python benchmarks/test_choice.py                          # N = 8 ... 256, docs/test-choice.md
+    python benchmarks/test_choice.py                          # N = 8 ... 512, docs/test-choice.md
     python benchmarks/test_choice.py --sizes 8,16 --out /tmp/tc.md
     python benchmarks/test_choice.py --page-from docs/data/test-choice.json   # the page again, no runs
 
@@ -47,8 +47,8 @@ from clg import git_revision
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = REPO / "docs" / "test-choice.md"
 DEFAULT_JSON = REPO / "docs" / "data" / "test-choice.json"
-DEFAULT_SIZES = (8, 16, 32, 50, 64, 128, 256)
-DEFAULT_TRANSLATE_SIZES = (512, 1024)  # translated only: the agent's initial belief takes too long there
+DEFAULT_SIZES = (8, 16, 32, 50, 64, 128, 256, 512)
+DEFAULT_TRANSLATE_SIZES = (1024,)  # translated only: the agent's initial belief takes too long there
 DIRECT_BUILT_MAX = 128  # the direct form is built (and timed) up to this size; beyond, its literals are counted
 DEFAULT_RUNS = 5
 DEFAULT_BASELINE_MAX = 50  # the optimistic tests take N planner calls: run them up to this N
@@ -281,7 +281,14 @@ def _growth(results: list[dict], extra: dict[int, dict]) -> str:
     plan = _mean(b["modes"]["informative"]["planning_seconds"])
     text.append(f"At N = {b['size']} planning takes {plan:.2f} s per run; the agent's initial belief "
                 f"(`bklva.belief.worlds`: a BDD built from the grounded clauses, about N^2 / 2 of them) takes "
-                f"{b.get('belief_seconds', '-')} s, once per size. That BDD is what stops the runs past N = {b['size']}.")
+                f"{b.get('belief_seconds', '-')} s, once per size.")
+    run = [r for r in results if r.get("belief_seconds")]
+    if len(run) > 1 and run[-2]["belief_seconds"] > 0 and run[-1]["size"] > run[-2]["size"]:
+        a, z = run[-2], run[-1]
+        k = math.log(z["belief_seconds"] / a["belief_seconds"]) / math.log(z["size"] / a["size"])
+        text.append(f"It grows as N^{k:.1f} between N = {a['size']} and {z['size']}: about "
+                    f"{z['belief_seconds'] * 2 ** k / 60:.0f} minutes at N = {2 * z['size']}. "
+                    f"That BDD, not the translation or the planner, is what stops the runs past N = {z['size']}.")
     return " ".join(text)
 
 
@@ -289,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="test_choice.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--sizes", metavar="N,...", default=",".join(map(str, DEFAULT_SIZES)))
     p.add_argument("--translate-sizes", metavar="N,...", default=",".join(map(str, DEFAULT_TRANSLATE_SIZES)),
-                   help="sizes whose K-translation is measured without running the agent (default 512,1024)")
+                   help="sizes whose K-translation is measured without running the agent (default 1024)")
     p.add_argument("--runs", metavar="N", type=int, default=DEFAULT_RUNS, help="hidden worlds per size (default 5)")
     p.add_argument("--baseline-max", metavar="N", type=int, default=DEFAULT_BASELINE_MAX,
                    help="run the tests as hoped up to this size (default 50)")
