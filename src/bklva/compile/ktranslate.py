@@ -76,7 +76,6 @@ def k_translate_indexed(
     """``k_translate``, also returning the K-fluent of each (atom, value) and the folded atoms.
 
     With ``holding``, the index also maps ``(clause, "holds")`` to each changing clause's fluent.
-
     ``compact``: write the clauses' inferences with derived fluents (``bklva.compile.inference``);
     by default where their direct form would have more than ``COMPACT_ABOVE`` literals.
     """
@@ -132,38 +131,10 @@ def k_translate_indexed(
                     pre + unknown, (CEffect((), kf(p, value), True),), 1, Origin("sense", act, value),
                 )
             continue
-        effects: list[CEffect] = []
-        for e in act.effects:
-            if any(fixed.get(c.atom, c.positive) != c.positive for c in e.condition):
-                continue  # a condition known false: the effect never happens
-            if e.condition and any(c.atom in fixed for c in e.condition):
-                e = replace(e, condition=tuple(c for c in e.condition if c.atom not in fixed))
-            lit = e.literal
-            known = kf(lit.atom, lit.positive)
-            opposite = kf(lit.atom, not lit.positive)
-            if not e.condition:
-                effects.append(CEffect((), known, True))
-                effects.append(CEffect((), opposite, False))
-                continue
-            support = tuple(k(c.atom, c.positive) for c in e.condition)
-            effects.append(CEffect(support, known, True))
-            effects.append(CEffect(support, opposite, False))
-            cancel = tuple((kf(c.atom, not c.positive), False) for c in e.condition)
-            effects.append(CEffect(cancel, opposite, False))
-        if breaks:
-            broken = dict.fromkeys(f for e in act.effects for f in breaks.get(e.literal.atom, ()))
-            effects.extend(CEffect((), f, False) for f in broken)
+        effects = _effects(act, fixed, k, kf, breaks)
         b.add_action("a", parts, pre, effects, 1, Origin("act", act))
 
-    usable, numbers = [], []  # the clauses left to infer from, and their places among all (for the names)
-    candidates = [(c, ()) for c in task.invariant_clauses] + [(c, ((f, True),)) for c, f in holds.items()]
-    for ci, (clause, guard) in enumerate(candidates):
-        if any(fixed.get(l.atom) == l.positive for l in clause.literals):
-            continue  # satisfied by what is known: nothing to infer from it
-        lits = tuple(l for l in clause.literals if l.atom not in fixed)
-        if lits:
-            usable.append((clause, guard, lits))
-            numbers.append(ci)
+    usable, numbers = _usable(task, holds, fixed)
     if compact if compact is not None else direct_size(usable) > COMPACT_ABOVE:
         compact_inferences(b, usable, kf)
     else:
@@ -178,6 +149,47 @@ def k_translate_indexed(
              and isinstance(key[0], Atom) and isinstance(key[1], bool)}
     index.update({(c, "holds"): f for c, f in holds.items()})
     return b.build(init, goal), index, fixed
+
+
+def _effects(act, fixed: dict[Atom, bool], k, kf, breaks: dict[Atom, list[int]]) -> list[CEffect]:
+    """The K-effects of a real action: support and cancellation for conditional effects, and the
+    "holds" fluents of the changing clauses whose atoms it changes deleted."""
+    effects: list[CEffect] = []
+    for e in act.effects:
+        if any(fixed.get(c.atom, c.positive) != c.positive for c in e.condition):
+            continue  # a condition known false: the effect never happens
+        if e.condition and any(c.atom in fixed for c in e.condition):
+            e = replace(e, condition=tuple(c for c in e.condition if c.atom not in fixed))
+        lit = e.literal
+        known = kf(lit.atom, lit.positive)
+        opposite = kf(lit.atom, not lit.positive)
+        if not e.condition:
+            effects.append(CEffect((), known, True))
+            effects.append(CEffect((), opposite, False))
+            continue
+        support = tuple(k(c.atom, c.positive) for c in e.condition)
+        effects.append(CEffect(support, known, True))
+        effects.append(CEffect(support, opposite, False))
+        cancel = tuple((kf(c.atom, not c.positive), False) for c in e.condition)
+        effects.append(CEffect(cancel, opposite, False))
+    if breaks:
+        broken = dict.fromkeys(f for e in act.effects for f in breaks.get(e.literal.atom, ()))
+        effects.extend(CEffect((), f, False) for f in broken)
+    return effects
+
+
+def _usable(task: GroundTask, holds: dict[Clause, int], fixed: dict[Atom, bool]):
+    """The clauses left to infer from (clause, guard, literals not folded), and their places among all (for the names)."""
+    usable, numbers = [], []
+    candidates = [(c, ()) for c in task.invariant_clauses] + [(c, ((f, True),)) for c, f in holds.items()]
+    for ci, (clause, guard) in enumerate(candidates):
+        if any(fixed.get(l.atom) == l.positive for l in clause.literals):
+            continue  # satisfied by what is known: nothing to infer from it
+        lits = tuple(l for l in clause.literals if l.atom not in fixed)
+        if lits:
+            usable.append((clause, guard, lits))
+            numbers.append(ci)
+    return usable, numbers
 
 
 def _direct_inferences(b: TaskBuilder, usable, numbers, k, kf) -> None:
