@@ -317,7 +317,7 @@ def main(argv: list[str] | None = None) -> int:
         sizes = [int(x) for x in args.sizes.split(",") if x.strip()]
         extra = [int(x) for x in args.translate_sizes.split(",") if x.strip()]
     except ValueError:
-        p.error(f"--sizes and --translate-sizes expect whole numbers separated by commas")
+        p.error("--sizes and --translate-sizes expect whole numbers separated by commas")
     if not sizes or min(sizes + extra) < 2 or args.runs < 1:
         p.error("--sizes must be at least 2 and --runs at least 1")
     from bklva.evaluation.contingent import machine
