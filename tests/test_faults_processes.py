@@ -97,3 +97,63 @@ def test_a_stopped_contingent_leaves_no_planner_running(tmp_path, how, planner_i
             pid = int(p.name.partition("-")[2])
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
+
+
+# A parent that starts a LocalServer, records the server's pid, and waits for ever. With
+# STAND_IN set, the server is Python's own http.server serving a folder that has /v1/models
+# (LocalServer only needs that answer), so the test runs where llama.cpp is not installed.
+SERVER_PARENT = textwrap.dedent("""
+    import os, sys, time
+    from pathlib import Path
+    from bklva.models import server
+
+    class StandIn(server.LocalServer):
+        def command(self):
+            return [sys.executable, "-m", "http.server", "--bind", "127.0.0.1", "--directory",
+                    os.environ["STAND_IN"], str(self.port)]
+
+    s = (StandIn(model_path=sys.executable) if os.environ.get("STAND_IN") else server.LocalServer(startup_timeout=600))
+    s.start()
+    Path(os.environ["PIDS"], f"server-{s._proc.pid}").touch()
+    while True:
+        time.sleep(3600)
+""")
+
+
+def _llama_available() -> bool:
+    from bklva.models import server
+
+    return server.available()
+
+
+@pytest.mark.parametrize("kind", ["stand-in", pytest.param("llama.cpp", marks=pytest.mark.skipif(
+    not _llama_available(), reason="llama.cpp's server or the SmolLM2 model is not installed"))])
+def test_a_local_model_server_dies_with_its_sigkilled_parent(tmp_path, kind):
+    pids = tmp_path / "pids"
+    pids.mkdir()
+    env = {**os.environ, "PIDS": str(pids),
+           "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[1] / "src"),
+                                         os.environ.get("PYTHONPATH", "")])}
+    if kind == "stand-in":
+        (tmp_path / "site" / "v1").mkdir(parents=True)
+        (tmp_path / "site" / "v1" / "models").write_text('{"object": "list", "data": []}')
+        env["STAND_IN"] = str(tmp_path / "site")
+    parent = subprocess.Popen([sys.executable, "-c", SERVER_PARENT], env=env, cwd=tmp_path,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    started: list[int] = []
+    try:
+        # A real model takes a while to load on a loaded machine: the limit only catches a hang.
+        _wait_for("the server to answer", lambda: any(pids.iterdir()) or parent.poll() is not None, limit=600)
+        assert parent.poll() is None, parent.stderr.read().decode()
+        started = [int(p.name.partition("-")[2]) for p in pids.iterdir()]
+        assert all(_alive(p) for p in started)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(timeout=HANG)
+        _wait_for(f"the server {started} to end after its parent", lambda: not any(_alive(p) for p in started))
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()
+        for pid in started:  # a server that outlived the test's limit: end it here
+            if _alive(pid):
+                os.killpg(pid, signal.SIGKILL)

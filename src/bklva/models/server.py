@@ -60,8 +60,33 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+# Linux's parent-death signal (PR_SET_PDEATHSIG, 1): the kernel sends the server SIGKILL when its
+# parent ends, however it ends (a SIGKILLed parent runs no atexit and no ``stop``). It is set by a
+# small Python step that then execs the server (the setting is kept across exec); a pre-exec
+# function would do the same but is unsafe in a threaded program. The step checks the parent is
+# still the one that started it, in case the parent died before the setting took effect.
+_DIE_WITH_PARENT = (
+    "import ctypes, os, signal, sys\n"
+    "ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)\n"
+    "if os.getppid() != int(sys.argv[1]):\n"
+    "    os._exit(1)\n"
+    "os.execvp(sys.argv[2], sys.argv[2:])\n"
+)
+
+
+def dies_with_parent(cmd: Sequence[str]) -> list[str]:
+    """``cmd``, run so that it is killed when this process ends (on Linux; elsewhere ``cmd``).
+
+    The kernel ties the signal to the thread that starts the child: start it from a thread that
+    lives as long as it should (the main thread)."""
+    if not sys.platform.startswith("linux"):
+        return list(cmd)
+    return [sys.executable, "-c", _DIE_WITH_PARENT, str(os.getpid()), *cmd]
+
+
 class LocalServer:
-    """``python -m llama_cpp.server`` on 127.0.0.1, in its own process group.
+    """``python -m llama_cpp.server`` on 127.0.0.1, in its own process group, killed when the
+    process that started it ends, even by SIGKILL (Linux; see :func:`dies_with_parent`).
 
     A port picked on the first ``start()`` is kept, so a restarted server has the same URL."""
 
@@ -111,7 +136,7 @@ class LocalServer:
         with os.fdopen(fd, "wb") as out:
             # Own session: stop() can kill the server and anything it spawned, and a Ctrl-C
             # meant for the test runner does not leave it half-dead.
-            self._proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out,
+            self._proc = subprocess.Popen(dies_with_parent(cmd), stdin=subprocess.DEVNULL, stdout=out,
                                           stderr=subprocess.STDOUT, start_new_session=True)
         atexit.register(self.stop)
         deadline = time.monotonic() + self.startup_timeout
