@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import re
+import threading
 import time
 
 import pytest
@@ -176,3 +177,34 @@ def test_a_server_url_that_is_not_one_is_one_line_without_its_credentials(box, m
     r = box.expect_error("goal", "put the cups in the box", "--task", "cup-pick-place", "--model", "fake",
                          *(("--base-url", url) if where == "option" else ()), match=match)
     assert SECRET not in r.err + r.out
+
+
+# -- the request's worker thread --------------------------------------------------------------
+
+
+@pytest.mark.parametrize("mode", ["trickle-headers", "trickle"])
+def test_a_trickling_server_leaves_no_request_thread_behind(tmp_path, mode):
+    """The whole request is bounded by the timeout, and so is the thread that sends it: with the
+    server still trickling (a byte a second, for minutes), the worker ends with the request."""
+    from bklva.errors import ModelError
+    from bklva.models.client import OpenAIChat
+    from bklva.models.types import ModelConfig
+
+    def workers() -> set:
+        return {t for t in threading.enumerate() if t.name == "bklva-model-request"}
+
+    before = workers()
+    # A byte a second: each read gets one well inside the 2 s timeout, so only a bound on the
+    # whole request ends it; the trickle lasts far longer than the limits below.
+    with FakeOpenAI(mode, trickle_seconds=1.0) as server:
+        client = OpenAIChat(ModelConfig(model="fake", base_url=server.base_url, timeout=2.0, max_retries=0,
+                                        cache_dir=str(tmp_path / "cache")), use_cache=False)
+        t0 = time.monotonic()
+        with pytest.raises(ModelError, match="within the 2 s timeout"):
+            client.chat([{"role": "user", "content": "hello"}])
+        assert time.monotonic() - t0 < 2.0 + SLACK
+        left = workers() - before
+        for t in left:
+            t.join(timeout=SLACK)  # a limit only a worker stuck with the server reaches
+        assert not [t for t in left if t.is_alive()], "the request's thread still reads from the trickling server"
+        client.close()

@@ -106,6 +106,76 @@ def _bound_body(response: Any) -> None:
     response.stream = _deadline_stream(http)(response.stream, deadline)
 
 
+def _capped(timeout: float | None) -> float | None:
+    """One socket operation's ``timeout``, cut to what is left of the worker's request deadline."""
+    deadline = getattr(_local, "deadline", None)
+    if deadline is None:
+        return timeout
+    left = max(0.001, deadline - time.monotonic())
+    return left if timeout is None else min(timeout, left)
+
+
+class _BoundedStream:
+    """A network stream of the HTTP library whose every read and write ends by the deadline of
+    the request the worker thread sends (``_capped``). The library's own timeout applies to one
+    socket operation, so a server trickling its headers a byte at a time never reaches it."""
+
+    def __init__(self, inner: Any):
+        self._inner = inner
+
+    def read(self, max_bytes: int, timeout: float | None = None) -> bytes:
+        return self._inner.read(max_bytes, _capped(timeout))
+
+    def write(self, buffer: bytes, timeout: float | None = None) -> None:
+        self._inner.write(buffer, _capped(timeout))
+
+    def close(self) -> None:
+        self._inner.close()
+
+    def start_tls(self, ssl_context: Any, server_hostname: str | None = None, timeout: float | None = None) -> Any:
+        return _BoundedStream(self._inner.start_tls(ssl_context, server_hostname, _capped(timeout)))
+
+    def get_extra_info(self, info: str) -> Any:
+        return self._inner.get_extra_info(info)
+
+
+class _BoundedBackend:
+    """The HTTP library's network backend, handing out ``_BoundedStream`` s."""
+
+    def __init__(self, inner: Any):
+        self._inner = inner
+
+    def connect_tcp(self, host: str, port: int, timeout: float | None = None, local_address: str | None = None,
+                    socket_options: Any = None) -> _BoundedStream:
+        return _BoundedStream(self._inner.connect_tcp(host, port, _capped(timeout), local_address, socket_options))
+
+    def connect_unix_socket(self, path: str, timeout: float | None = None, socket_options: Any = None) -> _BoundedStream:
+        return _BoundedStream(self._inner.connect_unix_socket(path, _capped(timeout), socket_options))
+
+    def sleep(self, seconds: float) -> None:
+        self._inner.sleep(seconds)
+
+
+def _bound_socket_io(http_client: Any) -> bool:
+    """Make every socket operation of ``http_client`` end by its request's deadline, so that the
+    worker thread of a request ends at the deadline too, whatever the server does.
+
+    The HTTP library (httpx, or openai's httpx2) takes a network backend only on its connection
+    pool (httpcore's public ``network_backend``), and its transport builds that pool itself: the
+    pools are reached through the transports' attributes. Where a version has other attributes,
+    nothing changes (False): the caller is still bounded, only the worker may outlive it."""
+    transports = [getattr(http_client, "_transport", None), *(getattr(http_client, "_mounts", None) or {}).values()]
+    wrapped = False
+    for transport in transports:
+        pool = getattr(transport, "_pool", None)
+        backend = getattr(pool, "_network_backend", None)
+        if backend is not None:
+            if not isinstance(backend, _BoundedBackend):
+                pool._network_backend = _BoundedBackend(backend)
+            wrapped = True
+    return wrapped
+
+
 _rate_limiter = None  # one limiter for every client of this process (bklva.models.ratelimit)
 
 
@@ -190,6 +260,7 @@ class OpenAIChat:
         if base_url is not None:
             check_server_url(base_url)
         http_client = openai.DefaultHttpxClient(event_hooks={"response": [_bound_body]})
+        _bound_socket_io(http_client)  # and every socket read, so a request's worker ends by its deadline
         try:
             self._client = openai.OpenAI(base_url=base_url, api_key=self.__secret,
                                          timeout=config.timeout, max_retries=0, http_client=http_client)
@@ -489,9 +560,10 @@ class OpenAIChat:
         """The body of one request, sent from a worker thread that the caller waits for until ``deadline``.
 
         httpx bounds each read, not the request: a server that sends headers and then a byte every
-        half second would hold the caller for as long as it likes. The worker's body reads stop at the
-        same deadline (``_bound_body``); a server that trickles its headers keeps only the worker,
-        a daemon thread, which its own read timeouts end once the server stops sending.
+        half second would hold the caller for as long as it likes. The worker's socket operations end
+        at the same deadline (``_bound_socket_io``; its body reads also through ``_bound_body``), so
+        the worker ends with the caller's wait, even where a server trickles its headers. The
+        caller's own wait stays bounded where that cannot hold (a name lookup, another HTTP stack).
         """
         box: dict[str, Any] = {}
         done = threading.Event()
