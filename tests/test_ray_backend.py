@@ -247,3 +247,82 @@ def test_ctrl_c_stops_a_ray_sweep_with_one_line_and_keeps_what_finished(cluster,
     assert [line for line in err.splitlines() if line.strip()] == ["bklva: interrupted"]
     rows = _lines(results)
     assert 1 <= len(rows) < 20 and len({r["key"] for r in rows}) == len(rows)
+
+
+def test_ctrl_c_during_a_hung_episode_gives_the_clusters_cpu_back(cluster, tmp_path):
+    """Ctrl-C cancels nothing itself (see below): the driver's shutdown ends its tasks on the cluster."""
+    key = "cup-pick-place__bklva__s0__n0"
+    marker = cluster["faults"] / f"{key}.hang"
+    marker.touch()  # the episode's first run sleeps for an hour
+    cpus = ray.cluster_resources()["CPU"]
+    proc = subprocess.Popen([*AS_FROM_A_TERMINAL, "eval", "--tasks", "cup-pick-place", "--methods", "bklva",
+                             "--seeds", "1", "--out", str(tmp_path / "ev"), "--no-render", "--no-progress",
+                             "--backend", "ray", "--ray-address", cluster["address"], "--workers", "1"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.time() + 600  # only a hang waits this long
+    while time.time() < deadline and proc.poll() is None and marker.exists():
+        time.sleep(0.1)
+    assert not marker.exists() and proc.poll() is None  # the episode started, and hangs
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err[:1500] + "\n[...]\n" + err[-500:]
+    assert [line for line in err.splitlines() if line.strip()] == ["bklva: interrupted"]
+    deadline = time.time() + 120
+    while time.time() < deadline and ray.available_resources().get("CPU", 0) < cpus:
+        time.sleep(0.2)
+    assert ray.available_resources().get("CPU", 0) == cpus  # the hung worker was ended with its driver
+
+
+class _FakeRay:
+    """Just enough of Ray for RayBackend.map: each wait is interrupted by ``interrupt`` (a Ctrl-C,
+    say), or with None the first call in flight ends."""
+
+    def __init__(self, interrupt):
+        self.interrupt, self.cancelled, self.killed = interrupt, [], []
+
+    def remote(self, *a, **kw):
+        return lambda fn: type("Task", (), {"remote": staticmethod(lambda *args: object())})
+
+    def put(self, value):
+        return value
+
+    def wait(self, refs, num_returns, timeout):
+        if self.interrupt is not None:
+            raise self.interrupt
+        return refs[:1], refs[1:]
+
+    def get(self, ref, timeout):
+        return "done"
+
+    def cancel(self, ref, force):
+        self.cancelled.append(ref)
+
+    def kill(self, actor):
+        self.killed.append(actor)
+
+
+@pytest.mark.parametrize("interrupt", [KeyboardInterrupt(), RuntimeError("a Ray system error")], ids=["ctrl-c", "error"])
+@pytest.mark.parametrize("ours", [True, False], ids=["its-own-ray", "a-ray-it-was-given"])
+def test_an_interrupted_map_leaves_its_tasks_to_the_shutdown_of_a_ray_it_started(interrupt, ours):
+    """Ray 2.61 aborts the driver (a failed RAY_CHECK: "Tried to complete task that was not
+    pending") when ray.cancel meets a task whose reply is on its way back: an interrupted sweep
+    on a Ray the backend connected to cancels nothing, and the shutdown ends its tasks. A Ray
+    someone else connected to stays up, so there the backend cancels what it started."""
+    b = RayBackend(workers=1)
+    b._ray, b._started, b.slots = _FakeRay(interrupt), ours, 2
+    with pytest.raises(type(interrupt)):
+        list(b.map(print, [(1,), (2,), (3,)]))
+    assert len(b._ray.cancelled) == (0 if ours else 2)
+
+
+def test_a_map_stopped_early_on_its_own_ray_leaves_its_tasks_to_the_shutdown_or_the_next_map():
+    b = RayBackend(workers=1)
+    b._ray, b._started, b.slots = _FakeRay(None), True, 2
+    calls = b.map(print, [(1,), (2,), (3,)])
+    next(calls)  # one call ended, one runs, one waits
+    calls.close()  # as when the caller's loop ends early, or a Ctrl-C lands in its body
+    assert b._ray.cancelled == []
+    b._ray.interrupt = KeyboardInterrupt()
+    with pytest.raises(KeyboardInterrupt):
+        list(b.map(print, [(4,)]))
+    assert len(b._ray.cancelled) == 1  # the one left running, cancelled before the next map began

@@ -456,6 +456,7 @@ class RayBackend:
         self._depth = 0  # entered this many times: only the outermost exit stops the Ray it started
         self._ray = None
         self._reaper: _Reaper | None = None  # beside a local Ray this backend started
+        self._leftover: list[tuple] = []  # (task refs, limiter) an interrupted map left to the shutdown
         self.slots = None
         self.startup_seconds = None  # how long starting (or reaching) Ray took
 
@@ -513,8 +514,9 @@ class RayBackend:
     def close(self) -> None:
         self._depth = max(0, self._depth - 1)
         if self._depth == 0 and self._started and self._ray is not None:
-            self._ray.shutdown()
+            self._ray.shutdown()  # ends the tasks left in self._leftover too
             self._started = False
+            self._leftover.clear()
         if self._depth == 0 and self._reaper is not None:
             reaper, self._reaper = self._reaper, None
             # Still up (an init that failed half-way): the reaper stops what it started.
@@ -528,6 +530,8 @@ class RayBackend:
         if self._ray is None:
             raise RuntimeError("use RayBackend as a context manager: with RayBackend(...) as b: b.map(...)")
         ray = self._ray
+        while self._leftover:  # what an interrupted map left running on this Ray
+            self._stop(*self._leftover.pop())
         limiter = None
         if rate_per_minute is not None:
             limiter = ray.remote(num_cpus=0)(_RateActor).remote(check_rate(rate_per_minute))
@@ -564,17 +568,35 @@ class RayBackend:
                         cancelled[ref] = (f"timed out after {self.timeout:g} s", now)
                         ray.cancel(ref, force=True)
                 yield from _settle(ended, queue, self.attempts, on_retry)
-        finally:
-            for ref in pending:
-                try:
-                    ray.cancel(ref, force=True)
-                except Exception:  # already finished or its worker already gone
-                    pass
-            if limiter is not None:
-                try:
-                    ray.kill(limiter)
-                except Exception:
-                    pass
+        except BaseException:
+            # Ctrl-C, SIGTERM, an error, or a caller that stopped early (a closed generator, also
+            # what a Ctrl-C in the caller's loop body leads to): what still runs must stop. Ray
+            # 2.61 can abort the whole driver (a failed RAY_CHECK, "Tried to complete task that
+            # was not pending") when ray.cancel meets a task whose reply is on its way back. A Ray
+            # this backend started or connected to is shut down when the ``with`` ends, and Ray
+            # ends every task and actor of a job whose driver disconnected: nothing is cancelled
+            # here, and a caller that maps again first has them cancelled then. A Ray someone
+            # else connected to stays up: its tasks are cancelled now.
+            if self._started:
+                self._leftover.append((list(pending), limiter))
+            else:
+                self._stop(pending, limiter)
+            raise
+        self._stop(pending, limiter)
+
+    def _stop(self, pending, limiter) -> None:
+        """Cancel the calls still running (their workers killed) and the limiter actor."""
+        ray = self._ray
+        for ref in pending:
+            try:
+                ray.cancel(ref, force=True)
+            except Exception:  # already finished, its worker already gone, or Ray already shut down
+                pass
+        if limiter is not None:
+            try:
+                ray.kill(limiter)
+            except Exception:
+                pass
 
 
 def make_backend(name: str, *, workers: int | None = None, address: str | None = None,
