@@ -19,6 +19,10 @@ pytest.importorskip("openai", reason="the 'openai' package is not installed (pip
 from fake_openai import MALFORMED, FakeOpenAI
 from fault_harness import Sandbox
 
+from bklva.errors import ModelError
+from bklva.models.client import OpenAIChat
+from bklva.models.types import ModelConfig
+
 FAILING = ("500", "429", "401", "bad-json", "empty-choices", "hang", "drop", "trickle",
            "body:choices-not-a-list", "body:usage-strings", "body:usage-infinity", "body:deep")
 TIMEOUT = 1.0  # --model-timeout of every case: a hanging server costs this per request
@@ -186,10 +190,6 @@ def test_a_server_url_that_is_not_one_is_one_line_without_its_credentials(box, m
 def test_a_trickling_server_leaves_no_request_thread_behind(tmp_path, mode):
     """The whole request is bounded by the timeout, and so is the thread that sends it: with the
     server still trickling (a byte a second, for minutes), the worker ends with the request."""
-    from bklva.errors import ModelError
-    from bklva.models.client import OpenAIChat
-    from bklva.models.types import ModelConfig
-
     def workers() -> set:
         return {t for t in threading.enumerate() if t.name == "bklva-model-request"}
 

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 
+from bklva.models import server
+
 FETCH = Path(__file__).resolve().parents[1] / "src" / "bklva" / "data" / "problems" / "fetch"
 HANG = 120.0  # only a hang waits this long
 
@@ -120,14 +122,8 @@ SERVER_PARENT = textwrap.dedent("""
 """)
 
 
-def _llama_available() -> bool:
-    from bklva.models import server
-
-    return server.available()
-
-
 @pytest.mark.parametrize("kind", ["stand-in", pytest.param("llama.cpp", marks=pytest.mark.skipif(
-    not _llama_available(), reason="llama.cpp's server or the SmolLM2 model is not installed"))])
+    not server.available(), reason="llama.cpp's server or the SmolLM2 model is not installed"))])
 def test_a_local_model_server_dies_with_its_sigkilled_parent(tmp_path, kind):
     pids = tmp_path / "pids"
     pids.mkdir()
