@@ -124,3 +124,9 @@ def test_rise_export_check_and_run(tmp_path):
     (d / "rise.json").write_text((d / "rise.json").read_text().replace('"initial": "s0000"', '"initial": "s9999"'))
     r = bklva("rise", "check", d)
     assert r.returncode == 2 and "s9999" in r.stderr
+
+
+def test_python_dash_m_bklva_runs_the_command_line():
+    done = subprocess.run([sys.executable, "-m", "bklva", "--version"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("bklva ")
