@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import pytest
 
-from bklva.errors import BeliefError, PDDLSemanticError, PDDLSyntaxError, UnsupportedFeatureError
+from bklva.errors import BeliefError, BklvaError, PDDLSemanticError, PDDLSyntaxError, UnsupportedFeatureError
 from bklva.evaluation.contingent import check_hidden_worlds
 from bklva.pddl.ground import ground
 from bklva.pddl.model import Atom
@@ -176,3 +180,39 @@ def test_a_second_init_or_goal_is_refused_not_silently_used(section, again):
     with pytest.raises(PDDLSyntaxError, match=rf"p.pddl:{line}: a second '{section}' section \(the first is on line "
                                               r"\d+\); a problem has one"):
         parse_problem(text, d, "p.pddl")
+
+
+@pytest.mark.parametrize("which", ["domain", "problem", "hidden"])
+def test_a_named_pipe_is_refused_at_once_not_waited_on(tmp_path, which):
+    """A FIFO with no writer would block an ordinary open for ever: the reader opens every PDDL
+    file as bklva reads files (regular files only, without blocking) and says so in one line."""
+    paths = {"domain": write(tmp_path, "d.pddl", DOMAIN), "problem": write(tmp_path, "p.pddl", PROBLEM),
+             "hidden": write(tmp_path, "h.pddl", "(:hidden (at r1) (open r2))")}
+    fifo = tmp_path / f"{which}.fifo"
+    os.mkfifo(fifo)
+    paths[which] = fifo
+    # The limit only catches a hang (the refusal takes well under a second).
+    r = subprocess.run([sys.executable, "-m", "bklva.cli", "contingent", str(paths["domain"]), str(paths["problem"]),
+                        "--hidden", str(paths["hidden"])], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [f"bklva: error: {fifo}: is a named pipe, expected a PDDL file"]
+    with pytest.raises(BklvaError, match="is a named pipe"):
+        load_task(*(paths[k] for k in ("domain", "problem", "hidden")))
+
+
+def test_every_pddl_read_goes_through_the_one_file_check(tmp_path, monkeypatch):
+    """The reader opens files through bklva.outputs.read_text (a FIFO created after the type check
+    is still refused there, without blocking)."""
+    from bklva.pddl import reader
+
+    seen = []
+    real = reader.read_text
+    monkeypatch.setattr(reader, "read_text", lambda p, what: seen.append(str(p)) or real(p, what))
+    d, p = write(tmp_path, "d.pddl", DOMAIN), write(tmp_path, "p.pddl", PROBLEM)
+    h = write(tmp_path, "h.pddl", "(:hidden (at r1) (open r2))")
+    load_task(d, p, h)
+    assert seen == [str(d), str(p), str(h)]
+    fifo = tmp_path / "late.fifo"
+    os.mkfifo(fifo)
+    with pytest.raises(BklvaError, match="not a regular file"):
+        real(fifo, "the PDDL file")

@@ -15,6 +15,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from bklva.errors import BklvaError, PDDLSyntaxError, did_you_mean
+from bklva.outputs import read_text
 from bklva.pddl import lw1  # LW1's dialect: state variables and sensing models, rewritten into ours
 from bklva.pddl.model import (
     OBJECT,
@@ -498,20 +499,27 @@ def parse_hidden(text: str, domain: Domain, problem: Problem, path: str | None =
 
 
 def _read(path: str | Path) -> str:
+    """A PDDL file's text, read as bklva reads every file (``bklva.outputs.read_text``: a regular
+    file only, opened without blocking, so a named pipe is refused at once instead of waiting for
+    a writer); every failure one line with the path."""
     try:
         mode = Path(path).stat().st_mode
-        if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) or stat.S_ISSOCK(mode):
-            # /dev/zero would be read for ever; a pipe ends when its writer does, so it is read.
-            raise BklvaError("is a device, expected a PDDL file", path=str(path))
-        return Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
         raise BklvaError("no such file", path=str(path)) from None
-    except IsADirectoryError:
-        raise BklvaError("is a directory, expected a PDDL file", path=str(path)) from None
-    except UnicodeDecodeError as exc:
-        raise PDDLSyntaxError(f"not a UTF-8 text file ({exc.reason})", path=str(path)) from None
     except OSError as exc:
         raise BklvaError(f"cannot read: {exc.strerror}", path=str(path)) from None
+    if stat.S_ISDIR(mode):
+        raise BklvaError("is a directory, expected a PDDL file", path=str(path))
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) or stat.S_ISSOCK(mode):
+        raise BklvaError("is a device, expected a PDDL file", path=str(path))
+    if stat.S_ISFIFO(mode):
+        raise BklvaError("is a named pipe, expected a PDDL file", path=str(path))
+    try:
+        return read_text(path, "the PDDL file")
+    except BklvaError as exc:
+        if exc.message.startswith("not UTF-8"):
+            raise PDDLSyntaxError("not a UTF-8 text file", path=str(path), line=exc.line) from None
+        raise
 
 
 def load_task(
