@@ -305,3 +305,26 @@ def test_a_part_of_thousands_of_atoms():
     with no_hang():
         assert space.count == 3000
         assert space.worlds(3000) == [frozenset({a}) for a in atoms]  # the first atom true first
+
+
+def test_defined_atoms_listed_first_keep_the_bdd_narrow():
+    """Atoms each defined by a few others (a sensed condition's atom, LW1's minesweeper counts),
+    listed before the atoms they read: the order keeps the BDD narrow (40 inputs, 39 atoms each
+    the "and" of two neighbours, 2**40 worlds), and the worlds are those the plain search finds."""
+    from bklva.belief.worlds import WorldSpace, _local_order
+
+    xs = [A("x", f"{i:02d}") for i in range(40)]
+    hs = [A("h", f"{i:02d}") for i in range(39)]
+    clauses = []
+    for h, a, b in zip(hs, xs, xs[1:]):
+        clauses += [Clause("or", (Literal(h, False), Literal(a))), Clause("or", (Literal(h, False), Literal(b))),
+                    Clause("or", (Literal(h), Literal(a, False), Literal(b, False)))]
+    atoms = hs[::-1] + xs[::-1]
+    assert sorted(_local_order(atoms, clauses)) == list(range(len(atoms)))
+    with no_hang():
+        space = WorldSpace(atoms, clauses)
+        assert space.count == 2 ** 40
+        assert len(space.bdd) < 2000  # a frontier of a few atoms at every level
+    small = atoms[:3] + atoms[-4:]  # h38, h37, h36 over x39 ... x36
+    cs = [c for c in clauses if all(l.atom in small for l in c.literals)]
+    assert WorldSpace(small, cs).worlds(1 << 7) == reference_worlds(small, cs, 1 << 7)

@@ -15,6 +15,7 @@ import pytest
 from bklva.errors import PDDLSemanticError, PDDLSyntaxError, UnsupportedFeatureError
 from bklva.evaluation.contingent import run_contingent
 from bklva.evaluation.verify import verify_run
+from bklva.pddl import lw1
 from bklva.pddl.ground import ground
 from bklva.pddl.model import Atom, Literal
 from bklva.pddl.reader import load_task, parse_domain, parse_problem
@@ -231,15 +232,107 @@ def test_sensed_formula_closed_loop_one_attempt_each_world():
     assert all(r.solved and r.verified == "ok" for r in run_contingent(task, runs=3, seed=2))
 
 
-def test_sensed_formula_of_nested_and_or_is_tied_through_parts(tmp_path):
+def _nested_lock(tmp_path):
     text = (LOCK / "d.pddl").read_text().replace(
         "(exists (?d - code) (and (right ?d) (below ?d ?c)))",
         "(exists (?d - code) (and (right ?d) (below ?d ?c) (not (right ?c))))")
-    d = write(tmp_path, "d.pddl", text)
-    task, _ = load_task(d, LOCK / "p.pddl", LOCK / "hidden.pddl")
+    return write(tmp_path, "d.pddl", text)
+
+
+def test_sensed_formula_of_nested_and_or_over_few_atoms_gets_prime_clauses(tmp_path):
+    task, _ = load_task(_nested_lock(tmp_path), LOCK / "p.pddl", LOCK / "hidden.pddl")
+    assert not any(a.pred.startswith("lw1-part-") for a, _ in task.problem.derived)
+    records = run_contingent(task)
+    assert [r.solved and r.verified == "ok" for r in records] == [True] * 4
+
+
+def test_sensed_formula_over_many_atoms_is_tied_through_parts(tmp_path, monkeypatch):
+    monkeypatch.setattr(lw1, "PRIME_ATOMS", 1)  # every condition here reads more atoms than that
+    task, _ = load_task(_nested_lock(tmp_path), LOCK / "p.pddl", LOCK / "hidden.pddl")
     assert any(a.pred.startswith("lw1-part-") for a, _ in task.problem.derived)
     records = run_contingent(task)
     assert [r.solved and r.verified == "ok" for r in records] == [True] * 4
+
+
+LINE = Path(__file__).parent / "data" / "lw1" / "line"
+
+
+def test_counting_conditions_are_prime_clauses_over_the_cells_they_count():
+    task, _ = load_task(LINE / "d.pddl", LINE / "p.pddl", LINE / "h.pddl")
+    p = task.problem
+    assert not any(a.pred.startswith("lw1-part-") for a, _ in p.derived)
+    clauses = {str(c) for c in p.clauses}
+    # c3 inner sees exactly one mine of c2, c4: at most one, at least one, and the converse
+    one = next(c.pred for c in task.domain.conditions
+               if f"(or (not ({c.pred} c3)) (not (mine c2)) (not (mine c4)))" in clauses)
+    assert f"(or (not ({one} c3)) (mine c2) (mine c4))" in clauses
+    assert f"(or ({one} c3) (not (mine c2)) (mine c4))" in clauses
+    assert f"(or ({one} c3) (mine c2) (not (mine c4)))" in clauses
+    # each atom is exactly its condition, in every assignment of the mines
+    mines = [Atom("mine", (c,)) for c in ("c2", "c3", "c4", "c5")]
+    defined = {a for a, _ in p.derived}
+    for bits in range(16):
+        world = {m for i, m in enumerate(mines) if bits >> i & 1}
+        world |= {a for a, v in p.derived if lw1._evaluate(v, world)}
+        assert all(any((l.atom in world) == l.positive for l in c.literals) for c in p.clauses
+                   if {l.atom for l in c.literals} & defined)
+        for a in defined:  # flipping a defined atom breaks a clause
+            flipped = world ^ {a}
+            assert not all(any((l.atom in flipped) == l.positive for l in c.literals) for c in p.clauses)
+
+
+def test_a_condition_gets_atoms_only_where_its_sensing_action_applies():
+    """open-inner senses at inner cells only: its conditions get no atom at the edges, where the
+    static precondition (inner ?c) is false (nothing could ever observe one there)."""
+    task, _ = load_task(LINE / "d.pddl", LINE / "p.pddl", LINE / "h.pddl")
+    atoms = task.problem.uncertain_atoms()
+    cells = {}
+    for a in atoms:
+        if a.pred.startswith("lw1-"):
+            cells.setdefault(a.pred, set()).add(a.args[0])
+    observers = {}
+    for act in task.domain.actions:
+        if act.observe is not None:
+            observers.setdefault(act.observe.pred, set()).add(act.name.split("-sense-")[0])
+    for pred, where in cells.items():
+        allowed = set()
+        if "open-inner" in observers[pred]:
+            allowed |= {"c2", "c3", "c4"}
+        if "open-edge" in observers[pred]:
+            allowed |= {"c1", "c5"}
+        assert where <= allowed, (pred, where)
+    assert any(where == {"c1", "c5"} for where in cells.values())  # open-edge's own condition
+
+
+def test_counting_conditions_closed_loop():
+    task, _ = load_task(LINE / "d.pddl", LINE / "p.pddl", LINE / "h.pddl")
+    records = run_contingent(task)
+    assert [(r.solved, r.verified) for r in records] == [(True, "ok")] * 2
+    assert [r.executed for r in records] == [5, 5]
+
+
+def test_prime_definitions_agree_with_the_condition():
+    import random
+
+    rnd = random.Random(7)
+    xs = [Atom("x", (str(i),)) for i in range(5)]
+
+    def formula(depth):
+        if depth == 0 or rnd.random() < 0.3:
+            return Literal(rnd.choice(xs), rnd.random() < 0.5)
+        return (rnd.choice(["and", "or"]), [formula(depth - 1) for _ in range(rnd.randint(2, 3))])
+
+    h = Atom("h")
+    for _ in range(200):
+        value = formula(4)
+        if isinstance(value, Literal):
+            continue
+        clauses = lw1._prime_definition(Literal(h), value, None)
+        assert clauses is not None
+        for bits in range(1 << 6):
+            world = {x for i, x in enumerate(xs) if bits >> i & 1} | ({h} if bits & 32 else set())
+            sat = all(any((l.atom in world) == l.positive for l in c.literals) for c in clauses)
+            assert sat == ((h in world) == lw1._evaluate(value, world))
 
 
 def test_benchmark_script_follows_lw1s_layout(tmp_path):

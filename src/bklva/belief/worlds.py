@@ -20,6 +20,7 @@ were.
 
 from __future__ import annotations
 
+import heapq
 import sys
 import threading
 from collections import OrderedDict, deque
@@ -91,22 +92,13 @@ def components(atoms: Sequence[Atom], clauses: Sequence[Clause]) -> list[tuple[l
     return out
 
 
-def _local_order(atoms: Sequence[Atom], clauses: Sequence[Clause]) -> list[int]:
-    """The atoms' positions in breadth-first order over "shares a clause with".
-
-    Atoms that constrain each other then sit close in the BDD's variable order, which keeps
-    it small on grid-like clause sets (a wumpus world's cells and their sensors) where the
-    order atoms are listed in (by predicate) would make it blow up.
-    """
-    index = {a: i for i, a in enumerate(atoms)}
-    near: list[set[int]] = [set() for _ in atoms]
-    for c in clauses:
-        vs = [index[l.atom] for l in c.literals]
-        for v in vs:
-            near[v].update(vs)
-    seen = [False] * len(atoms)
+def _breadth_first(near: list[set[int]]) -> list[int]:
+    """The atoms' positions in breadth-first order over "shares a clause with" (the order used
+    where the frontier order would cost too much to compute)."""
+    n = len(near)
+    seen = [False] * n
     order: list[int] = []
-    for s in range(len(atoms)):
+    for s in range(n):
         if seen[s]:
             continue
         seen[s] = True
@@ -118,6 +110,75 @@ def _local_order(atoms: Sequence[Atom], clauses: Sequence[Clause]) -> list[int]:
                 if not seen[w]:
                     seen[w] = True
                     queue.append(w)
+    return order
+
+
+_ORDER_WORK = 4_000_000  # neighbour pairs two steps apart, past which the breadth-first order is used
+
+
+def _local_order(atoms: Sequence[Atom], clauses: Sequence[Clause]) -> list[int]:
+    """The atoms' positions in an order that keeps the frontier small: at each step the atom whose
+    placing leaves the fewest placed atoms with neighbours still to place ("shares a clause with").
+
+    The BDD distinguishes, at each level, the assignments of the atoms placed so far that still
+    matter to the clauses not yet complete, so its width grows with that frontier. An atom
+    defined by a few others (a sensed condition's atom and the cells it counts) is then placed
+    soon after them, instead of long before them: on LW1's minesweeper 04x04 (97 atoms tied by
+    1,833 clauses) the BDD has 50 thousand nodes instead of 138 thousand in breadth-first order,
+    built in 2.7 s instead of 25 s on the same loaded machine. Ties go to the atom first reached
+    from the placed ones (as a breadth-first order would), which keeps grid-like clause sets (a
+    wumpus world's cells and their sensors) local; a new start goes to the atom most others share
+    clauses with (a counted cell before the atoms defined by it). A greedy rule (an optimal order
+    is NP-hard);
+    its heap updates only the atoms two steps from the one placed (where those are too many,
+    ``_ORDER_WORK``, the breadth-first order).
+    """
+    n = len(atoms)
+    index = {a: i for i, a in enumerate(atoms)}
+    near: list[set[int]] = [set() for _ in atoms]
+    for c in clauses:
+        vs = {index[l.atom] for l in c.literals}
+        for v in vs:
+            near[v].update(vs)
+    for v in range(n):
+        near[v].discard(v)
+    if sum(len(x) ** 2 for x in near) > _ORDER_WORK:
+        return _breadth_first(near)  # one large oneof, say: every atom next to every other
+    left = [len(near[v]) for v in range(n)]  # neighbours not yet placed
+    placed = [False] * n
+    # when first next to a placed atom; the unreached after all, the most connected first (an
+    # atom that many others read, such as a counted cell, before the atoms defined by it)
+    by_degree = sorted(range(n), key=lambda v: (-len(near[v]), v))
+    reached = [0] * n
+    for k, v in enumerate(by_degree):
+        reached[v] = n + k
+    clock = 0
+
+    def key(v: int) -> tuple[int, int, int]:
+        closed = sum(1 for u in near[v] if placed[u] and left[u] == 1)  # placed ones v completes
+        return ((1 if left[v] else 0) - closed, reached[v], v)
+
+    heap = [key(v) for v in range(n)]
+    heapq.heapify(heap)
+    order: list[int] = []
+    while heap:
+        k = heapq.heappop(heap)
+        v = k[2]
+        if placed[v] or k != key(v):
+            continue  # a stale entry: v is placed, or its key has changed since (pushed again)
+        placed[v] = True
+        order.append(v)
+        touched = set()
+        for u in sorted(near[v]):
+            left[u] -= 1
+            if reached[u] >= n:
+                reached[u] = clock
+                clock += 1
+            touched.add(u)
+            touched.update(near[u])
+        for u in touched:
+            if not placed[u]:
+                heapq.heappush(heap, key(u))
     return order
 
 

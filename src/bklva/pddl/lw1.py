@@ -61,7 +61,9 @@ changes nothing: bklva's belief is exact.
 from __future__ import annotations
 
 from dataclasses import replace
+from functools import lru_cache
 from itertools import product
+from math import prod
 
 from bklva.errors import did_you_mean
 from bklva.pddl.model import (
@@ -896,10 +898,14 @@ def complete_problem(r, problem: Problem, domain: Domain, table: dict[str, str],
     unknown |= opened
     uncertain |= opened
     derived: list = []
+    observed = _observable(domain, facts, uncertain, objects_of)
     for cond in domain.conditions:
         names = [v for v, _ in cond.params]
+        seen = observed.get(cond.pred)
         for binding in product(*(objects_of(t) for _, t in cond.params)):
             atom = Atom(cond.pred, binding)
+            if seen is not None and binding not in seen:
+                continue  # no sensing action can ever observe it: it stays false, unread
             value = _ground_value(cond.condition, dict(zip(names, binding)), facts, uncertain, objects_of)
             if value is True:
                 facts.add(atom)
@@ -907,6 +913,51 @@ def complete_problem(r, problem: Problem, domain: Domain, table: dict[str, str],
                 clauses.extend(_definition(atom, value, init_line, derived))
     return replace(problem, facts=frozenset(facts), unknown=frozenset(unknown), clauses=tuple(clauses),
                    derived=tuple(derived))
+
+
+_OBSERVABLE_LIMIT = 100_000  # ground sensing actions examined per condition, past which all are kept
+
+
+class _Changing:
+    """The atoms a static evaluation cannot decide: the uncertain ones, and every atom of a
+    predicate some action changes (``_ground_value`` keeps what is ``in`` it as a literal)."""
+
+    def __init__(self, uncertain, changed: set[str]):
+        self.uncertain, self.changed = uncertain, changed
+
+    def __contains__(self, atom) -> bool:
+        return atom.pred in self.changed or atom in self.uncertain
+
+
+def _observable(domain: Domain, facts, uncertain, objects_of) -> dict[str, set[tuple[str, ...]]]:
+    """Per sensed condition's atom, the argument tuples some sensing action may observe: those of
+    its ground actions whose precondition the atoms no action changes do not make false.
+
+    The others are never observed nor read (a condition's atom is read by its sensing actions
+    only), so they get no definition and stay false: on minesweeper, a corner's condition is
+    defined at the four corners, not at all sixteen cells. A condition whose sensing actions
+    have more ground instances than ``_OBSERVABLE_LIMIT`` is left out of the result (all kept)."""
+    changed = set()
+    for a in domain.actions:
+        changed |= _effect_predicates(a.effects)
+    undecided = _Changing(uncertain, changed)
+    preds = {c.pred for c in domain.conditions}
+    out: dict[str, set[tuple[str, ...]]] = {}
+    too_many: set[str] = set()
+    for a in domain.actions:
+        pred = a.observe.pred if a.observe is not None else None
+        if pred not in preds or pred in too_many:
+            continue
+        if prod(len(objects_of(t)) for _, t in a.params) > _OBSERVABLE_LIMIT:
+            too_many.add(pred)
+            continue
+        names = [v for v, _ in a.params]
+        seen = out.setdefault(pred, set())
+        for binding in product(*(objects_of(t) for _, t in a.params)):
+            b = dict(zip(names, binding))
+            if _ground_value(a.precondition, b, facts, undecided, objects_of) is not False:
+                seen.add(a.observe.substitute(b).args)
+    return {p: v for p, v in out.items() if p not in too_many}
 
 
 def _open_fluents(domain: Domain, mentioned: set[str], facts, uncertain, objects_of) -> set[Atom]:
@@ -1008,12 +1059,21 @@ def _ground_value(f, b: dict[str, str], facts, uncertain, objects_of):
 
 def _definition(atom: Atom, value, init_line, derived: list) -> list[Clause]:
     """Clauses for ``atom <-> value`` (a literal or an and/or of values); ``derived`` hears
-    ``(atom, value)``, for hidden worlds to evaluate. A nested and/or gets an atom of its own per
-    inner part (``lw1-part-N``, defined first), so the clauses stay linear in the condition's size."""
+    ``(atom, value)``, for hidden worlds to evaluate.
+
+    A condition over few atoms (at most ``PRIME_ATOMS``; minesweeper's "exactly k of the
+    neighbours are mines" reads at most eight) is defined by its prime clauses over those atoms
+    alone (``_prime_definition``): no atom of its own per part, and the inference the planner
+    draws clause by clause is then as strong as the condition allows. A larger one gets an atom
+    per nested and/or part (``lw1-part-N``, defined first), so its clauses stay linear in its size."""
     a = Literal(atom)
     if isinstance(value, Literal):
         derived.append((atom, value))
         return [Clause("or", (a.negate(), value), init_line), Clause("or", (a, value.negate()), init_line)]
+    prime = _prime_definition(a, value, init_line)
+    if prime is not None:
+        derived.append((atom, value))
+        return prime
     kind, items = value
     out: list[Clause] = []
     lits = []
@@ -1030,6 +1090,99 @@ def _definition(atom: Atom, value, init_line, derived: list) -> list[Clause]:
                       + [Clause("or", (a, x.negate()), init_line) for x in lits])
     return out + ([Clause("or", (a.negate(), x), init_line) for x in lits]
                   + [Clause("or", (a, *(x.negate() for x in lits)), init_line)])
+
+
+PRIME_ATOMS = 10  # a condition over more atoms gets part atoms (2**n points are tabulated)
+PRIME_CLAUSES = 400  # nor more prime clauses than this (parity-like conditions have exponentially many)
+
+
+def _prime_definition(a: Literal, value, init_line) -> list[Clause] | None:
+    """``a <-> value`` as prime clauses over ``value``'s atoms: ``(not a) or C`` for each prime
+    implicate C of ``value``, ``a or D`` for each of its negation; None where ``value`` reads
+    more than ``PRIME_ATOMS`` atoms or has more than ``PRIME_CLAUSES`` of them.
+
+    Conditions of one shape (the same formula over other atoms: every cell's "exactly two of my
+    neighbours") share one computation (``_prime_shape``)."""
+    atoms: dict[Atom, int] = {}
+    shape = _shape(value, atoms)
+    if len(atoms) > PRIME_ATOMS:
+        return None
+    got = _prime_shape(shape, len(atoms))
+    if got is None:
+        return None
+    names = list(atoms)
+    out = []
+    for head, cubes in ((a.negate(), got[0]), (a, got[1])):
+        for care, bits in cubes:  # the clause false exactly on the cube
+            lits = tuple(Literal(names[i], not bits >> i & 1) for i in range(len(names)) if care >> i & 1)
+            out.append(Clause("or", (head, *lits), init_line))
+    return out
+
+
+def _shape(value, atoms: dict[Atom, int]):
+    """``value`` with each atom replaced by its index in ``atoms`` (filled in order of appearance)."""
+    if isinstance(value, Literal):
+        return (atoms.setdefault(value.atom, len(atoms)), value.positive)
+    kind, items = value
+    return (kind, tuple(_shape(x, atoms) for x in items))
+
+
+@lru_cache(maxsize=4096)
+def _prime_shape(shape, n: int):
+    """(prime implicants of the shape's negation, prime implicants of the shape), each a tuple of
+    ``(care, bits)`` cubes over atom indices; None past ``PRIME_CLAUSES``.
+
+    The function is tabulated as a bit set over the 2**n assignments (bit j: assignment j, atom i
+    true where bit i of j is), and the primes found by Quine-McCluskey merging. Written here: the
+    conditions are small, and no maintained library gives prime implicates of a truth table
+    without pulling in a computer-algebra system (sympy's POSform gives one cover, not every prime)."""
+    full = (1 << (1 << n)) - 1
+    columns = []
+    for i in range(n):
+        block = ((1 << (1 << i)) - 1) << (1 << i)  # assignments with bit i set, one period
+        col, period = 0, 1 << (i + 1)
+        for start in range(0, 1 << n, period):
+            col |= block << start
+        columns.append(col)
+    table = _table(shape, columns, full)
+    false_cubes = _primes(full & ~table, n)
+    true_cubes = _primes(table, n)
+    if false_cubes is None or true_cubes is None or len(false_cubes) + len(true_cubes) > PRIME_CLAUSES:
+        return None
+    return false_cubes, true_cubes
+
+
+def _table(shape, columns, full) -> int:
+    if isinstance(shape[0], int):
+        col = columns[shape[0]]
+        return col if shape[1] else full & ~col
+    kind, items = shape
+    out = 0 if kind == "or" else full
+    for x in items:
+        t = _table(x, columns, full)
+        out = out | t if kind == "or" else out & t
+    return out
+
+
+def _primes(points: int, n: int) -> tuple[tuple[int, int], ...] | None:
+    """The prime implicants of the set of assignments ``points`` (a bit set), as (care, bits) cubes."""
+    full_care = (1 << n) - 1
+    current = {(full_care, j) for j in range(1 << n) if points >> j & 1}
+    primes: set[tuple[int, int]] = set()
+    while current:
+        merged, used = set(), set()
+        for care, bits in current:
+            for i in range(n):
+                b = 1 << i
+                if care & b and not bits & b and (care, bits | b) in current:
+                    merged.add((care & ~b, bits))
+                    used.add((care, bits))
+                    used.add((care, bits | b))
+        primes |= current - used
+        if len(primes) > PRIME_CLAUSES:
+            return None
+        current = merged
+    return tuple(sorted(primes, key=lambda c: (bin(c[0]).count("1"), -c[0], c[1])))
 
 
 def _evaluate(value, world: set[Atom]) -> bool:

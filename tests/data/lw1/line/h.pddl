@@ -1,0 +1,3 @@
+(define (problem line-5-hidden)
+  (:hidden (mine c5))
+  (:hidden))

@@ -1,0 +1,8 @@
+(define (problem line-5)
+  (:domain line)
+  (:objects c1 c2 c3 c4 c5 - cell)
+  (:init (edge c1) (inner c2) (inner c3) (inner c4) (edge c5)
+         (right c1 c2) (right c2 c3) (right c3 c4) (right c4 c5)
+         (left c2 c1) (left c3 c2) (left c4 c3) (left c5 c4)
+         (not (mine c1)) (not (done c1)) (not (done c2)) (not (done c3)) (not (done c4)) (not (done c5)))
+  (:goal (and (done c1) (done c2) (done c3) (done c4) (done c5))))
