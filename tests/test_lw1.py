@@ -562,3 +562,16 @@ def test_the_k_translation_knows_a_kept_condition_only_where_it_knows_the_condit
         for e in act.effects:
             if kt.fluents[e.fluent].endswith(cond.pred) and e.value:
                 assert e.condition, (act.name, kt.fluents[e.fluent])
+
+
+def test_one_condition_under_other_parameter_names_is_one_atom(tmp_path):
+    """Two actions sense the same condition, one naming the cell ?c, the other ?e (as wumpus'
+    start and move do with ?i and ?j): one atom serves both."""
+    text = (LINE / "d.pddl").read_text()
+    head, edge = text.split("  (:action open-edge", 1)
+    edge, rest = edge.split("  (:action flag", 1)
+    renamed = write(tmp_path, "d.pddl", head + "  (:action open-edge" + edge.replace("?c", "?e") + "  (:action flag" + rest)
+    same, _ = load_task(LINE / "d.pddl", LINE / "p.pddl", LINE / "h.pddl")
+    other, _ = load_task(renamed, LINE / "p.pddl", LINE / "h.pddl")
+    assert len(other.domain.conditions) == len(same.domain.conditions) == 4
+    assert other.problem.uncertain_atoms() == same.problem.uncertain_atoms()

@@ -650,13 +650,21 @@ def _condition_atom(name: str, plist: SList, cond: SExpr, line: int, conditions:
     used = _variables_in(cond) | (_variables_in(neg) if neg is not None else set())
     sub = _typed_subset(plist, used)
     pvars = [x for x in sub.items if isinstance(x, Token) and x.text.startswith("?")]
-    key = (_render(sub), _render(cond))
+    key = _condition_key(sub, cond)
     for aux, p, c, _, _, _ in conditions:
-        if (_render(p), _render(c)) == key:
+        if _condition_key(p, c) == key:
             return SList((_tok(aux, line), *pvars), line)
     aux = f"lw1-{name}-{len(conditions) + 1}"
     conditions.append((aux, sub, cond, line, name, neg))
     return SList((_tok(aux, line), *pvars), line)
+
+
+def _condition_key(plist: SList, cond: SExpr) -> tuple[str, str]:
+    """A condition as text with its parameters named by position: the same condition sensed by
+    two actions that name the cell ``?i`` and ``?j`` (wumpus' start and move) is one atom."""
+    pvars = [x.text for x in plist.items if isinstance(x, Token) and x.text.startswith("?")]
+    names = {v: f"?-{k}" for k, v in enumerate(pvars)}
+    return _render(_subst(plist, names)), _render(_subst(cond, names))
 
 
 def _observed_schemas(r, name: str, models: list, obs_vars, obs_preds, var_decls) -> list[tuple]:
@@ -930,13 +938,14 @@ class _Changing:
 
 
 def _observable(domain: Domain, facts, uncertain, objects_of) -> dict[str, set[tuple[str, ...]]]:
-    """Per sensed condition's atom, the argument tuples some sensing action may observe: those of
-    its ground actions whose precondition the atoms no action changes do not make false.
+    """Per sensed condition's atom, the argument tuples some sensing action may observe: those
+    where the precondition's conjuncts over the observed arguments alone are not made false by
+    atoms no action changes (the other conjuncts are not looked at: what is kept is a superset).
 
     The others are never observed nor read (a condition's atom is read by its sensing actions
     only), so they get no definition and stay false: on minesweeper, a corner's condition is
     defined at the four corners, not at all sixteen cells. A condition whose sensing actions
-    have more ground instances than ``_OBSERVABLE_LIMIT`` is left out of the result (all kept)."""
+    have more such bindings than ``_OBSERVABLE_LIMIT`` is left out of the result (all kept)."""
     changed = set()
     for a in domain.actions:
         changed |= _effect_predicates(a.effects)
@@ -948,16 +957,31 @@ def _observable(domain: Domain, facts, uncertain, objects_of) -> dict[str, set[t
         pred = a.observe.pred if a.observe is not None else None
         if pred not in preds or pred in too_many:
             continue
-        if prod(len(objects_of(t)) for _, t in a.params) > _OBSERVABLE_LIMIT:
+        used = [(v, t) for v, t in a.params if v in a.observe.args]
+        if prod(len(objects_of(t)) for _, t in used) > _OBSERVABLE_LIMIT:
             too_many.add(pred)
             continue
-        names = [v for v, _ in a.params]
+        names = {v for v, _ in used}
+        parts = a.precondition.args if isinstance(a.precondition, And) else (a.precondition,)
+        test = And(tuple(f for f in parts if _free_variables(f) <= names))
         seen = out.setdefault(pred, set())
-        for binding in product(*(objects_of(t) for _, t in a.params)):
-            b = dict(zip(names, binding))
-            if _ground_value(a.precondition, b, facts, undecided, objects_of) is not False:
+        for binding in product(*(objects_of(t) for _, t in used)):
+            b = dict(zip((v for v, _ in used), binding))
+            if _ground_value(test, b, facts, undecided, objects_of) is not False:
                 seen.add(a.observe.substitute(b).args)
     return {p: v for p, v in out.items() if p not in too_many}
+
+
+def _free_variables(f) -> set[str]:
+    if isinstance(f, Atom):
+        return {x for x in f.args if x.startswith("?")}
+    if isinstance(f, Not):
+        return _free_variables(f.arg)
+    if isinstance(f, (And, Or)):
+        return set().union(*(_free_variables(x) for x in f.args))
+    if isinstance(f, Imply):
+        return _free_variables(f.lhs) | _free_variables(f.rhs)
+    return _free_variables(f.body) - {v for v, _ in f.params}
 
 
 def _open_fluents(domain: Domain, mentioned: set[str], facts, uncertain, objects_of) -> set[Atom]:
