@@ -30,6 +30,7 @@ these files (its sensing actions for an action's models come with the action, at
 their own), so *actions* counts the same thing on both sides: actions of the source domain.
 
     python benchmarks/lw1_files.py --lw1-dir DIR [--only SUBSTRING] [--skip SUBSTRING] [--runs N] [--published FILE]
+                                  [--before OLD.json]
 """
 
 from __future__ import annotations
@@ -157,7 +158,48 @@ def _cell(x, fmt="{:.2f}") -> str:
     return "-" if x is None else fmt.format(x)
 
 
-def markdown(rows: list[dict], top: Path, pub_path: Path | None, argv: list[str], revision: str | None) -> str:
+def _read_before(path: Path) -> dict | None:
+    """An earlier run's revision, command and rows (its data file), or an error line and exit 2."""
+    from bklva.errors import BklvaError
+    from bklva.outputs import read_json
+
+    try:
+        doc = read_json(path, "the --before data file")
+    except BklvaError as exc:
+        sys.exit(f"lw1_files.py: error: {exc}")
+    if not isinstance(doc, dict) or not isinstance(doc.get("rows"), list):
+        sys.exit(f"lw1_files.py: error: {path}: not this script's data file (no 'rows')")
+    return {"revision": doc.get("revision"), "command": doc.get("command"), "rows": doc["rows"]}
+
+
+def _short_row(r: dict | None) -> str:
+    if r is None:
+        return "- | - | - | -"
+    if r.get("error"):
+        return "not read | - | - | -"
+    read = f"{r['read_seconds']:.2f}" if r.get("read_seconds") is not None else "-"
+    if r.get("skipped"):
+        return f"not run | - | {read} | -"
+    return (f"{r['solved']}/{r['runs']} | {_cell(r.get('mean_actions_solved'))} | {read} | "
+            f"{r['mean_planning_seconds']:.3f}")
+
+
+def before_section(rows: list[dict], before: dict) -> list[str]:
+    """The earlier run's rows beside the new ones (problem by problem)."""
+    old = {r["name"]: r for r in before["rows"]}
+    lines = ["", "## Before and after", "",
+             f"Before: revision {before.get('revision') or 'unknown'} (`{before.get('command') or '?'}`); "
+             "after: this page's run. Timings are of this machine, each run under its own load.", "",
+             "| problem | solved before | actions before | read s before | plan s/run before "
+             "| solved | actions | read s | plan s/run |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['name']} | {_short_row(old.get(r['name']))} | {_short_row(r)} |")
+    return lines
+
+
+def markdown(rows: list[dict], top: Path, pub_path: Path | None, argv: list[str], revision: str | None,
+             before: dict | None = None) -> str:
     lines = [
         "# bklva on LW1's own benchmark files",
         "",
@@ -201,6 +243,8 @@ def markdown(rows: list[dict], top: Path, pub_path: Path | None, argv: list[str]
         lines += ["", "## Where bklva takes more actions than LW1", "", *above]
     if errors:
         lines += ["", "## Not read", "", *errors]
+    if before is not None:
+        lines += before_section(rows, before)
     return "\n".join(lines) + "\n"
 
 
@@ -217,6 +261,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="LW1's results CSV (default: " + " or ".join(f"DIR/{x}" for x in PUBLISHED) + ")")
     p.add_argument("--out", metavar="FILE", type=Path, default=DEFAULT_OUT, help="the page to write")
     p.add_argument("--json", metavar="FILE", type=Path, default=DEFAULT_JSON, help="the data file to write")
+    p.add_argument("--before", metavar="FILE", type=Path, default=None,
+                   help="an earlier run's data file (this script's --json): the page shows its rows beside the new ones")
     add_force(p)
     args = p.parse_args(argv)
     check_partial(p, args, [o for o, partial in (("--only", args.only is not None), ("--runs", args.runs is not None)) if partial], (DEFAULT_OUT, DEFAULT_JSON))  # quick looks stay out of docs
@@ -230,6 +276,7 @@ def main(argv: list[str] | None = None) -> int:
     if not entries:
         print(f"lw1_files.py: error: no problem found under {args.lw1_dir}", file=sys.stderr)
         return 2
+    before = _read_before(args.before) if args.before is not None else None  # read before --json overwrites it
     pub_path = args.published or next((args.lw1_dir / x for x in PUBLISHED if (args.lw1_dir / x).is_file()), None)
     table = published(pub_path)
     rows = []
@@ -248,9 +295,10 @@ def main(argv: list[str] | None = None) -> int:
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({"command": command_line(command), "revision": revision,
                                      "lw1_dir": shown_path(args.lw1_dir),
-                                     "published": shown_path(pub_path) if pub_path else None, "rows": rows},
+                                     "published": shown_path(pub_path) if pub_path else None, "rows": rows,
+                                     "before": before},
                                     indent=1, default=str) + "\n")
-    args.out.write_text(markdown(rows, args.lw1_dir, pub_path, command, revision))
+    args.out.write_text(markdown(rows, args.lw1_dir, pub_path, command, revision, before))
     print(f"wrote {shown_path(args.out)} and {shown_path(args.json)}", file=sys.stderr)
     return 0 if all(not r["error"] and (r.get("skipped") or r["solved"] == r["runs"]) for r in rows) else 1
 
