@@ -21,7 +21,9 @@ from fuzz import no_hang
 
 DATA = Path(__file__).parent / "data" / "lw1"
 CORRIDOR = DATA / "layout" / "corridor"
+LINE = DATA / "line"
 SOURCES = {
+    "line": (LINE / "d.pddl", LINE / "p.pddl", LINE / "h.pddl"),
     "coins": (DATA / "coins" / "d.pddl", DATA / "coins" / "p.pddl", DATA / "coins" / "hidden.pddl"),
     "lock": (DATA / "lock" / "d.pddl", DATA / "lock" / "p.pddl", DATA / "lock" / "hidden.pddl"),
     "corridor": (CORRIDOR / "d.pddl", CORRIDOR / "p4" / "p.pddl", CORRIDOR / "p4" / "h.pddl"),
@@ -155,3 +157,37 @@ def test_deep_nesting_is_one_error_not_a_crash(depth, where):
     else:
         _read_all(d, p.replace("(robot-at c1)", "(robot-at c1) " + "(and " * depth + "(adj c1 c2)" + ")" * depth, 1),
                   None)
+
+
+def _conditions(depth: int):
+    leaf = st.builds(lambda i, pos: ("lit", i, pos), st.integers(0, 5), st.booleans())
+    return st.recursive(leaf, lambda inner: st.tuples(st.sampled_from(["and", "or"]), st.lists(inner, min_size=2,
+                                                                                               max_size=3)),
+                        max_leaves=depth)
+
+
+@given(_conditions(12))
+def test_prime_definition_of_a_sensed_condition_is_the_condition(shape):
+    """The clauses that define a sensed condition's atom (its prime clauses over the atoms it
+    reads) hold in exactly the assignments where the atom equals the condition."""
+    from bklva.pddl import lw1
+    from bklva.pddl.model import Atom, Literal
+
+    xs = [Atom("x", (str(i),)) for i in range(6)]
+
+    def value(node):
+        if node[0] == "lit":
+            return Literal(xs[node[1]], node[2])
+        return lw1._join(node[0], [value(x) for x in node[1]])
+
+    v = value(shape)
+    if isinstance(v, (bool, Literal)):
+        return  # a literal is defined by two clauses of its own, not by prime clauses
+    h = Atom("h")
+    with no_hang():
+        clauses = lw1._prime_definition(Literal(h), v, None)
+    assert clauses is not None  # six atoms: never past the limits
+    for bits in range(1 << 7):
+        world = {x for i, x in enumerate(xs) if bits >> i & 1} | ({h} if bits >> 6 & 1 else set())
+        holds = all(any((l.atom in world) == l.positive for l in c.literals) for c in clauses)
+        assert holds == ((h in world) == lw1._evaluate(v, world))

@@ -311,13 +311,7 @@ def test_counting_conditions_closed_loop():
     assert [r.executed for r in records] == [5, 5]
 
 
-def test_prime_definitions_agree_with_the_condition():
-    import random
-
-    rnd = random.Random(7)
-    xs = [Atom("x", (str(i),)) for i in range(5)]
-
-    def formula(depth):
+def formula(depth):
         if depth == 0 or rnd.random() < 0.3:
             return Literal(rnd.choice(xs), rnd.random() < 0.5)
         return (rnd.choice(["and", "or"]), [formula(depth - 1) for _ in range(rnd.randint(2, 3))])
