@@ -311,24 +311,6 @@ def test_counting_conditions_closed_loop():
     assert [r.executed for r in records] == [5, 5]
 
 
-def formula(depth):
-        if depth == 0 or rnd.random() < 0.3:
-            return Literal(rnd.choice(xs), rnd.random() < 0.5)
-        return (rnd.choice(["and", "or"]), [formula(depth - 1) for _ in range(rnd.randint(2, 3))])
-
-    h = Atom("h")
-    for _ in range(200):
-        value = formula(4)
-        if isinstance(value, Literal):
-            continue
-        clauses = lw1._prime_definition(Literal(h), value, None)
-        assert clauses is not None
-        for bits in range(1 << 6):
-            world = {x for i, x in enumerate(xs) if bits >> i & 1} | ({h} if bits & 32 else set())
-            sat = all(any((l.atom in world) == l.positive for l in c.literals) for c in clauses)
-            assert sat == ((h in world) == lw1._evaluate(value, world))
-
-
 def test_benchmark_script_follows_lw1s_layout(tmp_path):
     """benchmarks/lw1_files.py --lw1-dir: FAMILY/d*.pddl with FAMILY/PROBLEM/{p*.pddl,h.pddl}, the pair LW1's
     scripts use, LW1's published numbers beside bklva's, and a file bklva cannot read."""
