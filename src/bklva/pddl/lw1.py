@@ -27,11 +27,13 @@ verification see an ordinary contingent task:
   write it). ``(:variable (v ...))`` as a sensing model senses each value atom;
   ``:default-sensing`` models are every action's;
 - a condition of more than one literal gets an atom of its own, ``(lw1-ACTION-N args)``,
-  over the parameters it mentions, that the sensing action observes; initial clauses tie
-  each ground one to its condition (a nested and/or through atoms of its parts), hidden
-  worlds get the ones that hold in them, and every action that changes an atom the
-  condition depends on sets it to the condition regressed through its effects (LW1
-  evaluates a model's condition where it senses);
+  over the parameters it mentions (one atom for one condition, whatever the actions name
+  those parameters), that the sensing action observes, at the bindings where a sensing
+  action can observe it (``_observable``); initial clauses tie each ground one to its
+  condition (its prime clauses where it reads at most ``PRIME_ATOMS`` atoms, a nested
+  and/or through atoms of its parts beyond), hidden worlds get the ones that hold in them,
+  and every action that changes an atom the condition depends on sets it to the condition
+  regressed through its effects (LW1 evaluates a model's condition where it senses);
 - an action that acts and senses keeps its effects, and its sensing actions are
   applicable where the action leaves the world: the action's precondition
   conjuncts that its effects leave alone, plus its unconditional effects (so the
