@@ -188,6 +188,30 @@ def test_the_default_search_is_chosen_by_the_size_of_the_task(find):
     assert kept.planner.config.search == WASTAR_SEARCH
 
 
+def test_a_belief_of_few_worlds_is_planned_by_the_a_star(find):
+    from bklva.agent.contingent import ASTAR_SEARCH, NEAR_CERTAIN, default_planner, search_near_certain
+    from bklva.planners.fast_downward import FastDownwardConfig
+
+    cfg = default_planner(time_limit=7.0)
+    near = search_near_certain(cfg)
+    assert (near.search, near.time_limit) == (ASTAR_SEARCH, 7.0)  # the limits stay
+    assert search_near_certain(FastDownwardConfig(alias="lama-first")) is None  # a search the caller chose is kept
+    agent = ContingentAgent(find, FastDownward(cfg))
+    b = Belief.initial(find)
+    assert b.world_count > NEAR_CERTAIN
+    assert agent._planner_for(b) is agent.planner
+    narrowed = b
+    while narrowed.world_count > NEAR_CERTAIN:  # observe atoms of one world until few are left
+        atom = next(a for a in sorted(b.worlds[0], key=str) if narrowed.value(a) is None)
+        narrowed = narrowed.observe(atom, True)
+    assert agent._planner_for(narrowed) is agent.near_planner
+    assert agent.near_planner.config.search == ASTAR_SEARCH
+    off = ContingentAgent(find, FastDownward(cfg), AgentConfig(near_certain=False))
+    assert off.near_planner is None and off._planner_for(narrowed) is off.planner
+    result = agent.near_planner.plan(k_translate(find, narrowed.known_true, narrowed.known_false))
+    assert result.solved, result.status
+
+
 @needs_clg
 def test_plan_quality_script_writes_the_page_with_its_targets(tmp_path):
     import json

@@ -74,6 +74,21 @@ WASTAR_SEARCH = (
 # doors 9x9 (424) both executed the same actions.
 LARGE_TASK = 300
 
+# The same heuristics in a lazy A* (w=1): plans nearer the shortest than w=2's, at the price of
+# expanding more states. The agent runs it in place of ``WASTAR_SEARCH`` where the belief has at
+# most ``NEAR_CERTAIN`` possible worlds (``search_near_certain``): there at most one observation
+# is left to be wrong, the plan is executed whole or nearly so, and each action it saves is an
+# action saved in the world; and the K-translation has as few unknown atoms as it ever has, so
+# the A* stays cheap. Measured with the defaults: on LW1's clog p5 it saves world 5's last plan
+# an action (19 actions per run there, LW1's published 19.50), on CLG clog7 one action in one
+# world, and changes no other bundled instance's actions; with up to 8 worlds it found the same
+# plans, slower (docs/search-choice.md). It is not used on large tasks, where lama-first plans.
+ASTAR_SEARCH = (
+    "let(hlm, landmark_sum(lm_factory=lm_reasonable_orders_hps(lm_rhw()),pref=false), "
+    "let(hff, ff(), lazy_wastar([hff,hlm],preferred=[hff,hlm],w=1)))"
+)
+NEAR_CERTAIN = 2
+
 
 def default_planner(**limits) -> FastDownwardConfig:
     """The contingent agent's planner: Fast Downward with ``WASTAR_SEARCH`` (``limits``: the other
@@ -88,6 +103,14 @@ def search_for(task: GroundTask, config: FastDownwardConfig) -> FastDownwardConf
     if config.search == WASTAR_SEARCH and len(task.actions) > LARGE_TASK:
         return replace(config, alias="lama-first", search=None)
     return config
+
+
+def search_near_certain(config: FastDownwardConfig) -> FastDownwardConfig | None:
+    """The search for a belief of at most ``NEAR_CERTAIN`` worlds where ``config`` runs the
+    default search (``ASTAR_SEARCH``, same limits and input); None where ``config`` runs another."""
+    if config.search != WASTAR_SEARCH:
+        return None
+    return replace(config, alias=None, search=ASTAR_SEARCH)
 
 
 def cost_aware_planner(config: FastDownwardConfig | None = None) -> FastDownward:
@@ -177,6 +200,10 @@ class AgentConfig:
     task of more than ``LARGE_TASK`` ground actions is planned by lama-first instead
     (``search_for``).
 
+    ``near_certain``: where the planner runs the default search (``WASTAR_SEARCH``), a belief
+    of at most ``NEAR_CERTAIN`` possible worlds is planned by the A* (``ASTAR_SEARCH``,
+    ``search_near_certain``): the plan that is executed whole is planned shortest.
+
     ``choose_tests``: before a planned observation, another one applicable now is made
     instead where it serves the plan (one of its outcomes settles the planned one) and
     splits the belief's worlds more evenly (``bklva.agent.lookahead.most_informative``):
@@ -204,6 +231,7 @@ class AgentConfig:
     sense_on_the_way: bool = True
     choose_tests: bool = True
     search_by_size: bool = True
+    near_certain: bool = True
 
     @property
     def sets_costs(self) -> bool:
@@ -231,6 +259,8 @@ class ContingentAgent:
         if self.config.search_by_size and (chosen := search_for(task, planner.config)) is not planner.config:
             planner = FastDownward(chosen)
         self.planner = planner
+        near = search_near_certain(planner.config) if self.config.near_certain else None
+        self.near_planner = FastDownward(near) if near is not None else None
         if cost_planner is None and self.config.sets_costs:
             cost_planner = cost_aware_planner(planner.config)
         self.cost_planner = cost_planner
@@ -305,7 +335,7 @@ class ContingentAgent:
             ctask = self._costed(plain, belief) if kind == "k" else plain
             if self.progress is not None:
                 self.progress("translated", kind)
-            planner = self.cost_planner if (self.cost_planner is not None and ctask is not plain) else self.planner
+            planner = self.cost_planner if (self.cost_planner is not None and ctask is not plain) else self._planner_for(belief)
             result = planner.plan(ctask)
             calls.append(PlannerCall(kind, result.status.value, result.seconds,
                                      len(result.plan) if result.plan is not None else None, belief.world_count, reason))
@@ -317,6 +347,14 @@ class ContingentAgent:
             if result.status not in (PlanStatus.UNSOLVABLE, PlanStatus.INCOMPLETE):
                 break  # a timeout or crash is not a reason to try a bigger task
         return None, result
+
+    def _planner_for(self, belief: Belief | LiteralBelief) -> FastDownward:
+        """The planner for ``belief``: the A* where it has at most ``NEAR_CERTAIN`` worlds and
+        ``near_planner`` is set, else ``planner``."""
+        n = belief.world_count
+        if self.near_planner is not None and 0 < n <= NEAR_CERTAIN:  # 0: the worlds are not counted
+            return self.near_planner
+        return self.planner
 
     # -- the mind the loop (bklva.agent.core) runs ------------------------------------------
 
