@@ -73,8 +73,19 @@ def run_instance(name: str, folder: str, runs: int | None, planner_input: str, b
     d = Path(folder)
     hidden_file = d / "hidden.pddl"
     result = {"instance": name, "folder": shown_path(folder), "warnings": [], "error": None}
+    marks: dict[str, float] = {}
+
+    def progress(stage, _n) -> None:
+        """Start-up as ``run_contingent`` reports it: grounding done (None), then the first
+        translation, which follows the initial belief and the agent's set-up."""
+        if stage is None:
+            marks.setdefault("grounded", time.perf_counter())
+        elif stage == "translate":
+            marks.setdefault("planning", time.perf_counter())
+
     try:
         task, warnings = load_task(d / "d.pddl", d / "p.pddl", hidden_file if hidden_file.exists() else None)
+        marks["read"] = time.perf_counter()
         result["warnings"] = [shown_text(w) for w in warnings]
         available = len(task.problem.hidden)
         if available:
@@ -82,12 +93,13 @@ def run_instance(name: str, folder: str, runs: int | None, planner_input: str, b
         else:
             result["hidden_source"] = "sampled"
         result["worlds_available"] = available
-        records = run_contingent(task, runs=runs, seed=SEED, planner=planner)
+        records = run_contingent(task, runs=runs, seed=SEED, planner=planner, progress=progress)
     except Exception as exc:  # reported in the table, never a crash of the whole benchmark
         result["error"] = f"{type(exc).__name__}: {exc}"
         result["seconds"] = round(time.perf_counter() - start, 2)
         return result
     result["summary"] = summarize(records)
+    result["startup"] = startup_seconds(start, marks)
     result["per_world"] = [[r.executed, r.planner_calls] for r in records]
     result["unsolved"] = [
         {"world": r.world, "reason": r.reason, "verified": r.verified, "hidden": list(r.hidden)}
@@ -95,6 +107,16 @@ def run_instance(name: str, folder: str, runs: int | None, planner_input: str, b
     ]
     result["seconds"] = round(time.perf_counter() - start, 2)
     return result
+
+
+def startup_seconds(start: float, marks: dict[str, float]) -> dict[str, float] | None:
+    """Seconds of start-up, each part apart, as ``benchmarks/startup.py`` times them: *read* (the
+    PDDL files), *ground* (the ground task) and *belief* (the hidden worlds' check, the initial
+    belief and the agent's set-up, up to its first translation); None where a part did not end."""
+    if not all(k in marks for k in ("read", "grounded", "planning")):
+        return None
+    return {"read": round(marks["read"] - start, 4), "ground": round(marks["grounded"] - marks["read"], 4),
+            "belief": round(marks["planning"] - marks["grounded"], 4)}
 
 
 # --------------------------------------------------------------------------- driver side
@@ -145,6 +167,14 @@ def own_cpu_seconds() -> float:
 
 
 
+def loadavg() -> list[float] | None:
+    """The machine's load average over 1, 5 and 15 minutes (None where the system has none)."""
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return None
+
+
 def git_revision() -> str | None:
     try:
         head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"],
@@ -169,16 +199,20 @@ def worlds_cell(r: dict) -> str:
 def table(results: list[dict]) -> list[str]:
     lines = [
         "| instance | worlds | solved | mean actions | mean sensing | mean planner calls "
-        "| mean planning s/run | mean wall s/run | instance total s |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| mean planning s/run | mean wall s/run | start-up s: read | ground | belief | instance total s |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
+    starts = {"read": 0.0, "ground": 0.0, "belief": 0.0}
     runs = solved = 0
     sums = dict.fromkeys(("mean_executed", "mean_sensing", "mean_planner_calls",
                           "mean_planning_seconds", "mean_wall_seconds"), 0.0)
     for r in results:
         if r.get("error"):
-            lines.append(f"| {r['instance']} | – | **error** | – | – | – | – | – | {r['seconds']:.1f} |")
+            lines.append(f"| {r['instance']} | – | **error** | – | – | – | – | – | – | – | – | {r['seconds']:.1f} |")
             continue
+        up = r.get("startup")
+        for k in starts:
+            starts[k] += up[k] if up else 0.0
         s = r["summary"]
         runs += s["runs"]
         solved += s["solved"]
@@ -188,7 +222,7 @@ def table(results: list[dict]) -> list[str]:
         lines.append(
             f"| {r['instance']} | {worlds_cell(r)} | {mark}{s['solved']}{mark} | {s['mean_executed']:.1f} "
             f"| {s['mean_sensing']:.1f} | {s['mean_planner_calls']:.1f} | {s['mean_planning_seconds']:.3f} "
-            f"| {s['mean_wall_seconds']:.3f} | {r['seconds']:.1f} |"
+            f"| {s['mean_wall_seconds']:.3f} | {startup_cells(up)} | {r['seconds']:.1f} |"
         )
     if runs:
         m = {k: v / runs for k, v in sums.items()}
@@ -196,9 +230,18 @@ def table(results: list[dict]) -> list[str]:
         lines.append(
             f"| **{label}** | {runs} | {solved} | {m['mean_executed']:.1f} "
             f"| {m['mean_sensing']:.1f} | {m['mean_planner_calls']:.1f} | {m['mean_planning_seconds']:.3f} "
-            f"| {m['mean_wall_seconds']:.3f} | |"
+            f"| {m['mean_wall_seconds']:.3f} | {starts['read']:.2f} | {starts['ground']:.2f} | {starts['belief']:.2f} | |"
         )
     return lines
+
+
+def startup_cells(up: dict | None) -> str:
+    """The read, ground and belief seconds of one instance's start-up, as table cells."""
+    return " | ".join(f"{up[k]:.3f}" for k in ("read", "ground", "belief")) if up else "– | – | –"
+
+
+def startup_total(up: dict | None) -> str:
+    return f"{sum(up[k] for k in ('read', 'ground', 'belief')):.3f}" if up else "–"
 
 
 def _summed_lines(before: list[dict], after: list[dict]) -> list[str]:
@@ -241,14 +284,14 @@ def comparison(before: list[dict], after: list[dict], meta: dict) -> list[str]:
         *_summed_lines(before, after),
         "",
         "| instance | solved before | solved after | mean actions before | after | mean calls before | after "
-        "| worlds same | worse | planning s/run before | after | instance s before | after |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| worlds same | worse | planning s/run before | after | start-up s before | after | instance s before | after |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     by_name = {r["instance"]: r for r in before}
     for r in after:
         b = by_name.get(r["instance"])
         if r.get("error") or b is None or b.get("error"):
-            lines.append(f"| {r['instance']} | – | – | – | – | – | – | – | – | – | – | – | – |")
+            lines.append(f"| {r['instance']} | – | – | – | – | – | – | – | – | – | – | – | – | – | – |")
             continue
         sb, sa = b["summary"], r["summary"]
         pairs = list(zip(b.get("per_world", []), r.get("per_world", [])))
@@ -258,7 +301,36 @@ def comparison(before: list[dict], after: list[dict], meta: dict) -> list[str]:
             f"| {r['instance']} | {sb['solved']}/{sb['runs']} | {sa['solved']}/{sa['runs']} "
             f"| {sb['mean_executed']:.1f} | {sa['mean_executed']:.1f} | {sb['mean_planner_calls']:.1f} "
             f"| {sa['mean_planner_calls']:.1f} | {same} | {worse} | {sb['mean_planning_seconds']:.3f} "
-            f"| {sa['mean_planning_seconds']:.3f} | {b['seconds']:.1f} | {r['seconds']:.1f} |")
+            f"| {sa['mean_planning_seconds']:.3f} | {startup_total(b.get('startup'))} | {startup_total(r.get('startup'))} "
+            f"| {b['seconds']:.1f} | {r['seconds']:.1f} |")
+    return lines
+
+
+def previous_lines(previous: dict, results: list[dict]) -> list[str]:
+    """Each instance's actions and planner calls against an earlier run's (``--previous``), world by world."""
+    by_name = {r["instance"]: r for r in previous["instances"] if not r.get("error")}
+    lines = ["## Against the previous run", "",
+             f"*Previous*: `{previous['command']}` at bklva {previous.get('revision')}, {previous['date']}. "
+             "*fewer* and *more* count the worlds whose run executed fewer or more actions than there.", "",
+             "| instance | mean actions previous | now | fewer | more | mean calls previous | now "
+             "| planning s/run previous | now |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    more = []
+    for r in results:
+        p = by_name.get(r["instance"])
+        if r.get("error") or p is None:
+            lines.append(f"| {r['instance']} | – | – | – | – | – | – | – | – |")
+            continue
+        pairs = list(zip(p.get("per_world", []), r.get("per_world", [])))
+        n_more = sum(y[0] > x[0] for x, y in pairs)
+        more += [r["instance"]] if n_more else []
+        sp, sa = p["summary"], r["summary"]
+        lines.append(f"| {r['instance']} | {sp['mean_executed']:.3f} | {sa['mean_executed']:.3f} "
+                     f"| {sum(y[0] < x[0] for x, y in pairs)} | {n_more} | {sp['mean_planner_calls']:.2f} "
+                     f"| {sa['mean_planner_calls']:.2f} | {sp['mean_planning_seconds']:.3f} | {sa['mean_planning_seconds']:.3f} |")
+    lines += ["", "- Worlds with more actions than the previous run: "
+              + (f"on {', '.join(more)}." if more else "none."),
+              "- The previous run's seconds were measured at another time, under another load: compare the "
+              "counts, and the seconds only with care."]
     return lines
 
 
@@ -289,7 +361,9 @@ def markdown(results: list[dict], meta: dict) -> str:
         "The agent plans over its belief with Fast Downward, executes, senses and replans; a run is "
         "*solved* only when the agent reaches the goal **and** an independent replay of its actions "
         "in the true world confirms it. Means are per run; planning seconds are the time spent in "
-        "Fast Downward calls, wall seconds the whole run (grounding excluded).",
+        "Fast Downward calls, wall seconds the whole run (grounding excluded). *Start-up* is timed apart, once per "
+        "instance, as `benchmarks/startup.py` times it: *read* the PDDL files, *ground* the ground task, *belief* "
+        "the hidden worlds' check, the initial belief and the agent's set-up up to its first translation.",
         "",
         f"- Command (from the repository root): `{meta['command']}`" if not meta["command"].startswith("cd ")
         else f"- Command: `{meta['command']}`",
@@ -308,6 +382,10 @@ def markdown(results: list[dict], meta: dict) -> str:
         f"- Parallelism: {meta['workers']} worker process(es), one instance at a time each",
         f"- Total wall time of the benchmark: {meta['total_seconds']:.1f} s" + (f" (and {meta['before_seconds']:.1f} s for the before pass)" if meta.get("before_seconds") else ""),
     ]
+    if meta.get("loadavg"):
+        lines.append("- Load average (`os.getloadavg()`, 1/5/15 min) at the start: "
+                     + " / ".join(f"{x:.2f}" for x in meta["loadavg"]["start"]) + "; at the end: "
+                     + " / ".join(f"{x:.2f}" for x in meta["loadavg"]["end"]))
     if load is not None:
         lines.append(
             f"- Machine load: the benchmark used {load['own']:.0f} CPU-seconds; other processes used "
@@ -321,6 +399,8 @@ def markdown(results: list[dict], meta: dict) -> str:
     warnings = [f"- `{r['instance']}`: {w}" for r in results for w in r["warnings"]] or ["none"]
     if meta.get("before"):
         lines += ["", *comparison(meta["before"], results, meta)]
+    if meta.get("previous"):
+        lines += ["", *previous_lines(meta["previous"], results)]
     lines += ["", "## Results", "", *table(results), "", "## Unsolved runs", "", *unsolved_lines(results),
               "", "## Reader warnings", "", *warnings, ""]
     return "\n".join(lines)
@@ -356,6 +436,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         "incremental translation) and report both passes side by side")
     p.add_argument("--json", metavar="FILE", type=Path,
                    help="also write per-instance summaries and every unsolved run's reason as JSON")
+    p.add_argument("--previous", metavar="FILE", type=Path,
+                   help="an earlier run's --json file: the page compares each instance's actions and planner "
+                        "calls with it, world by world")
     p.add_argument("--page-from", metavar="FILE", type=Path,
                    help="write the report again from an earlier --json file (no runs)")
     add_force(p)
@@ -394,6 +477,15 @@ def ray_outcomes(address: str | None, workers: int, calls: list[tuple]):
         raise SystemExit(fail(str(exc))) from None
 
 
+def search_rule() -> str:
+    """The default search as the page names it (``bklva.agent.contingent``)."""
+    from bklva.agent.contingent import LARGE_TASK, NEAR_CERTAIN
+
+    return ("lazy weighted A* (w=2, lama-first's heuristics: bklva.agent.contingent.WASTAR_SEARCH); lazy A* (w=1, "
+            f"ASTAR_SEARCH) on a belief of at most {NEAR_CERTAIN} worlds; lama-first on tasks of more than "
+            f"{LARGE_TASK} ground actions (bklva.agent.contingent.search_for)")
+
+
 def fail(msg: str) -> int:
     print(f"clg.py: error: {msg}", file=sys.stderr)
     return EXIT_USAGE
@@ -427,7 +519,7 @@ def main(argv: list[str] | None = None) -> int:
         "revision": git_revision(),
         "clg": shown_path(args.clg),
         "workers": workers,
-        "alias": planner.alias or "lazy weighted A* (w=2, lama-first's heuristics: bklva.agent.contingent.WASTAR_SEARCH; lama-first on tasks of more than 300 ground actions, bklva.agent.contingent.search_for)",
+        "alias": planner.alias or search_rule(),
         "time_limit": planner.time_limit,
         "memory_limit_mb": planner.memory_limit_mb,
         "planner_input": planner.via,
@@ -439,6 +531,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     print(f"clg.py: {len(instances)} instance(s), {workers} worker(s)", file=sys.stderr, flush=True)
     busy0, own0 = cpu_busy_seconds(), own_cpu_seconds()
+    load_start = loadavg()
 
     def run_pass(before: bool) -> dict[str, dict] | None:
         label = "before: " if before else ("after: " if args.before else "")
@@ -486,6 +579,8 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     meta["total_seconds"] = results.pop("__seconds__")
     busy1 = cpu_busy_seconds()
+    if load_start is not None:
+        meta["loadavg"] = {"start": load_start, "end": loadavg()}
     if busy0 is not None and busy1 is not None:
         own = own_cpu_seconds() - own0
         other = max(0.0, (busy1 - busy0) - own)
@@ -493,6 +588,15 @@ def main(argv: list[str] | None = None) -> int:
         meta["load"] = {"own": own, "other": other, "other_share": other / capacity if capacity else 0.0}
 
     ordered = [results[name] for name, _ in instances]
+    if args.previous is not None:
+        try:
+            doc = json.loads(args.previous.read_text())
+            meta["previous"] = {"command": doc["meta"]["command"], "revision": doc["meta"].get("revision"),
+                                "date": doc["meta"]["date"], "file": shown_path(args.previous),
+                                "instances": [{k: r.get(k) for k in ("instance", "error", "summary", "per_world")}
+                                              for r in doc["instances"]]}
+        except (OSError, ValueError, KeyError) as exc:
+            return fail(f"cannot read {args.previous}: {exc}")
     write_text(args.out, markdown(ordered, meta))
     if args.json:
         write_text(args.json, json.dumps({"meta": meta, "instances": ordered}, indent=1) + "\n")

@@ -51,8 +51,19 @@ def test_benchmark_script_before_after_and_page_from(tmp_path):
     doc = json.loads(js.read_text())
     (after,), (before,) = doc["instances"], doc["meta"]["before"]
     assert after["summary"]["solved"] == before["summary"]["solved"] == 2
+    for r in (after, before):  # start-up is timed apart, part by part
+        assert set(r["startup"]) == {"read", "ground", "belief"} and all(v >= 0 for v in r["startup"].values())
+    assert len(doc["meta"]["loadavg"]["start"]) == 3
     page = out.read_text()
     assert "## Before and after" in page and "Runs' wall seconds summed" in page
+    assert "start-up s: read | ground | belief" in page and "Load average" in page
+    # against an earlier run's file: the same worlds, so no world has more actions
+    cmp_out = tmp_path / "cmp.md"
+    proc = subprocess.run([sys.executable, str(script), "--only", "unix1", "--runs", "2", "--workers", "1",
+                           "--out", str(cmp_out), "--previous", str(js)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert "## Against the previous run" in cmp_out.read_text()
+    assert "- Worlds with more actions than the previous run: none." in cmp_out.read_text()
     again = tmp_path / "again.md"
     proc = subprocess.run([sys.executable, str(script), "--page-from", str(js), "--out", str(again)],
                           capture_output=True, text=True, timeout=120)
