@@ -79,10 +79,15 @@ LARGE_TASK = 300
 # most ``NEAR_CERTAIN`` possible worlds (``search_near_certain``): there at most one observation
 # is left to be wrong, the plan is executed whole or nearly so, and each action it saves is an
 # action saved in the world; and the K-translation has as few unknown atoms as it ever has, so
-# the A* stays cheap. Measured with the defaults: on LW1's clog p5 it saves world 5's last plan
-# an action (19 actions per run there, LW1's published 19.50), on CLG clog7 one action in one
-# world, and changes no other bundled instance's actions; with up to 8 worlds it found the same
-# plans, slower (docs/search-choice.md). It is not used on large tasks, where lama-first plans.
+# the A* stays cheap. Measured with the defaults (benchmarks/clg.py, docs/search-choice.md): on
+# LW1's clog p5 it saves world 5's last plan an action (19.50 actions per run, LW1's published
+# 19.50; the weighted A* 19.62), on CLG clog5 and clog7 an action in one world each, and it
+# changes no other bundled world's actions; with up to 8 worlds it found the same plans,
+# slower. It is not used on large tasks, where lama-first plans. No choice between the two
+# searches by their plans won wumpus05 back (lama-first 22.5 actions per run, the weighted A*
+# 22.9) without losing wumpus07 (33.0 against 32.8 over its 32 worlds): on both, lama-first's
+# first plan is shorter and holds in more worlds; taking the shorter or the likelier of the two
+# plans at every call cost actions on wumpus05 (23.2).
 ASTAR_SEARCH = (
     "let(hlm, landmark_sum(lm_factory=lm_reasonable_orders_hps(lm_rhw()),pref=false), "
     "let(hff, ff(), lazy_wastar([hff,hlm],preferred=[hff,hlm],w=1)))"
