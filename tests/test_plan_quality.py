@@ -171,7 +171,7 @@ def test_the_weighted_a_star_search_plans(find):
 def test_the_default_search_is_chosen_by_the_size_of_the_task(find):
     from dataclasses import replace
 
-    from bklva.agent.contingent import LARGE_TASK, WASTAR_SEARCH, default_planner, search_for
+    from bklva.agent.contingent import FEW_WORLDS, LARGE_TASK, WASTAR_SEARCH, default_planner, search_for
     from bklva.planners.fast_downward import FastDownwardConfig
 
     assert len(find.actions) <= LARGE_TASK
@@ -182,8 +182,12 @@ def test_the_default_search_is_chosen_by_the_size_of_the_task(find):
     assert (chosen.alias, chosen.search, chosen.time_limit) == ("lama-first", None, 7.0)  # the limits stay
     lama = FastDownwardConfig(alias="lama-first")
     assert search_for(big, lama) is lama  # a search the caller chose is kept
+    # a large task whose belief starts with few worlds keeps the weighted A*
+    assert search_for(big, cfg, worlds=FEW_WORLDS) is cfg
+    assert search_for(big, cfg, worlds=FEW_WORLDS + 1).alias == "lama-first"
+    worlds = Belief.initial(find).world_count
     agent = ContingentAgent(big, FastDownward(cfg))
-    assert agent.planner.config.alias == "lama-first"
+    assert agent.planner.config.alias == ("lama-first" if worlds > FEW_WORLDS else None)
     kept = ContingentAgent(big, FastDownward(cfg), AgentConfig(search_by_size=False))
     assert kept.planner.config.search == WASTAR_SEARCH
 

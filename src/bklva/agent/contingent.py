@@ -71,8 +71,15 @@ WASTAR_SEARCH = (
 # as many on the others but wumpus05; on wumpus 8x8 (326 ground actions) and 10x10 (510) it
 # executed more, with more planner calls, and planned up to 8x longer (its w=2 expands more
 # states than a greedy search, and its shorter optimistic plans were found wrong more often); on
-# doors 9x9 (424) both executed the same actions.
+# doors 9x9 (424) both executed the same actions. A large task whose belief starts with at most
+# ``FEW_WORLDS`` possible worlds keeps the weighted A*: few assumptions can be wrong there, so
+# its plans are replanned rarely (the slower search is paid few times) and executed nearly
+# whole, where their length counts. LW1's own clog p5 (339 ground actions, 8 worlds): the
+# weighted A* executed 19.62 actions per run, lama-first 20.25, and with the near-certain A*
+# below 19.50; the large generated instances start with thousands of worlds (doors 9x9:
+# 6,561; wumpus 8x8: 46,656; wumpus 10x10: too many to count) and keep lama-first.
 LARGE_TASK = 300
+FEW_WORLDS = 100
 
 # The same heuristics in a lazy A* (w=1): plans nearer the shortest than w=2's, at the price of
 # expanding more states. The agent runs it in place of ``WASTAR_SEARCH`` where the belief has at
@@ -102,10 +109,13 @@ def default_planner(**limits) -> FastDownwardConfig:
     return FastDownwardConfig(alias=None, search=WASTAR_SEARCH, **limits)
 
 
-def search_for(task: GroundTask, config: FastDownwardConfig) -> FastDownwardConfig:
-    """``config`` for ``task``: the default search (``WASTAR_SEARCH``) stays on tasks of at most
-    ``LARGE_TASK`` ground actions and becomes lama-first beyond; any other search is kept."""
-    if config.search == WASTAR_SEARCH and len(task.actions) > LARGE_TASK:
+def search_for(task: GroundTask, config: FastDownwardConfig, worlds: int = 0) -> FastDownwardConfig:
+    """``config`` for ``task``, whose initial belief has ``worlds`` possible worlds (0: not
+    counted): the default search (``WASTAR_SEARCH``) stays on tasks of at most ``LARGE_TASK``
+    ground actions and on tasks of at most ``FEW_WORLDS`` worlds, and becomes lama-first on the
+    others; any other search is kept."""
+    few = 0 < worlds <= FEW_WORLDS
+    if config.search == WASTAR_SEARCH and len(task.actions) > LARGE_TASK and not few:
         return replace(config, alias="lama-first", search=None)
     return config
 
@@ -202,8 +212,8 @@ class AgentConfig:
     actions that saves, expected over the worlds, exceed its cost (``sensing_cost``).
 
     ``search_by_size``: where the planner runs the default search (``WASTAR_SEARCH``), a
-    task of more than ``LARGE_TASK`` ground actions is planned by lama-first instead
-    (``search_for``).
+    task of more than ``LARGE_TASK`` ground actions whose belief starts with more than
+    ``FEW_WORLDS`` possible worlds is planned by lama-first instead (``search_for``).
 
     ``near_certain``: where the planner runs the default search (``WASTAR_SEARCH``), a belief
     of at most ``NEAR_CERTAIN`` possible worlds is planned by the A* (``ASTAR_SEARCH``,
@@ -261,7 +271,9 @@ class ContingentAgent:
         ``planner`` plans the rest."""
         self.task = task
         self.config = config or AgentConfig()
-        if self.config.search_by_size and (chosen := search_for(task, planner.config)) is not planner.config:
+        self._initial_belief = initial_belief(task, self.config.max_worlds)
+        if (self.config.search_by_size and (chosen := search_for(task, planner.config, self._initial_belief.world_count))
+                is not planner.config):
             planner = FastDownward(chosen)
         self.planner = planner
         near = search_near_certain(planner.config) if self.config.near_certain else None
@@ -272,7 +284,6 @@ class ContingentAgent:
         self.progress = progress
         if self.config.translation not in TRANSLATIONS:
             raise ValueError(f"unknown translation {self.config.translation!r}")
-        self._initial_belief = initial_belief(task, self.config.max_worlds)
         # Reuses a translation where a fresh one would be the same task, so plans stay as they were.
         self.translator = Translator(exact=True)
         self._changing = changing_clauses(task)
