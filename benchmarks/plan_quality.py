@@ -45,7 +45,7 @@ from datetime import datetime
 from pathlib import Path
 
 from _page import add_force, check_partial, command_line, shown_path
-from clg import DEFAULT_CLG, git_revision, instances_or_why  # the same instances and revision line as clg.py
+from clg import DEFAULT_CLG, git_revision, instances_or_why, loadavg  # the same instances and revision line as clg.py
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = REPO / "docs" / "plan-quality.md"
@@ -216,7 +216,10 @@ CONFIG_TEXT = {
              "the plan does not ask for, made where one of its outcomes would show the plan lost in most of the "
              "belief's worlds left with it and that saves more walking, in expectation, than it costs), and Fast "
              "Downward's lazy weighted A* (w=2, lama-first's heuristics, the task's own costs: "
-             "`bklva.agent.contingent.WASTAR_SEARCH`) in place of lama-first",
+             "`bklva.agent.contingent.WASTAR_SEARCH`) in place of lama-first, and its A* (w=1, "
+             "`ASTAR_SEARCH`) on a belief of at most two worlds, where the plan is executed whole",
+    "no near-certain A*": "the defaults with the weighted A* on every belief, however few its worlds "
+                          "(`AgentConfig(near_certain=False)`: the defaults before the near-certain A*)",
     "on the way, lama-first": "the defaults with lama-first in place of the weighted A* (`--alias lama-first`)",
     "wastar alone": "the defaults without sensing on the way (the weighted A* and sensing early)",
     "tracking": "the defaults, and inference through clauses over changed atoms while the exact belief says "
@@ -440,6 +443,8 @@ def markdown(results: list[dict], meta: dict, clg_before, clg_after, causes: dic
         f"- Worlds: the first {meta['runs']} hidden worlds of each instance (sampled from the initial belief, "
         "seed 0, where an instance has none)",
         f"- Machine: {meta['machine']}, shared with other work (2 shared cores, loaded): seconds are noisy",
+        *([f"- Load average (`os.getloadavg()`, 1/5/15 min) at the start: {' / '.join(map(str, meta['loadavg']['start']))}"
+           f"; at the end: {' / '.join(map(str, meta['loadavg']['end']))}"] if meta.get("loadavg") else []),
         *([f"- This page was written again from the run's recorded results (`python benchmarks/plan_quality.py "
            f"--page-from {page_from} ...`): the numbers are the run's"] if page_from else []),
         "",
@@ -554,12 +559,13 @@ def main(argv: list[str] | None = None) -> int:
 
         configs = {"before": dict(BEFORE), "sense early": dict(SENSE_EARLY), "after": {}}
         if args.variants:
-            configs.update({"on the way, lama-first": {"alias": "lama-first"},
+            configs.update({"no near-certain A*": {"near_certain": False}, "on the way, lama-first": {"alias": "lama-first"},
                             "wastar alone": {"sense_on_the_way": False}, "tracking": {"track_clauses": True}})
         for w in weights:
             configs[f"weight {w:g}"] = {"assumption_weight": w}
         meta = {"command": command_line(), "date": datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
-                "machine": machine(), "revision": git_revision(), "runs": args.runs, "configs": configs}
+                "machine": machine(), "revision": git_revision(), "runs": args.runs, "configs": configs,
+                "loadavg": {"start": loadavg()}}
         found: dict[str, dict] = {}
         pool = ProcessPoolExecutor(max_workers=args.workers, mp_context=multiprocessing.get_context("spawn"))
         start = time.perf_counter()
@@ -573,6 +579,7 @@ def main(argv: list[str] | None = None) -> int:
         pool.shutdown()
         results = [found[n] for n, _ in instances]
         meta["seconds"] = round(time.perf_counter() - start, 1)
+        meta["loadavg"]["end"] = loadavg()
     if args.json and not args.page_from:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"meta": meta, "results": results}, indent=1) + "\n")

@@ -6,7 +6,7 @@ larger ones (``search_for``), and on the weighted A*'s tasks a lazy A* (``ASTAR_
 wherever the belief has at most ``NEAR_CERTAIN`` possible worlds, where the plan is executed
 whole (``search_near_certain``). This script runs, on the same hidden worlds of each instance,
 four agents that differ only in that: *default* (the rule), *before* (the rule as it was, by
-size alone: `AgentConfig(near_certain=False)`), *lama-first* (`--alias lama-first`) and *wastar*
+the number of ground actions alone and without the A*), *lama-first* (`--alias lama-first`) and *wastar*
 (the weighted A* on every task and belief, `AgentConfig(search_by_size=False,
 near_certain=False)`), with the agent's other defaults (sensing on the way, tests chosen by
 information). The instances are larger ones of the CLG families written by
@@ -73,10 +73,17 @@ def run_instance(name: str, folder: Path, runs: int, lw1: tuple[Path, Path] | No
     from bklva.pddl.ground import ground
     from bklva.planners.fast_downward import FastDownwardConfig
 
+    from bklva.agent.contingent import LARGE_TASK
+    from bklva.belief.state import initial_belief
+
     task = load(folder, lw1)
-    out = {"instance": name, "ground_actions": len(ground(task).actions), "modes": {}}
+    gtask = ground(task)
+    out = {"instance": name, "ground_actions": len(gtask.actions), "worlds": initial_belief(gtask).world_count,
+           "modes": {}}
+    # the rule as it was: by the number of ground actions alone, no near-certain A*
+    was = FastDownwardConfig(alias="lama-first") if out["ground_actions"] > LARGE_TASK else default_planner()
     agents = {"default": (default_planner(), AgentConfig()),
-              "before": (default_planner(), AgentConfig(near_certain=False)),
+              "before": (was, AgentConfig(near_certain=False)),
               "lama-first": (FastDownwardConfig(alias="lama-first"), AgentConfig()),
               "wastar": (default_planner(), AgentConfig(search_by_size=False, near_certain=False))}
     for mode in MODES:
@@ -97,19 +104,21 @@ def _sum(xs) -> float:
     return float(sum(xs))
 
 
-def same_search(r: dict, large_task: int) -> bool:
+def same_search(r: dict, large_task: int, few_worlds: int = 0) -> bool:
     """Whether the rule ran lama-first here and its runs match lama-first's, action for action
     count and call for call count: then the two are one search, and their seconds differ by
     the machine's load alone."""
     d, lama = r["modes"]["default"], r["modes"]["lama-first"]
-    return r["ground_actions"] > large_task and d["actions"] == lama["actions"] and d["calls"] == lama["calls"]
+    few = 0 < r.get("worlds", 0) <= few_worlds
+    return (r["ground_actions"] > large_task and not few and d["actions"] == lama["actions"]
+            and d["calls"] == lama["calls"])
 
 
-def verdict(r: dict, large_task: int) -> tuple[bool, bool]:
+def verdict(r: dict, large_task: int, few_worlds: int = 0) -> tuple[bool, bool]:
     """(no more actions than lama-first, at most 1.5x its planning seconds) for the default."""
     d, lama = r["modes"]["default"], r["modes"]["lama-first"]
     return (_sum(d["actions"]) <= _sum(lama["actions"]),
-            same_search(r, large_task) or _sum(d["planning_seconds"]) <= 1.5 * max(_sum(lama["planning_seconds"]), 1e-9))
+            same_search(r, large_task, few_worlds) or _sum(d["planning_seconds"]) <= 1.5 * max(_sum(lama["planning_seconds"]), 1e-9))
 
 
 def _per_run(r: dict, mode: str, key: str, fmt: str) -> str:
@@ -130,30 +139,35 @@ def markdown(results: list[dict], meta: dict) -> str:
              "after the other on each instance)",
              *([f"- Load average (`os.getloadavg()`, 1/5/15 min) at the start: {' / '.join(map(str, load['start']))}; "
                 f"at the end: {' / '.join(map(str, load['end']))}"] if load else []),
-             f"- Rule: the weighted A* up to {meta['large_task']} ground actions, lama-first beyond"
+             f"- Rule: the weighted A* up to {meta['large_task']} ground actions"
+             + (f" or up to {meta['few_worlds']} initial worlds" if meta.get("few_worlds") else "")
+             + ", lama-first beyond"
              + (f"; on the weighted A*'s tasks, the A* (w=1) on a belief of at most {meta['near_certain']} worlds"
                 if meta.get("near_certain") else ""), "",
-             "| instance | ground actions | worlds run | default search | "
+             "| instance | ground actions | initial worlds | worlds run | default search | "
              + " | ".join(f"actions/run {k}" if i == 0 else k for i, k in enumerate(modes)) + " | "
              + " | ".join(f"calls/run {k}" if i == 0 else k for i, k in enumerate(modes)) + " | "
              + " | ".join(f"planning s/run {k}" if i == 0 else k for i, k in enumerate(modes)) + " | solved (all) |",
-             "|---|---:|---:|---|" + "---:|" * (3 * len(modes) + 1)]
+             "|---|---:|---:|---:|---|" + "---:|" * (3 * len(modes) + 1)]
     for r in results:
         m = r["modes"]
         n = m["default"]["runs"]
-        used = "lama-first" if r["ground_actions"] > meta["large_task"] else "wastar"
+        few = 0 < r.get("worlds", 0) <= meta.get("few_worlds", 0)
+        used = "lama-first" if r["ground_actions"] > meta["large_task"] and not few else "wastar"
         if used == "wastar" and meta.get("near_certain"):
             used += f", A* at <= {meta['near_certain']} worlds"
         cells = [_per_run(r, k, "actions", "{:.2f}") for k in modes]
         cells += [_per_run(r, k, "calls", "{:.1f}") for k in modes]
         cells += [_per_run(r, k, "planning_seconds", "{:.3f}") for k in modes]
         solved = sum(m[k]["solved"] for k in modes)
-        lines.append(f"| {r['instance']} | {r['ground_actions']} | {n} | {used} | " + " | ".join(cells)
+        counted = f"{r['worlds']:,}" if r.get("worlds") else ("not counted" if "worlds" in r else "–")
+        lines.append(f"| {r['instance']} | {r['ground_actions']} | {counted} | {n} | {used} | " + " | ".join(cells)
                      + f" | {solved}/{len(modes) * n} |")
     large = meta["large_task"]
-    worse = [r["instance"] for r in results if not verdict(r, large)[0]]
-    slow = [r["instance"] for r in results if not verdict(r, large)[1]]
-    same = [r["instance"] for r in results if same_search(r, large)]
+    few = meta.get("few_worlds", 0)
+    worse = [r["instance"] for r in results if not verdict(r, large, few)[0]]
+    slow = [r["instance"] for r in results if not verdict(r, large, few)[1]]
+    same = [r["instance"] for r in results if same_search(r, large, few)]
     ratio = {r["instance"]: _sum(r["modes"]["default"]["planning_seconds"])
              / max(_sum(r["modes"]["lama-first"]["planning_seconds"]), 1e-9) for r in results}
     lines += ["", "## Target (issue 26, part 2)", "",
@@ -173,7 +187,7 @@ def markdown(results: list[dict], meta: dict) -> str:
                      + f": fewer actions on {sum(a < b for a, b in zip(d, lama))} worlds, more on "
                      f"{sum(a > b for a, b in zip(d, lama))}.")
     if "before" in modes:
-        lines += ["", "## Before and after: the near-certain A*", ""]
+        lines += ["", "## Before and after: the rule as it was (by ground actions alone, no A*) and now", ""]
         for r in results:
             d, b = r["modes"]["default"]["actions"], r["modes"]["before"]["actions"]
             fewer, more = sum(x < y for x, y in zip(d, b)), sum(x > y for x, y in zip(d, b))
@@ -201,11 +215,12 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_OK
     if args.runs is not None and args.runs < 1:
         p.error("--runs must be at least 1")
-    from bklva.agent.contingent import LARGE_TASK, NEAR_CERTAIN
+    from bklva.agent.contingent import FEW_WORLDS, LARGE_TASK, NEAR_CERTAIN
     from bklva.evaluation.contingent import machine
 
     meta = {"command": command_line(), "date": datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
             "machine": machine(), "revision": git_revision(), "large_task": LARGE_TASK, "near_certain": NEAR_CERTAIN,
+            "few_worlds": FEW_WORLDS,
             "loadavg": {"start": loadavg()}}
     start = time.perf_counter()
     results = []
@@ -232,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     write_atomic(args.json, json.dumps({"meta": meta, "results": results}, indent=1) + "\n", "the runs (--json)")
     write_atomic(args.out, markdown(results, meta), "the page (--out)")
     print(f"search_choice.py: page {shown_path(args.out)}", file=sys.stderr)
-    return EXIT_OK if all(all(verdict(r, LARGE_TASK)) for r in results) else EXIT_MISSED
+    return EXIT_OK if all(all(verdict(r, LARGE_TASK, FEW_WORLDS)) for r in results) else EXIT_MISSED
 
 
 if __name__ == "__main__":
