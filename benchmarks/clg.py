@@ -479,11 +479,12 @@ def ray_outcomes(address: str | None, workers: int, calls: list[tuple]):
 
 def search_rule() -> str:
     """The default search as the page names it (``bklva.agent.contingent``)."""
-    from bklva.agent.contingent import LARGE_TASK, NEAR_CERTAIN
+    from bklva.agent.contingent import FEW_WORLDS, LARGE_TASK, NEAR_CERTAIN
 
     return ("lazy weighted A* (w=2, lama-first's heuristics: bklva.agent.contingent.WASTAR_SEARCH); lazy A* (w=1, "
             f"ASTAR_SEARCH) on a belief of at most {NEAR_CERTAIN} worlds; lama-first on tasks of more than "
-            f"{LARGE_TASK} ground actions (bklva.agent.contingent.search_for)")
+            f"{LARGE_TASK} ground actions whose belief starts with more than {FEW_WORLDS} worlds "
+            "(bklva.agent.contingent.search_for)")
 
 
 def fail(msg: str) -> int:
