@@ -186,6 +186,19 @@ def markdown(results: list[dict], meta: dict) -> str:
                      + ", ".join(f"{a}/{b}" for a, b in zip(d, lama))
                      + f": fewer actions on {sum(a < b for a, b in zip(d, lama))} worlds, more on "
                      f"{sum(a > b for a, b in zip(d, lama))}.")
+        family = name.rstrip("0123456789-")
+        kin = [x for x in results if x["instance"] != name and x["instance"].startswith(family)
+               and _sum(x["modes"]["default"]["actions"]) < _sum(x["modes"]["lama-first"]["actions"])]
+        if kin:
+            lines.append(
+                f"  - Why the rule keeps the weighted A* there: on "
+                + ", ".join(f"{x['instance']} ({_per_run(x, 'default', 'actions', '{:.2f}')} against lama-first's "
+                            f"{_per_run(x, 'lama-first', 'actions', '{:.2f}')})" for x in kin)
+                + " it executes fewer actions than lama-first, and no rule tried told the two apart: on both, "
+                "lama-first's first plan is the shorter by a sensing action and holds in more of the initial worlds, "
+                "and taking at each replan the shorter, or the likelier, of the two searches' plans executed more "
+                "actions on " + name + " than either search alone (see the comment on `ASTAR_SEARCH` in "
+                "`bklva.agent.contingent`).")
     if "before" in modes:
         lines += ["", "## Before and after: the rule as it was (by ground actions alone, no A*) and now", ""]
         for r in results:
