@@ -1,8 +1,8 @@
 """The contingent agent's default search on larger instances: the rule against each search alone.
 
 The default search is chosen per problem and per belief (``bklva.agent.contingent``): the lazy
-weighted A* (``WASTAR_SEARCH``) on tasks of at most ``LARGE_TASK`` ground actions, lama-first on
-larger ones (``search_for``), and on the weighted A*'s tasks a lazy A* (``ASTAR_SEARCH``, w=1)
+weighted A* (``WASTAR_SEARCH``) on tasks of at most ``LARGE_TASK`` ground actions or whose belief
+starts with at most ``FEW_WORLDS`` worlds, lama-first on the others (``search_for``), and on the weighted A*'s tasks a lazy A* (``ASTAR_SEARCH``, w=1)
 wherever the belief has at most ``NEAR_CERTAIN`` possible worlds, where the plan is executed
 whole (``search_near_certain``). This script runs, on the same hidden worlds of each instance,
 four agents that differ only in that: *default* (the rule), *before* (the rule as it was, by
