@@ -71,8 +71,35 @@ WASTAR_SEARCH = (
 # as many on the others but wumpus05; on wumpus 8x8 (326 ground actions) and 10x10 (510) it
 # executed more, with more planner calls, and planned up to 8x longer (its w=2 expands more
 # states than a greedy search, and its shorter optimistic plans were found wrong more often); on
-# doors 9x9 (424) both executed the same actions.
+# doors 9x9 (424) both executed the same actions. A large task whose belief starts with at most
+# ``FEW_WORLDS`` possible worlds keeps the weighted A*: few assumptions can be wrong there, so
+# its plans are replanned rarely (the slower search is paid few times) and executed nearly
+# whole, where their length counts. LW1's own clog p5 (339 ground actions, 8 worlds): the
+# weighted A* executed 19.62 actions per run, lama-first 20.25, and with the near-certain A*
+# below 19.50; the large generated instances start with thousands of worlds (doors 9x9:
+# 6,561; wumpus 8x8: 46,656; wumpus 10x10: too many to count) and keep lama-first.
 LARGE_TASK = 300
+FEW_WORLDS = 100
+
+# The same heuristics in a lazy A* (w=1): plans nearer the shortest than w=2's, at the price of
+# expanding more states. The agent runs it in place of ``WASTAR_SEARCH`` where the belief has at
+# most ``NEAR_CERTAIN`` possible worlds (``search_near_certain``): there at most one observation
+# is left to be wrong, the plan is executed whole or nearly so, and each action it saves is an
+# action saved in the world; and the K-translation has as few unknown atoms as it ever has, so
+# the A* stays cheap. Measured with the defaults (benchmarks/clg.py, docs/search-choice.md): on
+# LW1's clog p5 it saves world 5's last plan an action (19.50 actions per run, LW1's published
+# 19.50; the weighted A* 19.62), on CLG clog5 and clog7 an action in one world each, and it
+# changes no other bundled world's actions; with up to 8 worlds it found the same plans,
+# slower. It is not used on large tasks, where lama-first plans. No choice between the two
+# searches by their plans won wumpus05 back (lama-first 22.5 actions per run, the weighted A*
+# 22.9) without losing wumpus07 (33.0 against 32.8 over its 32 worlds): on both, lama-first's
+# first plan is shorter and holds in more worlds; taking the shorter or the likelier of the two
+# plans at every call cost actions on wumpus05 (23.2).
+ASTAR_SEARCH = (
+    "let(hlm, landmark_sum(lm_factory=lm_reasonable_orders_hps(lm_rhw()),pref=false), "
+    "let(hff, ff(), lazy_wastar([hff,hlm],preferred=[hff,hlm],w=1)))"
+)
+NEAR_CERTAIN = 2
 
 
 def default_planner(**limits) -> FastDownwardConfig:
@@ -82,12 +109,23 @@ def default_planner(**limits) -> FastDownwardConfig:
     return FastDownwardConfig(alias=None, search=WASTAR_SEARCH, **limits)
 
 
-def search_for(task: GroundTask, config: FastDownwardConfig) -> FastDownwardConfig:
-    """``config`` for ``task``: the default search (``WASTAR_SEARCH``) stays on tasks of at most
-    ``LARGE_TASK`` ground actions and becomes lama-first beyond; any other search is kept."""
-    if config.search == WASTAR_SEARCH and len(task.actions) > LARGE_TASK:
+def search_for(task: GroundTask, config: FastDownwardConfig, worlds: int = 0) -> FastDownwardConfig:
+    """``config`` for ``task``, whose initial belief has ``worlds`` possible worlds (0: not
+    counted): the default search (``WASTAR_SEARCH``) stays on tasks of at most ``LARGE_TASK``
+    ground actions and on tasks of at most ``FEW_WORLDS`` worlds, and becomes lama-first on the
+    others; any other search is kept."""
+    few = 0 < worlds <= FEW_WORLDS
+    if config.search == WASTAR_SEARCH and len(task.actions) > LARGE_TASK and not few:
         return replace(config, alias="lama-first", search=None)
     return config
+
+
+def search_near_certain(config: FastDownwardConfig) -> FastDownwardConfig | None:
+    """The search for a belief of at most ``NEAR_CERTAIN`` worlds where ``config`` runs the
+    default search (``ASTAR_SEARCH``, same limits and input); None where ``config`` runs another."""
+    if config.search != WASTAR_SEARCH:
+        return None
+    return replace(config, alias=None, search=ASTAR_SEARCH)
 
 
 def cost_aware_planner(config: FastDownwardConfig | None = None) -> FastDownward:
@@ -174,8 +212,12 @@ class AgentConfig:
     actions that saves, expected over the worlds, exceed its cost (``sensing_cost``).
 
     ``search_by_size``: where the planner runs the default search (``WASTAR_SEARCH``), a
-    task of more than ``LARGE_TASK`` ground actions is planned by lama-first instead
-    (``search_for``).
+    task of more than ``LARGE_TASK`` ground actions whose belief starts with more than
+    ``FEW_WORLDS`` possible worlds is planned by lama-first instead (``search_for``).
+
+    ``near_certain``: where the planner runs the default search (``WASTAR_SEARCH``), a belief
+    of at most ``NEAR_CERTAIN`` possible worlds is planned by the A* (``ASTAR_SEARCH``,
+    ``search_near_certain``): the plan that is executed whole is planned shortest.
 
     ``choose_tests``: before a planned observation, another one applicable now is made
     instead where it serves the plan (one of its outcomes settles the planned one) and
@@ -204,6 +246,7 @@ class AgentConfig:
     sense_on_the_way: bool = True
     choose_tests: bool = True
     search_by_size: bool = True
+    near_certain: bool = True
 
     @property
     def sets_costs(self) -> bool:
@@ -228,16 +271,19 @@ class ContingentAgent:
         ``planner`` plans the rest."""
         self.task = task
         self.config = config or AgentConfig()
-        if self.config.search_by_size and (chosen := search_for(task, planner.config)) is not planner.config:
+        self._initial_belief = initial_belief(task, self.config.max_worlds)
+        if (self.config.search_by_size and (chosen := search_for(task, planner.config, self._initial_belief.world_count))
+                is not planner.config):
             planner = FastDownward(chosen)
         self.planner = planner
+        near = search_near_certain(planner.config) if self.config.near_certain else None
+        self.near_planner = FastDownward(near) if near is not None else None
         if cost_planner is None and self.config.sets_costs:
             cost_planner = cost_aware_planner(planner.config)
         self.cost_planner = cost_planner
         self.progress = progress
         if self.config.translation not in TRANSLATIONS:
             raise ValueError(f"unknown translation {self.config.translation!r}")
-        self._initial_belief = initial_belief(task, self.config.max_worlds)
         # Reuses a translation where a fresh one would be the same task, so plans stay as they were.
         self.translator = Translator(exact=True)
         self._changing = changing_clauses(task)
@@ -305,7 +351,7 @@ class ContingentAgent:
             ctask = self._costed(plain, belief) if kind == "k" else plain
             if self.progress is not None:
                 self.progress("translated", kind)
-            planner = self.cost_planner if (self.cost_planner is not None and ctask is not plain) else self.planner
+            planner = self.cost_planner if (self.cost_planner is not None and ctask is not plain) else self._planner_for(belief)
             result = planner.plan(ctask)
             calls.append(PlannerCall(kind, result.status.value, result.seconds,
                                      len(result.plan) if result.plan is not None else None, belief.world_count, reason))
@@ -317,6 +363,14 @@ class ContingentAgent:
             if result.status not in (PlanStatus.UNSOLVABLE, PlanStatus.INCOMPLETE):
                 break  # a timeout or crash is not a reason to try a bigger task
         return None, result
+
+    def _planner_for(self, belief: Belief | LiteralBelief) -> FastDownward:
+        """The planner for ``belief``: the A* where it has at most ``NEAR_CERTAIN`` worlds and
+        ``near_planner`` is set, else ``planner``."""
+        n = belief.world_count
+        if self.near_planner is not None and 0 < n <= NEAR_CERTAIN:  # 0: the worlds are not counted
+            return self.near_planner
+        return self.planner
 
     # -- the mind the loop (bklva.agent.core) runs ------------------------------------------
 
