@@ -328,3 +328,63 @@ def test_defined_atoms_listed_first_keep_the_bdd_narrow():
     small = atoms[:3] + atoms[-4:]  # h38, h37, h36 over x39 ... x36
     cs = [c for c in clauses if all(l.atom in small for l in c.literals)]
     assert WorldSpace(small, cs).worlds(1 << 7) == reference_worlds(small, cs, 1 << 7)
+
+
+def _prefix_tests(n):
+    """A row of ``n`` points, one of them the secret, and per point p a test "the secret is before
+    p": its answer defined as the disjunction of the points before it (LW1's binary search)."""
+    ss = [A("secret", f"p{i}") for i in range(n)]
+    ts = [A("test", f"p{i}") for i in range(1, n)]
+    clauses = [Clause("oneof", tuple(Literal(s) for s in ss))]
+    for p, t in enumerate(ts, start=1):
+        clauses.append(Clause("or", (Literal(t, False), *(Literal(s) for s in ss[:p]))))
+        clauses += [Clause("or", (Literal(s, False), Literal(t))) for s in ss[:p]]
+    return ss, ts, clauses
+
+
+def test_atoms_defined_by_others_follow_their_inputs_where_the_frontier_order_is_too_dear():
+    """Where the frontier order would cost too much (a large oneof), the atoms defined as the
+    disjunction of others are placed right after their last input, the inputs feeding most
+    definitions first: the tests alternate with the points, and the BDD has a few nodes per atom."""
+    from unittest import mock
+
+    from bklva.belief import worlds
+
+    ss, ts, clauses = _prefix_tests(48)
+    atoms = sorted(ts, key=str) + sorted(ss, key=str)  # tests first, points in the order of their names
+    index = {a: i for i, a in enumerate(atoms)}
+    defined = worlds._or_definitions(atoms, clauses, index)
+    assert {atoms[x]: sorted(atoms[v] for v in vs) for x, vs in defined.items()} == {
+        t: sorted(ss[:p]) for p, t in enumerate(ts, start=1)}
+    with mock.patch.object(worlds, "_ORDER_WORK", -1), no_hang():
+        order = [atoms[i] for i in worlds._local_order(atoms, clauses)]
+        assert order == [x for s, t in zip(ss, ts + [None]) for x in (s, t) if x is not None]
+        space = worlds.WorldSpace(atoms, clauses)
+        assert space.count == 48 and len(space.bdd) < 5 * len(atoms)
+        assert space.worlds(48) == reference_worlds(atoms, clauses, 48)
+    assert worlds._or_definitions(atoms, clauses[:-1], index) != defined  # one "before" clause missing
+
+
+@settings(max_examples=150)
+@given(st.integers(2, 7), st.lists(st.tuples(st.integers(0, 6), literal_sets), max_size=3),
+       st.lists(st.tuples(st.sampled_from(["oneof", "or"]), literal_sets), max_size=4))
+def test_bdd_worlds_with_defined_atoms_in_the_planned_order(n, defs, raw):
+    """Random clause sets with atoms defined as disjunctions of others, built in the order planned
+    from the definitions (forced here by a zero frontier budget): the worlds of the plain search."""
+    from unittest import mock
+
+    from bklva.belief import worlds
+
+    atoms = [A("x", str(i)) for i in range(n)]
+    clauses = [Clause(kind, tuple(Literal(atoms[i % n], pos) for i, pos in lits)) for kind, lits in raw]
+    for x, lits in defs:
+        out = atoms[x % n]
+        ins = [Literal(atoms[i % n], pos) for i, pos in lits if atoms[i % n] != out]
+        if ins:
+            clauses.append(Clause("or", (Literal(out, False), *ins)))
+            clauses += [Clause("or", (Literal(l.atom, not l.positive), Literal(out))) for l in ins]
+    with mock.patch.object(worlds, "_ORDER_WORK", -1), no_hang():
+        space = worlds.WorldSpace(atoms, clauses)
+        expected = reference_worlds(atoms, clauses, 1 << n)
+        assert space.count == len(expected)
+        assert space.worlds(1 << n) == expected

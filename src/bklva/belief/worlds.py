@@ -117,6 +117,11 @@ _ORDER_WORK = 4_000_000  # neighbour pairs two steps apart, past which the bread
 
 
 def _local_order(atoms: Sequence[Atom], clauses: Sequence[Clause]) -> list[int]:
+    """The atoms' positions in the order their BDD uses (see ``_variable_order``)."""
+    return _variable_order(atoms, clauses)[0]
+
+
+def _variable_order(atoms: Sequence[Atom], clauses: Sequence[Clause]) -> tuple[list[int], bool]:
     """The atoms' positions in an order that keeps the frontier small: at each step the atom whose
     placing leaves the fewest placed atoms with neighbours still to place ("shares a clause with").
 
@@ -131,7 +136,12 @@ def _local_order(atoms: Sequence[Atom], clauses: Sequence[Clause]) -> list[int]:
     clauses with (a counted cell before the atoms defined by it). A greedy rule (an optimal order
     is NP-hard);
     its heap updates only the atoms two steps from the one placed (where those are too many,
-    ``_ORDER_WORK``, the breadth-first order).
+    ``_ORDER_WORK``, the breadth-first order, with the atoms that others define placed after
+    their inputs: ``_defined_after_inputs``).
+
+    Also whether the order is one planned from such definitions, which CUDD's reordering
+    should then leave alone while the BDD is built (on LW1's search row of 256 points it
+    tripled the time, to no gain).
     """
     n = len(atoms)
     index = {a: i for i, a in enumerate(atoms)}
@@ -143,7 +153,9 @@ def _local_order(atoms: Sequence[Atom], clauses: Sequence[Clause]) -> list[int]:
     for v in range(n):
         near[v].discard(v)
     if sum(len(x) ** 2 for x in near) > _ORDER_WORK:
-        return _breadth_first(near)  # one large oneof, say: every atom next to every other
+        # one large oneof, say: every atom next to every other
+        defined = _or_definitions(atoms, clauses, index)
+        return _defined_after_inputs(_breadth_first(near), defined), bool(defined)
     left = [len(near[v]) for v in range(n)]  # neighbours not yet placed
     placed = [False] * n
     # when first next to a placed atom; the unreached after all, the most connected first (an
@@ -179,7 +191,67 @@ def _local_order(atoms: Sequence[Atom], clauses: Sequence[Clause]) -> list[int]:
         for u in touched:
             if not placed[u]:
                 heapq.heappush(heap, key(u))
-    return order
+    return order, False
+
+
+def _or_definitions(atoms: Sequence[Atom], clauses: Sequence[Clause], index: dict[Atom, int]) -> dict[int, list[int]]:
+    """Atoms the clauses define as a disjunction of others: position -> its inputs' positions.
+
+    ``x <-> l1 or ... or lm`` is written as the clause ``-x or l1 or ... or lm`` and the binary
+    clauses ``x or -li`` (with either sign of x and of each li), as a test's answer defined by
+    the points it says yes to. Only used to order the atoms: the clauses are all conjoined as
+    they are. Two layers only (no defined atom is an input of another), which keeps the
+    definitions acyclic; longer clauses are tried first.
+    """
+    binary: set[frozenset[tuple[int, bool]]] = set()
+    in_binary: dict[tuple[int, bool], int] = {}
+    for c in clauses:
+        lits = frozenset((index[l.atom], l.positive) for l in c.literals)
+        if c.kind != "oneof" and len(lits) == 2:
+            binary.add(lits)
+            for l in lits:
+                in_binary[l] = in_binary.get(l, 0) + 1
+    defined: dict[int, list[int]] = {}
+    inputs: set[int] = set()
+    long = [c for c in clauses if c.kind != "oneof" and len(c.literals) >= 2]
+    for c in sorted(long, key=lambda c: -len(c.literals)):
+        lits = list(dict.fromkeys((index[l.atom], l.positive) for l in c.literals))
+        if len(lits) < 2 or len({v for v, _ in lits}) != len(lits):
+            continue  # one literal (twice), or a tautology
+        for out in lits:
+            x = (out[0], not out[1])  # the clause says x -> the others
+            rest = [l for l in lits if l != out]
+            if (x[0] in defined or x[0] in inputs or in_binary.get(x, 0) < len(rest)
+                    or any(v in defined for v, _ in rest)):
+                continue
+            if all(frozenset((x, (v, not pos))) in binary for v, pos in rest):
+                defined[x[0]] = [v for v, _ in rest]
+                inputs.update(defined[x[0]])
+                break
+    return defined
+
+
+def _defined_after_inputs(order: list[int], defined: dict[int, list[int]]) -> list[int]:
+    """``order`` with each defined atom moved right after the last of its inputs, and the inputs
+    that feed more definitions first (stable otherwise): nested definitions (each a disjunction of
+    a prefix of the same atoms) then alternate with their inputs, and the BDD stays narrow.
+    Without definitions, ``order`` as it is."""
+    if not defined:
+        return order
+    feeds: dict[int, int] = {}
+    for xs in defined.values():
+        for v in xs:
+            feeds[v] = feeds.get(v, 0) + 1
+    base = sorted((v for v in order if v not in defined), key=lambda v: -feeds.get(v, 0))
+    at = {v: k for k, v in enumerate(base)}
+    after: dict[int, list[int]] = {}
+    for x in (v for v in order if v in defined):
+        after.setdefault(max(at[v] for v in defined[x]), []).append(x)
+    out = []
+    for k, v in enumerate(base):
+        out.append(v)
+        out.extend(after.get(k, ()))
+    return out
 
 
 class _Part:
@@ -189,16 +261,32 @@ class _Part:
         self.atoms = atoms
         self.n_clauses = len(clauses)
         self.names = [f"v{offset + i}" for i in range(len(atoms))]
-        bdd.declare(*(self.names[i] for i in _local_order(atoms, clauses)))
+        order, planned = _variable_order(atoms, clauses)
+        bdd.declare(*(self.names[i] for i in order))
+        before = bdd.configure(reordering=False) if planned else None
+        try:
+            self.function = self._conjoin(bdd, atoms, clauses)
+        finally:
+            if before is not None:
+                bdd.configure(reordering=before["reordering"])
+        self.bdd = bdd
+        self.count = self._fold(count=True)
+
+    def _conjoin(self, bdd, atoms: list[Atom], clauses: list[Clause]):
         var = {a: bdd.var(n) for a, n in zip(atoms, self.names)}
         level = {a: bdd.level_of_var(n) for a, n in zip(atoms, self.names)}
         # Conjoin each clause once every atom it reads has been met in the order: the
-        # partial BDDs then stay close to the final one.
+        # partial BDDs then stay close to the final one. The clauses whose last atom is the
+        # same (a bucket) are conjoined first, pairwise as a balanced tree: many clauses on
+        # one atom (a test's answer implied by each point before it) then cost n log n, not n^2.
+        buckets: dict[int, list] = {}
+        for c in clauses:
+            top = max((level[l.atom] for l in c.literals), default=-1)
+            buckets.setdefault(top, []).append(_clause_bdd(bdd, c, var, level))
         u = bdd.true
-        for c in sorted(clauses, key=lambda c: max((level[l.atom] for l in c.literals), default=-1)):
-            u &= _clause_bdd(bdd, c, var)
-        self.bdd, self.function = bdd, u
-        self.count = self._fold(count=True)
+        for top in sorted(buckets):
+            u &= _balanced_and(bdd, buckets[top])
+        return u
 
     def masks(self, places: Sequence[int] | None = None) -> list[int]:
         """The worlds as bit masks of true atoms, in depth-first order (true before false).
@@ -265,8 +353,20 @@ class _Part:
         return at(self.function, 0)
 
 
-def _clause_bdd(bdd, c: Clause, var: dict[Atom, object]):
-    lits = [var[l.atom] if l.positive else ~var[l.atom] for l in dict.fromkeys(c.literals)]
+def _balanced_and(bdd, us: list):
+    """The conjunction of ``us``, pairwise as a balanced tree."""
+    if not us:
+        return bdd.true
+    while len(us) > 1:
+        us = [us[i] & us[i + 1] if i + 1 < len(us) else us[i] for i in range(0, len(us), 2)]
+    return us[0]
+
+
+def _clause_bdd(bdd, c: Clause, var: dict[Atom, object], level: dict[Atom, int]):
+    # The deepest literal first: each step then adds a node above the others (a long clause
+    # costs its length, not its length squared).
+    lits = [var[l.atom] if l.positive else ~var[l.atom]
+            for l in sorted(dict.fromkeys(c.literals), key=lambda l: -level[l.atom])]
     if c.kind != "oneof":
         u = bdd.false
         for x in lits:
