@@ -265,27 +265,35 @@ class _Part:
         bdd.declare(*(self.names[i] for i in order))
         before = bdd.configure(reordering=False) if planned else None
         try:
-            self.function = self._conjoin(bdd, atoms, clauses)
+            self.function = self._conjoin(bdd, atoms, clauses, planned)
         finally:
             if before is not None:
                 bdd.configure(reordering=before["reordering"])
         self.bdd = bdd
         self.count = self._fold(count=True)
 
-    def _conjoin(self, bdd, atoms: list[Atom], clauses: list[Clause]):
+    def _conjoin(self, bdd, atoms: list[Atom], clauses: list[Clause], planned: bool):
         var = {a: bdd.var(n) for a, n in zip(atoms, self.names)}
         level = {a: bdd.level_of_var(n) for a, n in zip(atoms, self.names)}
         # Conjoin each clause once every atom it reads has been met in the order: the
-        # partial BDDs then stay close to the final one. The clauses whose last atom is the
-        # same (a bucket) are conjoined first, pairwise as a balanced tree: many clauses on
-        # one atom (a test's answer implied by each point before it) then cost n log n, not n^2.
+        # partial BDDs then stay close to the final one. In an order planned from
+        # definitions, the clauses whose last atom is the same (a bucket) are conjoined first,
+        # pairwise as a balanced tree: the many clauses on one defined atom (a test's answer
+        # implied by each point before it) then cost n log n, not n times the BDD so far
+        # (4x faster on LW1's search row of 256 points). Elsewhere one by one, as measured
+        # faster there (a 10 x 10 wumpus world with 8 hazard pairs: 0.14 s against 0.46 s).
         buckets: dict[int, list] = {}
         for c in clauses:
             top = max((level[l.atom] for l in c.literals), default=-1)
-            buckets.setdefault(top, []).append(_clause_bdd(bdd, c, var, level))
+            buckets.setdefault(top, []).append(c)
         u = bdd.true
         for top in sorted(buckets):
-            u &= _balanced_and(bdd, buckets[top])
+            bucket = [_clause_bdd(bdd, c, var, level) for c in buckets[top]]
+            if planned:
+                u &= _balanced_and(bdd, bucket)
+            else:
+                for b in bucket:
+                    u &= b
         return u
 
     def masks(self, places: Sequence[int] | None = None) -> list[int]:
