@@ -15,7 +15,7 @@ Two ways of choosing the tests, each over the same hidden worlds:
 * *as hoped*: the optimistic plan's own tests (`choose_tests=False`): each plan assumes its test
   comes out as hoped and guesses at once, so each test rules out a point or two.
 
-    python benchmarks/test_choice.py                          # N = 8 ... 512, docs/test-choice.md
+    python benchmarks/test_choice.py                          # N = 8 ... 1024, docs/test-choice.md
     python benchmarks/test_choice.py --sizes 8,16 --out /tmp/tc.md
     python benchmarks/test_choice.py --page-from docs/data/test-choice.json   # the page again, no runs
 
@@ -23,8 +23,9 @@ Each run is verified by bklva's independent replay; the page gives the mean and 
 number of tests per run beside log2(N), the actions, planner calls and planning seconds, the
 seconds the initial belief takes, and the size of the K-translation the planner gets: in the
 compact form bklva writes now (``bklva.compile.inference``) and in the direct form it wrote
-before (one inference action per clause and literal), up to N = 1024 (``--translate-sizes``:
-sizes whose translation is measured without running the agent).
+before (one inference action per clause and literal), and where the committed page had them,
+its initial-belief seconds as before (``--translate-sizes``: sizes whose translation is measured
+without running the agent).
 """
 
 from __future__ import annotations
@@ -47,8 +48,8 @@ from clg import git_revision
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = REPO / "docs" / "test-choice.md"
 DEFAULT_JSON = REPO / "docs" / "data" / "test-choice.json"
-DEFAULT_SIZES = (8, 16, 32, 50, 64, 128, 256, 512)
-DEFAULT_TRANSLATE_SIZES = (1024,)  # translated only: the agent's initial belief takes too long there
+DEFAULT_SIZES = (8, 16, 32, 50, 64, 128, 256, 512, 1024)
+DEFAULT_TRANSLATE_SIZES = ()  # sizes translated only, without running the agent
 DIRECT_BUILT_MAX = 128  # the direct form is built (and timed) up to this size; beyond, its literals are counted
 DEFAULT_RUNS = 5
 DEFAULT_BASELINE_MAX = 50  # the optimistic tests take N planner calls: run them up to this N
@@ -126,6 +127,7 @@ def translation_size(n: int, folder: Path) -> dict:
 def run_size(n: int, runs: int, folder: Path, baseline: bool) -> dict:
     from bklva.agent.contingent import AgentConfig
     from bklva.belief.state import initial_belief
+    from bklva.belief.worlds import world_space
     from bklva.evaluation.contingent import run_contingent
     from bklva.pddl.ground import ground
     from bklva.pddl.reader import load_task
@@ -136,8 +138,13 @@ def run_size(n: int, runs: int, folder: Path, baseline: bool) -> dict:
     out = {"size": n, "log2": round(math.log2(n), 3), "read_seconds": round(time.perf_counter() - start, 2),
            "translation": translation_size(n, folder), "modes": {}}
     start = time.perf_counter()
-    initial_belief(ground(task))  # built once per clause set and kept: the runs below share it
+    g = ground(task)
+    out["ground_seconds"] = round(time.perf_counter() - start, 2)
+    start = time.perf_counter()
+    initial_belief(g)  # built once per clause set and kept: the runs below share it
     out["belief_seconds"] = round(time.perf_counter() - start, 2)
+    out["clauses"], out["uncertain"] = len(g.clauses), len(g.uncertain)
+    out["worlds"] = world_space(g.uncertain, g.clauses).count  # the belief's own space, kept: no second build
     modes = [("informative", AgentConfig())] + ([("as hoped", AgentConfig(choose_tests=False))] if baseline else [])
     for mode, cfg in modes:
         start = time.perf_counter()
@@ -223,6 +230,7 @@ def markdown(results: list[dict], meta: dict, translations: dict[int, dict] | No
                  + ", ".join(str(r["size"]) for r in results) + ".")
     lines += _translation_section(results, translations or {})
     lines += _before_section(results, meta.get("before"))
+    lines += _belief_section(results, meta.get("belief_before"))
     lines += ["", "## Why N stops at " + str(results[-1]["size"]), "", _growth(results, translations or {})]
     return "\n".join(lines) + "\n"
 
@@ -279,16 +287,16 @@ def _growth(results: list[dict], extra: dict[int, dict]) -> str:
                     f"{sizes[z]['compact']['seconds']} s), where the direct form grows as N^{kd:.1f} "
                     f"({sizes[z]['direct']['inference_literals']:,}).")
     plan = _mean(b["modes"]["informative"]["planning_seconds"])
-    text.append(f"At N = {b['size']} planning takes {plan:.2f} s per run; the agent's initial belief "
-                f"(`bklva.belief.worlds`: a BDD built from the grounded clauses, about N^2 / 2 of them) takes "
-                f"{b.get('belief_seconds', '-')} s, once per size.")
+    text.append(f"At N = {b['size']} planning takes {plan:.2f} s per run; reading the problem takes "
+                f"{b.get('read_seconds', '-')} s, grounding it {b.get('ground_seconds', '-')} s and the agent's "
+                f"initial belief (`bklva.belief.worlds`: a BDD built from the grounded clauses, about N^2 / 2 of "
+                f"them) {b.get('belief_seconds', '-')} s, once per size.")
     run = [r for r in results if r.get("belief_seconds")]
     if len(run) > 1 and run[-2]["belief_seconds"] > 0 and run[-1]["size"] > run[-2]["size"]:
         a, z = run[-2], run[-1]
         k = math.log(z["belief_seconds"] / a["belief_seconds"]) / math.log(z["size"] / a["size"])
-        text.append(f"It grows as N^{k:.1f} between N = {a['size']} and {z['size']}: about "
-                    f"{z['belief_seconds'] * 2 ** k / 60:.0f} minutes at N = {2 * z['size']}. "
-                    f"That BDD, not the translation or the planner, is what stops the runs past N = {z['size']}.")
+        text.append(f"The belief grows as N^{k:.1f} between N = {a['size']} and {z['size']}, as the clauses do "
+                    f"(N^2 / 2); N = {z['size']} is the largest size asked for (`--sizes`).")
     return " ".join(text)
 
 
@@ -325,7 +333,7 @@ def main(argv: list[str] | None = None) -> int:
     meta = {"command": command_line(), "date": datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
             "machine": machine(), "revision": git_revision(), "runs": args.runs,
             "baseline_max": args.baseline_max, "load": " ".join(f"{x:.1f}" for x in os.getloadavg()),
-            "before": read_before(args.before)}
+            "before": read_before(args.before), "belief_before": read_belief_before(args.before)}
     if args.note:
         meta["note"] = args.note
     start = time.perf_counter()
@@ -368,6 +376,44 @@ def read_before(path: Path) -> dict | None:
         rows.append({"size": r["size"], "tests": _mean(t["tests"]), "calls": _mean(t["calls"]),
                      "planning_seconds": _mean(t["planning_seconds"]), "translation": r.get("translation")})
     return {"source": f"{meta.get('date', '?')}, bklva {meta.get('revision', '?')}", "rows": rows}
+
+
+def read_belief_before(path: Path) -> dict | None:
+    """The initial-belief seconds per size of an earlier --json file, to show as before (its own
+    such before, where it keeps one)."""
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    meta = doc.get("meta", {})
+    if meta.get("belief_before"):
+        return meta["belief_before"]
+    rows = [{"size": r["size"], "belief_seconds": r["belief_seconds"]}
+            for r in doc.get("results", ()) if r.get("belief_seconds") is not None]
+    if not rows:
+        return None
+    return {"source": f"{meta.get('date', '?')}, bklva {meta.get('revision', '?')}, load average "
+                      f"{meta.get('load', '?')}", "rows": rows}
+
+
+def _belief_section(results: list[dict], before: dict | None) -> list[str]:
+    if not before:
+        return []
+    lines = ["", "## The initial belief: before and after", "",
+             "Seconds to build the agent's initial belief (`bklva.belief.state.initial_belief`: the worlds the "
+             "grounded clauses allow, as a BDD), once per size. *Before*: " + before["source"] + ". *Now*: this "
+             "run. The atoms the clauses define as a disjunction of others (a test's answer, of the points "
+             "before it) are now placed right after their inputs in the BDD's variable order, and the clauses "
+             "on one such atom are conjoined as a balanced tree (`bklva.belief.worlds`).", "",
+             "| N | uncertain atoms | clauses | worlds | before s | now s | before / now |",
+             "|---:|---:|---:|---:|---:|---:|---:|"]
+    old = {row["size"]: row["belief_seconds"] for row in before["rows"]}
+    for r in results:
+        b, now = old.get(r["size"]), r.get("belief_seconds")
+        ratio = f"{b / now:.0f}" if b and now else "-"
+        lines.append(f"| {r['size']} | {_num(r.get('uncertain'))} | {_num(r.get('clauses'))} | "
+                     f"{_num(r.get('worlds'))} | {'-' if b is None else b} | {'-' if now is None else now} | {ratio} |")
+    return lines
 
 
 def page_from(path: Path, out: Path) -> int:
