@@ -410,7 +410,7 @@ def _belief_section(results: list[dict], before: dict | None) -> list[str]:
     old = {row["size"]: row["belief_seconds"] for row in before["rows"]}
     for r in results:
         b, now = old.get(r["size"]), r.get("belief_seconds")
-        ratio = f"{b / now:.0f}" if b and now else "-"
+        ratio = f"{b / now:.1f}" if b and now else "-"
         lines.append(f"| {r['size']} | {_num(r.get('uncertain'))} | {_num(r.get('clauses'))} | "
                      f"{_num(r.get('worlds'))} | {'-' if b is None else b} | {'-' if now is None else now} | {ratio} |")
     return lines
