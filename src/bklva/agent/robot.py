@@ -213,16 +213,34 @@ class RobotAgent:
         return tuple(sorted(n for n in named if n not in belief.types))
 
     def _look_around(self, belief: RobotBelief, explored: frozenset[str],
-                     missing: tuple[str, ...]) -> tuple[list | None, frozenset[str]]:
+                     missing: tuple[str, ...], *, places_only: bool = False) -> tuple[list | None, frozenset[str]]:
         """Where something is ``missing``, a one-look plan that turns the body camera to a known object
         not yet looked around from (``explored``, returned with it added); None when nothing is
-        missing or all were."""
+        missing or all were. ``places_only``: only to immovables (where other things stand)."""
         if not missing:
             return None, explored
         for a in self._ground(belief).actions:
-            if a.schema == "observenotblocked" and a.args[-1] not in explored:
+            if a.schema != "observenotblocked" or a.args[-1] in explored:
+                continue
+            if not places_only:
                 return [Look(a)], explored | {a.args[-1]}
+            if not self.domain.is_subtype(belief.types.get(a.args[-1], ""), "movable"):
+                # At its position (legal where nothing is, should the place be a phantom).
+                return [Look(GroundAction(POSITION_LOOK, (ROBOT, a.args[-1]), TRUE, (), None))], explored | {a.args[-1]}
         return None, explored
+
+    def quantified_types(self) -> tuple[str, ...]:
+        """The types the goal speaks of every object of (its universal quantifiers)."""
+        out: list[str] = []
+        for node in subformulas(self.goal):
+            if isinstance(node, Forall):
+                out += [t for _, t in node.params if t not in out]
+        return tuple(out)
+
+    def may_miss_objects(self) -> bool:
+        """Whether the agent's objects come from a detector stated to err (its own names, existence
+        not certain): then a goal over every object of a kind holds only over those found."""
+        return bool(getattr(self.perceiver, "own_names", False)) and not self.existence.certain
 
     def _position_look(self, turn: Turn) -> tuple[list | None, str]:
         """A one-look plan at the position of the tentative object most likely to exist that has looks
@@ -429,6 +447,15 @@ class RobotAgent:
         # A goal over a kind of object none of which was ever seen holds vacuously: look first.
         missing = self.unseen_goal_types(turn.belief)
         look, explored = self._look_around(turn.belief, turn.explored, missing)
+        if look is None and not missing and self.may_miss_objects():
+            # A detector that misses may have missed one of the kind the goal speaks of every one
+            # of: before ending, turn the body camera once to each known place things stand on.
+            every = self.quantified_types()
+            look, explored = self._look_around(turn.belief, explored, every, places_only=True)
+            if look is not None:
+                return look, (f"looking around from {look[0].action.args[-1]} before ending: the goal speaks of "
+                              f"every {', '.join(every)}, and the detector may have missed one"), \
+                    replace(turn, explored=explored)
         turn = replace(turn, explored=explored)
         if look is None:
             left = self.unconfirmed(turn.belief)

@@ -56,6 +56,7 @@ from bklva.tasks.world import ROBOT
 GATE = {"movable": 0.2, "drawer": 0.55, "scale": 0.35, "receptacle": 0.6, "surface": 0.8}
 HAND_RADIUS = 0.35  # a detection this close to the hand camera, of the held object's type, is the held object
 MISS_LIMIT = 2
+DOUBT = 0.0  # existence log-odds (P = 0.5) below which an object known to exist is tentative again
 OCCLUSION_MARGIN = 0.08  # metres: depth this much nearer than the object hides it
 
 
@@ -172,6 +173,18 @@ def associate_unnamed(objects: Sequence, detections: Sequence[Detection], step: 
 def _view_key(frames) -> str:
     """Which view a set of camera frames is (their poses): the same view again is no new evidence."""
     return ";".join(f"{f.name}:" + ",".join(f"{x:.2f}" for x in np.asarray(f.pose)[:3].ravel()) for f in frames)
+
+
+VIEWS_SEP = "|"  # between the view keys an object keeps (a key holds no such character)
+
+
+def _views(kept: str) -> set[str]:
+    """The views an object's evidence already counted (``BeliefObject.seen_view`` / ``missed_view``)."""
+    return set(kept.split(VIEWS_SEP)) if kept else set()
+
+
+def _add_view(kept: str, view: str) -> str:
+    return view if not kept else kept if view in _views(kept) else kept + VIEWS_SEP + view
 
 
 def _start(objects: Sequence, belief) -> _Pass:
@@ -344,8 +357,12 @@ def _refine_matched(p: _Pass, detections: Sequence[Detection], cameras=()) -> No
             continue
         if not math.isinf(o.existence):
             view = _view_key([frames[c] for c in sorted({s.camera for s in d.sightings}) if c in frames])
-            if view != o.seen_view or not view:
-                o = replace(o, existence=o.existence + p.existence.hit, seen_view=view)
+            if not view or view not in _views(o.seen_view):
+                # A view seen before, even with others between, shows the same images again: the
+                # same (sticky) point, no new evidence. Every view that counted is kept.
+                hit = p.existence.hit_at(type_distance(o.position, d.position, o.type), GATE["movable"]) \
+                    if o.position is not None else p.existence.hit
+                o = replace(o, existence=o.existence + hit, seen_view=_add_view(o.seen_view, view))
                 if o.existence >= p.known:
                     o = replace(o, confirmed=True)
         pos = d.position
@@ -370,13 +387,14 @@ def _count_misses(p: _Pass, cameras, named: Mapping[str, str]) -> list[str]:
         if not looking:
             continue
         view = _view_key(looking)
-        if view == o.missed_view:
+        if view == o.missed_view or (not p.existence.certain and view in _views(o.missed_view)):
             continue  # the same view again: its images cannot miss the object a second time independently
         shown = [f for f in looking if shows_whole(f, o.position, o.extent) and not _pointed_at(p, f, o)]
         if not shown and not p.existence.certain:
             continue  # cut by the edge, too small, or pointed at and rejected: not seeing it says nothing
         against = p.existence.against if shown else 0.0
-        o = replace(o, misses=o.misses + 1, missed_view=view, existence=o.existence + against)
+        o = replace(o, misses=o.misses + 1, existence=o.existence + against,
+                    missed_view=view if p.existence.certain else _add_view(o.missed_view, view))
         objs[name] = o
         p.decisions.append({"decision": "missed", "object": name, "misses": o.misses,
                             "note": "not re-seen where a camera should see it"
@@ -395,6 +413,14 @@ def _count_misses(p: _Pass, cameras, named: Mapping[str, str]) -> list[str]:
             dropped.append(name)
             p.why_dropped[name] = why
             p.decisions.append({"decision": "dropped", "object": name, "note": why})
+        elif o.confirmed and o.existence < DOUBT and name not in named:
+            # Known once, now more likely not there than there (misses from distinct views since):
+            # tentative again, out of the planner's task until a view shows it (the band between
+            # this and the confidence keeps an object from flickering in and out of the plan).
+            objs[name] = replace(o, confirmed=False)
+            p.decisions.append({"decision": "doubted", "object": name,
+                                "note": f"exists with P={probability(o.existence):.3f} after {o.misses} miss(es): "
+                                        "no longer known to exist"})
         elif _kind(o.type) == "movable" and o.misses > MISS_LIMIT and o.confirmed:
             objs[name] = replace(o, position=None, predicted=False)
             p.decisions.append({"decision": "position given up", "object": name,

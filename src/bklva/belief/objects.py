@@ -68,6 +68,17 @@ class ExistenceModel:
             return math.inf
         return math.log((1.0 - self.miss) / self.false)
 
+    def hit_at(self, distance: float, near: float) -> float:
+        """Log-odds a sighting ``distance`` metres from where the object is believed adds: ``hit``
+        within ``near`` (the precision of a small object's place), less beyond it. A false point
+        lands within a distance d with a probability that grows with the area d takes up, about
+        (d / near)^2 times ``false``: a point somewhere else on a large face is weak evidence that a
+        second body lies there (a false point on a table is not a scale)."""
+        if self.false <= 0.0:
+            return math.inf
+        spread = max(1.0, distance / near) ** 2
+        return math.log((1.0 - self.miss) / min(self.false * spread, 1.0 - self.miss))
+
     @property
     def against(self) -> float:
         """Log-odds one distinct view that should show the object, and does not, adds (negative)."""
@@ -106,10 +117,12 @@ class BeliefObject:
     sightings: int = 0
     misses: int = 0
     predicted: bool = False
-    missed_view: str = ""  # the view of the last miss: the same images again are no new evidence
+    # The views whose misses counted ('|' between them; the last one only where existence is
+    # certain): the same images again are no new evidence, whatever came between.
+    missed_view: str = ""
     # The log-odds that it exists (``ExistenceModel``); infinite: certain.
     existence: float = math.inf
-    seen_view: str = ""  # the view of the last sighting that counted as evidence
+    seen_view: str = ""  # the views whose sightings counted as evidence ('|' between them)
     looked_at: int = 0  # looks at its position while it was tentative (bounded by the agent)
     # Known to exist once (its existence passed the threshold): it stays known, and in the tasks
     # the planner sees, until its existence falls to the floor and it is dropped (no flicker

@@ -112,6 +112,7 @@ def type_distance(a, b, typ: str) -> float:
     w = VERTICAL_WEIGHT.get(typ, 1.0)
     return float(np.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (w * (a[2] - b[2])) ** 2))
 MIN_PIXELS = 30  # a small object's mask with fewer pixels is a sliver (mostly hidden): not placed
+MIN_ACROSS_PX = 4  # nor one narrower than this across (an edge or a rim, whatever its length)
 FOREGROUND_MARGIN = 0.02  # metres nearer the camera a blob must be to count as in front of another
 GIVE_UP_AFTER = 2  # the first requests of a detection that all fail end it (the endpoint is down)
 SNAP_PX = 12  # how far from a model's point a small object is looked for, when the point misses it
@@ -180,6 +181,14 @@ def _off_the_floor(frame: CameraFrame, mask: np.ndarray) -> np.ndarray:
 def _depth_of(frame: CameraFrame, mask: np.ndarray) -> float:
     """The median camera depth of a mask's pixels."""
     return float(np.median(frame.depth[mask])) if mask.any() else float("inf")
+
+
+def _thinnest_px(mask: np.ndarray) -> int:
+    """The smaller side of a mask's bounding box, in pixels (0 for an empty mask)."""
+    rows, cols = np.nonzero(mask)
+    if rows.size == 0:
+        return 0
+    return int(min(rows.max() - rows.min(), cols.max() - cols.min())) + 1
 
 
 def _cut_by_edge(mask: np.ndarray) -> bool:
@@ -322,6 +331,12 @@ class PointingDetector:
             # A sliver behind something else: too little of it shows to place it (its median is
             # wherever the occluder's edge runs). Another view shows more of it.
             record["rejected"].append({**where, "reason": f"too little of it shows ({int(mask.sum())} px)"})
+            return None
+        if limit is not None and _thinnest_px(mask) < MIN_ACROSS_PX:
+            # A strip a few pixels across is an edge (a box's wall, a table's rim) or the last of
+            # something hidden, not a small object seen: a false point there would otherwise
+            # place an object, or move one the robot just put down, onto the edge.
+            record["rejected"].append({**where, "reason": f"a sliver ({_thinnest_px(mask)} px across)"})
             return None
         if limit is not None and _cut_by_edge(mask):
             # Part of a small object lies outside the image: the median of what is left sits off
