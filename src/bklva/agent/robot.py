@@ -242,18 +242,20 @@ class RobotAgent:
         not certain): then a goal over every object of a kind holds only over those found."""
         return bool(getattr(self.perceiver, "own_names", False)) and not self.existence.certain
 
-    def _position_look(self, turn: Turn) -> tuple[list | None, str]:
+    def _position_look(self, turn: Turn, fresh: tuple[str, ...] = ()) -> tuple[list | None, str]:
         """A one-look plan at the position of the tentative object most likely to exist that has looks
         left (``POSITION_LOOKS``), and why; (None, "") when there is none.
 
         An object the last step founded (not the first view's) is not looked at yet: a look founds
         phantoms of its own (a pointer that points where nothing is does so in every view), and
-        looking at each in turn would never end."""
+        looking at each in turn would never end), unless it is of a type in ``fresh``: one the goal
+        speaks of every object of, whose missing one would make the goal hold falsely."""
         belief = turn.belief
         if sum(1 for s in turn.steps if s.action.startswith(f"({POSITION_LOOK} ")) >= POSITION_LOOKS_IN_ALL:
             return None, ""
         left = [o for o in belief.objects if o.name in belief.tentative and o.position is not None
-                and o.looked_at < POSITION_LOOKS and (o.discovered_at < len(turn.steps) or not turn.steps)]
+                and o.looked_at < POSITION_LOOKS and (o.discovered_at < len(turn.steps) or not turn.steps
+                                                      or any(self.domain.is_subtype(o.type, t) for t in fresh))]
         if not left:
             return None, ""
         o = max(left, key=lambda o: (o.existence, -o.looked_at, o.name))
@@ -441,7 +443,7 @@ class RobotAgent:
 
     def when_goal_known(self, turn: Turn):
         # The goal covers the objects known to exist: look at where the others may be first.
-        look, why = self._position_look(turn)
+        look, why = self._position_look(turn, self.quantified_types() if self.may_miss_objects() else ())
         if look is not None:
             return look, why + "; the goal is known over the objects known to exist", turn
         # A goal over a kind of object none of which was ever seen holds vacuously: look first.
@@ -648,6 +650,8 @@ def _object_record(o: BeliefObject) -> dict:
     """An object as a record holds it: its existence as a probability (1 for a certain one)."""
     out = asdict(o)
     out["existence"] = round(probability(o.existence), 4)
+    if not out["candidate"]:
+        del out["candidate"]  # only an object put down and seen once since has one
     return out
 
 

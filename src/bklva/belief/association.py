@@ -56,7 +56,6 @@ from bklva.tasks.world import ROBOT
 GATE = {"movable": 0.2, "drawer": 0.55, "scale": 0.35, "receptacle": 0.6, "surface": 0.8}
 HAND_RADIUS = 0.35  # a detection this close to the hand camera, of the held object's type, is the held object
 MISS_LIMIT = 2
-DOUBT = 0.0  # existence log-odds (P = 0.5) below which an object known to exist is tentative again
 OCCLUSION_MARGIN = 0.08  # metres: depth this much nearer than the object hides it
 
 
@@ -210,8 +209,8 @@ def _predict_put_down(p: _Pass) -> None:
     objs, support = p.objs, p.support
     for name, o in list(objs.items()):
         if name in p.held:
-            if o.position is not None or o.predicted:
-                objs[name] = replace(o, position=None, predicted=False)
+            if o.position is not None or o.predicted or o.candidate:
+                objs[name] = replace(o, position=None, predicted=False, candidate=())
             continue
         if o.position is None and name in support and objs.get(support[name]) is not None:
             s = objs[support[name]]
@@ -365,11 +364,26 @@ def _refine_matched(p: _Pass, detections: Sequence[Detection], cameras=()) -> No
                 o = replace(o, existence=o.existence + hit, seen_view=_add_view(o.seen_view, view))
                 if o.existence >= p.known:
                     o = replace(o, confirmed=True)
+        if o.predicted and not p.existence.certain:
+            view = _view_key([frames[c] for c in sorted({s.camera for s in d.sightings}) if c in frames])
+            c = o.candidate
+            if not c or not view or c[3] == view or type_distance(c[:3], d.position, o.type) > GATE["movable"]:
+                # Where the agent put it, a false point inside the wide gate would take its name:
+                # the first sighting waits for a second, distinct view that agrees.
+                p.objs[name] = replace(o, candidate=(*d.position, view))
+                p.decisions.append({"decision": "candidate place", "detection": i, "object": name,
+                                    "note": "seen near where it was put; its place is taken once another view agrees"})
+                continue
+            o = replace(o, candidate=())
         pos = d.position
         if _kind(o.type) == "immovable" and o.type != "drawer" and o.position is not None and not o.predicted:
-            # It does not move: every point on it refines one estimate (a running mean).
+            # It does not move: every point on it refines one estimate (a running mean). Where
+            # points may be false, one farther than two views of one body merge is evidence that
+            # it is there, but not where: it may be another body's, and would drag the estimate off.
+            # "Far": beyond a small object's gate (the precision ``hit_at`` weighs sightings by too).
             n = max(1, o.sightings)
-            pos = tuple(round((a * n + b) / (n + 1), 3) for a, b in zip(o.position, d.position))
+            far = not p.existence.certain and type_distance(o.position, d.position, o.type) > GATE["movable"]
+            pos = o.position if far else tuple(round((a * n + b) / (n + 1), 3) for a, b in zip(o.position, d.position))
         p.objs[name] = replace(o, position=pos, extent=d.extent if d.extent is not None else o.extent,
                                sightings=o.sightings + 1, misses=0, predicted=False)
 
@@ -413,10 +427,10 @@ def _count_misses(p: _Pass, cameras, named: Mapping[str, str]) -> list[str]:
             dropped.append(name)
             p.why_dropped[name] = why
             p.decisions.append({"decision": "dropped", "object": name, "note": why})
-        elif o.confirmed and o.existence < DOUBT and name not in named:
-            # Known once, now more likely not there than there (misses from distinct views since):
-            # tentative again, out of the planner's task until a view shows it (the band between
-            # this and the confidence keeps an object from flickering in and out of the plan).
+        elif o.confirmed and o.existence < p.existence.founding() and name not in named:
+            # Known once, now no better known than a first detection (misses from distinct views
+            # since): tentative again, out of the planner's task until a view shows it (the band
+            # between this and the confidence keeps an object from flickering in and out of the plan).
             objs[name] = replace(o, confirmed=False)
             p.decisions.append({"decision": "doubted", "object": name,
                                 "note": f"exists with P={probability(o.existence):.3f} after {o.misses} miss(es): "

@@ -128,6 +128,9 @@ class BeliefObject:
     # the planner sees, until its existence falls to the floor and it is dropped (no flicker
     # in and out of the plan between two views).
     confirmed: bool = True
+    # An object the agent put down (``predicted``) seen once near where it was put: (x, y, z, view).
+    # With a detector that makes false points it takes that place only when another view agrees.
+    candidate: tuple = ()
 
 
 @dataclass(frozen=True)
