@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import re
 
 import numpy as np
@@ -450,10 +451,15 @@ def test_a_phantom_fades_below_the_floor_and_is_dropped_with_the_reason():
     a = associate([o], [], 1, belief=_belief([o]), cameras=(_camera(),), named={}, existence=m)
     assert a.dropped == ("cup1",) and not a.objects
     assert "a phantom: existence P=" in a.why_dropped["cup1"] and "floor 0.050" in a.why_dropped["cup1"]
-    # One known to exist once stays known (and planned with) until it falls to the floor.
-    k = BeliefObject("cup2", "cup", "cup", (0.0, 0.0, 0.5), 0, 0.03, 3, existence=1.0, confirmed=True)
+    # One known to exist once stays known (and planned with) while its odds stay above a first
+    # detection's; missed below them it is tentative again (not dropped until the floor).
+    k = BeliefObject("cup2", "cup", "cup", (0.0, 0.0, 0.5), 0, 0.03, 3, existence=3.0, confirmed=True)
     b = associate([k], [], 1, belief=_belief([k]), cameras=(_camera(),), named={}, existence=m)
-    assert not b.dropped and b.objects[0].existence < 0 and b.objects[0].confirmed
+    assert not b.dropped and b.objects[0].existence > m.founding() and b.objects[0].confirmed
+    k2 = dataclasses.replace(k, existence=2.0)
+    c = associate([k2], [], 1, belief=_belief([k2]), cameras=(_camera(),), named={}, existence=m)
+    assert not c.dropped and c.objects[0].existence < m.founding() and not c.objects[0].confirmed
+    assert any(d["decision"] == "doubted" for d in c.decisions)
     # Too small in the image to be missed (2 m away, a few pixels across), or pointed at and rejected
     # by the mask stage: no evidence against it.
     far = dataclasses.replace(o, position=(0.0, 0.0, 2.0))
@@ -524,3 +530,53 @@ def test_false_points_never_make_the_agent_act_on_a_phantom():
     assert r.success and not r.wrong_beliefs, (r.reason, r.wrong_beliefs)
     looks = [s.action for s in r.episode.steps if s.action.startswith("(lookatposition ")]
     assert looks and "left out of the goal" in r.reason  # the phantoms were looked at, never acted on
+
+
+def test_a_view_counts_once_whatever_came_between_and_far_sightings_weigh_less():
+    from bklva.belief.objects import ExistenceModel
+    from bklva.belief.robot import associate
+
+    m = ExistenceModel()
+    a = associate([], [_seen("scale", (0.0, 0.0, 2.0))], 0, belief=_belief([]), cameras=(_camera(),),
+                  named={}, existence=m)
+    b = associate(a.objects, [_seen("scale", (0.0, 0.0, 2.0))], 1, belief=_belief(a.objects),
+                  cameras=(_camera(0.5),), named={}, existence=m)
+    again = associate(b.objects, [_seen("scale", (0.0, 0.0, 2.0))], 2, belief=_belief(b.objects),
+                      cameras=(_camera(),), named={}, existence=m)
+    # The first view again, after another: the same images, so the same (sticky) point: no evidence.
+    assert again.objects[0].existence == pytest.approx(b.objects[0].existence)
+    assert b.objects[0].existence == pytest.approx(m.founding() + m.hit)
+    # A point on the same body a third of a metre off is weaker evidence than one where it was.
+    far = associate(a.objects, [_seen("scale", (0.3, 0.0, 2.0))], 1, belief=_belief(a.objects),
+                    cameras=(_camera(0.5),), named={}, existence=m)
+    assert m.founding() < far.objects[0].existence < b.objects[0].existence
+    assert m.hit_at(0.1, 0.2) == pytest.approx(m.hit) and m.hit_at(0.4, 0.2) == pytest.approx(math.log(0.75 / 0.4))
+    assert m.hit_at(2.0, 0.2) == pytest.approx(0.0)  # anywhere at all: no evidence (capped, never against)
+
+
+def test_an_object_put_down_moves_only_where_two_views_agree():
+    from bklva.belief.objects import BeliefObject, ExistenceModel
+    from bklva.belief.robot import associate
+    from bklva.pddl.model import Atom
+
+    m = ExistenceModel()
+    box = BeliefObject("box1", "receptacle", "receptacle", (0.0, 0.0, 2.0), 0, 0.1, 3)
+    cup = BeliefObject("cup1", "cup", "cup", None, 0, 0.03, 3)
+    facts = {Atom("inside", ("cup1", "box1"))}
+    a = associate([box, cup], [_seen("cup", (0.3, 0.0, 2.0))], 5, belief=_belief([box, cup], facts),
+                  cameras=(_camera(),), named={}, existence=m)
+    c = {o.name: o for o in a.objects}["cup1"]
+    assert c.predicted and c.position == (0.0, 0.0, 2.0) and c.candidate[:3] == (0.3, 0.0, 2.0)
+    # Another view, elsewhere: still where it was put; the same place from another view: taken.
+    b = associate(a.objects, [_seen("cup", (-0.3, 0.0, 2.0))], 6, belief=_belief(a.objects, facts),
+                  cameras=(_camera(0.5),), named={}, existence=m)
+    c = {o.name: o for o in b.objects}["cup1"]
+    assert c.predicted and c.candidate[:3] == (-0.3, 0.0, 2.0)
+    d = associate(b.objects, [_seen("cup", (-0.29, 0.0, 2.0))], 7, belief=_belief(b.objects, facts),
+                  cameras=(_camera(0.25),), named={}, existence=m)
+    c = {o.name: o for o in d.objects}["cup1"]
+    assert not c.predicted and c.position == (-0.29, 0.0, 2.0) and not c.candidate
+    # Where every detection is an object (the simulator's masks), the first sighting places it, as before.
+    e = associate([box, cup], [_seen("cup", (0.3, 0.0, 2.0))], 5, belief=_belief([box, cup], facts),
+                  cameras=(_camera(),), named={})
+    assert {o.name: o for o in e.objects}["cup1"].position == (0.3, 0.0, 2.0)

@@ -322,3 +322,45 @@ def test_an_agent_that_can_only_repeat_an_image_ends_stuck_and_says_why():
     assert r.executed < 60
     notes = [c for s in r.episode.steps for c in s.contradictions]
     assert any("no new evidence from here" in n for n in notes)
+
+
+# -- the assumed existence rates and stickiness on the command line ------------------------------
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["run", "cup-pick-place", "--existence", "prior=1.5"], "--existence prior"),
+    (["run", "cup-pick-place", "--existence", "miss=1"], "--existence miss"),
+    (["run", "cup-pick-place", "--existence", "prior=0"], "--existence prior"),
+    (["run", "cup-pick-place", "--existence", "wobble=0.1"], "--existence"),
+    (["run", "cup-pick-place", "--existence", "false=x"], "--existence"),
+    (["run", "cup-pick-place", "--existence", "false=0.1,false=0.2"], "--existence"),
+    (["run", "cup-pick-place", "--assume-sticky", "1.5"], "--assume-sticky"),
+    (["eval", "--tasks", "cup-pick-place", "--seeds", "1", "--existence", "false=1"], "--existence false"),
+    (["eval", "--tasks", "cup-pick-place", "--seeds", "1", "--assume-sticky", "-0.1"], "--assume-sticky"),
+])
+def test_run_and_eval_refuse_bad_existence_rates_and_stickiness_with_one_line(tmp_path, capsys, argv, flag):
+    assert main([*argv, *(["--out", str(tmp_path / "ev"), "--no-progress"] if argv[0] == "eval" else [])]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and flag in err and "Traceback" not in err, err
+    assert not (tmp_path / "ev").exists()
+
+
+def test_the_assumed_existence_rates_and_stickiness_reach_the_agent(tmp_path):
+    from bklva.belief.objects import ExistenceModel, parse_existence
+
+    assert parse_existence("prior=0.5, miss=0.3") == ExistenceModel(prior=0.5, miss=0.3, false=0.1)
+    run = tmp_path / "run"
+    assert main(["run", "cup-pick-place", "--noise", "false=1", "--existence", "prior=0.5,miss=0.3",
+                 "--assume-sticky", "0.5", "--max-steps", "2", "--quiet", "--out", str(run)]) in (0, 1)
+    lines = [json.loads(line) for line in (run / "episode.jsonl").read_text().splitlines()]
+    assert lines[0]["existence"] == {"prior": 0.5, "miss": 0.3, "false": 0.1} and lines[0]["assume_sticky"] == 0.5
+    m = ExistenceModel(prior=0.5, miss=0.3)
+    # Founded at the stated prior, one hit more for each camera after the first that saw it at once.
+    founded = {round(probability(m.founding(views=k)), 4) for k in (1, 2)}
+    assert lines[1]["objects"] and all(o["existence"] in founded for o in lines[1]["objects"])
+    out = tmp_path / "ev"
+    assert main(["eval", "--tasks", "cup-pick-place", "--methods", "bklva", "--seeds", "1", "--max-steps", "2",
+                 "--noise", "false=1", "--existence", "prior=0.5", "--assume-sticky", "0.5", "--workers", "1",
+                 "--no-progress", "--out", str(out)]) == 0
+    row = json.loads((out / "results.jsonl").read_text().splitlines()[0])
+    assert row["settings"]["existence"] == "prior=0.5" and row["settings"]["assume_sticky"] == 0.5

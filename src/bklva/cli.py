@@ -23,6 +23,7 @@ from bklva.app.rise import new_rise
 from bklva.app.runner import EvalConfig, run_eval, task_sizes
 from bklva.app.spot import run_spot
 from bklva.belief.evidence import check_assumed_wrong, check_confidence
+from bklva.belief.objects import parse_existence
 from bklva.belief.state import Belief
 from bklva.compile.ktranslate import k_translate
 from bklva.compile.tagged import tagged_translate
@@ -86,6 +87,12 @@ def _add_belief_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--assume-wrong", type=float, default=None, metavar="Q",
                    help="error rate the belief assumes for each answer, in [0, 0.5) "
                         "(default: the oracle's true --noise-wrong; 0.1 for a model perceiver)")
+    p.add_argument("--assume-sticky", type=float, default=None, metavar="S",
+                   help="fraction of wrong answers the belief assumes repeat on the same image, in [0, 1] "
+                        "(default: the oracle's true stickiness; 0 for a model perceiver)")
+    p.add_argument("--existence", default=None, metavar="SPEC",
+                   help="how detections weigh as evidence that an object exists, e.g. prior=0.8,miss=0.25,false=0.1 "
+                        "(each optional; default: the detector's stated rates; see docs/detection.md)")
 
 
 def _add_model_options(p: argparse.ArgumentParser) -> None:
@@ -605,6 +612,8 @@ class _Console:
 
 def _eval(args) -> int:
     noise = parse_rates("--noise-wrong", args.noise_wrong)
+    if args.existence is not None:
+        parse_existence(args.existence)
     tasks, methods = split_list("--tasks", args.tasks, "task"), split_list("--methods", args.methods, "method")
     if args.noise is not None:  # the one noise specification; --noise-wrong may sweep the rate it does not name
         spec, sweep = NoiseSpec.parse(args.noise), args.noise_wrong.strip() not in ("", "0")
@@ -620,7 +629,7 @@ def _eval(args) -> int:
                      confidence=args.confidence, assume_wrong=args.assume_wrong, model_rate=args.model_rate,
                      detector=args.detector, pointer_url=args.pointer_url, pointer_model=args.pointer_model,
                      pointer_path=args.pointer_path, sam_path=args.sam_path, scripted_pointing=args.scripted_pointing,
-                     noise=args.noise)
+                     noise=args.noise, existence=args.existence, assume_sticky=args.assume_sticky)
     backend = make_backend(args.backend, workers=args.workers if args.backend == "ray" else cfg.workers,
                            address=args.ray_address, attempts=args.attempts, timeout=args.episode_timeout,
                            shared_out=args.ray_shared_out)
@@ -839,6 +848,8 @@ def _run_episode(args, site, sizes, dataset, perceiver, goal, pointing_server, c
         return run_spot(args.task, args.hostname, perceiver=perceiver, site=site, dry_run=args.dry_run,
                         allow_no_estop=args.allow_no_estop, **common)
     return run_task(args.task, seed=args.seed, sizes=sizes, noise=_noise_model(args),
+                    existence=None if args.existence is None else parse_existence(args.existence),
+                    assume_sticky=args.assume_sticky,
                     render=not args.no_render, rise=dataset, perceiver=perceiver, pointing_server=pointing_server,
                     **common)
 
@@ -867,6 +878,8 @@ def _run_task(args) -> int:
     check_confidence(args.confidence)  # before anything is printed
     if args.assume_wrong is not None:
         check_assumed_wrong(args.assume_wrong)
+    if args.existence is not None:
+        parse_existence(args.existence)
     site, sizes, dataset, title, goal_shown = _run_scene(args)
     _check_run_outputs(args)
     model, perceiver, pointing_server = _run_perceiver(args)

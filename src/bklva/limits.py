@@ -107,6 +107,10 @@ RANGES: dict[str, Range] = {
     "confidence": Range("real", 0.5, 1.0, open_low=True, open_high=True, noun="a number"),
     "assume_wrong": Range("real", 0.0, 0.5, open_high=True, noun="a number"),
     "assume_sticky": Range("real", 0.0, 1.0, noun="a number"),
+    # The existence model's rates (``--existence prior=P,miss=P,false=P``, bklva.belief.objects.ExistenceModel)
+    "existence_prior": Range("real", 0.0, 1.0, open_low=True, noun="a probability"),
+    "existence_miss": Range("real", 0.0, 1.0, open_high=True, noun="a probability"),
+    "existence_false": Range("real", 0.0, 1.0, open_high=True, noun="a probability"),
     "model_rate": Range("real", 0, 1_000_000, "requests per minute", open_low=True),
 }
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 from bklva.agent.robot import (
     DEFAULT_MAX_STEPS,
@@ -70,6 +70,8 @@ def run_task(
     confidence: float = DEFAULT_CONFIDENCE,
     assume_wrong: float | None = None,
     pointing_server=None,
+    existence=None,
+    assume_sticky: float | None = None,
     environment=None,
 ) -> EpisodeResult:
     """Run the bklva agent on ``task``; ``out_dir`` records the episode as it runs.
@@ -111,6 +113,8 @@ def run_task(
             "task": task, "seed": seed, "sizes": params, "goal_text": shown_text, "goal": shown_pddl,
             "perceiver": type(perceiver).__name__, "noise": noise.as_dict(),
             "confidence": confidence, "assume_wrong": assume_wrong,
+            **({"existence": asdict(existence)} if existence is not None else {}),
+            **({"assume_sticky": assume_sticky} if assume_sticky is not None else {}),
             "max_steps": max_steps, "environment": f"rise:{ds.folder}" if ds is not None else
             getattr(environment, "describe", "generated") if environment is not None else "generated",
             "goal_translated_from": goal_text, "goal_formula": None if given_goal is None else str(given_goal),
@@ -119,7 +123,8 @@ def run_task(
         }, images=render, overwrite=overwrite)
     env = _environment(env, task, params, render, pointing_server, perceiver)
     agent = RobotAgent(goal, perceiver, FastDownward(planner),
-                       RobotAgentConfig(max_steps=max_steps, confidence=confidence, assume_wrong=assume_wrong))
+                       RobotAgentConfig(max_steps=max_steps, confidence=confidence, assume_wrong=assume_wrong,
+                                        existence=existence, assume_sticky=assume_sticky))
     if getattr(perceiver, "own_names", False):
         # The objects the goal names (box1, bin1) are the user's words, not the simulator's masks:
         # the agent gives these names to the first objects of their types it finds.

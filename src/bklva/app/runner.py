@@ -40,6 +40,7 @@ from bklva.app.registry import (
     check_perception,
 )
 from bklva.baselines.policies import ObjectListNoise, run_policy
+from bklva.belief.objects import parse_existence
 from bklva.envs.robot import EnvConfig, RobotEnv
 from bklva.errors import BklvaError, ModelError, did_you_mean
 from bklva.evaluation.metrics import optimal_length, spl
@@ -83,6 +84,8 @@ class EvalConfig:
     sam_path: str | None = None
     scripted_pointing: str | None = None
     noise: str | None = None  # the one noise specification (bklva.perception.noise); its wrong rate is noise_wrong's
+    existence: str | None = None  # the existence rates bklva assumes (prior=P,miss=P,false=P); None: the detector's
+    assume_sticky: float | None = None  # the stickiness bklva assumes; None: the perceiver's own
 
     def perception(self, method: str, seed: int = 0) -> Perception:
         """How the bklva agent of ``method`` (``bklva`` or ``bklva-vlm``) perceives in episode ``seed``."""
@@ -100,7 +103,7 @@ class EvalConfig:
 # EvalConfig's numbers -> their ranges in bklva.limits (the command line checks the same).
 EVAL_RANGES = {"seeds": "seeds", "workers": "workers", "max_steps": "max_steps", "samples": "samples",
                "model_timeout": "model_timeout", "noise_wrong": "noise_wrong", "confidence": "confidence",
-               "assume_wrong": "assume_wrong", "model_rate": "model_rate"}
+               "assume_wrong": "assume_wrong", "model_rate": "model_rate", "assume_sticky": "assume_sticky"}
 # What an evaluation writes into its folder besides results.jsonl.
 EVAL_WRITES = ("episodes", "plots", "results.json", "results.csv", "summary.md", "summary.json")
 EVAL_OWNED = (*EVAL_WRITES, "index.html", "index_episodes")  # and what 'bklva report' adds
@@ -128,7 +131,8 @@ _MODEL_SETTINGS = {"model": MODEL_METHODS, "base_url": MODEL_METHODS, "send_imag
                    "confidence": ("bklva", "bklva-vlm"), "assume_wrong": ("bklva", "bklva-vlm")}
 # The perception options of the bklva agent: settings of its episodes only where given (so that
 # the settings of episodes run without them, by an older bklva too, stay what they were).
-_PERCEPTION_SETTINGS = ("detector", "pointer_url", "pointer_model", "pointer_path", "sam_path", "scripted_pointing")
+_PERCEPTION_SETTINGS = ("detector", "pointer_url", "pointer_model", "pointer_path", "sam_path", "scripted_pointing",
+                        "existence", "assume_sticky")
 
 
 def episode_settings(cfg: EvalConfig, task: str, method: str) -> dict:
@@ -279,7 +283,9 @@ def _run_agent(cfg: EvalConfig, task: str, method: str, seed: int, noise: float,
         # overwrite: an episode of this key that is not in results.jsonl was cut by a kill.
         r = run_task(task, seed=seed, sizes=sizes, noise=oracle_noise, max_steps=cfg.max_steps,
                      render=cfg.render, out_dir=out_dir, perceiver=perceiver, overwrite=True,
-                     confidence=cfg.confidence, assume_wrong=cfg.assume_wrong, pointing_server=server)
+                     confidence=cfg.confidence, assume_wrong=cfg.assume_wrong, pointing_server=server,
+                     existence=None if cfg.existence is None else parse_existence(cfg.existence),
+                     assume_sticky=cfg.assume_sticky)
     except ModelError as exc:
         if perceiver is None:
             raise

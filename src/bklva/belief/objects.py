@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 from bklva.belief.evidence import check_probability, logit
 from bklva.errors import BklvaError
+from bklva.limits import OptionError, check_value
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,26 @@ class ExistenceModel:
         if false_points <= 0:
             return CERTAIN
         return cls(prior=cls.prior, miss=max(float(miss), cls.miss), false=cls.false)
+
+
+def parse_existence(spec: str, name: str = "--existence") -> ExistenceModel:
+    """``prior=0.8,miss=0.25,false=0.1`` (each key optional, the others the defaults) as an
+    ``ExistenceModel``; each rate is checked against ``bklva.limits.RANGES`` (``existence_*``)."""
+    given: dict[str, float] = {}
+    for part in filter(None, (p.strip() for p in (spec or "").split(","))):
+        k, eq, v = (x.strip() for x in part.partition("="))
+        if not eq or k not in ("prior", "miss", "false"):
+            raise OptionError(f"{name}: {part!r} is not KEY=VALUE with KEY one of prior, miss, false")
+        if k in given:
+            raise OptionError(f"{name}: {k} is given twice")
+        try:
+            given[k] = float(v)
+        except ValueError:
+            raise OptionError(f"{name}: {k}={v!r} is not a number") from None
+        check_value(f"existence_{k}", given[k], f"{name} {k}")
+    if not given:
+        raise OptionError(f"{name} needs at least one of prior=P, miss=P, false=P")
+    return ExistenceModel(**given)
 
 
 CERTAIN = ExistenceModel(prior=1.0)  # every detection is an object (the simulator's masks)
