@@ -37,6 +37,7 @@ CELLS = (
     ("combined-sticky", "jitter=10,miss=0.1,false=1,wrong=0.1,sticky=0.1", 0.8),
 )
 DATA_DIR = "docs/data/evidence-noise"
+BEFORE_DIR = "docs/data/evidence-noise-before"  # the grid as an earlier revision measured it (its meta.json says which)
 PAGE = "docs/noise-grid.md"
 
 
@@ -111,7 +112,28 @@ def _causes(summary: dict) -> list[str]:
             for c, n in count.most_common()]
 
 
-def page(cells: list[dict], meta: dict) -> str:
+def _before(cells: list[dict], before: Path) -> list[str]:
+    """A section comparing each cell's success per task with the same cell in ``before`` (a data folder)."""
+    if not (before / "meta.json").is_file():
+        return []
+    meta = json.loads((before / "meta.json").read_text())
+    lines = ["## Before and after", "",
+             f"Before: revision {meta['revision']} (`{meta['command']}`, {meta['date']}; data `{BEFORE_DIR}/`); "
+             "after: this page's revision. Clean successes per task, the same seeds:", "",
+             "| cell | task | before | after |", "|---|---|---:|---:|"]
+    for c in cells:
+        path = before / f"{c['name']}.jsonl"
+        if not path.is_file():
+            continue
+        old = summarize(_rows(path))
+        for task, s in c["summary"].items():
+            o = old.get(task)
+            was = f"{o['clean'] / o['n']:.0%} ({o['clean']}/{o['n']})" if o else "-"
+            lines.append(f"| {c['name']} | {task} | {was} | {s['clean'] / s['n']:.0%} ({s['clean']}/{s['n']}) |")
+    return lines + [""]
+
+
+def page(cells: list[dict], meta: dict, before: Path | None = None) -> str:
     lines = ["# All the noise at once: the combined grid", "",
              f"Written by `{meta['command']}` on {meta['machine']}, {meta['date']}, revision {meta['revision']}, "
              f"wall time {meta['wall_minutes']:.0f} min with {meta['workers']} worker processes. "
@@ -153,6 +175,7 @@ def page(cells: list[dict], meta: dict) -> str:
                                for t, seed in differ) or "none")
                   + ". The sticky cell draws its other answers from another sequence, so a difference is not "
                     "always a sticky answer's doing; the episode records say which answers were sticky.", ""]
+    lines += _before(cells, before) if before is not None else []
     lines += ["## Targets", ""]
     for c in cells:
         missed = [t for t, s in c["summary"].items() if s["clean"] / s["n"] < c["target"]]
@@ -170,12 +193,14 @@ def main() -> None:
     ap.add_argument("--data", default=str(ROOT / DATA_DIR), help=f"the page's data folder (default {DATA_DIR})")
     ap.add_argument("--work", default=None, help="where each cell's bklva eval folder goes (default: a temporary folder)")
     ap.add_argument("--from-results", metavar="DIR", help="write the page from a data folder, running nothing")
+    ap.add_argument("--before", default=str(ROOT / BEFORE_DIR),
+                    help=f"a data folder of an earlier run to compare with (default {BEFORE_DIR})")
     args = ap.parse_args()
     if args.from_results:
         data = Path(args.from_results)
         meta = json.loads((data / "meta.json").read_text())
         cells = [dict(c, summary=summarize(_rows(data / f"{c['name']}.jsonl"))) for c in meta["cells"]]
-        Path(args.out).write_text(page(cells, meta))
+        Path(args.out).write_text(page(cells, meta, Path(args.before)))
         return
     t0 = time.time()
     revision = _revision()  # before the run writes its own data files, which would read as changes
@@ -204,7 +229,7 @@ def main() -> None:
             "workers": args.workers, "seeds": args.seeds, "methods": args.methods,
             "cells": [{k: c[k] for k in ("name", "spec", "target")} for c in cells]}
     (data / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
-    Path(args.out).write_text(page(cells, meta))
+    Path(args.out).write_text(page(cells, meta, Path(args.before)))
 
 
 def _rows(path: Path) -> list[dict]:
