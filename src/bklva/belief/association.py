@@ -27,7 +27,20 @@ rough extent) is matched to the belief's objects in one pass:
   view that should show it and does not adds ``against``; an object whose existence falls to
   the floor (``floor``: known not to exist at the agent's confidence) is dropped as a
   phantom, the reason in ``Association.why_dropped``. A new object gets the goal's name only
-  once its existence is known (a tentative one gets the agent's own name).
+  once its existence is known (a tentative one gets the agent's own name). Under this model
+  (a detector that makes false points):
+
+  - every view that counted is kept, so a view seen before counts nothing, whatever views
+    came between (the same images give the same false point again);
+  - a sighting weighs ``ExistenceModel.hit_at`` its distance: beyond a small object's gate, a
+    point elsewhere on a large face is weak evidence (a false point lands within a distance
+    with a probability that grows with the area it takes up), and it does not move a large
+    body's estimate (it may be another body's);
+  - an object known to exist and missed back below a first detection's odds is tentative
+    again (``doubted``), out of the planner's task until a view shows it;
+  - an object the agent put down keeps its predicted place until two distinct views agree on
+    where it is (``BeliefObject.candidate``): a false point inside its wide gate would
+    otherwise take its name.
 
 Every decision is recorded (``Association.decisions``) for the episode record.
 """
