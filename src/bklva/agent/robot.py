@@ -24,6 +24,9 @@ lifted goal does not cover it. Where the goal is known over the objects known to
 no plan exists, the agent first looks at the position of each tentative object
 (``POSITION_LOOK``, at most ``POSITION_LOOKS`` times each, ``POSITION_LOOKS_IN_ALL`` in an
 episode): the views it brings confirm the object or fade it until it is dropped as a phantom.
+With such a detector a goal over every object of a kind (a universal quantifier) holds only
+over the objects found: before ending, the agent looks once at the position of each known
+place things stand on, and at a new object of that kind even when the last step founded it.
 
 The loop is bklva's one loop (``bklva.agent.core``); ``RobotAgent`` is the mind it runs
 for the robot tasks: detection, association, the evidence belief, looks around and
