@@ -59,7 +59,7 @@ from bklva.belief.objects import CERTAIN, Association, BeliefObject, ExistenceMo
 from bklva.observation import Referent
 from bklva.pddl.model import Atom, subformulas
 from bklva.perception.base import Detection
-from bklva.perception.pointing import type_distance
+from bklva.perception.pointing import MERGE_RADIUS, type_distance
 from bklva.tasks import robot_domain
 from bklva.tasks.world import ROBOT
 
@@ -380,9 +380,10 @@ def _refine_matched(p: _Pass, detections: Sequence[Detection], cameras=()) -> No
         if o.predicted and not p.existence.certain:
             view = _view_key([frames[c] for c in sorted({s.camera for s in d.sightings}) if c in frames])
             c = o.candidate
-            if not c or not view or c[3] == view or type_distance(c[:3], d.position, o.type) > GATE["movable"]:
+            if not c or not view or c[3] == view or type_distance(c[:3], d.position, o.type) > MERGE_RADIUS.get(o.type, 0.06):
                 # Where the agent put it, a false point inside the wide gate would take its name:
-                # the first sighting waits for a second, distinct view that agrees.
+                # the first sighting waits for a second, distinct view that agrees (as near as
+                # the detector's two views of one object are: two boxes side by side do not).
                 p.objs[name] = replace(o, candidate=(*d.position, view))
                 p.decisions.append({"decision": "candidate place", "detection": i, "object": name,
                                     "note": "seen near where it was put; its place is taken once another view agrees"})
