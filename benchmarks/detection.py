@@ -89,13 +89,25 @@ bklva run cup-pick-place --perceiver vlm --model M --base-url URL --detector ora
 The report draws each step's masks (tinted), points (labelled with the agent's name) and
 rejected points (red crosses) on the images.
 
-Known limits: a false point (a pointer naming something where nothing is) makes an
-object the planner may act on at once; when the action is a pick or a look from the hand
-camera, the environment judges it illegal and the episode ends, before the association's
-misses could drop it. A point off a large body (a drawer's front) lands on whatever is behind
-it, which may give a second name to the cabinet or drawer it belongs to: that costs
-association precision and a few looks, not success. An object every camera missed in the
-first view is unknown to the agent until a later view shows it.
+Known limits: a pointer stated to make no false points (`false=0`, the target cells above)
+makes every detection an object at once. One stated to make them (`false=N`, `--noise`)
+founds a *tentative* object for a detection that matches nothing known: no plan acts on it
+until its existence is known at the confidence, later views raise or lower it, and it is
+dropped as a phantom at the floor (`docs/noise-grid.md`). The sweep's `false=1` rows above
+were measured at this page's revision, before objects were evidence, when a false point made
+an object the planner acted on at once. Measured since (`python benchmarks/noise_grid.py
+--seeds 10 --workers 1`, 80 episodes with jitter 10 px, 10% misses, 1 false point per image
+and 10% wrong answers, with and without sticky answers): 2 episodes acted on a name that
+named nothing and 10 ended with a phantom believed to exist at revision 6d04398; 1 and 2 at
+940ec94 (`docs/noise-grid.md`). Two false points
+of one label that land close together from two views still confirm a phantom (a table leg
+taken for a cup), and a real large body whose first points lie far apart on its face may
+stay tentative. A point off a large body (a drawer's front) lands on whatever is behind it,
+which may give a second name to the cabinet or drawer it belongs to: that costs association
+precision and a few looks, not success. An object every camera missed in the first view is
+unknown to the agent until a later view shows it; with a pointer stated to err, the agent
+looks once at the position of each known place before it ends a goal over every object of
+a kind.
 """
 
 TASKS = ("cup-pick-place", "drawer-cleaning", "empty-cup-removal", "sort-weight")
