@@ -24,6 +24,9 @@ lifted goal does not cover it. Where the goal is known over the objects known to
 no plan exists, the agent first looks at the position of each tentative object
 (``POSITION_LOOK``, at most ``POSITION_LOOKS`` times each, ``POSITION_LOOKS_IN_ALL`` in an
 episode): the views it brings confirm the object or fade it until it is dropped as a phantom.
+With such a detector a goal over every object of a kind (a universal quantifier) holds only
+over the objects found: before ending, the agent looks once at the position of each known
+place things stand on, and at a new object of that kind even when the last step founded it.
 
 The loop is bklva's one loop (``bklva.agent.core``); ``RobotAgent`` is the mind it runs
 for the robot tasks: detection, association, the evidence belief, looks around and
@@ -213,29 +216,49 @@ class RobotAgent:
         return tuple(sorted(n for n in named if n not in belief.types))
 
     def _look_around(self, belief: RobotBelief, explored: frozenset[str],
-                     missing: tuple[str, ...]) -> tuple[list | None, frozenset[str]]:
+                     missing: tuple[str, ...], *, places_only: bool = False) -> tuple[list | None, frozenset[str]]:
         """Where something is ``missing``, a one-look plan that turns the body camera to a known object
         not yet looked around from (``explored``, returned with it added); None when nothing is
-        missing or all were."""
+        missing or all were. ``places_only``: only to immovables (where other things stand)."""
         if not missing:
             return None, explored
         for a in self._ground(belief).actions:
-            if a.schema == "observenotblocked" and a.args[-1] not in explored:
+            if a.schema != "observenotblocked" or a.args[-1] in explored:
+                continue
+            if not places_only:
                 return [Look(a)], explored | {a.args[-1]}
+            if not self.domain.is_subtype(belief.types.get(a.args[-1], ""), "movable"):
+                # At its position (legal where nothing is, should the place be a phantom).
+                return [Look(GroundAction(POSITION_LOOK, (ROBOT, a.args[-1]), TRUE, (), None))], explored | {a.args[-1]}
         return None, explored
 
-    def _position_look(self, turn: Turn) -> tuple[list | None, str]:
+    def quantified_types(self) -> tuple[str, ...]:
+        """The types the goal speaks of every object of (its universal quantifiers)."""
+        out: list[str] = []
+        for node in subformulas(self.goal):
+            if isinstance(node, Forall):
+                out += [t for _, t in node.params if t not in out]
+        return tuple(out)
+
+    def may_miss_objects(self) -> bool:
+        """Whether the agent's objects come from a detector stated to err (its own names, existence
+        not certain): then a goal over every object of a kind holds only over those found."""
+        return bool(getattr(self.perceiver, "own_names", False)) and not self.existence.certain
+
+    def _position_look(self, turn: Turn, fresh: tuple[str, ...] = ()) -> tuple[list | None, str]:
         """A one-look plan at the position of the tentative object most likely to exist that has looks
         left (``POSITION_LOOKS``), and why; (None, "") when there is none.
 
         An object the last step founded (not the first view's) is not looked at yet: a look founds
         phantoms of its own (a pointer that points where nothing is does so in every view), and
-        looking at each in turn would never end."""
+        looking at each in turn would never end), unless it is of a type in ``fresh``: one the goal
+        speaks of every object of, whose missing one would make the goal hold falsely."""
         belief = turn.belief
         if sum(1 for s in turn.steps if s.action.startswith(f"({POSITION_LOOK} ")) >= POSITION_LOOKS_IN_ALL:
             return None, ""
         left = [o for o in belief.objects if o.name in belief.tentative and o.position is not None
-                and o.looked_at < POSITION_LOOKS and (o.discovered_at < len(turn.steps) or not turn.steps)]
+                and o.looked_at < POSITION_LOOKS and (o.discovered_at < len(turn.steps) or not turn.steps
+                                                      or any(self.domain.is_subtype(o.type, t) for t in fresh))]
         if not left:
             return None, ""
         o = max(left, key=lambda o: (o.existence, -o.looked_at, o.name))
@@ -423,12 +446,21 @@ class RobotAgent:
 
     def when_goal_known(self, turn: Turn):
         # The goal covers the objects known to exist: look at where the others may be first.
-        look, why = self._position_look(turn)
+        look, why = self._position_look(turn, self.quantified_types() if self.may_miss_objects() else ())
         if look is not None:
             return look, why + "; the goal is known over the objects known to exist", turn
         # A goal over a kind of object none of which was ever seen holds vacuously: look first.
         missing = self.unseen_goal_types(turn.belief)
         look, explored = self._look_around(turn.belief, turn.explored, missing)
+        if look is None and not missing and self.may_miss_objects():
+            # A detector that misses may have missed one of the kind the goal speaks of every one
+            # of: before ending, turn the body camera once to each known place things stand on.
+            every = self.quantified_types()
+            look, explored = self._look_around(turn.belief, explored, every, places_only=True)
+            if look is not None:
+                return look, (f"looking around from {look[0].action.args[-1]} before ending: the goal speaks of "
+                              f"every {', '.join(every)}, and the detector may have missed one"), \
+                    replace(turn, explored=explored)
         turn = replace(turn, explored=explored)
         if look is None:
             left = self.unconfirmed(turn.belief)
@@ -622,6 +654,8 @@ def _object_record(o: BeliefObject) -> dict:
     """An object as a record holds it: its existence as a probability (1 for a certain one)."""
     out = asdict(o)
     out["existence"] = round(probability(o.existence), 4)
+    if not out["candidate"]:
+        del out["candidate"]  # only an object put down and seen once since has one
     return out
 
 

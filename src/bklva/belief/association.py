@@ -27,7 +27,20 @@ rough extent) is matched to the belief's objects in one pass:
   view that should show it and does not adds ``against``; an object whose existence falls to
   the floor (``floor``: known not to exist at the agent's confidence) is dropped as a
   phantom, the reason in ``Association.why_dropped``. A new object gets the goal's name only
-  once its existence is known (a tentative one gets the agent's own name).
+  once its existence is known (a tentative one gets the agent's own name). Under this model
+  (a detector that makes false points):
+
+  - every view that counted is kept, so a view seen before counts nothing, whatever views
+    came between (the same images give the same false point again);
+  - a sighting weighs ``ExistenceModel.hit_at`` its distance: beyond a small object's gate, a
+    point elsewhere on a large face is weak evidence (a false point lands within a distance
+    with a probability that grows with the area it takes up), and it does not move a large
+    body's estimate (it may be another body's);
+  - an object known to exist and missed back below a first detection's odds is tentative
+    again (``doubted``), out of the planner's task until a view shows it;
+  - an object the agent put down keeps its predicted place until two distinct views agree on
+    where it is (``BeliefObject.candidate``): a false point inside its wide gate would
+    otherwise take its name.
 
 Every decision is recorded (``Association.decisions``) for the episode record.
 """
@@ -46,7 +59,7 @@ from bklva.belief.objects import CERTAIN, Association, BeliefObject, ExistenceMo
 from bklva.observation import Referent
 from bklva.pddl.model import Atom, subformulas
 from bklva.perception.base import Detection
-from bklva.perception.pointing import type_distance
+from bklva.perception.pointing import MERGE_RADIUS, type_distance
 from bklva.tasks import robot_domain
 from bklva.tasks.world import ROBOT
 
@@ -174,6 +187,18 @@ def _view_key(frames) -> str:
     return ";".join(f"{f.name}:" + ",".join(f"{x:.2f}" for x in np.asarray(f.pose)[:3].ravel()) for f in frames)
 
 
+VIEWS_SEP = "|"  # between the view keys an object keeps (a key holds no such character)
+
+
+def _views(kept: str) -> set[str]:
+    """The views an object's evidence already counted (``BeliefObject.seen_view`` / ``missed_view``)."""
+    return set(kept.split(VIEWS_SEP)) if kept else set()
+
+
+def _add_view(kept: str, view: str) -> str:
+    return view if not kept else kept if view in _views(kept) else kept + VIEWS_SEP + view
+
+
 def _start(objects: Sequence, belief) -> _Pass:
     """The pass's state from the believed objects: what is held, what lies where, what is shut in."""
     objs = {o.name: o for o in objects}
@@ -197,8 +222,8 @@ def _predict_put_down(p: _Pass) -> None:
     objs, support = p.objs, p.support
     for name, o in list(objs.items()):
         if name in p.held:
-            if o.position is not None or o.predicted:
-                objs[name] = replace(o, position=None, predicted=False)
+            if o.position is not None or o.predicted or o.candidate:
+                objs[name] = replace(o, position=None, predicted=False, candidate=())
             continue
         if o.position is None and name in support and objs.get(support[name]) is not None:
             s = objs[support[name]]
@@ -344,15 +369,35 @@ def _refine_matched(p: _Pass, detections: Sequence[Detection], cameras=()) -> No
             continue
         if not math.isinf(o.existence):
             view = _view_key([frames[c] for c in sorted({s.camera for s in d.sightings}) if c in frames])
-            if view != o.seen_view or not view:
-                o = replace(o, existence=o.existence + p.existence.hit, seen_view=view)
+            if not view or view not in _views(o.seen_view):
+                # A view seen before, even with others between, shows the same images again: the
+                # same (sticky) point, no new evidence. Every view that counted is kept.
+                hit = p.existence.hit_at(type_distance(o.position, d.position, o.type), GATE["movable"]) \
+                    if o.position is not None else p.existence.hit
+                o = replace(o, existence=o.existence + hit, seen_view=_add_view(o.seen_view, view))
                 if o.existence >= p.known:
                     o = replace(o, confirmed=True)
+        if o.predicted and not p.existence.certain:
+            view = _view_key([frames[c] for c in sorted({s.camera for s in d.sightings}) if c in frames])
+            c = o.candidate
+            if not c or not view or c[3] == view or type_distance(c[:3], d.position, o.type) > MERGE_RADIUS.get(o.type, 0.06):
+                # Where the agent put it, a false point inside the wide gate would take its name:
+                # the first sighting waits for a second, distinct view that agrees (as near as
+                # the detector's two views of one object are: two boxes side by side do not).
+                p.objs[name] = replace(o, candidate=(*d.position, view))
+                p.decisions.append({"decision": "candidate place", "detection": i, "object": name,
+                                    "note": "seen near where it was put; its place is taken once another view agrees"})
+                continue
+            o = replace(o, candidate=())
         pos = d.position
         if _kind(o.type) == "immovable" and o.type != "drawer" and o.position is not None and not o.predicted:
-            # It does not move: every point on it refines one estimate (a running mean).
+            # It does not move: every point on it refines one estimate (a running mean). Where
+            # points may be false, one farther than two views of one body merge is evidence that
+            # it is there, but not where: it may be another body's, and would drag the estimate off.
+            # "Far": beyond a small object's gate (the precision ``hit_at`` weighs sightings by too).
             n = max(1, o.sightings)
-            pos = tuple(round((a * n + b) / (n + 1), 3) for a, b in zip(o.position, d.position))
+            far = not p.existence.certain and type_distance(o.position, d.position, o.type) > GATE["movable"]
+            pos = o.position if far else tuple(round((a * n + b) / (n + 1), 3) for a, b in zip(o.position, d.position))
         p.objs[name] = replace(o, position=pos, extent=d.extent if d.extent is not None else o.extent,
                                sightings=o.sightings + 1, misses=0, predicted=False)
 
@@ -370,13 +415,14 @@ def _count_misses(p: _Pass, cameras, named: Mapping[str, str]) -> list[str]:
         if not looking:
             continue
         view = _view_key(looking)
-        if view == o.missed_view:
+        if view == o.missed_view or (not p.existence.certain and view in _views(o.missed_view)):
             continue  # the same view again: its images cannot miss the object a second time independently
         shown = [f for f in looking if shows_whole(f, o.position, o.extent) and not _pointed_at(p, f, o)]
         if not shown and not p.existence.certain:
             continue  # cut by the edge, too small, or pointed at and rejected: not seeing it says nothing
         against = p.existence.against if shown else 0.0
-        o = replace(o, misses=o.misses + 1, missed_view=view, existence=o.existence + against)
+        o = replace(o, misses=o.misses + 1, existence=o.existence + against,
+                    missed_view=view if p.existence.certain else _add_view(o.missed_view, view))
         objs[name] = o
         p.decisions.append({"decision": "missed", "object": name, "misses": o.misses,
                             "note": "not re-seen where a camera should see it"
@@ -395,6 +441,14 @@ def _count_misses(p: _Pass, cameras, named: Mapping[str, str]) -> list[str]:
             dropped.append(name)
             p.why_dropped[name] = why
             p.decisions.append({"decision": "dropped", "object": name, "note": why})
+        elif o.confirmed and o.existence < p.existence.founding() and name not in named:
+            # Known once, now no better known than a first detection (misses from distinct views
+            # since): tentative again, out of the planner's task until a view shows it (the band
+            # between this and the confidence keeps an object from flickering in and out of the plan).
+            objs[name] = replace(o, confirmed=False)
+            p.decisions.append({"decision": "doubted", "object": name,
+                                "note": f"exists with P={probability(o.existence):.3f} after {o.misses} miss(es): "
+                                        "no longer known to exist"})
         elif _kind(o.type) == "movable" and o.misses > MISS_LIMIT and o.confirmed:
             objs[name] = replace(o, position=None, predicted=False)
             p.decisions.append({"decision": "position given up", "object": name,

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 from bklva.belief.evidence import check_probability, logit
 from bklva.errors import BklvaError
+from bklva.limits import OptionError, check_value
 
 
 @dataclass(frozen=True)
@@ -68,6 +69,17 @@ class ExistenceModel:
             return math.inf
         return math.log((1.0 - self.miss) / self.false)
 
+    def hit_at(self, distance: float, near: float) -> float:
+        """Log-odds a sighting ``distance`` metres from where the object is believed adds: ``hit``
+        within ``near`` (the precision of a small object's place), less beyond it. A false point
+        lands within a distance d with a probability that grows with the area d takes up, about
+        (d / near)^2 times ``false``: a point somewhere else on a large face is weak evidence that a
+        second body lies there (a false point on a table is not a scale)."""
+        if self.false <= 0.0:
+            return math.inf
+        spread = max(1.0, distance / near) ** 2
+        return math.log((1.0 - self.miss) / min(self.false * spread, 1.0 - self.miss))
+
     @property
     def against(self) -> float:
         """Log-odds one distinct view that should show the object, and does not, adds (negative)."""
@@ -84,6 +96,26 @@ class ExistenceModel:
         if false_points <= 0:
             return CERTAIN
         return cls(prior=cls.prior, miss=max(float(miss), cls.miss), false=cls.false)
+
+
+def parse_existence(spec: str, name: str = "--existence") -> ExistenceModel:
+    """``prior=0.8,miss=0.25,false=0.1`` (each key optional, the others the defaults) as an
+    ``ExistenceModel``; each rate is checked against ``bklva.limits.RANGES`` (``existence_*``)."""
+    given: dict[str, float] = {}
+    for part in filter(None, (p.strip() for p in (spec or "").split(","))):
+        k, eq, v = (x.strip() for x in part.partition("="))
+        if not eq or k not in ("prior", "miss", "false"):
+            raise OptionError(f"{name}: {part!r} is not KEY=VALUE with KEY one of prior, miss, false")
+        if k in given:
+            raise OptionError(f"{name}: {k} is given twice")
+        try:
+            given[k] = float(v)
+        except ValueError:
+            raise OptionError(f"{name}: {k}={v!r} is not a number") from None
+        check_value(f"existence_{k}", given[k], f"{name} {k}")
+    if not given:
+        raise OptionError(f"{name} needs at least one of prior=P, miss=P, false=P")
+    return ExistenceModel(**given)
 
 
 CERTAIN = ExistenceModel(prior=1.0)  # every detection is an object (the simulator's masks)
@@ -106,15 +138,20 @@ class BeliefObject:
     sightings: int = 0
     misses: int = 0
     predicted: bool = False
-    missed_view: str = ""  # the view of the last miss: the same images again are no new evidence
+    # The views whose misses counted ('|' between them; the last one only where existence is
+    # certain): the same images again are no new evidence, whatever came between.
+    missed_view: str = ""
     # The log-odds that it exists (``ExistenceModel``); infinite: certain.
     existence: float = math.inf
-    seen_view: str = ""  # the view of the last sighting that counted as evidence
+    seen_view: str = ""  # the views whose sightings counted as evidence ('|' between them)
     looked_at: int = 0  # looks at its position while it was tentative (bounded by the agent)
     # Known to exist once (its existence passed the threshold): it stays known, and in the tasks
     # the planner sees, until its existence falls to the floor and it is dropped (no flicker
     # in and out of the plan between two views).
     confirmed: bool = True
+    # An object the agent put down (``predicted``) seen once near where it was put: (x, y, z, view).
+    # With a detector that makes false points it takes that place only when another view agrees.
+    candidate: tuple = ()
 
 
 @dataclass(frozen=True)
