@@ -91,6 +91,7 @@ RANGES: dict[str, Range] = {
     "doubt_levels": Range("int", 0, 1000),
     "max_worlds": Range("int", 1, 100_000_000),
     "tagged_max_worlds": Range("int", 1, 100_000),
+    "implied_literals": Range("int", 0, 4),
     "planner_memory": Range("int", 1, 16 * 2**20, "MB"),  # 16 TiB: setrlimit takes bytes in 64 bits
     "samples": Range("int", 1, 1000),
     "seeds": Range("int", 1, 1_000_000),

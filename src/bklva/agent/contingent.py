@@ -26,10 +26,11 @@ import numpy as np
 from bklva.agent import core
 from bklva.agent.core import Absorbed, Act, Episode, Limits, PlannerCall, StepRecord, Stop, Turn
 from bklva.agent.lookahead import DECISIVE, failure_points, most_informative, worth_sensing
+from bklva.belief.implied import implied_clauses
 from bklva.belief.state import Belief, LiteralBelief, initial_belief
 from bklva.compile.classical import CAction, ClassicalTask, Origin
 from bklva.compile.incremental import Translator
-from bklva.compile.ktranslate import changing_clauses
+from bklva.compile.ktranslate import changing_clauses, k_translate
 from bklva.errors import BeliefError
 from bklva.limits import check_fields
 from bklva.pddl.ground import GroundAction, GroundTask
@@ -164,6 +165,12 @@ class AgentConfig:
     CLG benchmarks tracking changed no instance's plans but clog7's, for the worse
     (docs/plan-quality.md).
 
+    ``implied_literals``: where the K-translation (and, under ``auto``, the tagged one after
+    it) finds no plan, the K-translation is tried once more with the clauses of at most this
+    many literals over the atoms no action changes that every world of the exact belief
+    satisfies (``bklva.belief.implied``): what only several initial clauses together imply,
+    which the K-translation's clause-by-clause inference cannot draw. 0: never.
+
     ``sense_early``: each plan's sensing actions are executed as early as they commute
     with the actions before them (``sense_early``), so a wrong assumption is found out
     before the actions that only it made worth doing.
@@ -200,6 +207,7 @@ class AgentConfig:
     sensing_cost: float = 1.0
     assumption_weight: float = DEFAULT_ASSUMPTION_WEIGHT
     track_clauses: bool = False
+    implied_literals: int = 3
     sense_early: bool = True
     sense_on_the_way: bool = True
     choose_tests: bool = True
@@ -212,7 +220,7 @@ class AgentConfig:
 
     def __post_init__(self):
         check_fields(self, {name: name for name in ("max_steps", "max_planner_calls", "tagged_max_worlds", "max_worlds",
-                                                    "seed", "sensing_cost", "assumption_weight")})
+                                                    "seed", "sensing_cost", "assumption_weight", "implied_literals")})
 
 
 class ContingentAgent:
@@ -241,6 +249,7 @@ class ContingentAgent:
         # Reuses a translation where a fresh one would be the same task, so plans stay as they were.
         self.translator = Translator(exact=True)
         self._changing = changing_clauses(task)
+        self._unchanging = tuple(a for a in task.fluents if a not in task.changed)  # what implied clauses are over
         self._sensing = tuple(a for a in task.actions if a.observe is not None)
         # The sensing actions that observe together with each ground action (sensing_groups).
         domain = task.source.domain
@@ -257,7 +266,12 @@ class ContingentAgent:
                         keyed.setdefault(key, []).append(a)
             self._together = {name: tuple(keyed.get(key, ())) for name, key in key_of.items()}
 
-    def _translate(self, kind: str, belief: Belief | LiteralBelief, rng: np.random.Generator) -> ClassicalTask:
+    def _translate(self, kind: str, belief: Belief | LiteralBelief, rng: np.random.Generator) -> ClassicalTask | None:
+        if kind == "implied":  # None where the belief implies no clause the task could use
+            clauses = implied_clauses(belief, self._unchanging, max_literals=self.config.implied_literals)
+            holding = belief.holding(self._changing) if (self.config.track_clauses and belief.worlds is not None) else None
+            return k_translate(self.task, belief.known_true, belief.known_false, holding=holding,
+                               implied=clauses) if clauses else None
         if kind == "k":
             if belief.worlds is None or not self.config.track_clauses:
                 return self.translator.k(self.task, belief.known_true, belief.known_false)
@@ -294,15 +308,21 @@ class ContingentAgent:
         return replace(ctask, actions=actions)
 
     def _plan(self, belief: Belief | LiteralBelief, rng, calls: list[PlannerCall], reason: str) -> tuple[list[Origin] | None, PlanResult | None]:
-        kinds = {"auto": ("k", "tagged"), "k": ("k",), "tagged": ("tagged",)}[self.config.translation]
+        kinds = {"auto": ("k", "tagged", "implied"), "k": ("k", "implied"), "tagged": ("tagged",)}[self.config.translation]
         if belief.worlds is None:
-            kinds = tuple(k for k in kinds if k == "k") or ("k",)  # no worlds to tag
+            kinds = tuple(k for k in kinds if k != "tagged") or ("k",)  # no worlds to tag
+        if self.config.implied_literals < 2:
+            kinds = tuple(k for k in kinds if k != "implied")
         result = None
         for kind in kinds:
             if self.progress is not None:
                 self.progress("translate", kind)
             plain = self._translate(kind, belief, rng)
-            ctask = self._costed(plain, belief) if kind == "k" else plain
+            if plain is None:  # nothing implied to add: no other task to plan on
+                if self.progress is not None:
+                    self.progress("translated", kind)
+                continue
+            ctask = self._costed(plain, belief) if kind != "tagged" else plain
             if self.progress is not None:
                 self.progress("translated", kind)
             planner = self.cost_planner if (self.cost_planner is not None and ctask is not plain) else self.planner

@@ -46,6 +46,7 @@ COMPACT_ABOVE = 10_000
 def k_translate(
     task: GroundTask, known_true: Iterable[Atom], known_false: Iterable[Atom], *, name: str = "k",
     fold: Mapping[Atom, bool] | None = None, holding: Iterable[Clause] | None = None, compact: bool | None = None,
+    implied: Iterable[Clause] = (),
 ) -> ClassicalTask:
     """Compile ``task`` from the knowledge state (known-true, known-false atoms) to a classical task.
 
@@ -58,9 +59,13 @@ def k_translate(
     state (``None``, the default: none are used, and the task has no fluents for them). With
     it, every such clause of ``task`` gets a "holds" fluent, true initially for the clauses
     named; the task's shape does not depend on which ones are named, only its initial state.
+
+    ``implied``: more clauses over atoms no action changes, inferred from like the invariant
+    initial clauses; the caller vouches that they hold in every world from now on (the exact
+    belief's bounded prime implicates, ``bklva.belief.implied``).
     """
     return k_translate_indexed(task, known_true, known_false, name=name, fold=fold, holding=holding,
-                               compact=compact)[0]
+                               compact=compact, implied=implied)[0]
 
 
 def changing_clauses(task: GroundTask) -> tuple[Clause, ...]:
@@ -72,6 +77,7 @@ def changing_clauses(task: GroundTask) -> tuple[Clause, ...]:
 def k_translate_indexed(
     task: GroundTask, known_true: Iterable[Atom], known_false: Iterable[Atom], *, name: str = "k",
     fold: Mapping[Atom, bool] | None = None, holding: Iterable[Clause] | None = None, compact: bool | None = None,
+    implied: Iterable[Clause] = (),
 ) -> tuple[ClassicalTask, dict[tuple[Atom, bool], int], dict[Atom, bool]]:
     """``k_translate``, also returning the K-fluent of each (atom, value) and the folded atoms.
 
@@ -134,7 +140,11 @@ def k_translate_indexed(
         effects = _effects(act, fixed, k, kf, breaks)
         b.add_action("a", parts, pre, effects, 1, Origin("act", act))
 
-    usable, numbers = _usable(task, holds, fixed)
+    implied = tuple(implied)
+    moving = [c for c in implied if any(l.atom in changed for l in c.literals)]
+    if moving:
+        raise ValueError(f"an implied clause must be over atoms no action changes, not {moving[0]}")
+    usable, numbers = _usable(task, holds, fixed, implied)
     if compact if compact is not None else direct_size(usable) > COMPACT_ABOVE:
         compact_inferences(b, usable, kf)
     else:
@@ -178,10 +188,11 @@ def _effects(act, fixed: dict[Atom, bool], k, kf, breaks: dict[Atom, list[int]])
     return effects
 
 
-def _usable(task: GroundTask, holds: dict[Clause, int], fixed: dict[Atom, bool]):
+def _usable(task: GroundTask, holds: dict[Clause, int], fixed: dict[Atom, bool], implied: tuple[Clause, ...] = ()):
     """The clauses left to infer from (clause, guard, literals not folded), and their places among all (for the names)."""
     usable, numbers = [], []
     candidates = [(c, ()) for c in task.invariant_clauses] + [(c, ((f, True),)) for c, f in holds.items()]
+    candidates += [(c, ()) for c in implied]  # numbered after the others, so their names stay as they were
     for ci, (clause, guard) in enumerate(candidates):
         if any(fixed.get(l.atom) == l.positive for l in clause.literals):
             continue  # satisfied by what is known: nothing to infer from it
