@@ -148,6 +148,7 @@ def run_problem(entry: dict, runs: int | None, read_only: bool = False) -> dict:
     s = summarize(records)
     row.update(s)
     row["verified"] = sum(r.verified == "ok" for r in records)
+    row["unsolved"] = [{"world": r.world, "reason": r.reason} for r in records if not r.solved]
     solved = [r.executed for r in records if r.solved]
     row["mean_actions_solved"] = round(sum(solved) / len(solved), 3) if solved else None
     row["seconds"] = round(time.perf_counter() - start, 2)
@@ -241,6 +242,10 @@ def markdown(rows: list[dict], top: Path, pub_path: Path | None, argv: list[str]
             above.append(f"- {r['name']}: {r['mean_actions_solved']:.2f} actions per run, LW1 {pub['mean_actions']:.2f}")
     if above:
         lines += ["", "## Where bklva takes more actions than LW1", "", *above]
+    unsolved = [f"- {r['name']}: world {u['world']} (from 0, in `h.pddl`'s order): {u['reason']}"
+                for r in rows for u in r.get("unsolved") or ()]
+    if unsolved:
+        lines += ["", "## Worlds not solved", "", *unsolved]
     if errors:
         lines += ["", "## Not read", "", *errors]
     if before is not None:

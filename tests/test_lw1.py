@@ -330,6 +330,12 @@ def test_benchmark_script_follows_lw1s_layout(tmp_path):
     shutil.copy(LOCK / "p.pddl", balls / "p1.pddl")
     (balls / "p.pddl").write_text("(define (problem broken)")
     (balls / "h.pddl").write_text("(define (problem lock-4) (:hidden (right k3)) (:hidden (right k1)))\n")
+    # the line of cells: its second world (mines at c2 and c3) leaves c3 to c5 unknowable
+    line = top / "line" / "p5"
+    line.mkdir(parents=True)
+    shutil.copy(LINE / "d.pddl", top / "line" / "d.pddl")
+    shutil.copy(LINE / "p.pddl", line / "p.pddl")
+    (line / "h.pddl").write_text("(define (problem line-5-hidden) (:hidden (mine c5)) (:hidden (mine c2) (mine c3)))\n")
     bad = top / "bad" / "p1"
     shutil.copytree(coins, bad)
     (top / "bad" / "d.pddl").write_text(DOMAIN.replace("(:variable robot-pos", "(:state-variable robot-pos"))
@@ -351,6 +357,8 @@ def test_benchmark_script_follows_lw1s_layout(tmp_path):
     assert rows["coins/p1"]["solved"] == 4 and rows["coins/p1"]["worlds"] == "4 hidden"
     assert (rows["colorballs/p02-1"]["domain"], rows["colorballs/p02-1"]["problem"]) == ("d2.pddl", "p1.pddl")
     assert rows["colorballs/p02-1"]["solved"] == 2
+    assert rows["coins/p1"]["unsolved"] == [] and [u["world"] for u in rows["line/p5"]["unsolved"]] == [1]
+    assert "- line/p5: world 1 (from 0, in `h.pddl`'s order): " in page.split("## Worlds not solved")[1]
     assert "| coins/p1 | d.pddl, p.pddl | 4 hidden | 4/4 | 4/4 |" in page
     assert "| 5.00 | 3/4 |" in page
     # bklva takes more actions than LW1's (made-up) 1 on the lock: the page says so
