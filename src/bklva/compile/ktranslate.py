@@ -77,8 +77,7 @@ def changing_clauses(task: GroundTask) -> tuple[Clause, ...]:
 def k_translate_indexed(
     task: GroundTask, known_true: Iterable[Atom], known_false: Iterable[Atom], *, name: str = "k",
     fold: Mapping[Atom, bool] | None = None, holding: Iterable[Clause] | None = None, compact: bool | None = None,
-    implied: Iterable[Clause] = (),
-) -> tuple[ClassicalTask, dict[tuple[Atom, bool], int], dict[Atom, bool]]:
+    implied: Iterable[Clause] = ()) -> tuple[ClassicalTask, dict[tuple[Atom, bool], int], dict[Atom, bool]]:
     """``k_translate``, also returning the K-fluent of each (atom, value) and the folded atoms.
 
     With ``holding``, the index also maps ``(clause, "holds")`` to each changing clause's fluent.
@@ -140,11 +139,7 @@ def k_translate_indexed(
         effects = _effects(act, fixed, k, kf, breaks)
         b.add_action("a", parts, pre, effects, 1, Origin("act", act))
 
-    implied = tuple(implied)
-    moving = [c for c in implied if any(l.atom in changed for l in c.literals)]
-    if moving:
-        raise ValueError(f"an implied clause must be over atoms no action changes, not {moving[0]}")
-    usable, numbers = _usable(task, holds, fixed, implied)
+    usable, numbers = _usable(task, holds, fixed, tuple(implied))
     if compact if compact is not None else direct_size(usable) > COMPACT_ABOVE:
         compact_inferences(b, usable, kf)
     else:
@@ -192,6 +187,9 @@ def _usable(task: GroundTask, holds: dict[Clause, int], fixed: dict[Atom, bool],
     """The clauses left to infer from (clause, guard, literals not folded), and their places among all (for the names)."""
     usable, numbers = [], []
     candidates = [(c, ()) for c in task.invariant_clauses] + [(c, ((f, True),)) for c, f in holds.items()]
+    moving = [c for c in implied if any(l.atom in task.changed for l in c.literals)]
+    if moving:
+        raise ValueError(f"an implied clause must be over atoms no action changes, not {moving[0]}")
     candidates += [(c, ()) for c in implied]  # numbered after the others, so their names stay as they were
     for ci, (clause, guard) in enumerate(candidates):
         if any(fixed.get(l.atom) == l.positive for l in clause.literals):
