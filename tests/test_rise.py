@@ -312,13 +312,14 @@ def test_a_look_at_a_position_shows_the_view_that_sees_it_best(tmp_path):
 
 def test_an_agent_that_looks_at_positions_in_a_rise_dataset_is_told_the_images_repeat(tmp_path):
     # False points found tentative objects; the agent looks at their positions. An exported dataset
-    # shows both its views at every step, so each such look repeats them, and the record says so.
+    # without extra views (--extra-views 0) shows both its views at every step, so each such look repeats
+    # them, and the record says so (tests/test_rise_export_views.py: with extra views, it does not).
     from bklva.app.episode import run_task
     from bklva.app.registry import ModelOptions, Perception, build_perception
     from bklva.perception.oracle import NoiseModel
 
     plan = [s.action for s in run_task("cup-pick-place", seed=0, render=False).episode.steps]
-    export_rise("cup-pick-place", tmp_path / "ds", seed=0, depth=True, max_states=40, trajectories=[plan])
+    export_rise("cup-pick-place", tmp_path / "ds", seed=0, depth=True, max_states=40, trajectories=[plan], extra_views=0)
     noise = NoiseModel(seed=3)
     perceiver, server = build_perception(Perception(scripted_pointing="false=2"), ModelOptions(), noise)
     try:

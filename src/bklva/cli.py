@@ -271,6 +271,9 @@ def _add_rise_parser(sub) -> None:
     q.add_argument("--size", action="append", default=[], metavar="KEY=VALUE")
     q.add_argument("--max-states", type=int, default=200, metavar="N", help="states explored breadth-first (default 200)")
     q.add_argument("--depth", action="store_true", help="also write depth and segmentation arrays (about 20x the size)")
+    q.add_argument("--extra-views", type=int, default=1, metavar="N",
+                   help="images per state from other viewpoints, shown by a look at a position (default 1; "
+                        "0: the state's own body and hand views alone)")
     q.add_argument("--no-depth", action="store_true", help=argparse.SUPPRESS)  # the default now; kept for old scripts
     q.add_argument("--overwrite", action="store_true", help="replace an earlier export in DIR")
     q = rsub.add_parser("schema", help="print the JSON Schema of rise.json")
@@ -718,6 +721,7 @@ def _rise_command(args) -> int:
     r = run_task(args.task, seed=args.seed, sizes=sizes, compute_optimal=False, render=False)
     path = rise.export_rise(args.task, args.folder, seed=args.seed, sizes=sizes, max_states=args.max_states,
                             trajectories=[[s.action for s in r.episode.steps]], depth=args.depth,
+                            extra_views=args.extra_views,
                             overwrite=args.overwrite, log=lambda msg: _print_err(f"bklva: {msg}"))
     print(f"wrote {path}")
     return EXIT_OK

@@ -98,6 +98,7 @@ RANGES: dict[str, Range] = {
     "workers": Range("int", 1, 1024),
     "attempts": Range("int", 1, 1000),
     "max_states": Range("int", 1, 1_000_000),
+    "extra_views": Range("int", 0, 64),  # RISE export: other viewpoints per state (bklva.envs.rise.export)
     "planner_timeout": _SECONDS,
     "model_timeout": _SECONDS,
     "episode_timeout": _SECONDS,

@@ -6,6 +6,7 @@ import io
 import json
 import shutil
 from collections import deque
+from dataclasses import replace
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path, PurePosixPath
 from typing import Any
@@ -19,6 +20,7 @@ from bklva.envs.rise.dataset import FAILED, FORMAT, INDEX, VERSION, dumps_index
 from bklva.envs.robot import EnvConfig, next_view, world_task
 from bklva.tasks.scene import Viewpoint
 from bklva.errors import BklvaError
+from bklva.limits import check_value
 from bklva.outputs import write_atomic
 from bklva.pddl.ground import applicable, apply
 from bklva.pddl.model import Atom
@@ -43,6 +45,7 @@ def export_rise(
     images: bool = True,
     depth: bool = False,
     min_pixels: int = EnvConfig.min_pixels,
+    extra_views: int = 1,
     overwrite: bool = False,
     log: Callable[[str], None] | None = None,
 ) -> Path:
@@ -56,10 +59,16 @@ def export_rise(
     (``log`` is told when that happens, and the size about to be written, before writing).
     ``images=False`` writes no views; ``depth=True`` adds depth and segmentation arrays
     (about 20 times the size of the images). States that look alike share one image file.
+    ``extra_views`` more images per state come from other viewpoints of the same state (marked
+    ``extra``: the ordinary observation leaves them out, a look at a position shows them): the
+    robot stood back to frame the whole scene, the hand camera above each fixed object, the
+    body turned to each fixed object (``_extra_viewpoints``), those that differ from the state's
+    own viewpoint, in that order. 0 writes the views of the state's viewpoint alone.
     """
     say = log or (lambda msg: None)
     if max_states < 1:
         raise BklvaError(f"max_states must be at least 1, found {max_states}")
+    check_value("extra_views", extra_views, "extra_views")
     folder = Path(folder)
     world = make_world(task, seed, sizes)
     _check_target(folder, overwrite)
@@ -123,7 +132,6 @@ def export_rise(
                                     "viewpoint": {"mode": key[1].mode, "target": key[1].target}}
                                    for sid, key in zip(ids, order)])) + 60 * len(order)
     renderer = None
-    distinct = len({(scene, view) for scene, (_, view) in zip(scenes, order)})
     if images:
         try:
             renderer = Renderer(width, height)
@@ -131,13 +139,9 @@ def export_rise(
             raise BklvaError(f"cannot render the views ({e}); export with images=False for a dataset without images") from e
     try:
         rendered: dict[tuple, tuple[list[dict], set[str]]] = {}  # many states look alike: one file each
+        extra_rendered: dict[tuple, dict] = {}  # the same for the extra views
         if renderer is not None:
-            first = renderer.render(scenes[0], order[0][1])
-            per_render = sum(_encoded_size(cam, depth) for cam in first)
-            index_bytes += len(order) * len(dumps_index([_view_entry("v0000", cam, depth) for cam in first], "   "))
-            say(f"writing {len(order)} states with {distinct} distinct views of {len(first)} cameras to {folder}: "
-                f"about {_human(per_render * distinct)} of images{' and depth' if depth else ''} "
-                f"(estimated from the first view) and {_human(index_bytes)} of index")
+            _announce(say, renderer, world, scenes, order, folder, depth, extra_views, index_bytes)
         else:
             say(f"writing {len(order)} states without images to {folder}: about {_human(index_bytes)} of index")
         _clear(folder, overwrite)
@@ -157,7 +161,9 @@ def export_rise(
                         written.append(_write_view(folder, f"v{len(rendered):0{digits}d}", cam, depth))
                     rendered[rkey] = (written, visible)
                 views, visible = rendered[rkey]
-                visible = set(visible)
+                visible = set(visible)  # what the ordinary views show: the extra ones add no objects
+                views = views + _extra_views(renderer, world, atoms, view, extra_views, folder, digits, depth,
+                                             extra_rendered)
             else:
                 visible = {b.name for b in scene.bodies if b.visible}
             held = [scene.held] if scene.held else []
@@ -191,6 +197,55 @@ def export_rise(
     path = folder / INDEX
     write_atomic(path, dumps_index(doc) + "\n", "the RISE index", follow_symlinks=False)
     return path
+
+
+def _announce(say: Callable[[str], None], renderer: Renderer, world, scenes: list, order: list, folder: Path,
+              depth: bool, extra_views: int, index_bytes: int) -> None:
+    """Say how much an export with images is about to write, estimated from the first state's views."""
+    distinct = len({(scene, view) for scene, (_, view) in zip(scenes, order)})
+    first = renderer.render(scenes[0], order[0][1])
+    per_render = sum(_encoded_size(cam, depth) for cam in first)
+    n_extra = len(_extra_viewpoints(world, order[0][1], extra_views))
+    entries = [_view_entry("v0000", cam, depth) for cam in first]
+    entries += [{**_view_entry("x0000", first[0], depth), "extra": True}] * n_extra
+    index_bytes += len(order) * len(dumps_index(entries, "   "))
+    # Extra views are shared by states whose bodies stand alike (as ``_extra_views`` writes them).
+    extra_files = len({(scene_state(world, atoms, vp), vp, name) for atoms, view in order
+                       for name, vp, _ in _extra_viewpoints(world, view, extra_views)})
+    images_bytes = per_render * distinct + per_render // len(first) * extra_files
+    extras = f" and {n_extra} extra view{'s' if n_extra > 1 else ''}" if n_extra else ""
+    say(f"writing {len(order)} states with {distinct} distinct views of {len(first)} cameras{extras} to "
+        f"{folder}: about {_human(images_bytes)} of images{' and depth' if depth else ''} "
+        f"(estimated from the first view) and {_human(index_bytes)} of index")
+
+
+def _extra_viewpoints(world, view: Viewpoint, n: int) -> list[tuple[str, Viewpoint, int]]:
+    """The first ``n`` other viewpoints of a state seen from ``view``: (camera name, viewpoint, which
+    of the renderer's frames to keep, 0 body 1 hand). As the simulator's looks do, the robot
+    stands back or turns; every image from a new place, so that a look at a position in the
+    dataset brings images the state's own views do not hold."""
+    if n == 0:
+        return []
+    anchors = sorted(world.anchors)
+    candidates = [("overview", Viewpoint("body", None), 0)]
+    candidates += [(f"above-{a}", Viewpoint("hand_top", a), 1) for a in anchors]
+    candidates += [(f"facing-{a}", Viewpoint("body", a), 0) for a in anchors]
+    return [c for c in candidates if c[1] != view][:n]  # the state's own viewpoint gives its own views
+
+
+def _extra_views(renderer: Renderer, world, atoms: frozenset[Atom], view: Viewpoint, n: int, folder: Path,
+                 digits: int, depth: bool, done: dict[tuple, dict]) -> list[dict]:
+    """The index entries of a state's extra views (marked ``extra``), each rendered and written once
+    per scene and viewpoint."""
+    out = []
+    for name, vp, frame in _extra_viewpoints(world, view, n):
+        scene = scene_state(world, atoms, vp)
+        key = (scene, vp, name)
+        if key not in done:
+            cam = replace(renderer.render(scene, vp)[frame], name=name)
+            done[key] = {**_write_view(folder, f"x{len(done):0{digits}d}", cam, depth), "extra": True}
+        out.append(done[key])
+    return out
 
 
 def _goal_pddl(task: str) -> str:
