@@ -6,8 +6,8 @@ import io
 import json
 import shutil
 from collections import deque
-from dataclasses import replace
 from collections.abc import Callable, Iterable, Sequence
+from dataclasses import replace
 from pathlib import Path, PurePosixPath
 from typing import Any
 
