@@ -8,8 +8,13 @@ for Molmo, since no pointing model's weights are on this machine. Yes/No predica
 answers come from the oracle perceiver (no answer noise): what is measured is detection,
 association and name resolution alone.
 
-    python benchmarks/detection.py [--seeds 10] [--sweep-seeds N] [--big-seeds 3] [--cells all|targets]
+    python benchmarks/detection.py [--seeds 10] [--sweep-seeds N] [--big-seeds 3] [--cells all|targets|J,M,F ...]
                                    [--workers N] [--out docs/detection.md]
+    python benchmarks/detection.py --check docs/data/detection.json [--cells targets] [--tasks T ...] [--seeds N]
+
+``--check FILE`` writes no page: it runs again the episodes FILE (a ``--results`` file) records
+for the chosen cells and tasks, prints every recorded field that now differs, and exits 1 where
+any episode differs, 0 where none does (2 on a file it cannot read).
 
 Association precision and recall are over object identities in an episode
 (``bklva.envs.names.identity_scores``): a name is right when it always referred to one and
@@ -33,7 +38,8 @@ from _page import command_line
 
 from bklva.app.episode import run_task
 from bklva.app.registry import ModelOptions, Perception, build_perception
-from bklva.outputs import write_atomic
+from bklva.errors import BklvaError
+from bklva.outputs import read_json, write_atomic
 from bklva.perception.oracle import NoiseModel
 
 HOW = """## How objects are found, named and resolved
@@ -89,6 +95,12 @@ bklva run cup-pick-place --perceiver vlm --model M --base-url URL --detector ora
 The report draws each step's masks (tinted), points (labelled with the agent's name) and
 rejected points (red crosses) on the images.
 
+Whether the episodes still behave as recorded: `python benchmarks/detection.py --check
+docs/data/detection.json --cells targets` runs the recorded episodes of the chosen cells again
+(`--cells 0,0,0` one cell, `--tasks`, `--seeds N` the first N seeds) and prints every recorded
+field (success, SPL, association precision and recall, reason, steps; no timings) that now
+differs; it exits 1 where any episode differs, 0 where none does.
+
 Known limits: a pointer stated to make no false points (`false=0`, the target cells above)
 makes every detection an object at once. One stated to make them (`false=N`, `--noise`)
 founds a *tentative* object for a detection that matches nothing known: no plan acts on it
@@ -127,7 +139,7 @@ def episode(task, seed, cell, sizes=None):
     ids = r.identities or {"precision": float("nan"), "recall": float("nan")}
     # SPL: 0 for a failure, None (n/a, never 0) for a success whose optimum is unknown
     spl = r.spl if r.success else 0.0
-    return {"success": r.success, "spl": spl, "precision": ids["precision"], "recall": ids["recall"],
+    return {"seed": seed, "success": r.success, "spl": spl, "precision": ids["precision"], "recall": ids["recall"],
             "reason": r.reason, "steps": r.executed}
 
 
@@ -142,6 +154,120 @@ def row(results):
     spls = [r["spl"] for r in results if r["spl"] is not None]
     return (ok / n, sum(spls) / len(spls) if spls else float("nan"), sum(r["precision"] for r in results) / n,
             sum(r["recall"] for r in results) / n)
+
+
+# Fields of a result row that measure time, not behaviour: never compared by --check (the rows
+# written so far hold none; a field of this name added later stays out of the comparison).
+TIMINGS = ("seconds", "wall_s")
+
+
+def cells_of(specs) -> list:
+    """The cells named by --cells: 'all', 'targets', or JITTER,MISS,FALSE each (as in TARGETS)."""
+    out = []
+    for spec in specs:
+        if spec in ("all", "targets"):
+            add = TARGETS + ([] if spec == "targets" else SWEEP)
+        else:
+            parts = spec.split(",")
+            try:
+                j, m, f = (float(x) for x in parts) if len(parts) == 3 else (None,) * 3
+                add = [] if j is None else [(int(j) if j.is_integer() else j, m, int(f) if f.is_integer() else f)]
+            except ValueError:
+                add = []
+            if not add:
+                raise BklvaError(f"--cells: {spec!r} is not 'all', 'targets' or JITTER,MISS,FALSE (such as 10,0.1,0)")
+        out += [c for c in add if c not in out]
+    return out
+
+
+def _same(a, b) -> bool:
+    # JSON's spelling compares NaN (precision where no identity was scored) equal to itself.
+    return json.dumps(a) == json.dumps(b)
+
+
+def differences(now: dict, recorded: dict) -> list[str]:
+    """Each recorded field (its seed and timings aside) whose value the episode run again does not have."""
+    return [f"{k} {recorded[k]!r} recorded, {now.get(k, '(none)')!r} now" for k in recorded
+            if k != "seed" and k not in TIMINGS and not _same(now.get(k), recorded[k])]
+
+
+def match(now: dict, rows: list) -> dict:
+    """seed -> the differences of the episode run again from its recorded row ([] where the same).
+
+    Rows that hold their seed are compared by it. Older rows hold none and lie in the order the
+    episodes finished, not by seed, so each episode is matched to an equal recorded row, the one at
+    its own position first (equal rows are interchangeable, so taking any equal one loses nothing);
+    one with no equal row left is told apart from the nearest row left."""
+    if all("seed" in r for r in rows):
+        by_seed = {r["seed"]: r for r in rows}
+        return {s: differences(g, by_seed[s]) for s, g in now.items()}
+    free = list(range(len(rows)))
+    out, left = {}, []
+    for s, g in sorted(now.items()):
+        j = next((j for j in ([s] if s in free else []) + free if not differences(g, rows[j])), None)
+        if j is None:
+            left.append(s)
+        else:
+            free.remove(j)
+            out[s] = []
+    for s in left:
+        near = min(free or range(len(rows)), key=lambda j: (len(differences(now[s], rows[j])), j != s))
+        out[s] = [f"no recorded episode of this cell and task is the same; nearest ({len(rows)} recorded "
+                  f"without seeds):"] + differences(now[s], rows[near])
+        if near in free:
+            free.remove(near)
+    return out
+
+
+def recorded_rows(doc, path) -> dict:
+    """(cell, task) -> the recorded rows of a --results file, its layout checked."""
+    try:
+        rows = {(tuple(float(x) for x in c), t): list(r) for c, t, r in doc["rows"]}
+        if all(len(c) == 3 and isinstance(t, str) and all(isinstance(x, dict) for x in r)
+               for (c, t), r in rows.items()):
+            return rows
+    except (KeyError, TypeError, ValueError):
+        pass
+    raise BklvaError("not a results file of benchmarks/detection.py (its 'rows' are not [[J, M, F], task, [row, ...]])",
+                     path=str(path))
+
+
+def check(path, cells, tasks=TASKS, seeds=None, workers=1, run=None, say=print) -> int:
+    """Run the episodes recorded in ``path`` for ``cells`` x ``tasks`` (their first ``seeds``) again;
+    every difference said; the number of episodes that differ."""
+    doc = read_json(path, "the recorded results")
+    rows = recorded_rows(doc, path)
+    jobs = []
+    for cell in cells:
+        for task in tasks:
+            if (cell, task) not in rows:
+                raise BklvaError(f"no recorded episodes of cell {cell} and task {task}", path=str(path))
+            recorded = rows[(cell, task)]
+            # the plan runs seeds from 0, one per row
+            all_seeds = [r["seed"] for r in recorded] if all("seed" in r for r in recorded) else range(len(recorded))
+            jobs += [(cell, task, s) for s in all_seeds if seeds is None or s < seeds]
+    say(f"checking {len(jobs)} episodes recorded in {path} (code {doc.get('revision', 'unknown')}) "
+        f"on code {_revision()}", flush=True)
+    results = _run_all(jobs, workers, run or episode)
+    differ = 0
+    for cell, task in dict.fromkeys((c, t) for c, t, _ in jobs):
+        now = {s: results[(c, t, s)] for c, t, s in jobs if (c, t) == (cell, task)}
+        found = match(now, rows[(cell, task)])
+        bad = {s: d for s, d in found.items() if d}
+        differ += len(bad)
+        say(f"{cell} {task}: {len(now)} episodes, " + (f"{len(bad)} differ" if bad else "all as recorded"), flush=True)
+        for s, d in sorted(bad.items()):
+            say(f"  seed {s}: " + "; ".join(d), flush=True)
+    say(f"{differ} of {len(jobs)} episodes differ from the record", flush=True)
+    return differ
+
+
+def _run_all(jobs, workers, run) -> dict:
+    if workers <= 1:
+        return {(c, t, s): run(t, s, c) for c, t, s in jobs}
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(run, t, s, c): (c, t, s) for c, t, s in jobs}
+        return {futures[f]: f.result() for f in as_completed(futures)}
 
 
 REVISION = ["unknown"]  # the code revision the episodes ran on (set by main, or read from --page-from's file)
@@ -216,8 +342,14 @@ COMMAND = "python benchmarks/detection.py"
 def main(argv=None):
     global COMMAND
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=10)
-    ap.add_argument("--cells", choices=("all", "targets"), default="all")
+    ap.add_argument("--seeds", type=int, default=None,
+                    help="seeds from 0 of the target cells (default 10; with --check: the first N recorded, default all)")
+    ap.add_argument("--cells", nargs="+", default=["all"], metavar="all|targets|J,M,F",
+                    help="the cells: all (default), the targets, or each as jitter,miss,false")
+    ap.add_argument("--check", default=None, metavar="FILE",
+                    help="no page: run the episodes a --results file records again and print every difference "
+                         "(exit 1 where any differ)")
+    ap.add_argument("--tasks", nargs="+", choices=TASKS, default=list(TASKS), help="with --check: the tasks")
     ap.add_argument("--big-seeds", type=int, default=3, help="seeds of the 8-drawer run (default 3)")
     ap.add_argument("--sweep-seeds", type=int, default=None, help="seeds of the cells beyond the targets (default --seeds)")
     ap.add_argument("--out", default="docs/detection.md")
@@ -226,6 +358,14 @@ def main(argv=None):
     ap.add_argument("--page-from", default=None, metavar="FILE",
                     help="write the page again from a --results file of an earlier run (no episodes run)")
     a = ap.parse_args(argv)
+    try:
+        cells = cells_of(a.cells)
+        if a.check:
+            return 1 if check(a.check, cells, a.tasks, a.seeds, a.workers) else 0
+    except BklvaError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    a.seeds = 10 if a.seeds is None else a.seeds
     if not a.page_from:
         # How many processes ran and where the rows were kept change nothing in them.
         args, skip = [], False
@@ -246,7 +386,6 @@ def main(argv=None):
                                        doc.get("seconds"), doc.get("partial", True)))
         return 0
     REVISION[0] = _revision()
-    cells = TARGETS + ([] if a.cells == "targets" else SWEEP)
     rows, big = {}, []
     start = time.perf_counter()
     plan = [("cell", c, t) for c in cells[:2] for t in TASKS] + [("big", None, None)] + \
