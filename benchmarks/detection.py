@@ -32,6 +32,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import nullcontext
 from pathlib import Path
 
 from _page import command_line
@@ -212,8 +213,8 @@ def match(now: dict, rows: list) -> dict:
             out[s] = []
     for s in left:
         near = min(free or range(len(rows)), key=lambda j: (len(differences(now[s], rows[j])), j != s))
-        out[s] = [f"no recorded episode of this cell and task is the same; nearest ({len(rows)} recorded "
-                  f"without seeds):"] + differences(now[s], rows[near])
+        out[s] = [f"no recorded episode of this cell and task is the same (they hold no seeds); against the "
+                  f"nearest: " + "; ".join(differences(now[s], rows[near]))]
         if near in free:
             free.remove(near)
     return out
@@ -248,27 +249,22 @@ def check(path, cells, tasks=TASKS, seeds=None, workers=1, run=None, say=print) 
             jobs += [(cell, task, s) for s in all_seeds if seeds is None or s < seeds]
     say(f"checking {len(jobs)} episodes recorded in {path} (code {doc.get('revision', 'unknown')}) "
         f"on code {_revision()}", flush=True)
-    results = _run_all(jobs, workers, run or episode)
     differ = 0
-    for cell, task in dict.fromkeys((c, t) for c, t, _ in jobs):
-        now = {s: results[(c, t, s)] for c, t, s in jobs if (c, t) == (cell, task)}
-        found = match(now, rows[(cell, task)])
-        bad = {s: d for s, d in found.items() if d}
-        differ += len(bad)
-        say(f"{cell} {task}: {len(now)} episodes, " + (f"{len(bad)} differ" if bad else "all as recorded"), flush=True)
-        for s, d in sorted(bad.items()):
-            say(f"  seed {s}: " + "; ".join(d), flush=True)
+    with ProcessPoolExecutor(max_workers=workers) if workers > 1 else nullcontext() as pool:
+        # Side by side in processes where asked; each (cell, task) said as soon as its episodes are in.
+        run = run or episode
+        pending = {j: pool.submit(run, j[1], j[2], j[0]) for j in jobs} if pool else {}
+        for cell, task in dict.fromkeys((c, t) for c, t, _ in jobs):
+            mine = [j for j in jobs if j[:2] == (cell, task)]
+            now = {s: pending[j].result() if pool else run(task, s, cell) for j in mine for s in [j[2]]}
+            bad = {s: d for s, d in match(now, rows[(cell, task)]).items() if d}
+            differ += len(bad)
+            say(f"{cell} {task}: {len(now)} episodes, " + (f"{len(bad)} differ" if bad else "all as recorded"),
+                flush=True)
+            for s, d in sorted(bad.items()):
+                say(f"  seed {s}: " + "; ".join(d), flush=True)
     say(f"{differ} of {len(jobs)} episodes differ from the record", flush=True)
     return differ
-
-
-def _run_all(jobs, workers, run) -> dict:
-    if workers <= 1:
-        return {(c, t, s): run(t, s, c) for c, t, s in jobs}
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = {pool.submit(run, t, s, c): (c, t, s) for c, t, s in jobs}
-        return {futures[f]: f.result() for f in as_completed(futures)}
-
 
 REVISION = ["unknown"]  # the code revision the episodes ran on (set by main, or read from --page-from's file)
 

@@ -8,9 +8,12 @@ rendered segmentation: a stand-in for Molmo, whose weights are not on this machi
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import json
 import math
 import re
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -580,3 +583,72 @@ def test_an_object_put_down_moves_only_where_two_views_agree():
     e = associate([box, cup], [_seen("cup", (0.3, 0.0, 2.0))], 5, belief=_belief([box, cup], facts),
                   cameras=(_camera(),), named={})
     assert {o.name: o for o in e.objects}["cup1"].position == (0.3, 0.0, 2.0)
+
+
+@pytest.fixture(scope="module")
+def detection_benchmark():
+    folder = Path(__file__).resolve().parent.parent / "benchmarks"
+    sys.path.insert(0, str(folder))  # the script imports its neighbour _page
+    spec = importlib.util.spec_from_file_location("bklva_detection_benchmark", folder / "detection.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_recorded_no_noise_episode_runs_again_as_recorded(detection_benchmark, capsys):
+    # One short episode (cup-pick-place, seed 0, no pointing noise) of docs/data/detection.json again,
+    # through the script's own --check: every recorded field the same.
+    data = Path(__file__).resolve().parent.parent / "docs" / "data" / "detection.json"
+    code = detection_benchmark.main(["--check", str(data), "--cells", "0,0,0", "--tasks", "cup-pick-place",
+                                     "--seeds", "1"])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "(0, 0.0, 0) cup-pick-place: 1 episodes, all as recorded" in out
+    assert "0 of 1 episodes differ from the record" in out
+
+
+def _results(tmp_path, rows):
+    path = tmp_path / "results.json"
+    path.write_text(json.dumps({"rows": [[[0, 0.0, 0], "drawer-cleaning", rows]], "revision": "abc1234"}))
+    return path
+
+
+def test_the_check_says_every_recorded_field_that_differs_and_no_timing(detection_benchmark, tmp_path, monkeypatch,
+                                                                         capsys):
+    D = detection_benchmark
+    row = {"success": True, "spl": 1.0, "precision": float("nan"), "recall": 1.0, "reason": "goal known to hold",
+           "steps": 9}
+    now = {0: dict(row, seconds=4.0), 1: dict(row, steps=11), 2: dict(row, success=False, reason="stuck: x")}
+    monkeypatch.setattr(D, "episode", lambda task, seed, cell: dict(now[seed], seed=seed))
+    # Rows without seeds lie in the order the episodes finished: matched to any equal row.
+    recorded = [dict(row, steps=11), dict(row, seconds=2.5), dict(row)]
+    assert D.check(_results(tmp_path, recorded), [(0, 0.0, 0)], ["drawer-cleaning"], say=lambda *a, **k: None) == 1
+    assert D.main(["--check", str(_results(tmp_path, recorded)), "--cells", "0,0,0", "--tasks", "drawer-cleaning"]) == 1
+    out = capsys.readouterr().out
+    assert "(0, 0.0, 0) drawer-cleaning: 3 episodes, 1 differ" in out and "1 of 3 episodes differ" in out
+    assert "  seed 2: no recorded episode of this cell and task is the same" in out
+    assert "success True recorded, False now" in out and "reason 'goal known to hold' recorded, 'stuck: x' now" in out
+    assert "seed 0" not in out and "seed 1" not in out  # the timing and the order count for nothing
+    # --seeds N: only the first N seeds run again; rows that hold their seed are compared by it.
+    keyed = [dict(row, seed=1, steps=11), dict(row, seed=0), dict(row, seed=2, steps=10)]
+    assert D.main(["--check", str(_results(tmp_path, keyed)), "--cells", "targets", "--tasks", "drawer-cleaning",
+                   "--seeds", "2"]) == 2  # the target cell 10,0.1,0 is not in the file
+    assert "no recorded episodes of cell (10, 0.1, 0)" in capsys.readouterr().err
+    assert D.main(["--check", str(_results(tmp_path, keyed)), "--cells", "0,0,0", "--tasks", "drawer-cleaning",
+                   "--seeds", "2"]) == 0
+    assert "2 episodes, all as recorded" in capsys.readouterr().out
+    keyed[0]["steps"] = 9
+    assert D.main(["--check", str(_results(tmp_path, keyed)), "--cells", "0,0,0", "--tasks", "drawer-cleaning"]) == 1
+    out = capsys.readouterr().out
+    assert "  seed 1: steps 9 recorded, 11 now" in out and "  seed 2: success True recorded, False now" in out
+
+
+def test_the_check_of_a_file_it_cannot_use_is_one_line_and_exit_2(detection_benchmark, tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    for text, why in (("{}", "not a results file of benchmarks/detection.py"), ("[1,", "not valid JSON")):
+        bad.write_text(text)
+        assert detection_benchmark.main(["--check", str(bad)]) == 2
+        err = capsys.readouterr().err
+        assert why in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert detection_benchmark.main(["--check", str(bad), "--cells", "10,x,0"]) == 2
+    assert "--cells: '10,x,0' is not" in capsys.readouterr().err
