@@ -335,8 +335,7 @@ def page(rows, big, seeds, machine, seconds, partial):
 COMMAND = "python benchmarks/detection.py"
 
 
-def main(argv=None):
-    global COMMAND
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=None,
                     help="seeds from 0 of the target cells (default 10; with --check: the first N recorded, default all)")
@@ -353,7 +352,12 @@ def main(argv=None):
     ap.add_argument("--results", default=None, metavar="FILE", help="also write every episode's result as JSON")
     ap.add_argument("--page-from", default=None, metavar="FILE",
                     help="write the page again from a --results file of an earlier run (no episodes run)")
-    a = ap.parse_args(argv)
+    return ap
+
+
+def main(argv=None):
+    global COMMAND
+    a = _parser().parse_args(argv)
     try:
         cells = cells_of(a.cells)
         if a.check:
