@@ -82,14 +82,14 @@ def components(atoms: Sequence[Atom], clauses: Sequence[Clause]) -> list[tuple[l
             ra, rb = find(a), find(inside[0])
             if ra != rb:
                 parent[ra] = rb
-    groups: dict[Atom, list[Atom]] = {}
+    groups: dict[Atom, tuple[list[Atom], list[Clause]]] = {}
     for a in atoms:
-        groups.setdefault(find(a), []).append(a)
-    out = []
-    for members in groups.values():
-        s = set(members)
-        out.append((members, [c for c in clauses if any(l.atom in s for l in c.literals)]))
-    return out
+        groups.setdefault(find(a), ([], []))[0].append(a)
+    for c in clauses:  # each clause to its one group, in one pass
+        first = next((l.atom for l in c.literals if l.atom in parent), None)
+        if first is not None:
+            groups[find(first)][1].append(c)
+    return list(groups.values())
 
 
 def _breadth_first(near: list[set[int]]) -> list[int]:

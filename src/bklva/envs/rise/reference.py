@@ -433,6 +433,7 @@ class _Conversion:
         state: the first of them in the dataset's order (``start`` where it is one of them) keeps
         its id, takes the others' transitions, and their images as extra views."""
         ids = self.source.ids
+        place = {sid: i for i, sid in enumerate(ids)}
         parent = {sid: sid for sid in ids}
 
         def find(x: str) -> str:
@@ -444,7 +445,7 @@ class _Conversion:
         for a, b, _ in self.view_merges:
             ra, rb = find(a), find(b)
             if ra != rb:
-                parent[max(ra, rb, key=ids.index)] = min(ra, rb, key=ids.index)
+                parent[max(ra, rb, key=place.get)] = min(ra, rb, key=place.get)
         groups: dict[str, list[str]] = {}
         for sid in ids:
             groups.setdefault(find(sid), []).append(sid)
@@ -455,7 +456,7 @@ class _Conversion:
         merged = {rep[g[0]]: g for g in groups.values()}
         edges: dict[str, dict[tuple, str]] = {r: {} for r in merged}
         clashes = []
-        for sid in sorted(ids, key=lambda x: (x != rep[x], ids.index(x))):  # a kept state's own transitions first
+        for sid in sorted(ids, key=lambda x: (x != rep[x], place[x])):  # a kept state's own transitions first
             for key, dst in self.edges[sid].items():
                 have = edges[rep[sid]].setdefault(key, rep[dst])
                 if have != rep[dst]:
